@@ -1,0 +1,3 @@
+"""Imports every environment module so that each registers its names.
+
+Each environment family appends its own import here."""

@@ -1,0 +1,56 @@
+"""The functional interface every communication architecture implements.
+
+A model is a bundle of pure functions (no hidden state, parameters are plain
+pytrees, randomness is explicit keys), so any architecture plugs into any
+trainer:
+
+- ``init(key, obs_dim, action_dim, num_agents) -> params``: one parameter set
+  shared by all agents of a team.
+- ``initial_carry(batch_shape, num_agents) -> carry``: the recurrent state (a
+  ``flax.struct`` dataclass) of shape ``[*batch_shape, N, ...]``, all zeros.
+- ``apply(params, carry, obs, alive, key, train) -> (carry, ModelOutput)`` for
+  one time step, with ``obs: [..., N, obs_dim]`` and ``alive: bool[..., N]``.
+  ``train=True`` enables dropout (and the gate's sampling noise); ``train=False``
+  is deterministic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import jax
+from flax import struct
+
+
+@struct.dataclass
+class ModelOutput:
+    """Per-step outputs. Leading axes ``[..., N]`` follow the input ``obs``.
+
+    - ``logits``: ``[..., N, A]`` action logits.
+    - ``value``: ``[..., N]`` state-value head (REINFORCE baseline), or None.
+    - ``attention``: ``[..., N, N]`` receiver-by-sender weights (SARNet, TarMAC), or None.
+    - ``gate_logits``: ``[..., N, 2]`` communication-gate logits (IC3Net), or None;
+      ``gate``: ``[..., N]`` the gate actually applied (0/1), or None;
+      ``gate_log_prob``: ``[..., N]`` log-probability of the sampled gate, or None.
+    - ``memory``: ``[..., N, d_m]`` SARNet's memory vector, or None.
+    """
+
+    logits: jax.Array
+    value: jax.Array | None = None
+    attention: jax.Array | None = None
+    gate_logits: jax.Array | None = None
+    gate: jax.Array | None = None
+    gate_log_prob: jax.Array | None = None
+    memory: jax.Array | None = None
+
+
+@dataclass(frozen=True)
+class Model:
+    """A communication architecture as pure functions (see module docstring)."""
+
+    name: str
+    init: Callable[..., Any]
+    initial_carry: Callable[..., Any]
+    apply: Callable[..., tuple[Any, ModelOutput]]
+    config: Any = None
