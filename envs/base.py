@@ -77,6 +77,14 @@ class MultiAgentEnv(Generic[StateT, ParamsT]):
     def total_agents(self) -> int:
         return sum(self.num_agents(t) for t in self.teams)
 
+    def alive(self, state: StateT) -> dict[str, jax.Array]:
+        """Which agents exist in ``state``: ``bool[n_team]`` per team.
+
+        Always all True for the particle environments; the traffic junction
+        overrides it with its per-slot alive mask. Models receive it as their
+        ``alive`` input (dead agents neither send nor receive)."""
+        return {t: jnp.ones((self.num_agents(t),), bool) for t in self.teams}
+
     # ------------------------------------------------------------- raw dynamics
     def reset_env(self, key: jax.Array, params: ParamsT) -> tuple[Obs, StateT]:
         raise NotImplementedError
