@@ -1,0 +1,188 @@
+"""Typed, frozen, validated configs shared by every trainer.
+
+A trainer config subclasses :class:`Config` (a frozen dataclass) and
+implements :meth:`Config.validate`, which is called from ``__post_init__`` so an
+invalid config can never be constructed, let alone compiled. Every failure is a
+:class:`ConfigError` whose message names the offending field, what was expected
+and what was given.
+
+Configs round-trip through JSON (:meth:`Config.to_dict` /
+:meth:`Config.from_dict`), which is what checkpoints store next to the runner
+state so that a run can be rebuilt from its directory alone.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import types
+import typing
+from collections.abc import Iterable, Mapping
+from typing import Any, TypeVar
+
+C = TypeVar("C", bound="Config")
+
+
+class ConfigError(ValueError):
+    """An invalid configuration value; the message names the field."""
+
+
+# ---------------------------------------------------------------- validators
+def _where(owner: str, field: str) -> str:
+    return f"{owner}.{field}" if owner else field
+
+
+def check_int(value: Any, field: str, *, minimum: int | None = 1, owner: str = "") -> int:
+    """``value`` is a Python int (not bool) and ``>= minimum`` (default: positive)."""
+    name = _where(owner, field)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"{name} must be an int, got {value!r} ({type(value).__name__})")
+    if minimum is not None and value < minimum:
+        raise ConfigError(f"{name} must be >= {minimum}, got {value}")
+    return value
+
+
+def check_float(
+    value: Any,
+    field: str,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    low_inclusive: bool = True,
+    high_inclusive: bool = True,
+    owner: str = "",
+) -> float:
+    """``value`` is a finite real number in the given (closed by default) interval."""
+    name = _where(owner, field)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{name} must be a number, got {value!r} ({type(value).__name__})")
+    if not math.isfinite(value):
+        raise ConfigError(f"{name} must be finite, got {value}")
+    too_low = low is not None and (value < low or (value == low and not low_inclusive))
+    too_high = high is not None and (value > high or (value == high and not high_inclusive))
+    if too_low or too_high:
+        interval = (
+            ("[" if low_inclusive else "(")
+            + f"{'-inf' if low is None else low}, {'inf' if high is None else high}"
+            + ("]" if high_inclusive else ")")
+        )
+        raise ConfigError(f"{name} must be in {interval}, got {value}")
+    return float(value)
+
+
+def check_positive(value: Any, field: str, *, owner: str = "") -> float:
+    """A finite number ``> 0``."""
+    return check_float(value, field, low=0.0, low_inclusive=False, owner=owner)
+
+
+def check_choice(value: Any, field: str, choices: Iterable[Any], *, owner: str = "") -> Any:
+    """``value`` is one of ``choices``."""
+    choices = list(choices)
+    if value not in choices:
+        raise ConfigError(
+            f"{_where(owner, field)} must be one of {choices}, got {value!r}"
+        )
+    return value
+
+
+def check_divides(
+    divisor: int, divisor_field: str, value: int, value_field: str, *, owner: str = ""
+) -> None:
+    """``divisor`` divides ``value`` exactly."""
+    if value % divisor != 0:
+        raise ConfigError(
+            f"{_where(owner, divisor_field)}={divisor} must divide "
+            f"{_where(owner, value_field)}={value} (remainder {value % divisor})"
+        )
+
+
+# ---------------------------------------------------------------- base class
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Base for typed frozen configs: validated on construction, JSON-able.
+
+    Subclasses are ``@dataclasses.dataclass(frozen=True)`` and override
+    :meth:`validate`; fields may be scalars, strings, tuples, mappings with
+    string keys, or nested :class:`Config` dataclasses.
+    """
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`ConfigError` naming the field of any invalid value."""
+
+    def replace(self: C, **changes: Any) -> C:
+        """A validated copy with ``changes`` applied."""
+        unknown = set(changes) - {f.name for f in dataclasses.fields(self)}
+        if unknown:
+            raise ConfigError(f"{type(self).__name__} has no field(s) {sorted(unknown)}")
+        return dataclasses.replace(self, **changes)
+
+    # --------------------------------------------------------- serialisation
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-serialisable dict (nested configs become dicts)."""
+        return {f.name: _to_plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls: type[C], data: Mapping[str, Any]) -> C:
+        """Inverse of :meth:`to_dict`; unknown keys are a :class:`ConfigError`."""
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{cls.__name__}: expected a mapping, got {type(data).__name__}")
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        unknown = set(data) - set(fields)
+        if unknown:
+            raise ConfigError(
+                f"{cls.__name__}: unknown field(s) {sorted(unknown)}; known: {sorted(fields)}"
+            )
+        hints = typing.get_type_hints(cls)
+        kwargs = {name: _from_plain(hints[name], value) for name, value in data.items()}
+        return cls(**kwargs)
+
+    @classmethod
+    def from_json(cls: type[C], text: str) -> C:
+        return cls.from_dict(json.loads(text))
+
+
+def _to_plain(value: Any) -> Any:
+    if isinstance(value, Config):
+        return value.to_dict()
+    if isinstance(value, Mapping):
+        return {str(k): _to_plain(v) for k, v in value.items()}
+    if isinstance(value, (tuple, list)):
+        return [_to_plain(v) for v in value]
+    return value
+
+
+def _from_plain(hint: Any, value: Any) -> Any:
+    """Rebuild ``value`` (parsed JSON) according to the annotation ``hint``."""
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        for arg in args:
+            if arg is type(None):
+                continue
+            return _from_plain(arg, value)
+    if isinstance(hint, type) and issubclass(hint, Config) and isinstance(value, Mapping):
+        return hint.from_dict(value)
+    if origin in (dict, Mapping, typing.Mapping) or hint in (dict, Mapping):
+        value_hint = args[1] if len(args) == 2 else Any
+        return {k: _from_plain(value_hint, v) for k, v in value.items()}
+    if origin is tuple or hint is tuple:
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_from_plain(args[0], v) for v in value)
+        if args:
+            return tuple(_from_plain(a, v) for a, v in zip(args, value))
+        return tuple(value)
+    return value
+
+
+def freeze_mapping(mapping: Mapping[str, Any] | None) -> types.MappingProxyType:
+    """A read-only view of a copy of ``mapping`` for use as a frozen config field."""
+    return types.MappingProxyType(dict(mapping or {}))

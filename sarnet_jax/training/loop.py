@@ -1,0 +1,210 @@
+"""The thin host loop around a jitted ``train_segment``.
+
+``train_segment(runner_state) -> (runner_state, metrics)`` does all the work
+inside one jit (a ``lax.scan`` of rollouts and updates). :func:`run` calls it
+``num_segments`` times and, between segments, on the host:
+
+1. pulls the segment's metrics (scalars, or arrays for vmapped seeds),
+2. checks them for NaN/inf (:class:`NonFiniteMetricError`; the state that
+   produced them is *not* checkpointed, so the last good checkpoint survives),
+3. appends a row to a CSV log (:class:`CSVLogger`),
+4. updates a tqdm progress bar with selected live metrics,
+5. checkpoints the runner state every ``checkpoint_every`` segments.
+
+:func:`resume` restores the latest readable checkpoint (or returns the fresh
+state), so a killed run continues from its last checkpoint; because the
+runner state carries every key and counter, the resumed run reproduces the
+uninterrupted one exactly.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import jax
+import numpy as np
+
+from sarnet_jax.training.checkpoint import Checkpointer
+
+
+class NonFiniteMetricError(FloatingPointError):
+    """A metric (typically a loss) became NaN or infinite."""
+
+
+def flatten_metrics(metrics: dict[str, Any]) -> dict[str, float]:
+    """Host scalars from a (possibly nested) dict of metrics.
+
+    Nested dicts are joined with ``/``; an array metric (e.g. one value per
+    vmapped seed) becomes ``name[i]`` entries, flattened in C order."""
+    out: dict[str, float] = {}
+
+    def visit(prefix: str, value: Any) -> None:
+        if isinstance(value, dict):
+            for k in value:
+                visit(f"{prefix}/{k}" if prefix else str(k), value[k])
+            return
+        arr = np.asarray(jax.device_get(value))
+        if arr.ndim == 0:
+            out[prefix] = arr.item()
+        else:
+            for idx, x in enumerate(arr.reshape(-1)):
+                out[f"{prefix}[{idx}]"] = x.item()
+
+    visit("", metrics)
+    return out
+
+
+def check_finite(metrics: dict[str, float], segment: int, keys: Sequence[str] | None = None) -> None:
+    """Raise :class:`NonFiniteMetricError` naming every non-finite metric.
+
+    ``keys``: metric-name prefixes to check (None: all)."""
+    bad = [
+        name
+        for name, value in metrics.items()
+        if (keys is None or any(name.startswith(k) for k in keys))
+        and isinstance(value, float)
+        and not math.isfinite(value)
+    ]
+    if bad:
+        shown = ", ".join(f"{n}={metrics[n]}" for n in bad[:8])
+        raise NonFiniteMetricError(
+            f"non-finite metrics in segment {segment}: {shown}"
+            f"{' ...' if len(bad) > 8 else ''}. Training stopped; this segment's state was "
+            "not checkpointed, the last good checkpoint is kept."
+        )
+
+
+class CSVLogger:
+    """Appends one row per segment to ``path``.
+
+    The header is fixed by the first row written (or read from an existing
+    file when resuming). ``resume_segment``: keep only existing rows with
+    ``segment <= resume_segment`` (rows a killed run wrote after its last
+    checkpoint are dropped so the resumed log has no duplicates); None starts
+    a new file."""
+
+    def __init__(self, path: str | os.PathLike, resume_segment: int | None = None):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._fields: list[str] | None = None
+        rows: list[dict[str, str]] = []
+        if resume_segment is not None and self.path.exists():
+            with self.path.open(newline="") as f:
+                reader = csv.DictReader(f)
+                self._fields = list(reader.fieldnames or []) or None
+                rows = [r for r in reader if int(float(r["segment"])) <= resume_segment]
+        self._file = self.path.open("w", newline="")
+        self._writer: csv.DictWriter | None = None
+        if self._fields is not None:
+            self._start(self._fields)
+            self._writer.writerows(rows)
+            self._file.flush()
+
+    def _start(self, fields: list[str]) -> None:
+        self._fields = fields
+        self._writer = csv.DictWriter(self._file, fieldnames=fields, extrasaction="ignore")
+        self._writer.writeheader()
+
+    def log(self, row: dict[str, Any]) -> None:
+        if self._writer is None:
+            self._start(list(row))
+        self._writer.writerow(row)
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+@dataclass
+class RunResult:
+    """What :func:`run` returns."""
+
+    runner_state: Any
+    #: one dict of host scalars per segment run in this call (with ``segment``)
+    history: list[dict[str, float]] = field(default_factory=list)
+    #: total segments completed, counting those before ``start_segment``
+    segments_done: int = 0
+
+
+def resume(checkpointer: Checkpointer | None, fresh_state: Any) -> tuple[int, Any]:
+    """``(start_segment, runner_state)`` from the latest readable checkpoint,
+    or ``(0, fresh_state)`` when there is none. ``fresh_state`` doubles as the
+    restore template."""
+    if checkpointer is None:
+        return 0, fresh_state
+    restored = checkpointer.restore_latest(fresh_state)
+    if restored is None:
+        return 0, fresh_state
+    step, state, _ = restored
+    return step, state
+
+
+def run(
+    train_segment: Callable[[Any], tuple[Any, dict[str, Any]]],
+    runner_state: Any,
+    num_segments: int,
+    *,
+    start_segment: int = 0,
+    checkpointer: Checkpointer | None = None,
+    checkpoint_every: int = 1,
+    config: Any = None,
+    csv_path: str | os.PathLike | None = None,
+    progress: bool = True,
+    postfix_keys: Sequence[str] = (),
+    finite_keys: Sequence[str] | None = None,
+    on_segment: Callable[[int, dict[str, float], Any], None] | None = None,
+) -> RunResult:
+    """Run segments ``start_segment .. num_segments - 1``.
+
+    - ``train_segment``: jitted ``runner_state -> (runner_state, metrics)``
+      (it may donate its argument).
+    - ``checkpointer``/``checkpoint_every``/``config``: save the runner state
+      (and ``config``) after every ``checkpoint_every``-th segment and after
+      the last one; checkpoint step = segments completed.
+    - ``csv_path``: one CSV row of flattened metrics per segment.
+    - ``postfix_keys``: metric names shown live on the progress bar.
+    - ``finite_keys``: metric-name prefixes the NaN guard checks (None: all).
+    - ``on_segment(segment, metrics, runner_state)``: optional host hook
+      (evaluation, custom logging), called after the checkpoint.
+    """
+    if num_segments < start_segment:
+        raise ValueError(f"run: num_segments={num_segments} < start_segment={start_segment}")
+    if checkpoint_every < 1:
+        raise ValueError(f"run: checkpoint_every must be >= 1, got {checkpoint_every}")
+    logger = CSVLogger(csv_path, resume_segment=start_segment if start_segment else None) if csv_path else None
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=num_segments, initial=start_segment, desc="segments", dynamic_ncols=True)
+    result = RunResult(runner_state, segments_done=start_segment)
+    try:
+        for segment in range(start_segment, num_segments):
+            runner_state, metrics = train_segment(runner_state)
+            row = {"segment": segment + 1, **flatten_metrics(metrics)}
+            check_finite(row, segment + 1, finite_keys)
+            result.runner_state = runner_state
+            result.history.append(row)
+            result.segments_done = segment + 1
+            if logger is not None:
+                logger.log(row)
+            if bar is not None:
+                bar.update(1)
+                if postfix_keys:
+                    bar.set_postfix({k: f"{row[k]:.4g}" for k in postfix_keys if k in row})
+            done = segment + 1
+            if checkpointer is not None and (done % checkpoint_every == 0 or done == num_segments):
+                checkpointer.save(done, runner_state, config)
+            if on_segment is not None:
+                on_segment(done, row, runner_state)
+    finally:
+        if bar is not None:
+            bar.close()
+        if logger is not None:
+            logger.close()
+    return result
