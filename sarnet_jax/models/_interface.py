@@ -1,0 +1,170 @@
+"""Turns a Flax ``linen`` cell into the functional :class:`~sarnet_jax.models.base.Model`.
+
+Every architecture is written as a ``linen`` module ("cell") with the call
+signature ``cell(carry, obs, alive, train, gate_action) -> (carry, ModelOutput)``
+for one time step. This module wraps it into pure ``init`` / ``initial_carry``
+/ ``apply`` functions with input validation, so the trainers only see plain
+parameter pytrees and ``flax.struct`` carries.
+
+Conventions every cell follows (the wrapper relies on them):
+- the shared trunk is a submodule named ``core`` whose encoder kernel is
+  ``params["core"]["encoder"]["dense"]["kernel"]: [obs_dim, encoder_units]``;
+- the action head is a top-level dense layer named ``logits`` and the value
+  head one named ``value``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import fields
+from typing import Any, Callable
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from sarnet_jax.models.base import Model, ModelOutput
+
+
+def _positive_int(value: Any, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+        raise ValueError(f"{name} must be a positive int, got {value!r}")
+    return value
+
+
+def check_positive_ints(config: Any, *names: str) -> None:
+    """Raise ``ValueError`` naming the config field unless each is a positive int."""
+    for name in names:
+        _positive_int(getattr(config, name), f"{type(config).__name__}.{name}")
+
+
+def check_keep_prob(config: Any, *names: str) -> None:
+    """Raise ``ValueError`` unless each named field is a keep probability in (0, 1]."""
+    for name in names:
+        value = getattr(config, name)
+        if not isinstance(value, (int, float)) or not 0.0 < float(value) <= 1.0:
+            raise ValueError(
+                f"{type(config).__name__}.{name} is a dropout keep probability and must lie in (0, 1], got {value!r}"
+            )
+
+
+def check_choice(config: Any, name: str, choices: tuple[str, ...]) -> None:
+    """Raise ``ValueError`` unless the named field is one of ``choices``."""
+    value = getattr(config, name)
+    if value not in choices:
+        raise ValueError(f"{type(config).__name__}.{name} must be one of {choices}, got {value!r}")
+
+
+def obs_dim_of(params: Any) -> int:
+    """Observation width the parameters were initialised for."""
+    return params["core"]["encoder"]["dense"]["kernel"].shape[0]
+
+
+def action_dim_of(params: Any) -> int:
+    """Number of action logits the parameters produce."""
+    return params["logits"]["kernel"].shape[-1]
+
+
+def build_model(
+    name: str,
+    config: Any,
+    make_cell: Callable[[int], nn.Module],
+    carry_cls: type,
+    carry_widths: dict[str, int | None],
+    rng_streams: tuple[str, ...] = (),
+    accepts_gate_action: bool = False,
+) -> Model:
+    """Wrap a cell into a :class:`Model`.
+
+    Args:
+      name: registered model name (used in error messages).
+      config: the validated frozen config dataclass.
+      make_cell: ``action_dim -> linen module`` built from ``config``.
+      carry_cls: the model's ``flax.struct`` carry dataclass.
+      carry_widths: feature width of each carry field; ``None`` means a
+        per-agent scalar (leaf ``[*batch, N]``), otherwise ``[*batch, N, width]``.
+      rng_streams: linen rng names the cell draws from when ``train=True``
+        (each gets an independent subkey of ``key``).
+      accepts_gate_action: whether ``apply(..., gate_action=...)`` is meaningful.
+    """
+    if {f.name for f in fields(carry_cls)} != set(carry_widths):
+        raise ValueError(f"carry_widths {sorted(carry_widths)} do not match the fields of {carry_cls.__name__}")
+
+    def initial_carry(batch_shape: int | tuple[int, ...], num_agents: int) -> Any:
+        """All-zero carry; every leaf is ``[*batch_shape, num_agents, ...]``."""
+        shape = (batch_shape,) if isinstance(batch_shape, int) else tuple(batch_shape)
+        if any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in shape):
+            raise ValueError(f"{name}.initial_carry: batch_shape must be ints >= 0, got {batch_shape!r}")
+        _positive_int(num_agents, f"{name}.initial_carry: num_agents")
+        leaves = {
+            field: jnp.zeros(shape + (num_agents,) + (() if width is None else (width,)), jnp.float32)
+            for field, width in carry_widths.items()
+        }
+        return carry_cls(**leaves)
+
+    def init(key: jax.Array, obs_dim: int, action_dim: int, num_agents: int) -> Any:
+        """One parameter pytree shared by all ``num_agents`` agents of a team."""
+        _positive_int(obs_dim, f"{name}.init: obs_dim")
+        _positive_int(action_dim, f"{name}.init: action_dim")
+        _positive_int(num_agents, f"{name}.init: num_agents")
+        obs = jnp.zeros((num_agents, obs_dim), jnp.float32)
+        alive = jnp.ones((num_agents,), bool)
+        variables = make_cell(action_dim).init({"params": key}, initial_carry((), num_agents), obs, alive, False, None)
+        return variables["params"]
+
+    def apply(
+        params: Any,
+        carry: Any,
+        obs: jax.Array,
+        alive: jax.Array,
+        key: jax.Array | None,
+        train: bool,
+        *,
+        gate_action: jax.Array | None = None,
+    ) -> tuple[Any, ModelOutput]:
+        """One time step for every agent (see :mod:`sarnet_jax.models.base`).
+
+        ``obs: [..., N, obs_dim]``, ``alive: bool[..., N]``, ``carry`` leaves
+        ``[..., N, ...]``. ``train`` must be a Python bool (it selects dropout
+        and gate noise at trace time). ``key`` may be None when ``train=False``.
+        ``gate_action: [..., N]`` (IC3Net only) replays given gate decisions
+        instead of sampling them, and returns their log-probabilities.
+        """
+        if not isinstance(train, bool):
+            raise TypeError(f"{name}.apply: train must be a Python bool (static), got {type(train).__name__}")
+        if not isinstance(carry, carry_cls):
+            raise TypeError(f"{name}.apply: carry must be a {carry_cls.__name__}, got {type(carry).__name__}")
+        obs = jnp.asarray(obs)
+        alive = jnp.asarray(alive)
+        expected_obs = obs_dim_of(params)
+        if obs.ndim < 2 or obs.shape[-1] != expected_obs:
+            raise ValueError(f"{name}.apply: obs must be [..., N, {expected_obs}], got shape {obs.shape}")
+        if alive.shape != obs.shape[:-1]:
+            raise ValueError(f"{name}.apply: alive must be obs.shape[:-1] = {obs.shape[:-1]}, got {alive.shape}")
+        for field, width in carry_widths.items():
+            leaf = getattr(carry, field)
+            want = obs.shape[:-1] + (() if width is None else (width,))
+            if leaf.shape != want:
+                raise ValueError(f"{name}.apply: carry.{field} must have shape {want}, got {leaf.shape}")
+        if gate_action is not None:
+            if not accepts_gate_action:
+                raise ValueError(f"{name}.apply: gate_action is only meaningful for a learned IC3Net gate")
+            gate_action = jnp.asarray(gate_action)
+            if gate_action.shape != obs.shape[:-1]:
+                raise ValueError(
+                    f"{name}.apply: gate_action must be obs.shape[:-1] = {obs.shape[:-1]}, got {gate_action.shape}"
+                )
+        rngs = {}
+        if train and rng_streams:
+            if key is None:
+                raise ValueError(f"{name}.apply: key is required when train=True (streams {rng_streams})")
+            rngs = dict(zip(rng_streams, jax.random.split(key, len(rng_streams))))
+        cell = make_cell(action_dim_of(params))
+        return cell.apply({"params": params}, carry, obs.astype(jnp.float32), alive.astype(bool), train, gate_action, rngs=rngs)
+
+    return Model(name=name, init=init, initial_carry=initial_carry, apply=apply, config=config)
+
+
+def attention_scale(dim: int) -> float:
+    """``1/sqrt(d)`` scale of the attention logits."""
+    return 1.0 / math.sqrt(dim)

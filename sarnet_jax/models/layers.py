@@ -1,0 +1,131 @@
+"""Building blocks shared by every communication architecture.
+
+All blocks work on arrays with arbitrary leading axes ``[..., N, ·]`` where
+``N`` is the agent axis; the agent axis is never looped over in Python.
+Initialisers follow the original TF code (``sarnet_original.md`` §2.1):
+Glorot-uniform weights, zero biases, LSTM forget bias 1.0 added to the
+forget-gate pre-activation.
+"""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+glorot = nn.initializers.glorot_uniform()
+zeros = nn.initializers.zeros
+
+# Masked logits are replaced by this before the softmax; it is finite so a
+# fully masked row gives uniform (then zeroed) weights instead of NaNs.
+_MASKED_LOGIT = -1e30
+
+
+@struct.dataclass
+class LSTMCarry:
+    """Recurrent state of the models whose only memory is the LSTM.
+
+    - ``h``: ``[*batch, N, lstm_units]`` hidden state (the LSTM output);
+    - ``c``: ``[*batch, N, lstm_units]`` cell state.
+    """
+
+    h: jax.Array
+    c: jax.Array
+
+
+def dense(features: int, name: str) -> nn.Dense:
+    """Glorot-uniform / zero-bias dense layer (TF ``fully_connected`` and ``ops.linear``)."""
+    return nn.Dense(features, kernel_init=glorot, bias_init=zeros, name=name)
+
+
+def vector_glorot(key: jax.Array, shape: tuple[int, ...], dtype=jnp.float32) -> jax.Array:
+    """Glorot-uniform for a 1-output linear map stored as a vector ``[d]``.
+
+    TF ``ops.linear`` with one output keeps the weight as ``(d,)``; its Xavier
+    limit is that of a ``(d, 1)`` matrix, ``sqrt(6 / (d + 1))``.
+    """
+    (d,) = shape
+    limit = jnp.sqrt(6.0 / (d + 1))
+    return jax.random.uniform(key, shape, dtype, -limit, limit)
+
+
+class PreEncoder(nn.Module):
+    """``x = ReLU(W_pre o + b_pre)``: ``[..., N, obs_dim] -> [..., N, units]``."""
+
+    units: int
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        return nn.relu(dense(self.units, "dense")(obs))
+
+
+class LSTMCell(nn.Module):
+    """TF1 ``LSTMCell`` semantics: one kernel over ``[x; h]``, gate order
+    (i, j, f, o), ``forget_bias`` added to the forget pre-activation, tanh.
+
+    ``x: [..., in]``, ``h, c: [..., units]`` -> ``(h', c')``, each ``[..., units]``.
+    """
+
+    units: int
+    forget_bias: float = 1.0
+
+    @nn.compact
+    def __call__(self, x: jax.Array, h: jax.Array, c: jax.Array) -> tuple[jax.Array, jax.Array]:
+        z = dense(4 * self.units, "gates")(jnp.concatenate([x, h], axis=-1))
+        i, j, f, o = jnp.split(z, 4, axis=-1)
+        c_new = nn.sigmoid(f + self.forget_bias) * c + nn.sigmoid(i) * jnp.tanh(j)
+        h_new = nn.sigmoid(o) * jnp.tanh(c_new)
+        return h_new, c_new
+
+
+class RecurrentCore(nn.Module):
+    """The thought-unit trunk every model shares: pre-encoder then LSTM.
+
+    ``extra`` (optional, ``[..., N, encoder_units]``) is added to the encoding
+    before the LSTM: this is how CommNet/IC3Net/TarMAC feed ``C·message``.
+    """
+
+    encoder_units: int
+    lstm_units: int
+
+    def setup(self) -> None:
+        self.encoder = PreEncoder(self.encoder_units)
+        self.lstm = LSTMCell(self.lstm_units)
+
+    def encode(self, obs: jax.Array) -> jax.Array:
+        return self.encoder(obs)
+
+    def step(self, x: jax.Array, h: jax.Array, c: jax.Array) -> tuple[jax.Array, jax.Array]:
+        return self.lstm(x, h, c)
+
+
+def pair_mask(alive: jax.Array, include_self: bool) -> jax.Array:
+    """Receiver-by-sender mask ``bool[..., N, N]``: both alive (and ``i != j``
+    unless ``include_self``). Dead agents neither send nor receive."""
+    mask = alive[..., :, None] & alive[..., None, :]
+    if not include_self:
+        n = alive.shape[-1]
+        mask = mask & ~jnp.eye(n, dtype=bool)
+    return mask
+
+
+def masked_softmax(logits: jax.Array, mask: jax.Array) -> jax.Array:
+    """Softmax over the last (sender) axis restricted to ``mask``.
+
+    Masked entries get weight exactly 0, and a row with no unmasked entry is all
+    zeros (a receiver without live senders gets a zero message).
+    """
+    weights = jax.nn.softmax(jnp.where(mask, logits, _MASKED_LOGIT), axis=-1)
+    return jnp.where(mask, weights, 0.0)
+
+
+def mean_of_senders(values: jax.Array, send: jax.Array, mask: jax.Array, count: jax.Array) -> jax.Array:
+    """``m_i = Σ_j mask_ij send_j v_j / max(count_i, 1)``.
+
+    ``values: [..., N, d]``, ``send: [..., N]`` (sender weight, e.g. a gate),
+    ``mask: bool[..., N, N]``, ``count: [..., N]`` the divisor per receiver.
+    """
+    weights = mask.astype(values.dtype) * send[..., None, :]
+    summed = jnp.einsum("...ij,...jd->...id", weights, values)
+    return summed / jnp.maximum(count, 1.0)[..., None]

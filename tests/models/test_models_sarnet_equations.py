@@ -1,0 +1,150 @@
+"""SARNet against a plain numpy implementation of its equations.
+
+The reference below is written from ``sarnet_original.md`` §2.2 (equations of
+the thought, question, memory and action units), agent by agent with explicit
+loops over receivers and senders, in float64. It shares nothing with the Flax
+code except the parameter pytree (whose leaves are perturbed so that every
+bias is non-zero).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from sarnet_jax.models import make
+from sarnet_jax.models.sarnet import SARNetCarry, SARNetCell
+
+N, OBS, ACT = 4, 5, 3
+SMALL = dict(encoder_units=6, lstm_units=7, query_units=4, value_units=5, action_units=6)
+
+
+def _sigmoid(x):
+    return 1.0 / (1.0 + np.exp(-x))
+
+
+def _linear(p, x):
+    return x @ p["kernel"] + p["bias"]
+
+
+def numpy_sarnet_step(p, h_prev, c_prev, m_prev, obs, alive, attention_mode, feed_interactions, use_memory):
+    """One SARNet step for one team, ``obs: [N, obs]``; returns a dict of every quantity."""
+    n = obs.shape[0]
+    d_q = p["thought"]["query"]["kernel"].shape[1]
+    units = h_prev.shape[1]
+    # (1) thought unit: pre-encoder + TF LSTM (gates i, j, f, o; forget bias 1)
+    x = np.maximum(_linear(p["core"]["encoder"]["dense"], obs), 0.0)
+    h, c = np.zeros_like(h_prev), np.zeros_like(c_prev)
+    for i in range(n):
+        z = _linear(p["core"]["lstm"]["gates"], np.concatenate([x[i], h_prev[i]]))
+        gi, gj, gf, go = (z[k * units:(k + 1) * units] for k in range(4))
+        c[i] = _sigmoid(gf + 1.0) * c_prev[i] + _sigmoid(gi) * np.tanh(gj)
+        h[i] = _sigmoid(go) * np.tanh(c[i])
+    q = _linear(p["thought"]["query"], h)
+    k = _linear(p["thought"]["key"], h)
+    v = _linear(p["thought"]["value"], h)
+    # (2) question unit: s_ij = w·(q_i ⊙ k_j) + b, softmax_j(s / sqrt(d_q)) over live j (self included)
+    alpha = np.zeros((n, n))
+    for i in range(n):
+        if not alive[i]:
+            continue
+        senders = [j for j in range(n) if alive[j]]
+        s = np.array([
+            (p["question"]["w"] @ (q[i] * k[j]) + p["question"]["b"]) if attention_mode == "lin" else q[i] @ k[j]
+            for j in senders
+        ]) / np.sqrt(d_q)
+        e = np.exp(s - s.max())
+        alpha[i, senders] = e / e.sum()
+    # (3) memory unit: u_ij = W_r(m ⊙ v_j + v_j) + b_r (or W_r(m ⊙ v_j) + b_r + v_j); r_i = Σ α_ij u_ij; m = W_m r + b_m
+    mem = m_prev if use_memory else np.zeros_like(m_prev)
+    w_r, b_r = p["memory"]["interact_kernel"], p["memory"]["interact_bias"]
+    r = np.zeros_like(m_prev)
+    for i in range(n):
+        for j in range(n):
+            if feed_interactions:
+                u_ij = (mem[i] * v[j] + v[j]) @ w_r + b_r
+            else:
+                u_ij = (mem[i] * v[j]) @ w_r + b_r + v[j]
+            r[i] += alpha[i, j] * u_ij
+    m = _linear(p["memory"]["final"], r)
+    # (4) action unit on [h; m]
+    zact = np.maximum(_linear(p["action"]["hidden"], np.concatenate([h, m], axis=1)), 0.0)
+    logits = _linear(p["logits"], zact)
+    value = _linear(p["value"], zact)[:, 0]
+    return dict(h=h, c=c, q=q, k=k, v=v, attention=alpha, memory=m, logits=logits, value=value)
+
+
+def _perturbed_params(model, key):
+    params = model.init(key, OBS, ACT, N)
+    leaves, treedef = jax.tree.flatten(params)
+    keys = jax.random.split(jax.random.fold_in(key, 1), len(leaves))
+    leaves = [leaf + 0.3 * jax.random.normal(k, leaf.shape) for leaf, k in zip(leaves, keys)]
+    return jax.tree.unflatten(treedef, leaves)
+
+
+@pytest.mark.parametrize(
+    "attention,feed_interactions,memory",
+    [("lin", True, True), ("dot", True, True), ("lin", False, True), ("lin", True, False)],
+)
+def test_sarnet_matches_numpy_equations(attention, feed_interactions, memory):
+    model = make("sarnet", attention=attention, feed_interactions=feed_interactions, memory=memory, **SMALL)
+    params = _perturbed_params(model, jax.random.key(3))
+    cell = SARNetCell(model.config, ACT)
+
+    @jax.jit
+    def step(carry, obs, alive):
+        (carry, out), state = cell.apply(
+            {"params": params}, carry, obs, alive, False, None,
+            capture_intermediates=True, mutable=["intermediates"],
+        )
+        q, k, v = state["intermediates"]["thought"]["__call__"][0]
+        return carry, out, (q, k, v)
+
+    rng = np.random.default_rng(0)
+    p64 = jax.tree.map(lambda x: np.asarray(x, np.float64), params)
+    alive_steps = [np.array([1, 1, 0, 1], bool), np.array([1, 1, 1, 1], bool), np.array([0, 1, 1, 0], bool)]
+    carry = SARNetCarry(
+        h=jnp.asarray(rng.normal(size=(N, SMALL["lstm_units"])), jnp.float32) * 0.5,
+        c=jnp.asarray(rng.normal(size=(N, SMALL["lstm_units"])), jnp.float32) * 0.5,
+        memory=jnp.asarray(rng.normal(size=(N, SMALL["value_units"])), jnp.float32) * 0.5,
+    )
+    h, c, m = (np.asarray(x, np.float64) for x in (carry.h, carry.c, carry.memory))
+    # three steps: the memory and LSTM state must follow the recurrence, with agents dying and reviving
+    for alive in alive_steps:
+        obs = rng.normal(size=(N, OBS))
+        ref = numpy_sarnet_step(p64, h, c, m, obs, alive, attention, feed_interactions, memory)
+        carry, out, (q, k, v) = step(carry, jnp.asarray(obs, jnp.float32), jnp.asarray(alive))
+        got = dict(h=carry.h, c=carry.c, q=q, k=k, v=v, attention=out.attention, memory=out.memory,
+                   logits=out.logits, value=out.value)
+        for name, value in got.items():
+            np.testing.assert_allclose(np.asarray(value), ref[name], atol=1e-5, rtol=1e-5, err_msg=name)
+        np.testing.assert_array_equal(np.asarray(carry.memory), np.asarray(out.memory))
+        h, c, m = ref["h"], ref["c"], ref["memory"]
+
+
+def test_sarnet_dropout_only_in_training():
+    """Dropout masks depend on the key with ``train=True`` and are off with ``train=False``."""
+    model = make("sarnet", **SMALL)
+    params = _perturbed_params(model, jax.random.key(5))
+    rng = np.random.default_rng(1)
+    carry = SARNetCarry(*(jnp.asarray(rng.normal(size=(N, d)), jnp.float32)
+                          for d in (SMALL["lstm_units"], SMALL["lstm_units"], SMALL["value_units"])))
+    obs = jnp.asarray(rng.normal(size=(N, OBS)), jnp.float32)
+    alive = jnp.ones((N,), bool)
+    step = jax.jit(model.apply, static_argnames="train")
+    eval_a = step(params, carry, obs, alive, jax.random.key(0), train=False)[1].memory
+    eval_b = step(params, carry, obs, alive, jax.random.key(1), train=False)[1].memory
+    train_a = step(params, carry, obs, alive, jax.random.key(0), train=True)[1].memory
+    train_a2 = step(params, carry, obs, alive, jax.random.key(0), train=True)[1].memory
+    train_b = step(params, carry, obs, alive, jax.random.key(1), train=True)[1].memory
+    np.testing.assert_array_equal(eval_a, eval_b)
+    np.testing.assert_array_equal(train_a, train_a2)
+    assert not np.allclose(train_a, train_b)
+    assert not np.allclose(train_a, eval_a)
+    # keep = 1 switches dropout off entirely: training equals evaluation
+    no_drop = make("sarnet", memory_keep=1.0, read_keep=1.0, **SMALL)
+    np.testing.assert_allclose(
+        no_drop.apply(params, carry, obs, alive, None, True)[1].memory, eval_a, atol=1e-6
+    )
