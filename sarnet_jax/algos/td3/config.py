@@ -1,0 +1,227 @@
+"""Typed, validated configuration of the recurrent trajectory TD3 trainer.
+
+Defaults are the paper's configuration (``sarnet_original.md`` §4.5):
+200 environments, 100-step episodes, 10-step chunks, 1e5-chunk buffer,
+learning after 1e4 chunks, one update round every 5 vectorised steps, batch
+256 chunks per agent, γ = 0.96, Polyak 0.05, Adam 1e-3, per-variable clip 0.5,
+actor delay 2, regularisers 1e-3, Gumbel temperature 1, 5e6 environment steps.
+
+Static sizes (``num_envs``, ``chunk_len``, widths, ...) are Python ints baked
+into the compiled program; the float hyperparameters are copied into a traced
+:class:`~sarnet_jax.algos.td3.train.HParams` pytree inside the runner state, so
+they can be vmapped for sweeps and are saved with every checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from sarnet_jax.training.actions import ACTION_MODES
+from sarnet_jax.training.config import (
+    Config,
+    ConfigError,
+    check_choice,
+    check_divides,
+    check_float,
+    check_int,
+    check_positive,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class TeamModel(Config):
+    """One team's actor: a registered model name and its config fields."""
+
+    #: name accepted by ``sarnet_jax.models.make`` (``sarnet``, ``commnet``, ...)
+    name: str = "sarnet"
+    #: keyword arguments of that model's config dataclass
+    kwargs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    def validate(self) -> None:
+        if not isinstance(self.name, str):
+            raise ConfigError(f"TeamModel.name must be a str, got {self.name!r}")
+        if not isinstance(self.kwargs, Mapping):
+            raise ConfigError(f"TeamModel.kwargs must be a mapping, got {type(self.kwargs).__name__}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TD3Config(Config):
+    """Multi-agent recurrent trajectory TD3 (see :mod:`sarnet_jax.algos.td3`)."""
+
+    # ------------------------------------------------------------ environment
+    #: registered environment name (``envs.registered()``)
+    env: str = "cooperative_navigation"
+    #: keyword arguments of the environment factory (e.g. ``num_agents``)
+    env_kwargs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    #: actor used by every team not listed in ``team_models``
+    model: TeamModel = TeamModel("sarnet")
+    #: per-team actors, e.g. ``{"predators": TeamModel("sarnet"), "prey": TeamModel("commnet")}``
+    team_models: Mapping[str, TeamModel] = dataclasses.field(default_factory=dict)
+    #: ``"discrete"`` (Gumbel-softmax soft vectors, the paper) or ``"continuous"`` (tanh + Gaussian)
+    action_mode: str = "discrete"
+
+    # ---------------------------------------------------------------- sizes
+    num_envs: int = 200
+    #: steps per replay item; must divide the episode length so chunks align with episodes
+    chunk_len: int = 10
+    #: replay capacity in chunks
+    buffer_capacity: int = 100_000
+    #: chunks in the buffer before the first update
+    learning_starts: int = 10_000
+    #: one update round every this many vectorised steps (must divide ``chunk_len``)
+    update_every: int = 5
+    #: chunks sampled per agent per update
+    batch_size: int = 256
+    #: critic update rounds per actor update
+    policy_delay: int = 2
+    #: width of the critics' input layer and GRU
+    critic_units: int = 256
+    #: total environment steps (``num_envs`` × vectorised steps), warm-up included
+    total_env_steps: int = 5_000_000
+    #: chunk rounds (``chunk_len`` vectorised steps + their updates) per ``train_segment``
+    segment_chunks: int = 50
+    #: environments used by ``evaluate``
+    eval_envs: int = 200
+
+    # ------------------------------------------------- traced hyperparameters
+    gamma: float = 0.96
+    tau: float = 0.05
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    #: per-variable gradient-norm clip (static: part of the optimiser)
+    max_grad_norm: float = 0.5
+    #: coefficient of ``mean Q²`` in the critic loss
+    q_reg: float = 1e-3
+    #: coefficient of ``mean Σ logits²`` in the actor loss
+    logit_reg: float = 1e-3
+    gumbel_temperature: float = 1.0
+    #: continuous mode: std of the acting noise
+    explore_noise: float = 0.1
+    #: continuous mode: std and clip of the target-policy smoothing noise
+    target_noise: float = 0.2
+    target_noise_clip: float = 0.5
+
+    # ---------------------------------------------------------------- replay
+    prioritized: bool = False
+    per_alpha: float = 0.8
+    per_beta: float = 0.6
+    #: priority = η·max_t|δ| + (1 − η)·mean_t|δ| (R2D2's mixture)
+    per_eta: float = 0.8
+
+    # ------------------------------------------------------------ validation
+    def validate(self) -> None:
+        own = "TD3Config"
+        for name in (
+            "num_envs", "chunk_len", "buffer_capacity", "learning_starts", "update_every",
+            "batch_size", "policy_delay", "critic_units", "total_env_steps", "segment_chunks",
+            "eval_envs",
+        ):
+            check_int(getattr(self, name), name, owner=own)
+        check_divides(self.update_every, "update_every", self.chunk_len, "chunk_len", owner=own)
+        if self.batch_size > self.learning_starts:
+            raise ConfigError(
+                f"{own}.batch_size={self.batch_size} must not exceed "
+                f"{own}.learning_starts={self.learning_starts} (the warm-up fill of the buffer)"
+            )
+        if self.learning_starts > self.buffer_capacity:
+            raise ConfigError(
+                f"{own}.learning_starts={self.learning_starts} must not exceed "
+                f"{own}.buffer_capacity={self.buffer_capacity}"
+            )
+        if self.num_envs > self.buffer_capacity:
+            raise ConfigError(
+                f"{own}.num_envs={self.num_envs} must not exceed {own}.buffer_capacity="
+                f"{self.buffer_capacity} (one chunk per environment is written at once)"
+            )
+        check_choice(self.action_mode, "action_mode", ACTION_MODES, owner=own)
+        check_float(self.gamma, "gamma", low=0.0, high=1.0, owner=own)
+        check_float(self.tau, "tau", low=0.0, high=1.0, low_inclusive=False, owner=own)
+        for name in ("actor_lr", "critic_lr", "max_grad_norm", "gumbel_temperature"):
+            check_positive(getattr(self, name), name, owner=own)
+        for name in ("q_reg", "logit_reg", "explore_noise", "target_noise", "target_noise_clip", "per_alpha", "per_beta"):
+            check_float(getattr(self, name), name, low=0.0, owner=own)
+        check_float(self.per_eta, "per_eta", low=0.0, high=1.0, owner=own)
+        if not isinstance(self.prioritized, bool):
+            raise ConfigError(f"{own}.prioritized must be a bool, got {self.prioritized!r}")
+        if not isinstance(self.model, TeamModel):
+            raise ConfigError(f"{own}.model must be a TeamModel, got {type(self.model).__name__}")
+        if not isinstance(self.team_models, Mapping) or not all(
+            isinstance(v, TeamModel) for v in self.team_models.values()
+        ):
+            raise ConfigError(f"{own}.team_models must map team names to TeamModel")
+        self._validate_env_and_models()
+        if self.num_segments < 1:
+            raise ConfigError(
+                f"{own}.total_env_steps={self.total_env_steps} leaves no full training segment: "
+                f"warm-up takes {self.warmup_rounds} chunk rounds of {self.num_envs * self.chunk_len} "
+                f"steps and a segment needs {self.segment_chunks} more (segment_chunks)"
+            )
+
+    def _validate_env_and_models(self) -> None:
+        import envs
+        from envs.spaces import Box
+
+        from sarnet_jax import models
+
+        own = "TD3Config"
+        if self.env not in envs.registered():
+            raise ConfigError(f"{own}.env={self.env!r} is not registered; known: {envs.registered()}")
+        try:
+            env, params = envs.make(self.env, **dict(self.env_kwargs))
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"{own}.env_kwargs={dict(self.env_kwargs)} rejected by {self.env!r}: {err}") from err
+        unknown = sorted(set(self.team_models) - set(env.teams))
+        if unknown:
+            raise ConfigError(
+                f"{own}.team_models has team(s) {unknown} that {self.env!r} does not have; "
+                f"its teams are {list(env.teams)}"
+            )
+        for team in env.teams:
+            space = env.action_space(team)
+            if not isinstance(space, Box) or len(space.shape) != 1:
+                raise ConfigError(
+                    f"{own}.env={self.env!r}: team {team!r} has action space {space}; TD3 needs a "
+                    "1-D Box of soft action vectors (the particle environments)"
+                )
+        episode = int(params.max_steps)
+        if episode % self.chunk_len != 0:
+            raise ConfigError(
+                f"{own}.chunk_len={self.chunk_len} must divide the episode length "
+                f"max_steps={episode} of {self.env!r} so chunks align with episodes"
+            )
+        for team in env.teams:
+            spec = self.model_for(team)
+            where = f"{own}.team_models[{team!r}]" if team in self.team_models else f"{own}.model"
+            if spec.name not in models.registered():
+                raise ConfigError(f"{where}.name={spec.name!r} is not a registered model; known: {models.registered()}")
+            try:
+                models.make(spec.name, **dict(spec.kwargs))
+            except (TypeError, ValueError) as err:
+                raise ConfigError(f"{where}.kwargs={dict(spec.kwargs)} rejected by model {spec.name!r}: {err}") from err
+
+    # ------------------------------------------------------------- derived
+    def model_for(self, team: str) -> TeamModel:
+        """The actor spec used for ``team``."""
+        return self.team_models.get(team, self.model)
+
+    @property
+    def updates_per_chunk(self) -> int:
+        return self.chunk_len // self.update_every
+
+    @property
+    def warmup_rounds(self) -> int:
+        """Chunk rounds collected before learning starts (``learning_starts`` chunks)."""
+        return math.ceil(self.learning_starts / self.num_envs)
+
+    @property
+    def steps_per_round(self) -> int:
+        return self.num_envs * self.chunk_len
+
+    @property
+    def num_segments(self) -> int:
+        """Full ``train_segment`` calls that fit in ``total_env_steps`` after warm-up."""
+        rounds = self.total_env_steps // self.steps_per_round
+        return (rounds - self.warmup_rounds) // self.segment_chunks
