@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import gzip
 import json
+import math
 from pathlib import Path
 
 import jax
@@ -276,28 +277,29 @@ def test_reference_deterministic_trace_add_rate_one():
     assert not any(bool(h[2]["success"]) for h in history[5:])
 
 
-def _arrivals_stats(env, state, key, n):
-    arr = jax.jit(jax.vmap(env.sample_arrivals, in_axes=(0, None, None)))(
-        jax.random.split(key, n), state, env.default_params
-    )
-    return jax.tree.map(np.asarray, arr)
+@functools.lru_cache(maxsize=None)
+def sampler(env: TrafficJunction):
+    """Jitted ``(keys[B], state) -> Arrivals[B]`` for one shared state."""
+    return jax.jit(jax.vmap(env.sample_arrivals, in_axes=(0, None, None)))
+
+
+HARD5 = make_traffic_junction("hard", num_cars=5, add_rate=0.5)
 
 
 def test_sample_arrivals_distribution_and_cap():
-    env, params = make_traffic_junction("hard", num_cars=5, add_rate=0.5)
+    env, params = HARD5
     _, state = env.reset(jax.random.key(0), params)
     # slots 0 and 3 alive: 3 free slots, so at most 3 of the 8 entries add
     state = state.replace(alive=state.alive.at[jnp.array([0, 3])].set(True))
     n = 20000
-    arr = _arrivals_stats(env, state, jax.random.key(1), n)
+    arr = sampler(env)(jax.random.split(jax.random.key(1), n), state, params)
+    arr = jax.tree.map(np.asarray, arr)
     added = arr.added
     assert added.sum(1).max() == 3
     # entry 0 is examined always: P(add) = 0.5
     assert abs(added[:, 0].mean() - 0.5) < 4 * np.sqrt(0.25 / n)
     # the last entry adds only if fewer than 3 earlier entries did
-    p_last = 0.5 * sum(
-        __import__("math").comb(7, k) * 0.5**7 for k in range(3)
-    )
+    p_last = 0.5 * sum(math.comb(7, k) * 0.5**7 for k in range(3))
     assert abs(added[:, 7].mean() - p_last) < 4 * np.sqrt(p_last * (1 - p_last) / n)
     slots = arr.slot[added]
     assert set(np.unique(slots)) == {1, 2, 4}  # only dead slots
@@ -316,11 +318,16 @@ def test_sample_arrivals_distribution_and_cap():
 
 
 def test_full_system_adds_nothing():
-    env, params = make_traffic_junction("medium", num_cars=4, add_rate=1.0)
+    env, params = HARD5
     _, state = env.reset(jax.random.key(0), params)
-    state = state.replace(alive=jnp.ones(4, bool))
-    arr = env.sample_arrivals(jax.random.key(3), state, params)
-    assert not bool(arr.added.any())
+    state = state.replace(alive=jnp.ones(5, bool), add_rate=jnp.float32(1.0))
+    arr = sampler(env)(jax.random.split(jax.random.key(3), 64), state, params)
+    assert not np.asarray(arr.added).any()
+    # one free slot with add rate 1: exactly entry 0 adds, into that slot
+    arr = sampler(env)(jax.random.split(jax.random.key(3), 64),
+                       state.replace(alive=state.alive.at[2].set(False)), params)
+    np.testing.assert_array_equal(np.asarray(arr.added), np.eye(8, dtype=bool)[[0] * 64])
+    np.testing.assert_array_equal(np.asarray(arr.slot)[:, 0], 2)
 
 
 def test_jit_vmap_over_keys_and_params_and_auto_reset():
@@ -334,18 +341,28 @@ def test_jit_vmap_over_keys_and_params_and_auto_reset():
     obs, state = reset(keys, batched)
     assert obs["agents"].shape == (n, 6, 17) and not np.asarray(obs["agents"]).any()
     np.testing.assert_allclose(state.add_rate, [0.0, 0.3, 0.6, 1.0])
-    total_alive = np.zeros(n)
-    for t in range(20):
-        keys = jax.vmap(lambda k: jax.random.split(k))(keys)
-        act = jax.vmap(env.sample_actions)(keys[:, 1])
-        assert act["agents"].dtype == jnp.int32 and act["agents"].shape == (n, 6)
-        obs, state, rew, term, trunc, info = step(keys[:, 0], state, act, batched)
-        keys = keys[:, 0]
-        total_alive += np.asarray(info["alive"]).sum(-1)
+
+    @jax.jit
+    def rollout(keys, state):
+        def body(carry, _):
+            keys, state = carry
+            split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)  # [n, 3]
+            keys, k_act, k_step = split[:, 0], split[:, 1], split[:, 2]
+            act = jax.vmap(env.sample_actions)(k_act)
+            out = step(k_step, state, act, batched)
+            return (keys, out[1]), (act["agents"], out)
+
+        return jax.lax.scan(body, (keys, state), None, length=20)
+
+    (_, state), (acts, (obs, _, rew, term, trunc, info)) = rollout(keys, state)
+    assert acts.dtype == jnp.int32 and acts.shape == (20, n, 6)
+    assert set(np.unique(np.asarray(acts))) == {0, 1}
+    total_alive = np.asarray(info["alive"]).sum((0, 2))
+    term, trunc = term[-1], trunc[-1]
     assert np.all(np.asarray(trunc)) and not np.any(np.asarray(term))
     # auto-reset at the end of the 20-step episode: a fresh, empty state
     assert np.all(np.asarray(state.step) == 0) and not np.asarray(state.alive).any()
-    assert np.asarray(info["final_observation"]["agents"]).shape == (n, 6, 17)
+    assert np.asarray(info["final_observation"]["agents"]).shape == (20, n, 6, 17)
     assert total_alive[0] == 0 and np.all(total_alive[1:] > 0)
 
 
