@@ -5,8 +5,8 @@
   resume latest, fall back past corrupt checkpoints).
 - :mod:`.loop`: the host loop ``run`` (progress bar, CSV log, NaN guard,
   periodic checkpoints) and ``resume``.
-- :mod:`.optim`: per-variable gradient-norm clip, Adam with a traced learning
-  rate, Polyak averaging.
+- :mod:`.optim`: per-variable gradient-norm clip, Adam and RMSprop with a
+  traced learning rate, Polyak averaging.
 - :mod:`.actions`: Gumbel-softmax and the soft-vector action modes.
 """
 
@@ -40,6 +40,7 @@ from sarnet_jax.training.loop import (
 from sarnet_jax.training.optim import (
     clip_by_norm_per_variable,
     make_optimizer,
+    make_rmsprop,
     optimizer_step,
     polyak,
 )
@@ -66,6 +67,7 @@ __all__ = [
     "freeze_mapping",
     "gumbel_softmax",
     "make_optimizer",
+    "make_rmsprop",
     "optimizer_step",
     "policy_action",
     "polyak",

@@ -1,0 +1,92 @@
+"""REINFORCE with a learned value baseline for the traffic junction.
+
+Algorithm (``traffic_junction.md`` §2.4, ``sarnet_original.md`` §4.4):
+
+- every update rolls out ``episodes_per_update`` whole fixed-length episodes
+  from ``num_envs`` environments in lockstep, all reset together, the model
+  carry zeroed at each episode start, actions (and IC3Net's sampled gate)
+  drawn from the current policy;
+- returns backwards per slot with the episode and exit masks
+  (:func:`discounted_returns`; ``mean_ratio`` mixes team-averaged and
+  individual returns), advantage ``R − stop_gradient(V)``;
+- loss ``Σ mask·(−A·Σ_heads log π) + c_v Σ mask·(V − R)² − c_e Σ mask·H``
+  divided by the env steps or by the trained entries; the recurrent state is
+  detached every ``detach_gap`` steps; one optimiser step per update;
+- the add-rate curriculum advances by epoch (``updates_per_epoch`` updates),
+  taking effect at the next reset as in the original.
+
+Presets: :func:`ic3net_preset` (IC3Net's trainer, faithful including the
+post-step alive mask) and :func:`sarnet_preset` (the paper's setting with the
+original's bugs fixed).
+
+Deviations of ``sarnet_preset`` from SARNet's code, each deliberate:
+
+1. Returns are in time order (the original never re-reversed its reversed
+   return list, so step t got ``R_{T−1−t}``).
+2. Updates are episode-aligned: one update per 20-step episode of the 50
+   environments (1000 env steps), instead of one per 10-step chunk (500
+   steps) whose chunks drifted across episode resets because one step was
+   dropped after each update. Two on-policy 10-step updates per episode would
+   need each chunk's returns before the episode ends, and a second update
+   from the first update's stored carries would be off-policy; so the batch
+   is 1000 steps and the gradient is truncated at 10 steps (``detach_gap``).
+3. Returns run to the episode end, cut when the slot's car exits (the
+   original summed the rewards of whatever occupied the slot within a chunk).
+4. Dead slots are masked out (the pre-step alive mask: the actions of the
+   cars the model saw); the losses are means over the trained entries.
+5. One Adam step per update on ``policy + value`` (value coefficient 1), not
+   two separate Adam steps on the two losses.
+6. The LSTM ``(h, c)`` are not swapped between steps (the original's bug).
+7. The curriculum epoch is ``updates // 10``, i.e. every 10 episodes per
+   environment, which is the original's ``⌊train_step / T / 10⌋``.
+
+Metrics of each segment: ``train/success`` (fraction of crash-free training
+episodes, sampled actions: the number IC3Net reports),
+``train/steps_before_first_crash`` (the fraction of steps before the first
+crash: what SARNet's training log calls "mean episode success"),
+``eval/success`` and ``eval/steps_before_first_crash`` from ``eval_envs``
+separate evaluation episodes (deterministic model, argmax actions by default),
+rewards, crashes, losses, entropy, the add rate, IC3Net's ``comm_rate``.
+
+Public API: :class:`ReinforceConfig`, the presets, :func:`make_train`,
+:func:`make_trainer` (init / train_segment / train / evaluate /
+evaluate_fixed) and :func:`run` (host loop with checkpoints and logs).
+"""
+
+from sarnet_jax.algos.reinforce.config import (
+    IC3NET_EASY,
+    PRESETS,
+    ReinforceConfig,
+    ic3net_preset,
+    sarnet_preset,
+)
+from sarnet_jax.algos.reinforce.losses import LossTerms, discounted_returns, reinforce_loss
+from sarnet_jax.algos.reinforce.train import (
+    HParams,
+    RunnerState,
+    StepRecord,
+    Trainer,
+    TrainState,
+    make_train,
+    make_trainer,
+    run,
+)
+
+__all__ = [
+    "IC3NET_EASY",
+    "PRESETS",
+    "HParams",
+    "LossTerms",
+    "ReinforceConfig",
+    "RunnerState",
+    "StepRecord",
+    "TrainState",
+    "Trainer",
+    "discounted_returns",
+    "ic3net_preset",
+    "make_train",
+    "make_trainer",
+    "reinforce_loss",
+    "run",
+    "sarnet_preset",
+]

@@ -1,0 +1,278 @@
+"""Typed, validated configuration of the REINFORCE-with-baseline trainer.
+
+Two presets (:func:`ic3net_preset`, :func:`sarnet_preset`) give the original
+settings; every field can be overridden. Static sizes (``num_envs``,
+``episodes_per_update``, ``detach_gap``, ...) are Python ints baked into the
+compiled program; the float hyperparameters (``gamma``, ``mean_ratio``,
+``value_coeff``, ``entropy_coeff``, ``learning_rate``) are copied into a traced
+:class:`~sarnet_jax.algos.reinforce.train.HParams` pytree in the runner state,
+so they can be vmapped for sweeps and are saved with every checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from sarnet_jax.algos.td3.config import TeamModel
+from sarnet_jax.training.config import (
+    Config,
+    ConfigError,
+    check_choice,
+    check_divides,
+    check_float,
+    check_int,
+    check_positive,
+)
+
+#: which alive mask selects the trained (slot, step) entries
+LOSS_MASKS = ("post", "pre")
+#: divisor of the summed loss
+NORMALIZERS = ("steps", "alive")
+OPTIMIZERS = ("rmsprop", "adam")
+#: ``info`` keys the trainer reads from every step of the environment
+REQUIRED_INFO = ("alive", "is_completed", "success")
+
+
+@dataclasses.dataclass(frozen=True)
+class ReinforceConfig(Config):
+    """REINFORCE with a learned value baseline (see :mod:`sarnet_jax.algos.reinforce`).
+
+    One *update* = ``episodes_per_update`` whole episodes from each of
+    ``num_envs`` environments (``num_envs · episodes_per_update · max_steps``
+    env steps), then one optimiser step. One *epoch* = ``updates_per_epoch``
+    updates; the environment's add-rate curriculum advances by epoch. One
+    ``train_segment`` = ``epochs_per_segment`` epochs.
+    """
+
+    # ------------------------------------------------------------ environment
+    #: registered environment name; its step ``info`` must have alive / is_completed / success
+    env: str = "tj6"
+    #: keyword arguments of the environment factory (e.g. ``num_cars``, ``add_rate_min``)
+    env_kwargs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    #: the policy (shared by all slots): a registered model with a value head
+    model: TeamModel = TeamModel("sarnet")
+
+    # ---------------------------------------------------------------- sizes
+    num_envs: int = 50
+    #: whole episodes per environment in one update (run one after the other)
+    episodes_per_update: int = 1
+    updates_per_epoch: int = 10
+    num_epochs: int = 1000
+    epochs_per_segment: int = 1
+    #: stop gradients through the recurrent state before steps detach_gap, 2·detach_gap, ...
+    detach_gap: int = 10
+    #: environments of the separate evaluation episodes at the end of each segment (0: none)
+    eval_envs: int = 100
+    #: evaluation actions: the argmax (True) or samples (False) of the policy
+    eval_greedy: bool = True
+
+    # ------------------------------------------------------------------- loss
+    #: ``"post"``: the alive mask returned by the step (IC3Net's off-by-one);
+    #: ``"pre"``: the mask the model saw (dead slots' actions are not trained)
+    loss_mask: str = "pre"
+    #: ``"steps"``: summed loss / env steps (IC3Net); ``"alive"``: / masked entries (a mean)
+    normalizer: str = "alive"
+
+    # ------------------------------------------------- traced hyperparameters
+    gamma: float = 0.96
+    #: λ: 1 = every slot gets the slot-mean return (CommNet), 0 = individual returns (IC3Net)
+    mean_ratio: float = 0.0
+    value_coeff: float = 1.0
+    entropy_coeff: float = 0.0
+    learning_rate: float = 1e-3
+
+    # ------------------------------------------------------- optimiser (static)
+    optimizer: str = "adam"
+    #: RMSprop's ``decay`` (PyTorch's alpha)
+    rms_decay: float = 0.97
+    #: RMSprop / Adam epsilon (RMSprop: outside the square root)
+    optimizer_eps: float = 1e-6
+    #: per-variable gradient-norm clip; None: no clipping (both originals)
+    max_grad_norm: float | None = None
+
+    # ------------------------------------------------------------ validation
+    def validate(self) -> None:
+        own = "ReinforceConfig"
+        for name in ("num_envs", "episodes_per_update", "updates_per_epoch", "num_epochs",
+                     "epochs_per_segment", "detach_gap"):
+            check_int(getattr(self, name), name, owner=own)
+        check_int(self.eval_envs, "eval_envs", minimum=0, owner=own)
+        check_divides(self.epochs_per_segment, "epochs_per_segment", self.num_epochs, "num_epochs", owner=own)
+        if not isinstance(self.eval_greedy, bool):
+            raise ConfigError(f"{own}.eval_greedy must be a bool, got {self.eval_greedy!r}")
+        check_choice(self.loss_mask, "loss_mask", LOSS_MASKS, owner=own)
+        check_choice(self.normalizer, "normalizer", NORMALIZERS, owner=own)
+        check_choice(self.optimizer, "optimizer", OPTIMIZERS, owner=own)
+        check_float(self.gamma, "gamma", low=0.0, high=1.0, owner=own)
+        check_float(self.mean_ratio, "mean_ratio", low=0.0, high=1.0, owner=own)
+        check_float(self.value_coeff, "value_coeff", low=0.0, owner=own)
+        check_float(self.entropy_coeff, "entropy_coeff", low=0.0, owner=own)
+        check_positive(self.learning_rate, "learning_rate", owner=own)
+        check_float(self.rms_decay, "rms_decay", low=0.0, high=1.0, high_inclusive=False, owner=own)
+        check_positive(self.optimizer_eps, "optimizer_eps", owner=own)
+        if self.max_grad_norm is not None:
+            check_positive(self.max_grad_norm, "max_grad_norm", owner=own)
+        if not isinstance(self.model, TeamModel):
+            raise ConfigError(f"{own}.model must be a TeamModel, got {type(self.model).__name__}")
+        self._validate_env_and_model()
+
+    def _validate_env_and_model(self) -> None:
+        import envs
+        from envs.spaces import Discrete
+
+        from sarnet_jax import models
+
+        own = "ReinforceConfig"
+        if self.env not in envs.registered():
+            raise ConfigError(f"{own}.env={self.env!r} is not registered; known: {envs.registered()}")
+        try:
+            env, _ = envs.make(self.env, **dict(self.env_kwargs))
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"{own}.env_kwargs={dict(self.env_kwargs)} rejected by {self.env!r}: {err}") from err
+        if len(env.teams) != 1:
+            raise ConfigError(
+                f"{own}.env={self.env!r} has teams {list(env.teams)}; REINFORCE trains one team "
+                "(the traffic junction's 'agents')"
+            )
+        space = env.action_space(env.teams[0])
+        if not isinstance(space, Discrete):
+            raise ConfigError(
+                f"{own}.env={self.env!r}: action space {space} is not Discrete; REINFORCE samples "
+                "categorical actions"
+            )
+        spec = self.model
+        if spec.name not in models.registered():
+            raise ConfigError(f"{own}.model.name={spec.name!r} is not a registered model; known: {models.registered()}")
+        try:
+            model = models.make(spec.name, **dict(spec.kwargs))
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"{own}.model.kwargs={dict(spec.kwargs)} rejected by model {spec.name!r}: {err}") from err
+        cfg = model.config
+        if getattr(cfg, "gate", None) == "learned" and getattr(cfg, "gate_mode", None) != "sample":
+            raise ConfigError(
+                f"{own}.model: a learned {spec.name} gate must use gate_mode='sample' under REINFORCE "
+                f"(its log-probability joins the policy loss), got gate_mode={cfg.gate_mode!r}"
+            )
+
+    # ------------------------------------------------------------- derived
+    @property
+    def num_updates(self) -> int:
+        return self.num_epochs * self.updates_per_epoch
+
+    @property
+    def num_segments(self) -> int:
+        return self.num_epochs // self.epochs_per_segment
+
+    @property
+    def updates_per_segment(self) -> int:
+        return self.epochs_per_segment * self.updates_per_epoch
+
+
+def _env_max_steps(env: str, env_kwargs: Mapping[str, Any]) -> int:
+    import envs
+
+    _, params = envs.make(env, **dict(env_kwargs))
+    return int(params.max_steps)
+
+
+#: IC3Net README's easy command: 5 cars, dim 6, 20 steps, add rate 0.1 → 0.3 over epochs 250 → 1250
+IC3NET_EASY = {"difficulty": "easy", "num_cars": 5, "dim": 6, "max_steps": 20,
+               "add_rate_min": 0.1, "add_rate_max": 0.3, "curr_start": 250, "curr_end": 1250}
+
+
+def ic3net_preset(
+    env: str = "traffic_junction",
+    env_kwargs: Mapping[str, Any] | None = None,
+    model: TeamModel | str = "ic3net",
+    **overrides: Any,
+) -> ReinforceConfig:
+    """IC3Net's trainer (``traffic_junction.md`` §2.4–2.6).
+
+    γ = 1; ``mean_ratio`` 0 for ``ic3net`` (individual returns) and 1 for every
+    other model (CommNet's team-averaged returns); the post-step alive mask;
+    the summed loss divided by the number of env steps; value coefficient
+    0.01; no entropy; RMSprop(lr 1e-3, decay 0.97, eps 1e-6 outside the
+    square root), no clipping; 10 updates per epoch over 2000 epochs; detach
+    gap 10. IC3Net's batch of 16 processes × ⌈500 / max_steps⌉ episodes becomes
+    ``num_envs = 16·⌈500 / max_steps⌉`` environments × one episode (400 × 20
+    steps on easy, 208 × 40 on medium, 112 × 80 on hard). ``env_kwargs``
+    defaults to the README's easy curriculum (:data:`IC3NET_EASY`) when
+    ``env="traffic_junction"``. The ``ic3net`` model defaults to a live learned
+    gate sampled as an action (``gate_mode="sample"``), whose log-probability
+    joins the policy loss; pass ``TeamModel("ic3net", {"gate": "always"})`` for
+    IC3Net's traffic-junction quirk of talking always (``comm_action_one``,
+    where the original still trained a gate head that had no effect).
+    """
+    if env_kwargs is None:
+        env_kwargs = dict(IC3NET_EASY) if env == "traffic_junction" else {}
+    if isinstance(model, str):
+        model = TeamModel(model, {"gate": "learned", "gate_mode": "sample"} if model == "ic3net" else {})
+    fields = dict(
+        env=env,
+        env_kwargs=dict(env_kwargs),
+        model=model,
+        num_envs=16 * math.ceil(500 / _env_max_steps(env, env_kwargs)),
+        episodes_per_update=1,
+        updates_per_epoch=10,
+        num_epochs=2000,
+        detach_gap=10,
+        loss_mask="post",
+        normalizer="steps",
+        gamma=1.0,
+        mean_ratio=0.0 if model.name == "ic3net" else 1.0,
+        value_coeff=0.01,
+        entropy_coeff=0.0,
+        learning_rate=1e-3,
+        optimizer="rmsprop",
+        rms_decay=0.97,
+        optimizer_eps=1e-6,
+        max_grad_norm=None,
+    )
+    fields.update(overrides)
+    return ReinforceConfig(**fields)
+
+
+def sarnet_preset(
+    env: str = "tj6",
+    env_kwargs: Mapping[str, Any] | None = None,
+    model: TeamModel | str = "sarnet",
+    **overrides: Any,
+) -> ReinforceConfig:
+    """SARNet's traffic-junction setting (``sarnet_original.md`` §4.4) with its
+    bugs fixed: γ 0.96, Adam 1e-3 (eps 1e-8, no clipping), 50 environments,
+    returns in time order over whole episodes (individual, cut at the car's
+    exit), dead slots masked (the pre-step alive mask), losses averaged over
+    the trained entries, 10-step truncated backpropagation, 1000 epochs of 10
+    updates (500k episodes). Deviations from the original are listed in
+    :mod:`sarnet_jax.algos.reinforce`.
+    """
+    if isinstance(model, str):
+        model = TeamModel(model)
+    fields = dict(
+        env=env,
+        env_kwargs=dict(env_kwargs or {}),
+        model=model,
+        num_envs=50,
+        episodes_per_update=1,
+        updates_per_epoch=10,
+        num_epochs=1000,
+        detach_gap=10,
+        loss_mask="pre",
+        normalizer="alive",
+        gamma=0.96,
+        mean_ratio=0.0,
+        value_coeff=1.0,
+        entropy_coeff=0.0,
+        learning_rate=1e-3,
+        optimizer="adam",
+        optimizer_eps=1e-8,
+        max_grad_norm=None,
+    )
+    fields.update(overrides)
+    return ReinforceConfig(**fields)
+
+
+PRESETS = {"ic3net": ic3net_preset, "sarnet": sarnet_preset}

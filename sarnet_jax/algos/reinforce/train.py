@@ -1,0 +1,588 @@
+"""The REINFORCE training program: rollout, returns, loss and update in one jit.
+
+One update (:func:`update_step`, the scan body of ``train_segment``):
+
+1. set the curriculum epoch ``updates // updates_per_epoch`` in the env params;
+2. inside ``jax.value_and_grad``, roll out ``episodes_per_update`` whole
+   episodes from ``num_envs`` freshly reset environments in lockstep
+   (:func:`rollout_episode`, a ``lax.scan`` of :func:`rollout_step`), sampling
+   actions (and IC3Net's gate) from the current policy with its train-time
+   noise on; the model carry starts at zero and is detached every
+   ``detach_gap`` steps;
+3. returns backwards over the episodes (:func:`~.losses.discounted_returns`),
+   advantage ``R − stop_gradient(V)``, the masked REINFORCE + value loss
+   (:func:`~.losses.reinforce_loss`), one optimiser step.
+
+The loss is differentiated through the rollout's own forward pass instead of
+re-running the model over stored observations: the environment's integer
+state carries no tangents, so the backward pass only touches the model, and
+the update skips a second forward pass (measured in
+``experiments/bench_reinforce.py``). The log-probabilities trained are thus
+exactly those the actions were sampled with.
+
+Shapes: ``T`` episode length, ``K`` episodes per update, ``E`` environments,
+``N`` car slots, ``O`` observation width.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+import envs
+from sarnet_jax import models
+from sarnet_jax.algos.reinforce.config import REQUIRED_INFO, ReinforceConfig
+from sarnet_jax.algos.reinforce.losses import LossTerms, discounted_returns, reinforce_loss
+from sarnet_jax.training.checkpoint import Checkpointer
+from sarnet_jax.training.config import ConfigError
+from sarnet_jax.training.loop import RunResult, resume
+from sarnet_jax.training.loop import run as host_loop
+from sarnet_jax.training.optim import make_optimizer, make_rmsprop, optimizer_step
+
+Tree = Any
+
+
+# --------------------------------------------------------------------- state
+@struct.dataclass
+class HParams:
+    """Traced float hyperparameters (scalars; vmappable for sweeps)."""
+
+    gamma: jax.Array
+    mean_ratio: jax.Array
+    value_coeff: jax.Array
+    entropy_coeff: jax.Array
+    learning_rate: jax.Array
+
+    @classmethod
+    def from_config(cls, config: ReinforceConfig) -> HParams:
+        return cls(**{f: jnp.float32(getattr(config, f)) for f in cls.__dataclass_fields__})
+
+
+@struct.dataclass
+class TrainState:
+    """Policy parameters, optimiser state and the number of updates done (int32)."""
+
+    params: Tree
+    opt_state: Tree
+    updates: jax.Array
+
+
+@struct.dataclass
+class RunnerState:
+    """Everything a run needs to continue: checkpoint this and resume exactly.
+
+    No environment state is carried: every update starts from freshly reset
+    environments (the episodes are fixed-length and reset together)."""
+
+    train: TrainState
+    hparams: HParams
+    key: jax.Array
+    #: environment steps taken so far (int32)
+    env_steps: jax.Array
+
+
+@struct.dataclass
+class StepCarry:
+    """Scan carry of :func:`rollout_step`, batched over ``E`` environments."""
+
+    env_state: Any
+    obs: jax.Array  # [E, N, O]
+    model_carry: Any  # leaves [E, N, ...]
+    t: jax.Array  # int32 step index within the episode
+
+
+@struct.dataclass
+class StepRecord:
+    """What one vectorised step stores (leading ``[E]``; stacked ``[T, E, ...]``).
+
+    - ``log_prob``: ``[E, N]`` log-probability of the sampled action, plus the
+      gate's for a sampled IC3Net gate (differentiable in training rollouts);
+    - ``value``: ``[E, N]`` the baseline; ``entropy``: ``[E, N]`` of the heads;
+    - ``action``: ``int32[E, N]``; ``gate``: ``[E, N]`` the gate the model chose
+      (IC3Net), or None;
+    - ``reward``: ``[E, N]``;
+    - ``alive``: ``bool[E, N]`` before the step (what the model saw);
+      ``next_alive``: after the step (moves and arrivals);
+      ``completed``: the slot's car exited in this step;
+    - ``success``: ``bool[E]`` no crash so far in the episode;
+      ``crashes``: ``int32[E]`` crashed cars in this step.
+    """
+
+    log_prob: jax.Array
+    value: jax.Array
+    entropy: jax.Array
+    action: jax.Array
+    gate: jax.Array | None
+    reward: jax.Array
+    alive: jax.Array
+    next_alive: jax.Array
+    completed: jax.Array
+    success: jax.Array
+    crashes: jax.Array
+
+
+# ------------------------------------------------------------ static context
+@dataclass(frozen=True)
+class Context:
+    """Static structure shared by the scan bodies (never traced)."""
+
+    config: ReinforceConfig
+    env: Any
+    env_params: Any
+    team: str
+    model: models.Model
+    num_agents: int
+    obs_dim: int
+    num_actions: int
+    episode_len: int
+    optimizer: Any
+
+    @property
+    def steps_per_update(self) -> int:
+        """Environment steps of one update (``E · K · T``)."""
+        return self.config.num_envs * self.config.episodes_per_update * self.episode_len
+
+
+def make_context(config: ReinforceConfig) -> Context:
+    env, env_params = envs.make(config.env, **dict(config.env_kwargs))
+    team = env.teams[0]
+    model = models.make(config.model.name, **dict(config.model.kwargs))
+    n = int(env.num_agents(team))
+    obs_dim = int(env.observation_space(team).shape[0])
+    num_actions = int(env.action_space(team).n)
+    # Probe one step (trace only) for the info keys and the model's heads.
+    obs_s, state_s = jax.eval_shape(lambda k: env.reset(k, env_params), jax.random.key(0))
+    actions = {team: jnp.zeros((n,), jnp.int32)}
+    step_s = jax.eval_shape(lambda k, s: env.step(k, s, actions, env_params), jax.random.key(0), state_s)
+    missing = [k for k in REQUIRED_INFO if k not in step_s[5]]
+    if missing:
+        raise ConfigError(
+            f"ReinforceConfig.env={config.env!r}: step info lacks {missing}; REINFORCE needs "
+            f"{list(REQUIRED_INFO)} (the traffic junction's per-slot alive/exit masks and success)"
+        )
+    # model.init runs eagerly here (outside any trace): it is cheap, and the
+    # shapes of its parameters feed the probe below
+    params_s = jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), model.init(jax.random.key(0), obs_dim, num_actions, n)
+    )
+    out_s = jax.eval_shape(
+        lambda p, o, k: model.apply(p, model.initial_carry((), n), o, jnp.ones((n,), bool), k, True)[1],
+        params_s, obs_s[team], jax.random.key(0),
+    )
+    if out_s.value is None:
+        raise ConfigError(
+            f"ReinforceConfig.model.name={config.model.name!r} has no value head (ModelOutput.value "
+            "is None); REINFORCE needs it as the baseline"
+        )
+    if config.optimizer == "rmsprop":
+        optimizer = make_rmsprop(config.rms_decay, config.optimizer_eps, config.max_grad_norm)
+    else:
+        optimizer = make_optimizer(config.max_grad_norm, eps=config.optimizer_eps)
+    return Context(
+        config=config,
+        env=env,
+        env_params=env_params,
+        team=team,
+        model=model,
+        num_agents=n,
+        obs_dim=obs_dim,
+        num_actions=num_actions,
+        episode_len=int(env_params.max_steps),
+        optimizer=optimizer,
+    )
+
+
+def curriculum_params(ctx: Context, updates: jax.Array) -> Any:
+    """The env params of the update after ``updates`` updates: the curriculum
+    epoch is ``updates // updates_per_epoch`` (environments without an
+    ``epoch`` parameter are returned unchanged)."""
+    if not hasattr(ctx.env_params, "epoch"):
+        return ctx.env_params
+    epoch = (updates // ctx.config.updates_per_epoch).astype(jnp.int32)
+    return ctx.env_params.replace(epoch=epoch)
+
+
+# ------------------------------------------------------------------- acting
+#: ``act(params, carry, obs, alive, key) -> (carry, action, log_prob, value, entropy, gate)``
+ActFn = Callable[..., tuple[Any, jax.Array, jax.Array, jax.Array, jax.Array, jax.Array | None]]
+
+
+def _head_terms(logits: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(log π(action), entropy)`` of a categorical head ``logits: [..., A]``."""
+    log_probs = jax.nn.log_softmax(logits, axis=-1)
+    log_prob = jnp.take_along_axis(log_probs, action[..., None], axis=-1)[..., 0]
+    entropy = -jnp.sum(jnp.exp(log_probs) * log_probs, axis=-1)
+    return log_prob, entropy
+
+
+def act_policy(
+    ctx: Context, train: bool, greedy: bool, params: Tree, carry: Any, obs: jax.Array, alive: jax.Array, key: jax.Array
+):
+    """One policy step for ``obs: [E, N, O]``.
+
+    ``train=True``: the model's train-time noise (dropout, IC3Net's sampled
+    gate) is on and the gate's log-probability and entropy join the action's.
+    ``greedy``: argmax actions instead of samples."""
+    key_model, key_action = jax.random.split(key)
+    carry, out = ctx.model.apply(params, carry, obs, alive, key_model, train)
+    if greedy:
+        action = jnp.argmax(out.logits, axis=-1).astype(jnp.int32)
+    else:
+        action = jax.random.categorical(key_action, out.logits, axis=-1).astype(jnp.int32)
+    log_prob, entropy = _head_terms(out.logits, action)
+    if out.gate_log_prob is not None:
+        # IC3Net's gate is an action head of its own: the joint log-density sums the heads
+        log_prob = log_prob + out.gate_log_prob
+        gate_lp = jax.nn.log_softmax(out.gate_logits, axis=-1)
+        entropy = entropy - jnp.sum(jnp.exp(gate_lp) * gate_lp, axis=-1)
+    return carry, action, log_prob, out.value, entropy, out.gate
+
+
+def act_fixed(ctx: Context, action: int, params: Tree, carry: Any, obs: jax.Array, alive: jax.Array, key: jax.Array):
+    """A constant action for every slot (e.g. the always-GAS baseline); no model."""
+    del params, alive, key
+    shape = obs.shape[:-1]
+    zeros = jnp.zeros(shape, jnp.float32)
+    return carry, jnp.full(shape, action, jnp.int32), zeros, zeros, zeros, None
+
+
+# ------------------------------------------------------------------- rollout
+def _detach_every(carry: Any, t: jax.Array, gap: int) -> Any:
+    """Stop gradients through ``carry`` before steps ``gap, 2·gap, ...``
+    (IC3Net detaches after steps 9, 19, ... with ``detach_gap = 10``)."""
+    detach = (t > 0) & (t % gap == 0)
+    return jax.tree.map(lambda x: jnp.where(detach, jax.lax.stop_gradient(x), x), carry)
+
+
+def rollout_step(
+    ctx: Context, act: ActFn, params: Tree, env_params: Any, carry: StepCarry, key: jax.Array
+) -> tuple[StepCarry, StepRecord]:
+    """One vectorised step of all ``E`` environments (scan body)."""
+    key_act, key_env = jax.random.split(key)
+    alive = jax.vmap(ctx.env.alive)(carry.env_state)[ctx.team]
+    model_carry = _detach_every(carry.model_carry, carry.t, ctx.config.detach_gap)
+    model_carry, action, log_prob, value, entropy, gate = act(params, model_carry, carry.obs, alive, key_act)
+
+    env_keys = jax.random.split(key_env, alive.shape[0])
+    obs, env_state, rewards, _, _, info = jax.vmap(ctx.env.step, in_axes=(0, 0, 0, None))(
+        env_keys, carry.env_state, {ctx.team: action}, env_params
+    )
+    record = StepRecord(
+        log_prob=log_prob,
+        value=value,
+        entropy=entropy,
+        action=action,
+        gate=gate,
+        reward=rewards[ctx.team],
+        alive=alive,
+        next_alive=info["alive"],
+        completed=info["is_completed"],
+        success=info["success"],
+        crashes=info["crashes"] if "crashes" in info else jnp.zeros(alive.shape[:1], jnp.int32),
+    )
+    return StepCarry(env_state=env_state, obs=obs[ctx.team], model_carry=model_carry, t=carry.t + 1), record
+
+
+def rollout_episode(
+    ctx: Context, act: ActFn, params: Tree, env_params: Any, key: jax.Array, num_envs: int
+) -> StepRecord:
+    """One whole episode from ``num_envs`` freshly reset environments, the model
+    carry starting at zero; returns the records ``[T, E, ...]``."""
+    key_reset, key_steps = jax.random.split(key)
+    obs, env_state = jax.vmap(ctx.env.reset, in_axes=(0, None))(jax.random.split(key_reset, num_envs), env_params)
+    start = StepCarry(
+        env_state=env_state,
+        obs=obs[ctx.team],
+        model_carry=ctx.model.initial_carry((num_envs,), ctx.num_agents),
+        t=jnp.int32(0),
+    )
+    body = functools.partial(rollout_step, ctx, act, params, env_params)
+    _, records = jax.lax.scan(body, start, jax.random.split(key_steps, ctx.episode_len))
+    return records
+
+
+def rollout_episodes(
+    ctx: Context, act: ActFn, params: Tree, env_params: Any, key: jax.Array, num_envs: int, num_episodes: int
+) -> StepRecord:
+    """``num_episodes`` episodes per environment, one after the other,
+    concatenated on the time axis: records ``[K·T, E, ...]``."""
+    records = jax.lax.map(
+        lambda k: rollout_episode(ctx, act, params, env_params, k, num_envs), jax.random.split(key, num_episodes)
+    )
+    return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), records)
+
+
+def episode_mask(episode_len: int, num_episodes: int, num_envs: int) -> jax.Array:
+    """``float[K·T, E]``: 0 at the last step of every episode, else 1."""
+    last = (jnp.arange(num_episodes * episode_len) % episode_len) == episode_len - 1
+    return jnp.broadcast_to(jnp.where(last, 0.0, 1.0)[:, None], (num_episodes * episode_len, num_envs))
+
+
+def episode_stats(records: StepRecord, episode_len: int) -> dict[str, jax.Array]:
+    """Per-episode statistics averaged over the episodes in ``records [K·T, E]``.
+
+    - ``success``: fraction of crash-free episodes (IC3Net's success rate);
+    - ``steps_before_first_crash``: mean over episodes of ``Σ_t success_t / T``,
+      the number SARNet's training log calls "mean episode success" (the
+      fraction of steps before the first crash, ≥ ``success``);
+    - ``reward``: episode reward summed over slots; ``crashes``: crashed cars
+      per episode (a crash of two cars counts 2);
+    - ``cars``: mean number of cars on the grid per step."""
+    steps, num_envs = records.success.shape
+    per_episode = lambda x: x.reshape((steps // episode_len, episode_len, num_envs) + x.shape[2:])
+    success = per_episode(records.success.astype(jnp.float32))
+    return {
+        "success": jnp.mean(success[:, -1]),
+        "steps_before_first_crash": jnp.mean(jnp.mean(success, axis=1)),
+        "reward": jnp.mean(jnp.sum(per_episode(records.reward), axis=(1, 3))),
+        "crashes": jnp.mean(jnp.sum(per_episode(records.crashes.astype(jnp.float32)), axis=1)),
+        "cars": jnp.mean(jnp.sum(records.alive.astype(jnp.float32), axis=-1)),
+    }
+
+
+# -------------------------------------------------------------------- update
+def update_loss(
+    ctx: Context, params: Tree, hparams: HParams, env_params: Any, key: jax.Array
+) -> tuple[jax.Array, tuple[LossTerms, StepRecord]]:
+    """Roll out one update's episodes with ``params`` and return the REINFORCE
+    loss (differentiable in ``params``) with its terms and the records."""
+    cfg = ctx.config
+    act = functools.partial(act_policy, ctx, True, False)
+    records = rollout_episodes(ctx, act, params, env_params, key, cfg.num_envs, cfg.episodes_per_update)
+    em = episode_mask(ctx.episode_len, cfg.episodes_per_update, cfg.num_envs)
+    returns = discounted_returns(records.reward, em, records.completed, hparams.gamma, hparams.mean_ratio)
+    mask = (records.next_alive if cfg.loss_mask == "post" else records.alive).astype(jnp.float32)
+    if cfg.normalizer == "steps":
+        normalizer = jnp.float32(ctx.steps_per_update)
+    else:
+        normalizer = jnp.maximum(jnp.sum(mask), 1.0)
+    terms = reinforce_loss(
+        records.log_prob, records.value, returns, mask, records.entropy,
+        hparams.value_coeff, hparams.entropy_coeff, normalizer,
+    )
+    return terms.loss, (terms, records)
+
+
+def update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[RunnerState, dict[str, jax.Array]]:
+    """One on-policy update (scan body of ``train_segment``)."""
+    train = runner.train
+    key, key_roll = jax.random.split(runner.key)
+    env_params = curriculum_params(ctx, train.updates)
+    (_, (terms, records)), grads = jax.value_and_grad(
+        functools.partial(update_loss, ctx), has_aux=True
+    )(train.params, runner.hparams, env_params, key_roll)
+    params, opt_state = optimizer_step(ctx.optimizer, train.params, grads, train.opt_state, runner.hparams.learning_rate)
+    grad_norm = jnp.sqrt(sum(jnp.sum(jnp.square(g)) for g in jax.tree.leaves(grads)))
+    metrics = {
+        **{f"train/{k}": v for k, v in episode_stats(records, ctx.episode_len).items()},
+        "loss/total": terms.loss,
+        "loss/policy": terms.policy_loss,
+        "loss/value": terms.value_loss,
+        "entropy": terms.entropy,
+        "advantage": terms.mean_advantage,
+        "grad_norm": grad_norm,
+        "add_rate": env_params.add_rate() if hasattr(env_params, "add_rate") else jnp.float32(jnp.nan),
+    }
+    if records.gate is not None:
+        alive = records.alive.astype(jnp.float32)
+        metrics["comm_rate"] = jnp.sum(records.gate * alive) / jnp.maximum(jnp.sum(alive), 1.0)
+    runner = runner.replace(
+        train=TrainState(params=params, opt_state=opt_state, updates=train.updates + 1),
+        key=key,
+        env_steps=runner.env_steps + ctx.steps_per_update,
+    )
+    return runner, metrics
+
+
+# -------------------------------------------------------------- evaluation
+def evaluate(
+    ctx: Context, params: Tree, key: jax.Array, num_envs: int, greedy: bool = True, env_params: Any = None
+) -> dict[str, jax.Array]:
+    """One episode in ``num_envs`` fresh environments with the deterministic
+    model (no dropout, gate argmax) and argmax (``greedy``) or sampled
+    actions; returns :func:`episode_stats`."""
+    env_params = ctx.env_params if env_params is None else env_params
+    act = functools.partial(act_policy, ctx, False, greedy)
+    return episode_stats(rollout_episode(ctx, act, params, env_params, key, num_envs), ctx.episode_len)
+
+
+def evaluate_fixed(
+    ctx: Context, action: int, key: jax.Array, num_envs: int, env_params: Any = None
+) -> dict[str, jax.Array]:
+    """:func:`episode_stats` of one episode in ``num_envs`` environments where
+    every car always takes ``action`` (0 = GAS: the no-communication baseline
+    a learned policy must beat)."""
+    env_params = ctx.env_params if env_params is None else env_params
+    act = functools.partial(act_fixed, ctx, action)
+    return episode_stats(rollout_episode(ctx, act, None, env_params, key, num_envs), ctx.episode_len)
+
+
+# --------------------------------------------------------------------- init
+def init_runner(ctx: Context, key: jax.Array, hparams: HParams | None = None) -> RunnerState:
+    """Fresh runner state: policy parameters, optimiser state, counters."""
+    hparams = HParams.from_config(ctx.config) if hparams is None else hparams
+    key, key_model = jax.random.split(key)
+    params = ctx.model.init(key_model, ctx.obs_dim, ctx.num_actions, ctx.num_agents)
+    train = TrainState(params=params, opt_state=ctx.optimizer.init(params), updates=jnp.int32(0))
+    return RunnerState(train=train, hparams=hparams, key=key, env_steps=jnp.int32(0))
+
+
+def summarize_segment(
+    ctx: Context, runner: RunnerState, updates: dict[str, jax.Array], evaluation: dict[str, jax.Array] | None
+) -> dict[str, jax.Array]:
+    """Scalars of one segment: update metrics averaged over its updates (every
+    update has the same number of episodes, so ``train/success`` is Σ successes
+    / Σ episodes as IC3Net logs it), counters, and the evaluation episodes."""
+    out = {
+        "env_steps": runner.env_steps,
+        "updates": runner.train.updates,
+        "epoch": runner.train.updates // ctx.config.updates_per_epoch,
+        **{k: jnp.mean(v) for k, v in updates.items()},
+    }
+    if evaluation is not None:
+        out.update({f"eval/{k}": v for k, v in evaluation.items()})
+    return out
+
+
+# ----------------------------------------------------------------- trainer
+@dataclass(frozen=True)
+class Trainer:
+    """The pure functions of one configured REINFORCE run (none is jitted here).
+
+    - ``init(key, hparams=None) -> RunnerState``
+    - ``train_segment(runner) -> (runner, metrics)``: ``updates_per_segment``
+      updates, then ``eval_envs`` evaluation episodes; scalar metrics
+    - ``train(key, hparams=None) -> (runner, metrics)``: the whole run,
+      metrics stacked ``[num_segments]``
+    - ``evaluate(params, key, num_envs=None, greedy=None) -> metrics``
+    - ``evaluate_fixed(action, key, num_envs=None) -> metrics``: constant-action baseline
+    """
+
+    context: Context
+    init: Callable[..., RunnerState]
+    train_segment: Callable[[RunnerState], tuple[RunnerState, dict[str, jax.Array]]]
+    train: Callable[..., tuple[RunnerState, dict[str, jax.Array]]]
+    evaluate: Callable[..., dict[str, jax.Array]]
+    evaluate_fixed: Callable[..., dict[str, jax.Array]]
+
+    @property
+    def config(self) -> ReinforceConfig:
+        return self.context.config
+
+    @property
+    def num_segments(self) -> int:
+        return self.context.config.num_segments
+
+
+def make_trainer(config: ReinforceConfig) -> Trainer:
+    """Build the pure training functions for ``config`` (validated already)."""
+    if not isinstance(config, ReinforceConfig):
+        raise TypeError(f"make_trainer: config must be a ReinforceConfig, got {type(config).__name__}")
+    ctx = make_context(config)
+
+    def init(key: jax.Array, hparams: HParams | None = None) -> RunnerState:
+        return init_runner(ctx, key, hparams)
+
+    def train_segment(runner: RunnerState) -> tuple[RunnerState, dict[str, jax.Array]]:
+        runner, updates = jax.lax.scan(functools.partial(update_step, ctx), runner, None, config.updates_per_segment)
+        evaluation = None
+        if config.eval_envs > 0:
+            key, key_eval = jax.random.split(runner.key)
+            env_params = curriculum_params(ctx, runner.train.updates - 1)
+            evaluation = evaluate(ctx, runner.train.params, key_eval, config.eval_envs, config.eval_greedy, env_params)
+            runner = runner.replace(key=key)
+        return runner, summarize_segment(ctx, runner, updates, evaluation)
+
+    def train(key: jax.Array, hparams: HParams | None = None):
+        return jax.lax.scan(lambda r, _: train_segment(r), init(key, hparams), None, config.num_segments)
+
+    def evaluate_fn(params: Tree, key: jax.Array, num_envs: int | None = None, greedy: bool | None = None):
+        return evaluate(
+            ctx, params, key, config.eval_envs if num_envs is None else num_envs,
+            config.eval_greedy if greedy is None else greedy,
+        )
+
+    def evaluate_fixed_fn(action: int, key: jax.Array, num_envs: int | None = None):
+        return evaluate_fixed(ctx, action, key, config.eval_envs if num_envs is None else num_envs)
+
+    return Trainer(ctx, init, train_segment, train, evaluate_fn, evaluate_fixed_fn)
+
+
+def make_train(config: ReinforceConfig) -> Callable[..., tuple[RunnerState, dict[str, jax.Array]]]:
+    """``train(key, hparams=None) -> (runner_state, metrics)``: the whole run as
+    one pure, jittable, vmappable function (metrics stacked per segment)."""
+    return make_trainer(config).train
+
+
+# ------------------------------------------------------------------ host run
+@functools.lru_cache(maxsize=8)
+def _compiled(config_json: str) -> tuple[Trainer, Callable, Callable]:
+    """``(trainer, jitted init, jitted train_segment)`` for a config, cached by
+    its JSON so repeated :func:`run` calls (resumes, tests) compile once."""
+    trainer = make_trainer(ReinforceConfig.from_json(config_json))
+    # CPU buffers cannot be donated (jax warns and copies), so donate elsewhere only
+    donate = (0,) if jax.default_backend() != "cpu" else ()
+    return trainer, jax.jit(trainer.init), jax.jit(trainer.train_segment, donate_argnums=donate)
+
+
+def run(
+    config: ReinforceConfig,
+    out_dir: str | os.PathLike,
+    *,
+    seed: int = 0,
+    num_segments: int | None = None,
+    checkpoint_every: int = 1,
+    max_to_keep: int | None = 3,
+    progress: bool = True,
+    on_segment: Callable[[int, dict[str, float], Any], None] | None = None,
+) -> RunResult:
+    """Train ``config`` in ``out_dir`` with checkpoints and a CSV log, resuming
+    from the latest readable checkpoint there.
+
+    Writes ``out_dir/config.json`` (a different config already there is a
+    :class:`ConfigError`), ``out_dir/metrics.csv`` (one row per segment) and
+    ``out_dir/checkpoints/<segments done>/``. ``num_segments`` (default: the
+    config's) is the total to reach, counting resumed ones. The NaN guard
+    checks the ``loss/*`` metrics."""
+    if not isinstance(config, ReinforceConfig):
+        raise TypeError(f"run: config must be a ReinforceConfig, got {type(config).__name__}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    config_path = out / "config.json"
+    if config_path.exists():
+        stored = ReinforceConfig.from_json(config_path.read_text())
+        if stored != config:
+            raise ConfigError(
+                f"run: {config_path} holds a different config; resume with that config or use a "
+                "new out_dir"
+            )
+    else:
+        config_path.write_text(config.to_json())
+    trainer, init, train_segment = _compiled(config.to_json())
+    total = config.num_segments if num_segments is None else num_segments
+    checkpointer = Checkpointer(out / "checkpoints", max_to_keep=max_to_keep)
+    try:
+        start, state = resume(checkpointer, init(jax.random.key(seed)))
+        return host_loop(
+            train_segment,
+            state,
+            total,
+            start_segment=start,
+            checkpointer=checkpointer,
+            checkpoint_every=checkpoint_every,
+            config=config,
+            csv_path=out / "metrics.csv",
+            progress=progress,
+            postfix_keys=("train/success", "eval/success", "loss/total"),
+            finite_keys=("loss/",),
+            on_segment=on_segment,
+        )
+    finally:
+        checkpointer.close()
