@@ -1,0 +1,283 @@
+"""The TD3 trainer end to end on a tiny two-team probe environment.
+
+Compiled functions are module-scoped so the file compiles each program once:
+``init``, ``warmup``, ``train_segment`` (which contains the update round),
+``collect_chunk`` and ``critic_targets``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import _td3_probe
+from sarnet_jax.algos.td3 import TD3Config, TeamModel, make_trainer
+from sarnet_jax.algos.td3 import train as td3
+from sarnet_jax.algos.td3.critic import critic_input, critic_unroll_one
+from sarnet_jax.algos.td3.replay import replay_gather
+from sarnet_jax.training import Checkpointer, ConfigError, NonFiniteMetricError, resume, run
+
+_td3_probe.register()
+
+TINY = {"encoder_units": 8, "lstm_units": 8}
+
+
+def tiny_config(**changes) -> TD3Config:
+    base = dict(
+        env="td3_probe",
+        model=TeamModel("rmaddpg", TINY),
+        team_models={"blue": TeamModel("commnet", TINY)},
+        num_envs=4,
+        chunk_len=2,
+        buffer_capacity=64,
+        learning_starts=8,
+        batch_size=4,
+        update_every=1,
+        critic_units=8,
+        segment_chunks=2,
+        total_env_steps=4 * 2 * (2 + 4 * 2),  # warm-up 2 rounds + 4 segments of 2
+        eval_envs=8,
+    )
+    base.update(changes)
+    return TD3Config(**base)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    cfg = tiny_config()
+    trainer = make_trainer(cfg)
+    fns = {
+        "init": jax.jit(trainer.init),
+        "warmup": jax.jit(trainer.warmup),
+        "segment": jax.jit(trainer.train_segment),
+    }
+    return cfg, trainer, fns
+
+
+@pytest.fixture(scope="module")
+def warm(setup):
+    _, _, fns = setup
+    return fns["warmup"](fns["init"](jax.random.key(0)))
+
+
+# ------------------------------------------------------------ validation
+@pytest.mark.parametrize(
+    "changes, needle",
+    [
+        ({"num_envs": 0}, "TD3Config.num_envs must be >= 1"),
+        ({"batch_size": 16}, "TD3Config.batch_size=16 must not exceed TD3Config.learning_starts=8"),
+        ({"chunk_len": 3, "update_every": 1}, "TD3Config.chunk_len=3 must divide the episode length max_steps=4"),
+        ({"update_every": 3}, "TD3Config.update_every=3 must divide TD3Config.chunk_len=2"),
+        ({"env": "nope"}, "TD3Config.env='nope' is not registered"),
+        ({"model": TeamModel("transformer")}, "TD3Config.model.name='transformer' is not a registered model"),
+        ({"team_models": {"green": TeamModel("sarnet")}}, "team(s) ['green'] that 'td3_probe' does not have"),
+        ({"team_models": {"blue": TeamModel("commnet", {"lstm_units": -1})}}, "team_models['blue'].kwargs"),
+        ({"action_mode": "hybrid"}, "TD3Config.action_mode must be one of"),
+        ({"gamma": 1.5}, "TD3Config.gamma must be in [0.0, 1.0]"),
+        ({"total_env_steps": 16}, "leaves no full training segment"),
+    ],
+)
+def test_invalid_configs_are_rejected_naming_the_field(changes, needle):
+    with pytest.raises(ConfigError) as err:
+        tiny_config(**changes)
+    assert needle in str(err.value)
+
+
+def test_config_json_round_trip():
+    cfg = tiny_config()
+    assert TD3Config.from_json(cfg.to_json()) == cfg
+
+
+def test_paper_defaults():
+    cfg = TD3Config(env_kwargs={"num_agents": 6})
+    assert (cfg.num_envs, cfg.chunk_len, cfg.buffer_capacity, cfg.learning_starts) == (200, 10, 100_000, 10_000)
+    assert (cfg.update_every, cfg.batch_size, cfg.gamma, cfg.tau, cfg.policy_delay) == (5, 256, 0.96, 0.05, 2)
+    assert cfg.updates_per_chunk == 2 and cfg.warmup_rounds == 50
+
+
+# ------------------------------------------------------------------ init
+def test_targets_start_as_copies(setup):
+    _, _, fns = setup
+    runner = fns["init"](jax.random.key(0))
+    for a, b in zip(jax.tree.leaves(runner.train.actor), jax.tree.leaves(runner.train.actor_target)):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(jax.tree.leaves(runner.train.critic), jax.tree.leaves(runner.train.critic_target)):
+        np.testing.assert_array_equal(a, b)
+    # critic input: every agent's [obs; action]: 2·(3+3) + 1·(2+3)
+    assert runner.train.critic["w_in"].shape == (3, 2, 17, 8)
+
+
+# ------------------------------------------------------ replay correctness
+def test_replayed_chunk_reproduces_the_rollout_states(setup, warm):
+    """Unrolling the actors and critics from a stored chunk's initial states
+    over its stored inputs reproduces the states recorded while acting, and
+    the chunk after an episode end starts from zero states."""
+    cfg, trainer, _ = setup
+    ctx = trainer.context
+    collect = jax.jit(lambda r, k: td3.collect_chunk(ctx, r.train, r.hparams, r.rollout, k))
+    runner = warm
+    chunks = []
+    for k in range(2):  # episode of 4 steps = 2 chunks: the second chunk ends the episode
+        rollout, records, chunk = collect(runner, jax.random.key(10 + k))
+        runner = runner.replace(rollout=rollout)
+        chunks.append((records, chunk))
+    for records, chunk in chunks:
+        tm = lambda x: jnp.swapaxes(x, 0, 1)  # stored [E, T, ...] -> [T, E, ...]
+        for team in ctx.teams:
+            alive = tm(chunk.alive[team])
+            _, carries = td3.unroll_actor(
+                ctx.models[team], runner.train.actor[team], chunk.actor_carry[team], tm(chunk.obs[team]), alive, None, False
+            )
+            for a, b in zip(jax.tree.leaves(carries), jax.tree.leaves(records.actor_carry_after[team])):
+                np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+            for a, b in zip(jax.tree.leaves(chunk.actor_carry_next[team]), jax.tree.leaves(records.actor_carry_after[team])):
+                np.testing.assert_array_equal(a, b[0])
+        x = critic_input(jax.tree.map(tm, chunk.obs), jax.tree.map(tm, chunk.actions), ctx.teams)  # [T, E, D]
+        for p in range(ctx.num_agents):
+            for k in range(2):
+                params = jax.tree.map(lambda w: w[p, k], runner.train.critic)
+                _, hs = critic_unroll_one(params, chunk.critic_carry[:, p, k], x)
+                np.testing.assert_allclose(hs, records.critic_carry_after[:, :, p, k], rtol=1e-5, atol=1e-6)
+    # the second chunk ended the episode, so the next rollout state is zeroed
+    assert bool(jnp.all(chunks[1][0].truncated[-1]))
+    assert float(jnp.abs(runner.rollout.critic_carry).max()) == 0.0
+    assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree.leaves(runner.rollout.actor_carry))
+    # ... and the first chunk of an episode starts from zero states
+    assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree.leaves(chunks[0][1].actor_carry))
+
+
+# ------------------------------------------------ targets by hand (indexing)
+def test_critic_targets_match_a_per_agent_loop(setup, warm):
+    cfg, trainer, _ = setup
+    ctx = trainer.context
+    runner = warm
+    idx = jnp.array([[0, 1, 2, 3], [4, 5, 6, 7], [1, 3, 5, 7]])  # [N, B]
+    items = replay_gather(runner.buffer, idx)
+    batch = td3.make_batch(ctx, items, jnp.ones(idx.shape))
+    key = jax.random.key(5)
+    y = jax.jit(lambda b: td3.critic_targets(ctx, runner.train, runner.hparams, b, key))(batch)
+    next_actions = td3.target_actions(ctx, runner.train, runner.hparams, batch, key)
+    gamma = float(runner.hparams.gamma)
+    teams = ctx.teams
+    for p in range(ctx.num_agents):
+        team = "red" if p < 2 else "blue"
+        local = p if p < 2 else p - 2
+        item = jax.tree.map(lambda x: x[p], items)
+        x = critic_input(
+            {t: _next_obs_by_hand(item.obs[t], item.final_obs[t]) for t in teams},
+            {t: next_actions[t][:, p] for t in teams},
+            teams,
+        )
+        qs = []
+        for k in range(2):
+            params = jax.tree.map(lambda w: w[p, k], runner.train.critic_target)
+            q, _ = critic_unroll_one(params, item.critic_carry_next[:, p, k], x)
+            qs.append(q)
+        r = jnp.swapaxes(item.rewards[team][:, :, local], 0, 1)
+        expected = r + gamma * jnp.minimum(*qs)  # time limit only: always bootstrap
+        np.testing.assert_allclose(y[p], expected, rtol=1e-5, atol=1e-6)
+
+
+def _next_obs_by_hand(obs, final):
+    """[B, T, ...] -> [T, B, ...] next observations for chunks without early ends."""
+    nxt = jnp.concatenate([obs[:, 1:], final[:, None]], axis=1)
+    return jnp.swapaxes(nxt, 0, 1)
+
+
+# ------------------------------------------------ updates, delay, resume
+def test_segments_count_updates_and_delay_the_actor(setup, warm, tmp_path):
+    cfg, trainer, fns = setup
+    state, metrics = fns["segment"](jax.tree.map(jnp.copy, warm))
+    per_segment = cfg.segment_chunks * cfg.updates_per_chunk
+    assert int(state.train.updates) == per_segment
+    assert int(state.train.actor_updates) == per_segment // cfg.policy_delay
+    assert int(metrics["env_steps"]) == (cfg.warmup_rounds + cfg.segment_chunks) * cfg.steps_per_round
+    assert np.isfinite(float(metrics["loss/critic"])) and np.isfinite(float(metrics["loss/actor"]))
+    assert int(metrics["episodes"]) == cfg.num_envs  # 2 rounds × 2 steps = one 4-step episode per env
+    # targets moved towards the online networks but not onto them
+    diff = lambda a, b: max(float(jnp.abs(x - y).max()) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+    assert diff(state.train.critic, state.train.critic_target) > 0
+    assert diff(warm.train.critic_target, state.train.critic_target) > 0
+    assert diff(warm.train.actor, state.train.actor) > 0
+
+
+def test_killed_run_resumes_with_identical_metrics(setup, warm, tmp_path):
+    cfg, trainer, fns = setup
+    segments = 3
+    full = run(fns["segment"], jax.tree.map(jnp.copy, warm), segments, progress=False)
+
+    class Killed(Exception):
+        pass
+
+    def kill(segment, row, state):
+        if segment == 2:
+            raise Killed
+
+    ck = Checkpointer(tmp_path / "ck")
+    with pytest.raises(Killed):
+        run(fns["segment"], jax.tree.map(jnp.copy, warm), segments, checkpointer=ck, config=cfg,
+            progress=False, on_segment=kill)
+    start, state = resume(ck, fns["init"](jax.random.key(123)))
+    assert start == 2
+    rest = run(fns["segment"], state, segments, start_segment=start, checkpointer=ck, config=cfg, progress=False)
+    assert rest.history == full.history[start:]
+    _, _, saved_config = ck.restore_latest(warm)
+    assert TD3Config.from_dict(saved_config) == cfg
+    ck.close()
+
+
+def test_nan_in_a_loss_stops_and_keeps_the_last_good_checkpoint(setup, warm, tmp_path):
+    cfg, trainer, fns = setup
+    ck = Checkpointer(tmp_path / "ck")
+    good = run(fns["segment"], jax.tree.map(jnp.copy, warm), 1, checkpointer=ck, progress=False)
+    # poison the traced critic learning rate: the next update overflows
+    bad = good.runner_state.replace(hparams=good.runner_state.hparams.replace(critic_lr=jnp.float32(jnp.inf)))
+    with pytest.raises(NonFiniteMetricError, match="loss"):
+        run(fns["segment"], bad, 3, start_segment=1, checkpointer=ck, progress=False,
+            finite_keys=("loss", "q/"))
+    assert ck.latest_step() == 1
+    step, restored, _ = ck.restore_latest(warm)
+    assert step == 1 and np.isfinite(np.asarray(restored.train.critic["w_in"])).all()
+    ck.close()
+
+
+def test_evaluation_is_deterministic_and_reports_team_metrics(setup, warm):
+    cfg, trainer, _ = setup
+    ev = jax.jit(trainer.evaluate)
+    a = ev(warm.train.actor, jax.random.key(1))
+    b = ev(warm.train.actor, jax.random.key(1))
+    assert set(a) == {"return/red", "return/blue", "benchmark/red/err", "benchmark/blue/err"}
+    assert all(float(a[k]) == float(b[k]) for k in a)
+    # team return sums the team's agents; the benchmark is the per-agent mean
+    np.testing.assert_allclose(-float(a["return/red"]) / 2, float(a["benchmark/red/err"]), rtol=1e-5)
+
+
+# ----------------------------------------------------------- slow checks
+@pytest.mark.slow
+def test_vmapped_train_equals_single_runs():
+    cfg = tiny_config(total_env_steps=4 * 2 * (2 + 2))
+    train = make_trainer(cfg).train
+    keys = jax.random.split(jax.random.key(0), 2)
+    _, batched = jax.jit(jax.vmap(train))(keys)
+    single = jax.jit(train)
+    for i in range(2):
+        _, m = single(keys[i])
+        for k in m:
+            np.testing.assert_allclose(batched[k][i], m[k], rtol=1e-5, atol=1e-6, err_msg=k)
+
+
+@pytest.mark.slow
+def test_probe_learning_continuous_mode():
+    """The continuous-mode learner improves on the probe bandit."""
+    cfg = tiny_config(action_mode="continuous", total_env_steps=4 * 2 * (2 + 60 * 2), num_envs=4)
+    trainer = make_trainer(cfg)
+    runner = jax.jit(trainer.init)(jax.random.key(0))
+    ev = jax.jit(trainer.evaluate)
+    before = float(ev(runner.train.actor, jax.random.key(9))["return/red"])
+    runner, _ = jax.jit(trainer.train)(jax.random.key(0))
+    after = float(ev(runner.train.actor, jax.random.key(9))["return/red"])
+    assert after > before + 0.1, (before, after)
