@@ -52,6 +52,7 @@ Public API: :class:`TD3Config`, :class:`TeamModel`, :func:`make_train`,
 """
 
 from sarnet_jax.algos.td3.config import TD3Config, TeamModel
+from sarnet_jax.algos.td3.run import load_config, run
 from sarnet_jax.algos.td3.train import (
     Chunk,
     HParams,
@@ -69,5 +70,7 @@ __all__ = [
     "TeamModel",
     "Trainer",
     "make_train",
+    "load_config",
     "make_trainer",
+    "run",
 ]
