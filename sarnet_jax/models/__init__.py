@@ -15,12 +15,17 @@ from dataclasses import fields
 from typing import Any, Callable
 
 from sarnet_jax.models.base import Model, ModelOutput
+from sarnet_jax.models.commnet import CommNetConfig, IC3NetCarry, IC3NetConfig, make_commnet, make_ic3net
 from sarnet_jax.models.layers import LSTMCarry
 from sarnet_jax.models.rmaddpg import RMADDPGConfig, make_rmaddpg
 from sarnet_jax.models.sarnet import SARNetCarry, SARNetConfig, make_sarnet
+from sarnet_jax.models.tarmac import TarMACConfig, make_tarmac
 
 _REGISTRY: dict[str, tuple[Callable[..., Model], type]] = {
     "sarnet": (make_sarnet, SARNetConfig),
+    "tarmac": (make_tarmac, TarMACConfig),
+    "commnet": (make_commnet, CommNetConfig),
+    "ic3net": (make_ic3net, IC3NetConfig),
     "rmaddpg": (make_rmaddpg, RMADDPGConfig),
     "none": (make_rmaddpg, RMADDPGConfig),
 }
@@ -54,12 +59,16 @@ def _check_name(name: str) -> None:
 
 
 __all__ = [
+    "CommNetConfig",
+    "IC3NetCarry",
+    "IC3NetConfig",
     "LSTMCarry",
     "Model",
     "ModelOutput",
     "RMADDPGConfig",
     "SARNetCarry",
     "SARNetConfig",
+    "TarMACConfig",
     "config_class",
     "make",
     "registered",

@@ -15,6 +15,7 @@ Conventions every cell follows (the wrapper relies on them):
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import fields
 from typing import Any, Callable
@@ -102,15 +103,22 @@ def build_model(
         }
         return carry_cls(**leaves)
 
+    @functools.cache
+    def jitted_init(obs_dim: int, action_dim: int, num_agents: int) -> Callable[[jax.Array], Any]:
+        # one compiled initialiser per shape: eager linen init dispatches (and
+        # compiles) every op separately, which is several times slower
+        obs = jnp.zeros((num_agents, obs_dim), jnp.float32)
+        alive = jnp.ones((num_agents,), bool)
+        cell = make_cell(action_dim)
+        carry = initial_carry((), num_agents)
+        return jax.jit(lambda key: cell.init({"params": key}, carry, obs, alive, False, None)["params"])
+
     def init(key: jax.Array, obs_dim: int, action_dim: int, num_agents: int) -> Any:
         """One parameter pytree shared by all ``num_agents`` agents of a team."""
         _positive_int(obs_dim, f"{name}.init: obs_dim")
         _positive_int(action_dim, f"{name}.init: action_dim")
         _positive_int(num_agents, f"{name}.init: num_agents")
-        obs = jnp.zeros((num_agents, obs_dim), jnp.float32)
-        alive = jnp.ones((num_agents,), bool)
-        variables = make_cell(action_dim).init({"params": key}, initial_carry((), num_agents), obs, alive, False, None)
-        return variables["params"]
+        return jitted_init(obs_dim, action_dim, num_agents)(key)
 
     def apply(
         params: Any,

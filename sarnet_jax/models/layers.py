@@ -129,3 +129,30 @@ def mean_of_senders(values: jax.Array, send: jax.Array, mask: jax.Array, count: 
     weights = mask.astype(values.dtype) * send[..., None, :]
     summed = jnp.einsum("...ij,...jd->...id", weights, values)
     return summed / jnp.maximum(count, 1.0)[..., None]
+
+
+def message_lstm_step(
+    core: RecurrentCore,
+    message_fn,
+    project: nn.Module,
+    x: jax.Array,
+    h: jax.Array,
+    c: jax.Array,
+    rounds: int,
+) -> tuple[jax.Array, jax.Array, jax.Array | None]:
+    """The IC3Net-lineage recurrence shared by TarMAC, CommNet and IC3Net.
+
+    Each round forms messages from the hidden states *before* it (so at the
+    first round, the previous step's ``h``: a one-step message delay), then
+    steps the LSTM on ``x + C·message`` from the running ``(h, c)``. With
+    ``rounds > 1`` the LSTM is stepped once per round with the same encoding.
+
+    ``message_fn(h) -> (message [..., N, d], attention [..., N, N] | None)``;
+    ``project`` is the learned map ``C`` from ``d`` to the encoder width.
+    Returns the final ``(h, c)`` and the last round's attention.
+    """
+    attention = None
+    for _ in range(rounds):
+        message, attention = message_fn(h)
+        h, c = core.step(x + project(message), h, c)
+    return h, c, attention

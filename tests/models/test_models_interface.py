@@ -1,7 +1,8 @@
 """Contract tests run on every registered communication architecture.
 
-Shapes are tiny (N = 4 agents, widths <= 8) and each model's jitted step is
-built once per module (``_harness``) so the suite stays fast on CPU.
+Tests taking ``model_key`` run once per entry of ``conftest.CONFIGS``; each
+model's parameters and jitted steps come from the session-wide ``harness``
+so the suite stays fast on CPU.
 """
 
 from __future__ import annotations
@@ -16,58 +17,15 @@ import pytest
 from sarnet_jax.models import ModelOutput, make, registered
 
 N, OBS, ACT = 4, 5, 3
-W = dict(encoder_units=8, lstm_units=8)
-
-# Every registered name is tested under these (small) configs; variants use "name:tag".
-CONFIGS: dict[str, tuple[str, dict]] = {
-    "sarnet": ("sarnet", dict(W, query_units=4, value_units=4, action_units=8)),
-    "rmaddpg": ("rmaddpg", W),
-    "none": ("none", W),
-}
-COMMUNICATING = [k for k, (name, _) in CONFIGS.items() if name not in ("rmaddpg", "none")]
 
 
-def test_every_registered_model_is_covered():
-    assert {name for name, _ in CONFIGS.values()} == set(registered())
-
-
-class Harness:
-    """A model with fixed parameters and module-level jitted steps."""
-
-    def __init__(self, key: str):
-        name, config = CONFIGS[key]
-        self.model = make(name, **config)
-        self.params = self.model.init(jax.random.key(0), OBS, ACT, N)
-        # perturb the parameters so that biases are non-zero and attention is not uniform
-        leaves, treedef = jax.tree.flatten(self.params)
-        keys = jax.random.split(jax.random.key(1), len(leaves))
-        self.params = jax.tree.unflatten(
-            treedef, [x + 0.3 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)]
-        )
-        self.traces = 0
-
-        def step(params, carry, obs, alive, key, train):
-            self.traces += 1
-            return self.model.apply(params, carry, obs, alive, key, train)
-
-        self.step = jax.jit(step, static_argnames="train")
-
-    def random_carry(self, batch_shape, seed):
-        zero = self.model.initial_carry(batch_shape, N)
-        rng = np.random.default_rng(seed)
-        # gate leaves are 0/1 decisions; everything else is a continuous state
-        return jax.tree_util.tree_map_with_path(
-            lambda path, x: jnp.asarray(
-                rng.integers(0, 2, x.shape) if "gate" in jax.tree_util.keystr(path) else 0.5 * rng.normal(size=x.shape),
-                jnp.float32,
-            ),
-            zero,
-        )
-
-
-@functools.cache
-def _harness(key: str) -> Harness:
-    return Harness(key)
+def test_every_registered_model_is_covered(model_configs):
+    assert {name for name, _ in model_configs.values()} | {"none"} == set(registered())
+    # the alias builds the same architecture
+    alias, full = make("none"), make("rmaddpg")
+    assert alias.config == full.config
+    shapes = lambda m: jax.eval_shape(lambda k: m.init(k, OBS, ACT, N), jax.random.key(0))  # noqa: E731
+    assert shapes(alias) == shapes(full)
 
 
 def _inputs(batch_shape, seed, dead=()):
@@ -83,58 +41,64 @@ def _outputs(out: ModelOutput) -> dict[str, jax.Array]:
     return {k: v for k, v in vars(out).items() if v is not None}
 
 
-@pytest.mark.parametrize("key", list(CONFIGS))
-def test_shapes_dtypes_jit_and_vmap(key):
-    hz = _harness(key)
-    batch = (2, 3)
-    obs, alive = _inputs(batch, 0, dead=(1,))
-    carry0 = hz.model.initial_carry(batch, N)
-    carry, out = hz.step(hz.params, carry0, obs, alive, jax.random.key(0), train=True)
-    assert jax.tree.structure(carry) == jax.tree.structure(carry0)
-    for new, old in zip(jax.tree.leaves(carry), jax.tree.leaves(carry0)):
-        assert new.shape == old.shape and new.dtype == old.dtype == jnp.float32
-        assert new.shape[: len(batch) + 1] == (*batch, N)
+def _check_output_shapes(out: ModelOutput, batch: tuple[int, ...]) -> None:
     assert out.logits.shape == (*batch, N, ACT) and out.logits.dtype == jnp.float32
     assert out.value.shape == (*batch, N) and out.value.dtype == jnp.float32
     if out.attention is not None:
         assert out.attention.shape == (*batch, N, N)
+    if out.memory is not None:
+        assert out.memory.shape[:-1] == (*batch, N)
     for name in ("gate", "gate_log_prob"):
         if getattr(out, name) is not None:
             assert getattr(out, name).shape == (*batch, N)
     if out.gate_logits is not None:
         assert out.gate_logits.shape == (*batch, N, 2)
-    # unbatched call and vmap over the leading axis agree with the batched call
+
+
+def test_shapes_dtypes_jit_and_vmap(model_key, harness):
+    hz = harness(model_key)
+    batch = (2, 3)
+    obs, alive = _inputs(batch, 0, dead=(1,))
+    carry0 = hz.model.initial_carry(batch, N)
+    carry, out = hz.step(hz.params, carry0, obs, alive, None, train=False)
+    assert jax.tree.structure(carry) == jax.tree.structure(carry0)
+    for new, old in zip(jax.tree.leaves(carry), jax.tree.leaves(carry0)):
+        assert new.shape == old.shape and new.dtype == old.dtype == jnp.float32
+        assert new.shape[: len(batch) + 1] == (*batch, N)
+    _check_output_shapes(out, batch)
+    # vmap over the leading batch axis agrees with the batched call (unbatched
+    # ``[N, obs]`` inputs are exercised by the gradient test)
     eval_step = functools.partial(hz.model.apply, key=None, train=False)
-    _, batched = jax.jit(eval_step)(hz.params, carry0, obs, alive)
     _, mapped = jax.jit(jax.vmap(eval_step, in_axes=(None, 0, 0, 0)))(hz.params, carry0, obs, alive)
-    _, single = jax.jit(eval_step)(hz.params, jax.tree.map(lambda x: x[1, 2], carry0), obs[1, 2], alive[1, 2])
-    for name, value in _outputs(batched).items():
+    for name, value in _outputs(out).items():
         np.testing.assert_allclose(_outputs(mapped)[name], value, atol=1e-5, err_msg=name)
-        np.testing.assert_allclose(_outputs(single)[name], value[1, 2], atol=1e-5, err_msg=name)
 
 
-@pytest.mark.parametrize("key", list(CONFIGS))
-def test_second_call_does_not_recompile(key):
-    hz = Harness(key)  # fresh trace counter
-    carry = hz.model.initial_carry((3,), N)
-    for seed in range(3):
-        obs, alive = _inputs((3,), seed, dead=(seed % N,))
+def test_second_call_does_not_recompile(model_key, harness):
+    hz = harness(model_key)
+    carry = hz.model.initial_carry((2,), N)
+    obs, alive = _inputs((2,), 0)
+    carry, _ = hz.step(hz.params, carry, obs, alive, jax.random.key(0), train=False)
+    traces = hz.traces
+    for seed in range(1, 4):
+        obs, alive = _inputs((2,), seed, dead=(seed % N,))
         carry, _ = hz.step(hz.params, carry, obs, alive, jax.random.key(seed), train=False)
-    assert hz.traces == 1
+    assert hz.traces == traces
 
 
-@pytest.mark.parametrize("key", list(CONFIGS))
-def test_eval_is_deterministic(key):
-    hz = _harness(key)
-    obs, alive = _inputs((3,), 1, dead=(2,))
-    carry = hz.random_carry((3,), 0)
+def test_eval_is_deterministic(model_key, harness):
+    hz = harness(model_key)
+    obs, alive = _inputs((2,), 1, dead=(2,))
+    carry = hz.random_carry((2,), 0)
     a = hz.step(hz.params, carry, obs, alive, jax.random.key(0), train=False)
     b = hz.step(hz.params, carry, obs, alive, jax.random.key(1), train=False)
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
         np.testing.assert_array_equal(x, y)
-    # and train=True is a pure function of the key
+    # train=True is a pure function of the key, with the same output structure
     c = hz.step(hz.params, carry, obs, alive, jax.random.key(7), train=True)
     d = hz.step(hz.params, carry, obs, alive, jax.random.key(7), train=True)
+    assert jax.tree.structure(c) == jax.tree.structure(a)
+    _check_output_shapes(c[1], (2,))
     for x, y in zip(jax.tree.leaves(c), jax.tree.leaves(d)):
         np.testing.assert_array_equal(x, y)
 
@@ -147,9 +111,8 @@ def _two_steps(hz, carry, obs_pair, alive_pair):
     return carry, outs
 
 
-@pytest.mark.parametrize("key", list(CONFIGS))
-def test_permutation_equivariance(key):
-    hz = _harness(key)
+def test_permutation_equivariance(model_key, harness):
+    hz = harness(model_key)
     perm = np.array([2, 0, 3, 1])
     carry = hz.random_carry((2,), 3)
     obs1, alive1 = _inputs((2,), 4, dead=(3,))
@@ -167,16 +130,15 @@ def test_permutation_equivariance(key):
         np.testing.assert_allclose(y, x[:, perm], atol=1e-5)
 
 
-@pytest.mark.parametrize("key", list(CONFIGS))
-def test_dead_agent_is_isolated(key):
+def test_dead_agent_is_isolated(model_key, harness):
     """Nothing about a dead agent (its observation or its recurrent state) reaches anyone else."""
-    hz = _harness(key)
+    hz = harness(model_key)
     dead = 2
     others = np.array([i for i in range(N) if i != dead])
-    obs, alive = _inputs((3,), 6, dead=(dead,))
-    carry = hz.random_carry((3,), 7)
+    obs, alive = _inputs((2,), 6, dead=(dead,))
+    carry = hz.random_carry((2,), 7)
     rng = np.random.default_rng(8)
-    obs_b = obs.at[:, dead].set(jnp.asarray(rng.normal(size=(3, OBS)) * 3.0, jnp.float32))
+    obs_b = obs.at[:, dead].set(jnp.asarray(rng.normal(size=(2, OBS)) * 3.0, jnp.float32))
     carry_b = jax.tree.map(
         lambda x: x.at[:, dead].set(jnp.asarray(rng.normal(size=x[:, dead].shape) * 3.0, jnp.float32)), carry
     )
@@ -191,37 +153,41 @@ def test_dead_agent_is_isolated(key):
             np.testing.assert_allclose(got[:, others], value[:, others], atol=1e-6, err_msg=name)
 
 
-def _logit_of_agent0_after_two_steps(hz, obs_first, obs_second, alive):
-    carry = hz.model.initial_carry((), N)
-    carry, _ = hz.model.apply(hz.params, carry, obs_first, alive, None, False)
-    _, out = hz.model.apply(hz.params, carry, obs_second, alive, None, False)
+def _logit_of_agent0_after_two_steps(model, params, obs_first, obs_second, alive):
+    carry = model.initial_carry((), N)
+    carry, _ = model.apply(params, carry, obs_first, alive, None, False)
+    _, out = model.apply(params, carry, obs_second, alive, None, False)
     return out.logits[0].sum()
 
 
-@pytest.mark.parametrize("key", list(CONFIGS))
-def test_gradients_flow_through_messages(key):
+def _open_gates(params):
+    """IC3Net: bias the gate head to "talk" so that messages flow at step 2."""
+    if "gate" not in params:
+        return params
+    return {**params, "gate": {**params["gate"], "bias": jnp.array([-20.0, 20.0])}}
+
+
+def test_gradients_flow_through_messages(model_key, harness):
     """d(agent 0's logits) / d(agent 1's earlier observation) is non-zero iff the model communicates."""
-    hz = _harness(key)
+    hz = harness(model_key)
+    params = _open_gates(hz.params)
     obs1, alive = _inputs((), 9)
     obs2, _ = _inputs((), 10)
-    grad = jax.jit(jax.grad(functools.partial(_logit_of_agent0_after_two_steps, hz), argnums=0))(obs1, obs2, alive)
+    grad_fn = jax.jit(jax.grad(functools.partial(_logit_of_agent0_after_two_steps, hz.model), argnums=1))
+    grad = grad_fn(params, obs1, obs2, alive)
     other = np.abs(np.asarray(grad[1:])).max()
     assert np.abs(np.asarray(grad[0])).max() > 0
-    if key in COMMUNICATING:
+    if hz.communicates:
         assert other > 1e-6
-        # and the gradient reaches the shared encoder through other agents' messages only when they are alive
-        alive_dead = alive.at[1].set(False)
-        grad_dead = jax.jit(jax.grad(functools.partial(_logit_of_agent0_after_two_steps, hz), argnums=0))(
-            obs1, obs2, alive_dead
-        )
+        # a dead teammate's observation gets no gradient through messages
+        grad_dead = grad_fn(params, obs1, obs2, alive.at[1].set(False))
         assert np.abs(np.asarray(grad_dead[1])).max() == 0
     else:
         assert other == 0
 
 
-@pytest.mark.parametrize("key", list(CONFIGS))
-def test_carry_persists_and_resets(key):
-    hz = _harness(key)
+def test_carry_persists_and_resets(model_key, harness):
+    hz = harness(model_key)
     batch = (2,)
     carry0 = hz.model.initial_carry(batch, N)
     assert all(np.all(np.asarray(x) == 0) for x in jax.tree.leaves(carry0))
@@ -245,37 +211,52 @@ def test_carry_persists_and_resets(key):
         np.testing.assert_allclose(value[1], _outputs(continued)[name][1], atol=1e-6, err_msg=name)
 
 
-@pytest.mark.parametrize("key", ["sarnet", "rmaddpg"])
-def test_bad_inputs_raise_clear_errors(key):
-    hz = _harness(key)
+def test_bad_inputs_raise_clear_errors(model_key, harness):
+    hz = harness(model_key)
+    name = hz.model.name
     carry = hz.model.initial_carry((2,), N)
     obs, alive = _inputs((2,), 0)
-    with pytest.raises(ValueError, match="obs must be"):
+    with pytest.raises(ValueError, match=f"{name}.apply: obs must be"):
         hz.model.apply(hz.params, carry, obs[..., :-1], alive, None, False)
     with pytest.raises(ValueError, match="alive must be"):
         hz.model.apply(hz.params, carry, obs, alive[..., :-1], None, False)
     with pytest.raises(ValueError, match=r"carry\.h must have shape"):
         hz.model.apply(hz.params, hz.model.initial_carry((3,), N), obs, alive, None, False)
+    with pytest.raises(TypeError, match="carry must be a"):
+        hz.model.apply(hz.params, {"h": carry.h}, obs, alive, None, False)
     with pytest.raises(TypeError, match="train must be a Python bool"):
         hz.model.apply(hz.params, carry, obs, alive, None, jnp.array(True))
     with pytest.raises(ValueError, match="gate_action"):
-        hz.model.apply(hz.params, carry, obs, alive, None, False, gate_action=jnp.zeros((2, N)))
+        cfg = hz.model.config
+        replays_gates = getattr(cfg, "gate", None) == "learned" and cfg.gate_mode == "sample"
+        bad_shape = (2, N + 1) if replays_gates else (2, N)  # accepted there, so give a wrong shape
+        hz.model.apply(hz.params, carry, obs, alive, None, False, gate_action=jnp.zeros(bad_shape))
     with pytest.raises(TypeError, match="no config field"):
-        make(CONFIGS[key][0], hidden=3)
+        make(name, hidden=3)
     with pytest.raises(ValueError, match="lstm_units must be a positive int"):
-        make(CONFIGS[key][0], lstm_units=0)
+        make(name, lstm_units=0)
+    with pytest.raises(ValueError, match="num_agents must be a positive int"):
+        hz.model.initial_carry((2,), 0)
+    with pytest.raises(ValueError, match="obs_dim must be a positive int"):
+        hz.model.init(jax.random.key(0), 0, ACT, N)
+
+
+def test_config_validation():
     with pytest.raises(ValueError, match="unknown model"):
         make("sarnett")
-
-
-def test_sarnet_config_validation():
-    with pytest.raises(ValueError, match="memory_keep"):
+    with pytest.raises(ValueError, match="SARNetConfig.memory_keep"):
         make("sarnet", memory_keep=0.0)
-    with pytest.raises(ValueError, match="attention must be one of"):
+    with pytest.raises(ValueError, match="SARNetConfig.attention must be one of"):
         make("sarnet", attention="additive")
-    model = make("sarnet")
+    with pytest.raises(ValueError, match="TarMACConfig.rounds"):
+        make("tarmac", rounds=0)
+    with pytest.raises(ValueError, match="IC3NetConfig.gate must be one of"):
+        make("ic3net", gate="sometimes")
+    with pytest.raises(ValueError, match="IC3NetConfig.gate_temperature"):
+        make("ic3net", gate_temperature=0.0)
+
+
+def test_training_step_requires_a_key(harness):
+    hz = harness("sarnet")
     with pytest.raises(ValueError, match="key is required when train=True"):
-        model.apply(
-            model.init(jax.random.key(0), OBS, ACT, N), model.initial_carry((), N),
-            jnp.zeros((N, OBS)), jnp.ones((N,), bool), None, True,
-        )
+        hz.model.apply(hz.params, hz.model.initial_carry((), N), jnp.zeros((N, OBS)), jnp.ones((N,), bool), None, True)

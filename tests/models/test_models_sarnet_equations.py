@@ -9,6 +9,8 @@ bias is non-zero).
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -18,7 +20,6 @@ from sarnet_jax.models import make
 from sarnet_jax.models.sarnet import SARNetCarry, SARNetCell
 
 N, OBS, ACT = 4, 5, 3
-SMALL = dict(encoder_units=6, lstm_units=7, query_units=4, value_units=5, action_units=6)
 
 
 def _sigmoid(x):
@@ -76,22 +77,23 @@ def numpy_sarnet_step(p, h_prev, c_prev, m_prev, obs, alive, attention_mode, fee
     return dict(h=h, c=c, q=q, k=k, v=v, attention=alpha, memory=m, logits=logits, value=value)
 
 
-def _perturbed_params(model, key):
-    params = model.init(key, OBS, ACT, N)
-    leaves, treedef = jax.tree.flatten(params)
-    keys = jax.random.split(jax.random.fold_in(key, 1), len(leaves))
-    leaves = [leaf + 0.3 * jax.random.normal(k, leaf.shape) for leaf, k in zip(leaves, keys)]
-    return jax.tree.unflatten(treedef, leaves)
+def _variant(harness, **changes):
+    """The harness's SARNet with some config fields changed, and matching parameters."""
+    hz = harness("sarnet")
+    config = dataclasses.replace(hz.model.config, **changes)
+    params = hz.params
+    if config.attention == "dot":  # the plain dot product has no parameters
+        params = {k: v for k, v in params.items() if k != "question"}
+    return config, params
 
 
 @pytest.mark.parametrize(
     "attention,feed_interactions,memory",
     [("lin", True, True), ("dot", True, True), ("lin", False, True), ("lin", True, False)],
 )
-def test_sarnet_matches_numpy_equations(attention, feed_interactions, memory):
-    model = make("sarnet", attention=attention, feed_interactions=feed_interactions, memory=memory, **SMALL)
-    params = _perturbed_params(model, jax.random.key(3))
-    cell = SARNetCell(model.config, ACT)
+def test_sarnet_matches_numpy_equations(harness, attention, feed_interactions, memory):
+    config, params = _variant(harness, attention=attention, feed_interactions=feed_interactions, memory=memory)
+    cell = SARNetCell(config, ACT)
 
     @jax.jit
     def step(carry, obs, alive):
@@ -106,9 +108,9 @@ def test_sarnet_matches_numpy_equations(attention, feed_interactions, memory):
     p64 = jax.tree.map(lambda x: np.asarray(x, np.float64), params)
     alive_steps = [np.array([1, 1, 0, 1], bool), np.array([1, 1, 1, 1], bool), np.array([0, 1, 1, 0], bool)]
     carry = SARNetCarry(
-        h=jnp.asarray(rng.normal(size=(N, SMALL["lstm_units"])), jnp.float32) * 0.5,
-        c=jnp.asarray(rng.normal(size=(N, SMALL["lstm_units"])), jnp.float32) * 0.5,
-        memory=jnp.asarray(rng.normal(size=(N, SMALL["value_units"])), jnp.float32) * 0.5,
+        h=jnp.asarray(rng.normal(size=(N, config.lstm_units)), jnp.float32) * 0.5,
+        c=jnp.asarray(rng.normal(size=(N, config.lstm_units)), jnp.float32) * 0.5,
+        memory=jnp.asarray(rng.normal(size=(N, config.value_units)), jnp.float32) * 0.5,
     )
     h, c, m = (np.asarray(x, np.float64) for x in (carry.h, carry.c, carry.memory))
     # three steps: the memory and LSTM state must follow the recurrence, with agents dying and reviving
@@ -124,27 +126,23 @@ def test_sarnet_matches_numpy_equations(attention, feed_interactions, memory):
         h, c, m = ref["h"], ref["c"], ref["memory"]
 
 
-def test_sarnet_dropout_only_in_training():
+def test_sarnet_dropout_only_in_training(harness):
     """Dropout masks depend on the key with ``train=True`` and are off with ``train=False``."""
-    model = make("sarnet", **SMALL)
-    params = _perturbed_params(model, jax.random.key(5))
-    rng = np.random.default_rng(1)
-    carry = SARNetCarry(*(jnp.asarray(rng.normal(size=(N, d)), jnp.float32)
-                          for d in (SMALL["lstm_units"], SMALL["lstm_units"], SMALL["value_units"])))
-    obs = jnp.asarray(rng.normal(size=(N, OBS)), jnp.float32)
-    alive = jnp.ones((N,), bool)
-    step = jax.jit(model.apply, static_argnames="train")
-    eval_a = step(params, carry, obs, alive, jax.random.key(0), train=False)[1].memory
-    eval_b = step(params, carry, obs, alive, jax.random.key(1), train=False)[1].memory
-    train_a = step(params, carry, obs, alive, jax.random.key(0), train=True)[1].memory
-    train_a2 = step(params, carry, obs, alive, jax.random.key(0), train=True)[1].memory
-    train_b = step(params, carry, obs, alive, jax.random.key(1), train=True)[1].memory
+    hz = harness("sarnet")
+    carry = hz.random_carry((2,), 0)
+    obs = jnp.asarray(np.random.default_rng(1).normal(size=(2, N, OBS)), jnp.float32)
+    alive = jnp.ones((2, N), bool)
+    memory = lambda key, train: hz.step(hz.params, carry, obs, alive, key, train=train)[1].memory  # noqa: E731
+    eval_a, eval_b = memory(jax.random.key(0), False), memory(jax.random.key(1), False)
+    train_a, train_a2, train_b = memory(jax.random.key(0), True), memory(jax.random.key(0), True), memory(
+        jax.random.key(1), True
+    )
     np.testing.assert_array_equal(eval_a, eval_b)
     np.testing.assert_array_equal(train_a, train_a2)
     assert not np.allclose(train_a, train_b)
     assert not np.allclose(train_a, eval_a)
-    # keep = 1 switches dropout off entirely: training equals evaluation
-    no_drop = make("sarnet", memory_keep=1.0, read_keep=1.0, **SMALL)
-    np.testing.assert_allclose(
-        no_drop.apply(params, carry, obs, alive, None, True)[1].memory, eval_a, atol=1e-6
-    )
+    # keep = 1 switches dropout off entirely: training equals evaluation, and needs no key
+    config, _ = _variant(harness, memory_keep=1.0, read_keep=1.0)
+    no_drop = make("sarnet", **dataclasses.asdict(config))
+    no_drop_step = jax.jit(lambda p, c, o, a: no_drop.apply(p, c, o, a, None, True)[1].memory)
+    np.testing.assert_allclose(no_drop_step(hz.params, carry, obs, alive), eval_a, atol=1e-6)

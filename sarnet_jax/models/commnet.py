@@ -1,0 +1,190 @@
+"""CommNet (Sukhbaatar et al., 2016) and IC3Net (Singh et al., 2019).
+
+Both are the recurrent CommNet of the IC3Net codebase (``traffic_junction.md``
+§2.1–2.2) on the shared trunk: with ``x_i = ReLU(W o_i)``,
+
+    c_i = (g_i / max(n_i, 1)) Σ_{j ≠ i, j alive} g_j h_j^{t-1},   n_i = #{j ≠ i alive}
+    (h_i, c_i)^t = LSTM(x_i + C c_i, (h_i, c_i)^{t-1})
+
+with logits and value linear in ``h``. Messages are the *previous* step's
+hidden states of the other live **teammates** (the original SARNet code's
+cross-team leak is not reproduced); a dead receiver gets a zero message.
+
+- ``commnet``: ``g ≡ 1``.
+- ``ic3net``: ``g_j`` is agent ``j``'s binary communication gate, chosen at the
+  previous step by a gate head ``W_g h^{t-1}`` (2 logits, index 1 = talk) and
+  kept in the carry; as in IC3Net it masks both what ``j`` sends and what it
+  receives, and the divisor counts live agents, not talking ones. The gate is
+  0 in the all-zero initial carry, so nobody talks at an episode's first step
+  (when every ``h`` is 0 anyway). Modes:
+
+  * ``gate="learned", gate_mode="gumbel"`` (TD3): straight-through
+    Gumbel-softmax at ``gate_temperature``; the hard 0/1 gate is used forward
+    and the soft sample's gradient backward. ``train=False``: no noise (argmax).
+  * ``gate="learned", gate_mode="sample"`` (REINFORCE): the gate is a sampled
+    action with ``gate_log_prob`` in the output; ``apply(..., gate_action=g)``
+    replays recorded decisions. ``train=False``: argmax.
+  * ``gate="always"``: the gate is fixed to 1 (IC3Net's traffic-junction
+    setting, ``comm_action_one``); no gate head, identical to ``commnet``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from sarnet_jax.models._interface import build_model, check_choice, check_positive_ints
+from sarnet_jax.models.base import Model, ModelOutput
+from sarnet_jax.models.layers import LSTMCarry, RecurrentCore, dense, mean_of_senders, message_lstm_step, pair_mask
+
+
+@dataclass(frozen=True)
+class CommNetConfig:
+    """CommNet widths."""
+
+    encoder_units: int = 128
+    """Pre-encoder width (also the width ``C`` projects messages to)."""
+    lstm_units: int = 128
+    """LSTM width (messages are ``lstm_units`` wide)."""
+
+    def __post_init__(self) -> None:
+        check_positive_ints(self, "encoder_units", "lstm_units")
+
+
+@dataclass(frozen=True)
+class IC3NetConfig:
+    """IC3Net hyperparameters (CommNet plus a communication gate)."""
+
+    encoder_units: int = 128
+    """Pre-encoder width."""
+    lstm_units: int = 128
+    """LSTM width."""
+    gate: str = "learned"
+    """``"learned"``: a gate head decides per agent and step; ``"always"``: gate fixed to 1."""
+    gate_mode: str = "gumbel"
+    """How a learned gate is drawn: ``"gumbel"`` (straight-through, for TD3) or ``"sample"`` (REINFORCE)."""
+    gate_temperature: float = 1.0
+    """Gumbel-softmax temperature (``gate_mode="gumbel"`` only)."""
+
+    def __post_init__(self) -> None:
+        check_positive_ints(self, "encoder_units", "lstm_units")
+        check_choice(self, "gate", ("learned", "always"))
+        check_choice(self, "gate_mode", ("gumbel", "sample"))
+        if not isinstance(self.gate_temperature, (int, float)) or not self.gate_temperature > 0:
+            raise ValueError(f"IC3NetConfig.gate_temperature must be > 0, got {self.gate_temperature!r}")
+
+
+@struct.dataclass
+class IC3NetCarry:
+    """IC3Net recurrent state.
+
+    - ``h``, ``c``: ``[*batch, N, lstm_units]`` LSTM state;
+    - ``gate``: ``[*batch, N]`` the gate chosen at the previous step (0/1,
+      float so the straight-through gradient can flow), applied to this step's
+      messages.
+    """
+
+    h: jax.Array
+    c: jax.Array
+    gate: jax.Array
+
+
+def commnet_message(h: jax.Array, alive: jax.Array, gate: jax.Array | None) -> jax.Array:
+    """``c_i = g_i Σ_{j≠i alive} g_j h_j / max(n_i, 1)``: ``h [..., N, H] -> [..., N, H]``."""
+    mask = pair_mask(alive, include_self=False)
+    count = mask.sum(axis=-1).astype(h.dtype)
+    send = jnp.ones(alive.shape, h.dtype) if gate is None else gate
+    message = mean_of_senders(h, send, mask, count)
+    return message if gate is None else message * gate[..., None]
+
+
+class _GatedCommNetCell(nn.Module):
+    """CommNet step with an optional IC3Net gate (``gate_config=None``: plain CommNet)."""
+
+    encoder_units: int
+    lstm_units: int
+    action_dim: int
+    gate_config: IC3NetConfig | None
+
+    @nn.compact
+    def __call__(self, carry, obs, alive, train, gate_action):
+        core = RecurrentCore(self.encoder_units, self.lstm_units, name="core")
+        learned = self.gate_config is not None and self.gate_config.gate == "learned"
+        if self.gate_config is None:
+            applied_gate = None
+        elif learned:
+            applied_gate = carry.gate
+        else:
+            applied_gate = jnp.ones(alive.shape, jnp.float32)
+        h, c, _ = message_lstm_step(
+            core,
+            lambda h: (commnet_message(h, alive, applied_gate), None),
+            dense(self.encoder_units, "message_proj"),
+            core.encode(obs),
+            carry.h,
+            carry.c,
+            rounds=1,
+        )
+        logits = dense(self.action_dim, "logits")(h)
+        value = dense(1, "value")(h)[..., 0]
+        if self.gate_config is None:
+            return LSTMCarry(h=h, c=c), ModelOutput(logits=logits, value=value)
+        if not learned:
+            ones = jnp.ones(alive.shape, jnp.float32)
+            return IC3NetCarry(h=h, c=c, gate=ones), ModelOutput(logits=logits, value=value, gate=ones)
+        gate_logits = dense(2, "gate")(h)
+        gate, log_prob = self._choose_gate(gate_logits, train, gate_action)
+        out = ModelOutput(logits=logits, value=value, gate_logits=gate_logits, gate=gate, gate_log_prob=log_prob)
+        return IC3NetCarry(h=h, c=c, gate=gate), out
+
+    def _choose_gate(self, gate_logits, train, gate_action):
+        """The gate decided at this step ``[..., N]`` (1 = talk) and its log-probability."""
+        cfg = self.gate_config
+        log_probs = jax.nn.log_softmax(gate_logits, axis=-1)
+        if cfg.gate_mode == "gumbel":
+            noisy = gate_logits
+            if train:
+                noisy = gate_logits + jax.random.gumbel(self.make_rng("gate"), gate_logits.shape)
+            soft = jax.nn.softmax(noisy / cfg.gate_temperature, axis=-1)
+            hard = jax.nn.one_hot(jnp.argmax(soft, axis=-1), 2, dtype=soft.dtype)
+            straight_through = hard + soft - jax.lax.stop_gradient(soft)
+            return straight_through[..., 1], jnp.sum(hard * log_probs, axis=-1)
+        if gate_action is not None:
+            choice = gate_action.astype(jnp.int32)
+        elif train:
+            choice = jax.random.categorical(self.make_rng("gate"), gate_logits, axis=-1)
+        else:
+            choice = jnp.argmax(gate_logits, axis=-1)
+        log_prob = jnp.take_along_axis(log_probs, choice[..., None], axis=-1)[..., 0]
+        return choice.astype(jnp.float32), log_prob
+
+
+def make_commnet(**config) -> Model:
+    """Build CommNet; keyword arguments are :class:`CommNetConfig` fields."""
+    cfg = CommNetConfig(**config)
+    return build_model(
+        "commnet",
+        cfg,
+        lambda action_dim: _GatedCommNetCell(cfg.encoder_units, cfg.lstm_units, action_dim, None),
+        LSTMCarry,
+        {"h": cfg.lstm_units, "c": cfg.lstm_units},
+    )
+
+
+def make_ic3net(**config) -> Model:
+    """Build IC3Net; keyword arguments are :class:`IC3NetConfig` fields."""
+    cfg = IC3NetConfig(**config)
+    learned = cfg.gate == "learned"
+    return build_model(
+        "ic3net",
+        cfg,
+        lambda action_dim: _GatedCommNetCell(cfg.encoder_units, cfg.lstm_units, action_dim, cfg),
+        IC3NetCarry,
+        {"h": cfg.lstm_units, "c": cfg.lstm_units, "gate": None},
+        rng_streams=("gate",) if learned else (),
+        accepts_gate_action=learned and cfg.gate_mode == "sample",
+    )
