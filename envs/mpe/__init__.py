@@ -18,11 +18,24 @@ from envs.mpe.sarnet import (
     make_physical_deception,
     make_predator_prey,
 )
+from envs.mpe.mpe2 import (
+    SimpleAdversary,
+    SimpleSpread,
+    SimpleSpreadParams,
+    SimpleTag,
+    SimpleTagParams,
+    make_simple_adversary,
+    make_simple_spread,
+    make_simple_tag,
+)
 from envs.registry import register
 
 register("cooperative_navigation", make_cooperative_navigation)
 register("predator_prey", make_predator_prey)
 register("physical_deception", make_physical_deception)
+register("simple_spread", make_simple_spread)
+register("simple_tag", make_simple_tag)
+register("simple_adversary", make_simple_adversary)
 
 __all__ = [
     "CooperativeNavigation",
@@ -34,7 +47,15 @@ __all__ = [
     "PhysicalDeceptionParams",
     "PredatorPrey",
     "PredatorPreyParams",
+    "SimpleAdversary",
+    "SimpleSpread",
+    "SimpleSpreadParams",
+    "SimpleTag",
+    "SimpleTagParams",
     "make_cooperative_navigation",
     "make_physical_deception",
     "make_predator_prey",
+    "make_simple_adversary",
+    "make_simple_spread",
+    "make_simple_tag",
 ]
