@@ -1,0 +1,1 @@
+"""Experiment presets, table scripts and benchmarks (not part of the library API)."""

@@ -1,0 +1,71 @@
+"""Attention analysis (the paper's Fig. 3 top): agent 1's attention over an
+episode against its normalised distances to the other agents.
+
+``python -m experiments.attention --seeds 5 [--budget STEPS] [--quick]``
+trains the SARNet cell (cooperative navigation N = 6) like the other tables,
+then records one evaluation episode per seed with the deterministic policy and
+writes ``attention_seed<i>.png``, ``attention_seed<i>.gif`` (the episode with
+attention edges) and ``attention.json`` (the recorded weights and distances,
+plus their Pearson correlation per seed: negative means closer agents get
+more attention). ``--run DIR`` analyses an existing run directory instead of
+training (e.g. a ``table1`` run of ``cn6/sarnet``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from experiments.tables import RESULTS, run_table
+from sarnet_jax import runs
+from sarnet_jax.evaluate import record_episode
+from sarnet_jax.render import attention_and_distances, plot_attention_analysis, render_episode
+
+
+def analyse(run_dir: Path, out: Path, team: str = "agents", agent: int = 0) -> dict[str, Any]:
+    """Record one episode per seed of ``run_dir`` and plot/save the analysis."""
+    loaded = runs.load(run_dir)
+    env, env_params = loaded.env
+    record = jax.jit(lambda p, k: record_episode(env, env_params, loaded.policy, p, k))
+    summary: dict[str, Any] = {"run_dir": str(run_dir), "agent": agent + 1, "team": team, "seeds": {}}
+    for i, seed in enumerate(loaded.seeds):
+        traj = record(loaded.seed_params(i), jax.random.key(20_000 + seed))
+        att, dist = attention_and_distances(env, traj, team, agent)
+        others = [j for j in range(att.shape[1]) if j != agent]
+        corr = float(np.corrcoef(att[:, others].ravel(), dist[:, others].ravel())[0, 1])
+        plot_attention_analysis(env, traj, team, out / f"attention_seed{seed}.png", agent=agent,
+                                title=f"SARNet, CN N={env.num_agents(team)}, seed {seed}")
+        render_episode(env, env_params, traj, out / f"attention_seed{seed}.gif", attention_teams=(team,),
+                       title=f"seed {seed}")
+        summary["seeds"][str(seed)] = {
+            "attention": att.tolist(),
+            "normalised_distance": dist.tolist(),
+            "pearson_attention_vs_distance": corr,
+        }
+        print(f"seed {seed}: corr(attention, normalised distance) = {corr:+.3f}")
+    runs.write_json(out / "attention.json", summary)
+    return summary
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("--run", type=Path, default=None)
+    p.add_argument("--out", type=Path, default=None)
+    p.add_argument("--quick", action="store_true")
+    known, rest = p.parse_known_args(argv)
+    if known.run is not None:
+        out = known.out or RESULTS / "attention"
+        out.mkdir(parents=True, exist_ok=True)
+        return analyse(known.run, out)
+    forwarded = rest + (["--quick"] if known.quick else []) + (["--out", str(known.out)] if known.out else [])
+    results = run_table("attention", forwarded)
+    out = known.out or (Path("runs") / "quick" / "attention" if known.quick else RESULTS / "attention")
+    return analyse(out / "runs" / "cn6_sarnet", out)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,282 @@
+"""Typed presets for every experiment of the paper.
+
+A :class:`Cell` is one entry of a results table: a trainer config (TD3 for the
+particle environments, REINFORCE for traffic junction), the evaluation
+protocol, the metric columns, the paper's numbers where they are sourced, and
+the environment-step budget per run.
+
+Tables (:data:`TABLES`, :func:`cells`):
+
+- ``table1``: cooperative navigation N = 6 and 10 × SARNet, TarMAC, CommNet,
+  IC3Net, MADDPG (recurrent, shared actor): reward, collisions, distance to the
+  nearest landmark, occupied landmarks (per agent and episode);
+- ``table2``: predator-prey 6 v 2 and 12 v 4 (the predators use the model, the
+  prey a CommNet, both trained) → captures per predator per episode; traffic
+  junction N = 6, 10, 20 (``tj6``/``tj10``/``tj20``, REINFORCE) → crash-free
+  episode fraction;
+- ``deception``: physical deception, 4 goal-knowing agents v 2 adversaries
+  (the original ``simple_adversary_6``; adversaries CommNet) → success of each
+  team and their difference;
+- ``memory``: the memory-unit ablation on cooperative navigation N = 6: SARNet
+  against SARNet with the memory read from ``m = 0`` (``memory=False``);
+- ``attention``: SARNet on cooperative navigation N = 6, whose trained policy
+  the attention analysis (Fig. 3 top) records.
+
+Budgets. The paper trains every particle run for 5e6 environment steps
+(200 environments; :data:`PAPER_BUDGET`) and TJ6 for 500k episodes (1e7
+steps). The defaults here (:data:`DEFAULT_BUDGETS`) are sized for a 2-core
+CPU: about 3 hours per table with 5 seeds, from a measured throughput of the
+TD3 trainer of roughly 340 environment steps per second on cooperative
+navigation N = 3 (32 environments, batch 32, shared 2-core CPU); larger teams
+are slower, so the N = 10 and 12 v 4 cells run the same budget for longer.
+They are 1-2 % of the paper's budget: the resulting numbers are early-training
+numbers, and the markdown says so next to each. ``paper_scale=True`` selects
+the paper's own sizes and budget instead.
+
+The TD3 presets at reduced budgets keep the paper's update-to-data ratio:
+50 environments, one update round every 5 vectorised steps with 64 chunks
+(10 steps) per agent = 2.56 sampled transitions per environment step, as the
+original's 256 × 10 per 1000 steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from sarnet_jax.evaluate import TJ_EVAL, EvalConfig
+from sarnet_jax.training.config import Config
+
+#: (column label, metric key of :func:`sarnet_jax.evaluate.evaluate`)
+CN_COLUMNS = (
+    ("Reward", "agents/reward"),
+    ("Coll.", "agents/collisions"),
+    ("Avg. dist.", "agents/min_dist"),
+    ("Occ. landmarks", "agents/occupied"),
+)
+PP_COLUMNS = (("# captures", "predators/captures"),)
+TJ_COLUMNS = (("Success (crash-free)", "crash_free"), ("Steps before first crash", "success_steps"))
+PD_COLUMNS = (
+    ("Team success (steps)", "agents/success"),
+    ("Adversary success (steps)", "adversaries/success"),
+    ("Deception (fraction diff.)", "deception"),
+)
+
+#: model name -> the label the paper uses
+MODELS = {"sarnet": "SARNet", "tarmac": "TarMAC", "commnet": "CommNet", "ic3net": "IC3Net", "rmaddpg": "MADDPG"}
+
+#: environment steps per run in the paper (TD3, particle environments)
+PAPER_BUDGET = 5_000_000
+#: environment steps per run in the paper's TJ6 command (500k episodes of 20 steps)
+PAPER_TJ_BUDGET = 10_000_000
+
+#: default per-run budgets (environment steps) of each table at 5 seeds on 2 CPU cores
+DEFAULT_BUDGETS = {"table1": 50_000, "table2": 50_000, "deception": 100_000, "memory": 100_000, "attention": 200_000}
+
+#: the paper's numbers per (table, cell name, column). The shared reference
+#: material (``shared/reference``) does not contain the paper's tables, so no
+#: number is sourced yet: every entry is unknown (None) and the markdown says so.
+PAPER_NUMBERS: dict[tuple[str, str, str], float] = {}
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """One table entry.
+
+    - ``table``/``name``: e.g. ``"table1"``, ``"cn6/sarnet"``;
+    - ``algo``: ``"td3"`` or ``"reinforce"``; ``config``: its trainer config;
+    - ``eval``: the evaluation protocol; ``columns``: (label, metric key);
+    - ``budget``: environment steps per run; ``paper_budget``: the paper's;
+    - ``paper``: column label → the paper's number or None (unknown).
+    """
+
+    table: str
+    name: str
+    label: str
+    algo: str
+    config: Config
+    eval: EvalConfig
+    columns: tuple[tuple[str, str], ...]
+    budget: int
+    paper_budget: int
+    paper: Mapping[str, float | None]
+    note: str = ""
+
+
+# ------------------------------------------------------------ trainer configs
+def td3_config(
+    env: str,
+    env_kwargs: Mapping[str, Any],
+    model: str,
+    *,
+    model_kwargs: Mapping[str, Any] | None = None,
+    team_models: Mapping[str, Any] | None = None,
+    budget: int,
+    quick: bool = False,
+    paper_scale: bool = False,
+) -> Config:
+    """A TD3 config for ``budget`` environment steps (see module docstring)."""
+    from sarnet_jax.algos.td3 import TD3Config, TeamModel
+
+    spec = TeamModel(model, dict(model_kwargs or {}))
+    common = dict(env=env, env_kwargs=dict(env_kwargs), model=spec, team_models=dict(team_models or {}))
+    if paper_scale:
+        return TD3Config(**common, total_env_steps=budget, prioritized=True)
+    if quick:
+        return TD3Config(
+            **common, num_envs=4, buffer_capacity=64, learning_starts=8, batch_size=8,
+            segment_chunks=1, total_env_steps=4 * 10 * 4, eval_envs=4, critic_units=32,
+        )
+    num_envs, chunk = 50, 10
+    total_chunks = max(1, budget // chunk)
+    learning_starts = min(10_000, max(64, total_chunks // 10))
+    rounds = budget // (num_envs * chunk)
+    warm = math.ceil(learning_starts / num_envs)
+    segment_chunks = max(1, (rounds - warm) // 20)
+    return TD3Config(
+        **common, num_envs=num_envs, chunk_len=chunk, buffer_capacity=max(learning_starts, min(100_000, total_chunks)),
+        learning_starts=learning_starts, batch_size=64, update_every=5, segment_chunks=segment_chunks,
+        total_env_steps=budget, eval_envs=num_envs,
+    )
+
+
+def reinforce_config(env: str, model: str, *, budget: int, quick: bool = False, paper_scale: bool = False) -> Config:
+    """SARNet's REINFORCE setting (:func:`~sarnet_jax.algos.reinforce.sarnet_preset`)
+    for ``budget`` environment steps; IC3Net's learned gate is sampled."""
+    import envs
+    from sarnet_jax.algos.reinforce import sarnet_preset
+    from sarnet_jax.algos.td3 import TeamModel
+
+    kwargs = {"gate": "learned", "gate_mode": "sample"} if model == "ic3net" else {}
+    spec = TeamModel(model, kwargs)
+    if quick:
+        return sarnet_preset(env=env, model=spec, num_envs=4, updates_per_epoch=2, num_epochs=2, eval_envs=4)
+    _, params = envs.make(env)
+    base = sarnet_preset(env=env, model=spec)
+    per_epoch = base.num_envs * base.episodes_per_update * int(params.max_steps) * base.updates_per_epoch
+    epochs = max(1, budget // per_epoch)
+    if paper_scale:
+        return base.replace(num_epochs=epochs)
+    return base.replace(num_epochs=epochs, epochs_per_segment=max(1, epochs // 20))
+
+
+# ------------------------------------------------------------------ tables
+TABLES = ("table1", "table2", "deception", "memory", "attention")
+
+
+def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[str, float | None]:
+    return {label: PAPER_NUMBERS.get((table, name, label)) for label, _ in columns}
+
+
+def _eval(quick: bool, base: EvalConfig = EvalConfig()) -> EvalConfig:
+    return EvalConfig(num_envs=4, num_rounds=1) if quick else base
+
+
+def cells(
+    table: str,
+    *,
+    budget: int | None = None,
+    quick: bool = False,
+    paper_scale: bool = False,
+    models: tuple[str, ...] | None = None,
+) -> list[Cell]:
+    """Every cell of ``table`` (one of :data:`TABLES`).
+
+    ``budget``: environment steps per run (default :data:`DEFAULT_BUDGETS`, or
+    the paper's with ``paper_scale``); ``quick``: tiny smoke-test sizes;
+    ``models``: restrict to these model names (default all five)."""
+    if table not in TABLES:
+        raise ValueError(f"unknown table {table!r}; expected one of {TABLES}")
+    chosen = tuple(MODELS) if models is None else tuple(models)
+    for m in chosen:
+        if m not in MODELS:
+            raise ValueError(f"unknown model {m!r} in models; expected names from {list(MODELS)}")
+    if budget is None:
+        budget = PAPER_BUDGET if paper_scale else DEFAULT_BUDGETS[table]
+    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
+        raise ValueError(f"budget must be a positive int of environment steps, got {budget!r}")
+    td3 = lambda env, kw, m, **more: td3_config(env, kw, m, budget=budget, quick=quick, paper_scale=paper_scale, **more)
+    out: list[Cell] = []
+
+    def add(name: str, label: str, algo: str, config: Config, ev: EvalConfig, columns, paper_budget: int, note: str = "") -> None:
+        out.append(Cell(table, name, label, algo, config, _eval(quick, ev), columns, budget, paper_budget,
+                        _paper(table, name, columns), note))
+
+    if table == "table1":
+        for n in (6, 10):
+            for m in chosen:
+                add(f"cn{n}/{m}", f"CN N={n} {MODELS[m]}", "td3", td3("cooperative_navigation", {"num_agents": n}, m),
+                    EvalConfig(), CN_COLUMNS, PAPER_BUDGET)
+    elif table == "table2":
+        prey = _prey_model()
+        for p, q in ((6, 2), (12, 4)):
+            for m in chosen:
+                add(f"pp{p}v{q}/{m}", f"PP {p}v{q} {MODELS[m]}", "td3",
+                    td3("predator_prey", {"num_predators": p, "num_prey": q}, m, team_models={"prey": prey}),
+                    EvalConfig(), PP_COLUMNS, PAPER_BUDGET, "prey: CommNet, trained alongside")
+        for n in (6, 10, 20):
+            for m in chosen:
+                add(f"tj{n}/{m}", f"TJ N={n} {MODELS[m]}", "reinforce",
+                    reinforce_config(f"tj{n}", m, budget=budget, quick=quick, paper_scale=paper_scale),
+                    TJ_EVAL, TJ_COLUMNS, PAPER_TJ_BUDGET, "categorical actions at evaluation (as the original)")
+    elif table == "deception":
+        for m in chosen:
+            add(f"pd4v2/{m}", f"PD 4v2 {MODELS[m]}", "td3",
+                td3("physical_deception", {"num_agents": 4, "num_adversaries": 2}, m,
+                    team_models={"adversaries": _prey_model()}),
+                EvalConfig(), PD_COLUMNS, PAPER_BUDGET, "adversaries: CommNet, trained alongside")
+    elif table == "memory":
+        for memory in (True, False):
+            name = "sarnet" if memory else "sarnet-no-memory"
+            add(f"cn6/{name}", f"CN N=6 SARNet{'' if memory else ' (no memory)'}", "td3",
+                td3("cooperative_navigation", {"num_agents": 6}, "sarnet", model_kwargs={"memory": memory}),
+                EvalConfig(), CN_COLUMNS, PAPER_BUDGET)
+    else:  # attention
+        add("cn6/sarnet", "CN N=6 SARNet", "td3", td3("cooperative_navigation", {"num_agents": 6}, "sarnet"),
+            EvalConfig(), CN_COLUMNS, PAPER_BUDGET)
+    return out
+
+
+def _prey_model() -> Any:
+    from sarnet_jax.algos.td3 import TeamModel
+
+    return TeamModel("commnet")
+
+
+def quickstart_config(budget: int = 40_000) -> Config:
+    """The README's default run: SARNet on cooperative navigation N = 3 with
+    TD3 for ``budget`` environment steps (a few minutes on two CPU cores,
+    compilation included)."""
+    from sarnet_jax.algos.td3 import TD3Config, TeamModel
+
+    num_envs, chunk = 32, 10
+    learning_starts = 320
+    rounds = budget // (num_envs * chunk)
+    warm = math.ceil(learning_starts / num_envs)
+    return TD3Config(
+        env="cooperative_navigation", env_kwargs={"num_agents": 3}, model=TeamModel("sarnet"),
+        num_envs=num_envs, chunk_len=chunk, buffer_capacity=5_000, learning_starts=learning_starts,
+        batch_size=32, update_every=5, segment_chunks=max(1, (rounds - warm) // 10), total_env_steps=budget,
+        eval_envs=num_envs,
+    )
+
+
+__all__ = [
+    "CN_COLUMNS",
+    "Cell",
+    "DEFAULT_BUDGETS",
+    "MODELS",
+    "PAPER_BUDGET",
+    "PAPER_NUMBERS",
+    "PAPER_TJ_BUDGET",
+    "PD_COLUMNS",
+    "PP_COLUMNS",
+    "TABLES",
+    "TJ_COLUMNS",
+    "cells",
+    "quickstart_config",
+    "reinforce_config",
+    "td3_config",
+]

@@ -1,0 +1,199 @@
+"""The driver behind ``python -m experiments.<table>`` and ``sarnet-jax table``.
+
+For each cell of a table (:func:`experiments.configs.cells`) it trains all
+seeds at once (vmapped; one compiled program per cell), resuming from the
+cell's run directory, evaluates every seed with the paper's protocol
+(:mod:`sarnet_jax.evaluate`), and writes into ``--out``
+(default ``experiments/results/<table>/``; ``--quick`` defaults to
+``runs/quick/<table>/`` so smoke numbers never land next to real ones):
+
+- ``results.json``: per cell the config, evaluation protocol, budget (and the
+  paper's), wall time, environment steps, every metric per seed and its
+  mean / std / 95 % CI, plus the command, git commit and date;
+- ``README.md``: a markdown table of mean ± 95 % CI next to the paper's
+  numbers (``unknown`` where the reference material does not give them);
+- ``curves/<cell>.png``: learning curves (one line per seed);
+- ``runs/<cell>/``: the run directories (checkpoints, ``metrics.csv``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import jax
+import numpy as np
+
+import envs
+from experiments import configs
+from sarnet_jax import runs
+from sarnet_jax.evaluate import aggregate_metrics, format_ci, make_evaluate
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def parser(table: str) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog=f"python -m experiments.{table}",
+        description=f"Train and evaluate every cell of '{table}' (see experiments/configs).",
+    )
+    p.add_argument("--seeds", type=int, default=5, help="training seeds per cell, run vmapped (default 5)")
+    p.add_argument("--budget", type=int, default=None,
+                   help=f"environment steps per run (default {configs.DEFAULT_BUDGETS[table]}; the paper: "
+                        f"{configs.PAPER_BUDGET} for particle envs)")
+    p.add_argument("--quick", action="store_true", help="smoke mode: tiny sizes, SARNet only unless --models, 2 seeds")
+    p.add_argument("--paper-scale", action="store_true", help="the paper's sizes and budget (days on a CPU)")
+    p.add_argument("--models", default=None, help=f"comma-separated subset of {','.join(configs.MODELS)}")
+    p.add_argument("--cells", default=None, help="only cells whose name contains one of these comma-separated strings")
+    p.add_argument("--out", type=Path, default=None, help="output directory")
+    p.add_argument("--truncated", action="store_true", help="also report the publication-time int()-truncated sums")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return p
+
+
+def run_table(table: str, argv: Sequence[str] | None = None) -> dict[str, Any]:
+    """Parse ``argv``, run the table, write its outputs; returns the results dict."""
+    args = parser(table).parse_args(argv)
+    if args.seeds < 1:
+        raise SystemExit(f"--seeds must be >= 1, got {args.seeds}")
+    seeds = 2 if args.quick and args.seeds == 5 else args.seeds
+    models = tuple(args.models.split(",")) if args.models else (("sarnet",) if args.quick else None)
+    try:
+        table_cells = configs.cells(table, budget=args.budget, quick=args.quick, paper_scale=args.paper_scale, models=models)
+    except ValueError as err:
+        raise SystemExit(str(err)) from err
+    if args.cells:
+        wanted = args.cells.split(",")
+        table_cells = [c for c in table_cells if any(w in c.name for w in wanted)]
+        if not table_cells:
+            raise SystemExit(f"--cells {args.cells!r} matches no cell of {table}")
+    out = args.out or (Path("runs") / "quick" / table if args.quick else RESULTS / table)
+    out.mkdir(parents=True, exist_ok=True)
+    results: dict[str, Any] = {
+        "table": table,
+        "command": " ".join([f"python -m experiments.{table}", *(argv if argv is not None else sys.argv[1:])]),
+        "git_commit": runs.git_commit(),
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "seeds": list(range(seeds)),
+        "quick": bool(args.quick),
+        "cells": {},
+    }
+    path = out / "results.json"
+    for cell in table_cells:
+        results["cells"][cell.name] = run_cell(cell, seeds, out, truncated=args.truncated, progress=not args.no_progress)
+        runs.write_json(path, results)  # after every cell: a long table survives an interruption
+    (out / "README.md").write_text(markdown(results, table_cells))
+    print(f"wrote {path} and {out / 'README.md'}")
+    return results
+
+
+def run_cell(cell: configs.Cell, num_seeds: int, out: Path, *, truncated: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Train ``num_seeds`` seeds of ``cell`` (vmapped), evaluate each, plot curves."""
+    from sarnet_jax.render import plot_curves
+
+    slug = cell.name.replace("/", "_")
+    seeds = tuple(range(num_seeds))
+    print(f"[{cell.table}] {cell.name}: {num_seeds} seed(s), {cell.budget} env steps each")
+    t0 = time.time()
+    outcome = runs.train(cell.config, out / "runs" / slug, seeds=seeds, progress=progress,
+                         checkpoint_every=max(1, cell.config.num_segments // 4))
+    train_wall = time.time() - t0
+    a = runs.algo(cell.algo)
+    params = a.actor_params(cell.config, outcome.runner_state)
+    env, env_params = envs.make(cell.config.env, **dict(cell.config.env_kwargs))
+    protocol = cell.eval.replace(truncate=truncated) if truncated else cell.eval
+    evaluate = make_evaluate(env, env_params, a.policy(cell.config), protocol, seeds=num_seeds > 1)
+    eval_keys = runs.seed_keys([10_000 + s for s in seeds])
+    t1 = time.time()
+    metrics = jax.device_get(evaluate(params, eval_keys))
+    eval_wall = time.time() - t1
+    per_seed = {k: np.atleast_1d(np.asarray(v, np.float64)).tolist() for k, v in sorted(metrics.items())}
+    rows = runs.read_metrics(out / "runs" / slug)
+    try:
+        plot_curves(rows, a.curve_keys(cell.config), out / "curves" / f"{slug}.png", title=cell.label)
+    except ValueError as err:
+        print(f"  no learning curve: {err}")
+    env_steps = np.asarray(jax.device_get(outcome.runner_state.env_steps)).reshape(-1)
+    return {
+        "label": cell.label,
+        "algo": cell.algo,
+        "config": cell.config.to_dict(),
+        "eval": cell.eval.to_dict() | {"truncate": truncated},
+        "budget_env_steps": cell.budget,
+        "paper_budget_env_steps": cell.paper_budget,
+        "env_steps_per_seed": env_steps.tolist(),
+        "train_wall_time_s": train_wall,
+        "eval_wall_time_s": eval_wall,
+        "columns": [list(c) for c in cell.columns],
+        "paper": dict(cell.paper),
+        "note": cell.note,
+        "per_seed": per_seed,
+        "aggregate": aggregate_metrics(per_seed),
+    }
+
+
+def _fmt(stats: dict[str, float] | None) -> str:
+    if stats is None:
+        return "n/a"
+    return format_ci(stats)
+
+
+def markdown(results: dict[str, Any], table_cells: Sequence[configs.Cell]) -> str:
+    """The results table: mean ± 95 % CI over seeds next to the paper's numbers."""
+    table = results["table"]
+    lines = [f"# {table}", ""]
+    if results.get("quick"):
+        lines += ["**Smoke run (`--quick`): tiny sizes, numbers are meaningless.**", ""]
+    lines += [
+        f"Command: `{results['command']}`  ",
+        f"Commit: `{results['git_commit']}`, date {results['date']}, seeds {results['seeds']}.",
+        "",
+        "Each entry: mean ± 95 % CI (Student t) over seeds of the per-seed evaluation mean; "
+        "`paper` is the published number where `shared/reference` gives it, else `unknown`.",
+        "",
+    ]
+    by_columns: dict[tuple, list[configs.Cell]] = {}
+    for cell in table_cells:
+        by_columns.setdefault(cell.columns, []).append(cell)
+    for columns, group in by_columns.items():
+        header = ["cell", "budget (env steps; paper)"]
+        for label, _ in columns:
+            header += [label, f"{label} (paper)"]
+        lines.append("| " + " | ".join(header) + " |")
+        lines.append("|" + "---|" * len(header))
+        for cell in group:
+            res = results["cells"].get(cell.name)
+            if res is None:
+                continue
+            row = [cell.label, f"{cell.budget:.3g} ({cell.paper_budget:.3g})"]
+            for label, key in columns:
+                row.append(_fmt(res["aggregate"].get(key)))
+                paper = cell.paper.get(label)
+                row.append("unknown" if paper is None else f"{paper:g}")
+            lines.append("| " + " | ".join(row) + " |")
+        lines.append("")
+    lines += [
+        "Notes:",
+        "- The paper's tables are not in the shared reference material, so every paper entry is `unknown`; "
+        "no agreement or disagreement with the paper can be stated yet.",
+        "- Budgets are far below the paper's (see the budget column): these are early-training numbers.",
+    ]
+    notes = sorted({c.note for c in table_cells if c.note})
+    lines += [f"- {n}." for n in notes]
+    walls = [r["train_wall_time_s"] for r in results["cells"].values()]
+    if walls:
+        lines.append(f"- Training wall time: {sum(walls) / 60:.1f} min over {len(walls)} cells.")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def main(table: str) -> None:
+    run_table(table)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit("run one table: python -m experiments.table1 (or table2, deception, memory, attention)")

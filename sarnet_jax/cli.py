@@ -1,0 +1,368 @@
+"""``sarnet-jax`` / ``python -m sarnet_jax``: train, evaluate, render, tables, benchmarks.
+
+Subcommands (``sarnet-jax <command> --help`` for the options of each):
+
+- ``train``: train a preset (default ``quickstart``: SARNet on cooperative
+  navigation N = 3, a few minutes on a CPU) or any environment × model, with a
+  progress bar of live metrics, ``metrics.csv``, checkpoints (a killed run
+  resumes from its run directory), then evaluate with the paper's protocol and
+  write ``eval.json``, ``curves.png`` and ``episode.gif``. Any trainer config
+  field can be set with ``--set FIELD=VALUE`` (parsed by the field's type).
+- ``eval``: the paper's protocol on a run directory's latest checkpoint
+  (per seed, plus mean / std / 95 % CI over seeds).
+- ``render``: a GIF of one episode (attention edges for SARNet / TarMAC) and
+  the learning curves of a run directory.
+- ``table``: one of the paper's tables (``experiments/<table>.py``).
+- ``bench``: one of ``experiments/bench_*.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import importlib
+import json
+import sys
+import typing
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Sequence
+
+BENCHES = ("envs", "tj", "train", "reinforce", "models")
+TJ_ENVS = ("tj6", "tj10", "tj20", "traffic_junction")
+
+
+# ----------------------------------------------------------------- helpers
+def _configs():
+    try:
+        from experiments import configs
+    except ImportError as err:  # pragma: no cover - only without the repository layout
+        raise SystemExit(f"the experiment presets are not importable ({err}); run from the repository") from err
+    return configs
+
+
+def preset_names() -> list[str]:
+    """``quickstart`` plus ``<table>/<cell>`` for every cell of every table."""
+    configs = _configs()
+    names = ["quickstart"]
+    for table in configs.TABLES:
+        names += [f"{table}/{c.name}" for c in configs.cells(table, quick=True)]
+    return names
+
+
+def parse_field_value(config_cls: type, assignment: str) -> tuple[str, Any]:
+    """``"FIELD=VALUE"`` → ``(field, value)`` converted by the field's annotation.
+
+    ints, floats, bools (``true``/``false``/``1``/``0``), strings; mappings and
+    nested configs as JSON. Unknown fields and unparsable values raise
+    ``ValueError`` naming the field and the expected type."""
+    if "=" not in assignment:
+        raise ValueError(f"--set expects FIELD=VALUE, got {assignment!r}")
+    name, raw = assignment.split("=", 1)
+    fields = {f.name: f for f in dataclasses.fields(config_cls)}
+    if name not in fields:
+        raise ValueError(f"--set: {config_cls.__name__} has no field {name!r}; fields: {sorted(fields)}")
+    hint = typing.get_type_hints(config_cls)[name]
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is typing.Union or str(origin) == "<class 'types.UnionType'>":
+        if raw.lower() in ("none", "null"):
+            return name, None
+        hint = next(a for a in args if a is not type(None))
+        origin = typing.get_origin(hint)
+    try:
+        if hint is bool:
+            if raw.lower() not in ("true", "false", "1", "0"):
+                raise ValueError("expected true/false")
+            return name, raw.lower() in ("true", "1")
+        if hint is int:
+            return name, int(raw)
+        if hint is float:
+            return name, float(raw)
+        if hint is str:
+            return name, raw
+        value = json.loads(raw)
+        if dataclasses.is_dataclass(hint):
+            return name, hint.from_dict(value) if hasattr(hint, "from_dict") else hint(**value)
+        if origin in (dict, Mapping, typing.Mapping) or hint in (dict, Mapping):
+            if not isinstance(value, dict):
+                raise ValueError("expected a JSON object")
+            return name, value
+        return name, value
+    except (ValueError, TypeError, json.JSONDecodeError) as err:
+        raise ValueError(f"--set {name}: cannot parse {raw!r} as {getattr(hint, '__name__', hint)}: {err}") from err
+
+
+def build_config(args: argparse.Namespace) -> tuple[Any, str]:
+    """The trainer config of ``train``'s options and a short name for it.
+
+    An invalid combination exits with the config's message (naming the field)."""
+    from sarnet_jax.training.config import ConfigError
+
+    try:
+        return _build_config(args)
+    except ConfigError as err:
+        raise SystemExit(f"invalid configuration: {err}") from err
+
+
+def _build_config(args: argparse.Namespace) -> tuple[Any, str]:
+    configs = _configs()
+    from sarnet_jax import runs
+
+    if args.env is not None or args.model is not None:
+        env = args.env or "cooperative_navigation"
+        model = args.model or "sarnet"
+        env_kwargs = json.loads(args.env_kwargs) if args.env_kwargs else {}
+        budget = args.budget or 50_000
+        if env in TJ_ENVS:
+            if env_kwargs:
+                raise SystemExit("--env-kwargs is not supported with the traffic-junction presets; use --set env_kwargs=...")
+            config = configs.reinforce_config(env, model, budget=budget)
+        else:
+            config = configs.td3_config(env, env_kwargs, model, budget=budget)
+        name = f"{env}_{model}"
+    elif args.preset == "quickstart":
+        config = configs.quickstart_config(args.budget or 40_000)
+        name = "quickstart"
+    else:
+        table, _, cell_name = args.preset.partition("/")
+        if table not in configs.TABLES or not cell_name:
+            raise SystemExit(f"unknown preset {args.preset!r}; see `sarnet-jax train --list-presets`")
+        matches = [c for c in configs.cells(table, budget=args.budget) if c.name == cell_name]
+        if not matches:
+            raise SystemExit(f"unknown preset {args.preset!r}; see `sarnet-jax train --list-presets`")
+        config = matches[0].config
+        name = args.preset.replace("/", "_")
+    if args.set:
+        cls = runs.algo_of(config).config_cls
+        try:
+            changes = dict(parse_field_value(cls, s) for s in args.set)
+            config = config.replace(**changes)
+        except ValueError as err:
+            raise SystemExit(str(err)) from err
+    return config, name
+
+
+def print_metrics(metrics: Mapping[str, Any], title: str = "evaluation") -> None:
+    """An aligned ``name  value`` listing (``_std`` entries folded in)."""
+    print(f"{title}:")
+    names = [k for k in sorted(metrics) if not k.endswith("_std")]
+    width = max((len(k) for k in names), default=0)
+    for k in names:
+        v = metrics[k]
+        std = metrics.get(f"{k}_std")
+        if isinstance(v, Mapping):
+            from sarnet_jax.evaluate import format_ci
+
+            print(f"  {k:<{width}}  {format_ci(v, 3)}  (mean ± 95% CI, {v['n']} seeds)")
+        elif std is not None:
+            print(f"  {k:<{width}}  {float(v):.4g}  (std over episodes {float(std):.4g})")
+        else:
+            print(f"  {k:<{width}}  {float(v):.4g}")
+
+
+def evaluate_run(run_dir: Path, *, num_envs: int | None, num_rounds: int | None, truncate: bool,
+                 greedy: bool = False, key: int = 10_000) -> dict[str, Any]:
+    """The protocol on ``run_dir``'s latest checkpoint; writes ``eval.json``.
+
+    Returns ``{"per_seed": {metric: [S]}, "aggregate": {...}, "protocol": ...}``."""
+    import jax
+    import numpy as np
+
+    from sarnet_jax import runs
+    from sarnet_jax.evaluate import Policy, aggregate_metrics, make_evaluate
+
+    loaded = runs.load(run_dir)
+    protocol = loaded.algo.eval_config(loaded.config)
+    changes = {k: v for k, v in (("num_envs", num_envs), ("num_rounds", num_rounds)) if v is not None}
+    protocol = protocol.replace(truncate=truncate, **changes)
+    policy = loaded.policy
+    if greedy:
+        policy = Policy(policy.models, {t: "greedy" if m == "categorical" else m for t, m in policy.modes.items()})
+    env, env_params = loaded.env
+    fn = make_evaluate(env, env_params, policy, protocol, seeds=len(loaded.seeds) > 1)
+    metrics = jax.device_get(fn(loaded.params, runs.seed_keys([key + s for s in loaded.seeds])))
+    per_seed = {k: np.atleast_1d(np.asarray(v, np.float64)).tolist() for k, v in sorted(metrics.items())}
+    report = {
+        "run_dir": str(run_dir),
+        "checkpoint_step": loaded.step,
+        "seeds": list(loaded.seeds),
+        "protocol": protocol.to_dict(),
+        "acting": dict(policy.modes),
+        "per_seed": per_seed,
+        "aggregate": aggregate_metrics(per_seed),
+    }
+    runs.write_json(Path(run_dir) / "eval.json", report)
+    return report
+
+
+def render_run(run_dir: Path, out: Path | None = None, *, seed_index: int = 0, key: int = 0, fps: float = 10.0) -> list[Path]:
+    """``episode.gif`` (one recorded episode) and ``curves.png`` of ``run_dir``."""
+    import jax
+
+    from sarnet_jax import runs
+    from sarnet_jax.evaluate import has_attention, record_episode
+    from sarnet_jax.render import plot_curves, render_episode
+
+    loaded = runs.load(run_dir)
+    if not 0 <= seed_index < len(loaded.seeds):
+        raise SystemExit(f"--seed-index must be in [0, {len(loaded.seeds)}), got {seed_index}")
+    env, env_params = loaded.env
+    traj = jax.jit(lambda p, k: record_episode(env, env_params, loaded.policy, p, k))(
+        loaded.seed_params(seed_index), jax.random.key(key)
+    )
+    teams = tuple(t for t in env.teams if has_attention(loaded.policy, t))
+    gif = out or Path(run_dir) / "episode.gif"
+    label = f"{loaded.config.env} {'/'.join(sorted({m.name for m in loaded.policy.models.values()}))}"
+    written = [render_episode(env, env_params, traj, gif, attention_teams=teams, fps=fps, title=label)]
+    rows = runs.read_metrics(run_dir)
+    if rows:
+        written.append(plot_curves(rows, loaded.algo.curve_keys(loaded.config), Path(run_dir) / "curves.png", title=label))
+    return written
+
+
+# ------------------------------------------------------------ subcommands
+def cmd_train(args: argparse.Namespace) -> int:
+    if args.list_presets:
+        print("\n".join(preset_names()))
+        return 0
+    from sarnet_jax import runs
+
+    config, name = build_config(args)
+    run_dir = args.run_dir or Path("runs") / name
+    seeds = tuple(range(args.seed, args.seed + args.seeds))
+    print(f"training {name} ({runs.algo_of(config).name}) in {run_dir}, seeds {list(seeds)}")
+    outcome = runs.train(config, run_dir, seeds=seeds, progress=not args.no_progress,
+                         checkpoint_every=args.checkpoint_every, num_segments=args.segments)
+    print(f"trained {outcome.result.segments_done} segments in {outcome.wall_time:.0f} s")
+    if not args.no_eval:
+        report = evaluate_run(run_dir, num_envs=args.eval_envs, num_rounds=args.eval_rounds, truncate=False)
+        _print_report(report)
+    if not args.no_render:
+        for p in render_run(run_dir):
+            print(f"wrote {p}")
+    return 0
+
+
+def _print_report(report: Mapping[str, Any]) -> None:
+    protocol = report["protocol"]
+    title = (f"evaluation ({protocol['num_rounds']} x {protocol['num_envs']} episodes, "
+             f"acting {sorted(set(report['acting'].values()))})")
+    if len(report["seeds"]) == 1:
+        print_metrics({k: v[0] for k, v in report["per_seed"].items()}, title)
+    else:
+        print_metrics({k: v for k, v in report["aggregate"].items() if not k.endswith("_std")}, title)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    report = evaluate_run(args.run, num_envs=args.envs, num_rounds=args.rounds, truncate=args.truncated,
+                          greedy=args.greedy, key=args.key)
+    _print_report(report)
+    print(f"wrote {Path(args.run) / 'eval.json'}")
+    return 0
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    for p in render_run(args.run, args.out, seed_index=args.seed_index, key=args.key, fps=args.fps):
+        print(f"wrote {p}")
+    return 0
+
+
+def cmd_table(args: argparse.Namespace) -> int:
+    configs = _configs()
+    if args.name not in configs.TABLES:
+        raise SystemExit(f"unknown table {args.name!r}; expected one of {configs.TABLES}")
+    if args.name == "attention":
+        from experiments import attention
+
+        attention.main(args.rest)
+    else:
+        from experiments.tables import run_table
+
+        run_table(args.name, args.rest)
+    return 0
+
+
+def available_benches() -> list[str]:
+    root = Path(__file__).resolve().parent.parent / "experiments"
+    return [b for b in BENCHES if (root / f"bench_{b}.py").exists()]
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    found = available_benches()
+    if args.name not in found:
+        raise SystemExit(f"no benchmark {args.name!r}; available: {found or 'none'} (experiments/bench_<name>.py)")
+    module = importlib.import_module(f"experiments.bench_{args.name}")
+    if not hasattr(module, "main"):
+        raise SystemExit(f"experiments/bench_{args.name}.py has no main(argv)")
+    module.main(list(args.rest))
+    return 0
+
+
+# ------------------------------------------------------------------ parser
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="sarnet-jax", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="command", metavar="{train,eval,render,table,bench}")
+
+    t = sub.add_parser("train", help="train a preset or environment x model, then evaluate and render",
+                       description="Train, then evaluate (paper protocol) and write curves.png / episode.gif.")
+    t.add_argument("--preset", default="quickstart", help="quickstart (default) or <table>/<cell>; see --list-presets")
+    t.add_argument("--list-presets", action="store_true", help="print the preset names and exit")
+    t.add_argument("--env", default=None, help="registered environment (instead of a preset)")
+    t.add_argument("--env-kwargs", default=None, help="JSON object of environment factory arguments")
+    t.add_argument("--model", default=None, help="sarnet, tarmac, commnet, ic3net or rmaddpg (instead of a preset)")
+    t.add_argument("--budget", type=int, default=None, help="environment steps per seed")
+    t.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a trainer config field (typed; repeatable)")
+    t.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
+    t.add_argument("--seeds", type=int, default=1, help="number of seeds, trained vmapped (default 1)")
+    t.add_argument("--run-dir", type=Path, default=None, help="run directory (default runs/<preset>)")
+    t.add_argument("--segments", type=int, default=None, help="stop after this many segments in total")
+    t.add_argument("--checkpoint-every", type=int, default=10, help="segments between checkpoints (default 10)")
+    t.add_argument("--eval-envs", type=int, default=None, help="evaluation environments (default: the protocol's)")
+    t.add_argument("--eval-rounds", type=int, default=None, help="evaluation episodes per environment")
+    t.add_argument("--no-eval", action="store_true", help="skip the evaluation")
+    t.add_argument("--no-render", action="store_true", help="skip curves.png and episode.gif")
+    t.add_argument("--no-progress", action="store_true", help="no progress bar")
+    t.set_defaults(func=cmd_train)
+
+    e = sub.add_parser("eval", help="evaluate a run directory with the paper's protocol")
+    e.add_argument("run", type=Path, help="run directory")
+    e.add_argument("--envs", type=int, default=None, help="environments per round (default 200; TJ 50)")
+    e.add_argument("--rounds", type=int, default=None, help="rounds of one episode per environment (default 4; TJ 80)")
+    e.add_argument("--truncated", action="store_true", help="also the publication-time int()-truncated sums (@int)")
+    e.add_argument("--greedy", action="store_true", help="argmax instead of sampled actions for discrete envs")
+    e.add_argument("--key", type=int, default=10_000, help="evaluation key offset (seed i uses key+i)")
+    e.set_defaults(func=cmd_eval)
+
+    r = sub.add_parser("render", help="GIF of one episode and the learning curves of a run directory")
+    r.add_argument("run", type=Path, help="run directory")
+    r.add_argument("--out", type=Path, default=None, help="GIF path (default <run>/episode.gif)")
+    r.add_argument("--seed-index", type=int, default=0, help="which trained seed to render")
+    r.add_argument("--key", type=int, default=0, help="episode key")
+    r.add_argument("--fps", type=float, default=10.0)
+    r.set_defaults(func=cmd_render)
+
+    tb = sub.add_parser("table", help="run one of the paper's tables (arguments are passed on)")
+    tb.add_argument("name", help="table1, table2, deception, memory or attention")
+    tb.add_argument("rest", nargs=argparse.REMAINDER, help="options of python -m experiments.<name>")
+    tb.set_defaults(func=cmd_table)
+
+    b = sub.add_parser("bench", help="run experiments/bench_<name>.py (arguments are passed on)")
+    b.add_argument("name", help=f"one of {', '.join(BENCHES)} (those present)")
+    b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark")
+    b.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; ``argv`` defaults to ``sys.argv[1:]``. No command = ``--help``."""
+    parser = build_parser()
+    args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+    if getattr(args, "func", None) is None:
+        parser.print_help()
+        return 0
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,472 @@
+"""The paper's evaluation protocol (``sarnet_original.md`` §6), for any trained policy.
+
+A :class:`Policy` is the acting side of a trained run: one model per team plus
+the rule that turns its logits into environment actions. It is what the
+trainers act with, minus exploration noise and dropout:
+
+- ``"softmax"``: ``softmax(ℓ)``, the particle environments' soft action vector
+  without Gumbel noise (TD3 ``action_mode="discrete"``; the original's
+  benchmark mode);
+- ``"tanh"``: ``(tanh(ℓ) + 1) / 2`` (TD3 ``action_mode="continuous"``);
+- ``"categorical"``: an integer sampled from ``softmax(ℓ)`` (REINFORCE on
+  traffic junction; the original benchmark still samples there);
+- ``"greedy"``: ``argmax ℓ`` (a deterministic variant for discrete envs).
+
+Models always run with ``train=False`` (dropout off, no gate noise).
+
+Protocol (:func:`evaluate`, defaults in :class:`EvalConfig`): ``num_rounds``
+rounds of one episode in each of ``num_envs`` fresh environments (particle
+environments: 4 × 200 = 800 episodes of 100 steps). One *sample* is one
+(episode, agent) pair; every ``info["benchmark"][team][name]`` quantity is
+summed over the steps of the episode:
+
+- cooperative navigation: ``agents/reward`` (the benchmark reward
+  ``−min_dist − collisions``, per agent, not team-summed), ``agents/collisions``
+  (every colliding pair counted for both agents at every step of contact),
+  ``agents/min_dist`` (distance to the nearest landmark), ``agents/occupied``;
+- predator-prey: ``predators/captures`` (prey touching that predator, summed
+  over steps: a sustained contact counts every step);
+- physical deception: ``<team>/success`` (steps with ``|p − g|² ≤ 0.6``) and
+  ``<team>/goal_dist``; ``deception`` = mean team success − mean adversary
+  success, both as fractions of the episode;
+- traffic junction: ``crash_free`` = fraction of episodes without any crash
+  (the IC3Net success rate, the original's "Flawless Episodes") and
+  ``success_steps`` = mean fraction of steps before the first crash (the
+  original's training-log measure).
+
+Every metric is the mean over samples; ``<name>_std`` is the standard deviation
+over samples (what the original ``benchmark.py`` printed). With
+``EvalConfig.truncate`` the per-step values are also truncated toward zero
+before summing, as the code at publication time did (``reward_ep +=
+int(rew)``); those metrics carry the suffix ``@int``. Across training seeds,
+:func:`aggregate_seeds` gives mean, sample standard deviation and the
+Student-t 95 % confidence interval.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from envs.spaces import Box, Discrete
+from sarnet_jax.models.base import Model, ModelOutput
+from sarnet_jax.training.actions import env_action, policy_action
+from sarnet_jax.training.config import Config, check_int
+
+ACTING_MODES = ("softmax", "tanh", "categorical", "greedy")
+
+Tree = Any
+
+
+# ------------------------------------------------------------------ config
+@dataclasses.dataclass(frozen=True)
+class EvalConfig(Config):
+    """How many episodes, and which variant of the metrics."""
+
+    #: environments run in lockstep per round (the original's ``num_env``)
+    num_envs: int = 200
+    #: rounds of one episode per environment (800 particle episodes = 4 × 200)
+    num_rounds: int = 4
+    #: also report the publication-time ``int()``-truncated sums (``@int`` keys)
+    truncate: bool = False
+
+    def validate(self) -> None:
+        check_int(self.num_envs, "num_envs", owner="EvalConfig")
+        check_int(self.num_rounds, "num_rounds", owner="EvalConfig")
+        if not isinstance(self.truncate, bool):
+            raise ValueError(f"EvalConfig.truncate must be a bool, got {self.truncate!r}")
+
+    @property
+    def num_episodes(self) -> int:
+        return self.num_envs * self.num_rounds
+
+
+#: the traffic-junction protocol of the original: 50 environments × 80 episodes
+TJ_EVAL = EvalConfig(num_envs=50, num_rounds=80)
+
+
+# ------------------------------------------------------------------ policy
+@dataclasses.dataclass(frozen=True)
+class Policy:
+    """The acting side of a trained run (static; the parameters are passed
+    separately so they can be traced, vmapped over seeds, or restored).
+
+    - ``models[team]``: that team's :class:`~sarnet_jax.models.base.Model`;
+    - ``modes[team]``: one of :data:`ACTING_MODES`.
+    """
+
+    models: Mapping[str, Model]
+    modes: Mapping[str, str]
+
+    def __post_init__(self) -> None:
+        if set(self.models) != set(self.modes):
+            raise ValueError(
+                f"Policy: models teams {sorted(self.models)} != modes teams {sorted(self.modes)}"
+            )
+        for team, mode in self.modes.items():
+            if mode not in ACTING_MODES:
+                raise ValueError(f"Policy.modes[{team!r}] must be one of {ACTING_MODES}, got {mode!r}")
+
+    @property
+    def teams(self) -> tuple[str, ...]:
+        return tuple(self.models)
+
+    def check_env(self, env: Any) -> None:
+        """Raise ``ValueError`` unless the policy covers ``env``'s teams with
+        modes that fit their action spaces."""
+        if set(env.teams) != set(self.models):
+            raise ValueError(f"Policy teams {sorted(self.models)} do not match {env.name} teams {list(env.teams)}")
+        for team in env.teams:
+            space, mode = env.action_space(team), self.modes[team]
+            if isinstance(space, Discrete) and mode not in ("categorical", "greedy"):
+                raise ValueError(
+                    f"Policy.modes[{team!r}]={mode!r} does not fit {env.name}'s Discrete({space.n}) "
+                    "actions; use 'categorical' or 'greedy'"
+                )
+            if isinstance(space, Box) and mode not in ("softmax", "tanh"):
+                raise ValueError(
+                    f"Policy.modes[{team!r}]={mode!r} does not fit {env.name}'s Box actions; "
+                    "use 'softmax' or 'tanh'"
+                )
+
+    def initial_carry(self, batch_shape: tuple[int, ...], team_sizes: Mapping[str, int]) -> dict[str, Any]:
+        """Zero recurrent state of every team, leaves ``[*batch_shape, n, ...]``."""
+        return {t: self.models[t].initial_carry(batch_shape, team_sizes[t]) for t in self.teams}
+
+    def act(
+        self,
+        params: Mapping[str, Tree],
+        carry: Mapping[str, Any],
+        obs: Mapping[str, jax.Array],
+        alive: Mapping[str, jax.Array],
+        key: jax.Array,
+    ) -> tuple[dict[str, Any], dict[str, jax.Array], dict[str, ModelOutput]]:
+        """One deterministic-network step for every team.
+
+        ``obs[team]: [..., n, obs_dim]``, ``alive[team]: bool[..., n]``.
+        Returns ``(carry, env_actions, outputs)``: environment actions
+        ``[..., n, A]`` (soft vectors) or ``int32[..., n]`` (discrete)."""
+        keys = dict(zip(self.teams, jax.random.split(key, len(self.teams))))
+        new_carry, actions, outputs = {}, {}, {}
+        for team in self.teams:
+            new_carry[team], out = self.models[team].apply(params[team], carry[team], obs[team], alive[team], None, False)
+            actions[team] = logits_to_action(keys[team], out.logits, self.modes[team])
+            outputs[team] = out
+        return new_carry, actions, outputs
+
+
+def logits_to_action(key: jax.Array, logits: jax.Array, mode: str) -> jax.Array:
+    """Environment action from ``logits: [..., A]`` under acting ``mode`` (no
+    exploration noise; ``key`` is used only by ``"categorical"``)."""
+    if mode == "softmax":
+        return env_action(policy_action(None, logits, "discrete", explore=False), "discrete")
+    if mode == "tanh":
+        return env_action(policy_action(None, logits, "continuous", explore=False), "continuous")
+    if mode == "categorical":
+        return jax.random.categorical(key, logits, axis=-1).astype(jnp.int32)
+    if mode == "greedy":
+        return jnp.argmax(logits, axis=-1).astype(jnp.int32)
+    raise ValueError(f"unknown acting mode {mode!r}; expected one of {ACTING_MODES}")
+
+
+def td3_policy(config: Any) -> Policy:
+    """The deterministic acting policy of a :class:`~sarnet_jax.algos.td3.TD3Config` run."""
+    import envs
+    from sarnet_jax import models
+
+    env, _ = envs.make(config.env, **dict(config.env_kwargs))
+    mode = "softmax" if config.action_mode == "discrete" else "tanh"
+    team_models = {
+        t: models.make(config.model_for(t).name, **dict(config.model_for(t).kwargs)) for t in env.teams
+    }
+    return Policy(team_models, {t: mode for t in env.teams})
+
+
+# ------------------------------------------------------------------ rollouts
+@struct.dataclass
+class EpisodeSums:
+    """Per-episode sums of one round, leading axis ``[E]`` environments.
+
+    - ``benchmark[team][name]``: ``[E, n]`` Σ_t of the per-agent benchmark value;
+    - ``benchmark_int[team][name]``: ``[E, n]`` Σ_t of ``trunc(value)`` (empty
+      dict unless truncation was requested);
+    - ``returns[team]``: ``[E, n]`` Σ_t of each agent's training reward;
+    - ``success``: ``[E]`` ``info["success"]`` after the last step (traffic
+      junction), or an empty array;
+    - ``success_steps``: ``[E]`` Σ_t ``info["success"]``, or an empty array.
+    """
+
+    benchmark: dict[str, dict[str, jax.Array]]
+    benchmark_int: dict[str, dict[str, jax.Array]]
+    returns: dict[str, jax.Array]
+    success: jax.Array
+    success_steps: jax.Array
+
+
+@struct.dataclass
+class _EpisodeCarry:
+    obs: dict[str, jax.Array]
+    env_state: Any
+    policy_carry: dict[str, Any]
+    sums: EpisodeSums
+
+
+def _team_sizes(env: Any) -> dict[str, int]:
+    return {t: int(env.num_agents(t)) for t in env.teams}
+
+
+def _probe_info(env: Any, env_params: Any) -> dict[str, Any]:
+    """Shapes of one step's ``info`` (traced abstractly, nothing runs)."""
+    key = jax.random.key(0)
+    _, state = jax.eval_shape(env.reset, key, env_params)
+    actions = jax.eval_shape(env.sample_actions, key)
+    return jax.eval_shape(lambda s, a: env.step(key, s, a, env_params)[5], state, actions)
+
+
+def _episode_step(
+    env: Any, env_params: Any, policy: Policy, params: Mapping[str, Tree], truncate: bool,
+    carry: _EpisodeCarry, key: jax.Array,
+) -> tuple[_EpisodeCarry, None]:
+    """One vectorised step of an evaluation episode (scan body)."""
+    key_act, key_env = jax.random.split(key)
+    num_envs = jax.tree.leaves(carry.obs)[0].shape[0]
+    alive = jax.vmap(env.alive)(carry.env_state)
+    policy_carry, actions, _ = policy.act(params, carry.policy_carry, carry.obs, alive, key_act)
+    obs, env_state, rewards, _, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+        jax.random.split(key_env, num_envs), carry.env_state, actions, env_params
+    )
+    sums = carry.sums
+    raw = info.get("benchmark", {})
+    bench = {t: {k: raw[t][k] for k in sums.benchmark[t]} for t in sums.benchmark}
+    new_bench = jax.tree.map(lambda acc, v: acc + v.astype(jnp.float32), sums.benchmark, bench)
+    new_int = (
+        jax.tree.map(lambda acc, v: acc + jnp.trunc(v.astype(jnp.float32)), sums.benchmark_int, bench)
+        if truncate else sums.benchmark_int
+    )
+    has_success = "success" in info
+    success = info["success"].astype(jnp.float32) if has_success else sums.success
+    sums = EpisodeSums(
+        benchmark=new_bench,
+        benchmark_int=new_int,
+        returns={t: sums.returns[t] + rewards[t] for t in policy.teams},
+        success=success,
+        success_steps=sums.success_steps + success if has_success else sums.success_steps,
+    )
+    return _EpisodeCarry(obs, env_state, policy_carry, sums), None
+
+
+def run_episodes(
+    env: Any,
+    env_params: Any,
+    policy: Policy,
+    params: Mapping[str, Tree],
+    key: jax.Array,
+    config: EvalConfig = EvalConfig(),
+) -> EpisodeSums:
+    """``config.num_rounds`` rounds of one episode in ``config.num_envs``
+    fresh environments; leaves of the result are ``[R, E, ...]``.
+
+    Pure and jittable (``env``, ``policy``, ``config`` static)."""
+    policy.check_env(env)
+    sizes = _team_sizes(env)
+    info = _probe_info(env, env_params)
+    bench_keys = {t: sorted(info.get("benchmark", {}).get(t, {})) for t in env.teams}
+    has_success = "success" in info
+    num_envs, steps = config.num_envs, int(env_params.max_steps)
+
+    def zeros_per_agent() -> dict[str, dict[str, jax.Array]]:
+        return {t: {k: jnp.zeros((num_envs, sizes[t])) for k in bench_keys[t]} for t in env.teams if bench_keys[t]}
+
+    def one_round(_, round_key):
+        key_reset, key_steps = jax.random.split(round_key)
+        obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key_reset, num_envs), env_params)
+        empty = jnp.zeros((num_envs,) if has_success else (0,))
+        sums = EpisodeSums(
+            benchmark=zeros_per_agent(),
+            benchmark_int=zeros_per_agent() if config.truncate else {},
+            returns={t: jnp.zeros((num_envs, sizes[t])) for t in env.teams},
+            success=empty,
+            success_steps=empty,
+        )
+        start = _EpisodeCarry(obs, env_state, policy.initial_carry((num_envs,), sizes), sums)
+        body = lambda c, k: _episode_step(env, env_params, policy, params, config.truncate, c, k)
+        final, _ = jax.lax.scan(body, start, jax.random.split(key_steps, steps))
+        return None, final.sums
+
+    _, sums = jax.lax.scan(one_round, None, jax.random.split(key, config.num_rounds))
+    return sums
+
+
+def protocol_metrics(sums: EpisodeSums, episode_len: int) -> dict[str, jax.Array]:
+    """Scalar metrics from :func:`run_episodes`' sums (see module docstring).
+
+    Means and standard deviations over (episode, agent) samples."""
+    out: dict[str, jax.Array] = {}
+
+    def add(name: str, samples: jax.Array) -> None:
+        out[name] = jnp.mean(samples)
+        out[f"{name}_std"] = jnp.std(samples)
+
+    for team, per_key in sums.benchmark.items():
+        for name, v in per_key.items():
+            add(f"{team}/{name}", v)
+    for team, per_key in sums.benchmark_int.items():
+        for name, v in per_key.items():
+            add(f"{team}/{name}@int", v)
+    for team, r in sums.returns.items():
+        out[f"return/{team}"] = jnp.mean(jnp.sum(r, -1))  # team-summed episode return
+    if sums.success.size:
+        out["crash_free"] = jnp.mean(sums.success)
+        out["success_steps"] = jnp.mean(sums.success_steps) / episode_len
+    bench = sums.benchmark
+    if all(t in bench and "success" in bench[t] for t in ("agents", "adversaries")):
+        frac = lambda t: jnp.mean(bench[t]["success"]) / episode_len
+        out["deception"] = frac("agents") - frac("adversaries")
+    return out
+
+
+def evaluate(
+    env: Any,
+    env_params: Any,
+    policy: Policy,
+    params: Mapping[str, Tree],
+    key: jax.Array,
+    config: EvalConfig = EvalConfig(),
+) -> dict[str, jax.Array]:
+    """The protocol's scalar metrics for one set of trained parameters.
+
+    Jittable; ``jax.vmap`` over ``(params, key)`` evaluates stacked seeds."""
+    sums = run_episodes(env, env_params, policy, params, key, config)
+    return protocol_metrics(sums, int(env_params.max_steps))
+
+
+def make_evaluate(env: Any, env_params: Any, policy: Policy, config: EvalConfig = EvalConfig(), *, seeds: bool = False):
+    """A jitted ``(params, key) -> metrics``; with ``seeds=True`` it is vmapped
+    over a leading seed axis of both ``params`` and ``key``."""
+    fn = lambda p, k: evaluate(env, env_params, policy, p, k, config)
+    return jax.jit(jax.vmap(fn) if seeds else fn)
+
+
+# ------------------------------------------------------------ one episode
+@struct.dataclass
+class Trajectory:
+    """One recorded episode of one environment (for rendering and analysis).
+
+    - ``states``: the env state before each step, leaves ``[T, ...]``, plus
+      ``final_state`` after the last step (before any auto-reset);
+    - ``obs[team]: [T, n, obs_dim]``, ``actions[team]``, ``rewards[team]: [T, n]``,
+      ``alive[team]: bool[T, n]``;
+    - ``attention[team]: [T, n, n]`` receiver × sender weights (zeros for
+      models without attention), ``has_attention[team]`` bool scalar.
+    """
+
+    states: Any
+    final_state: Any
+    obs: dict[str, jax.Array]
+    actions: dict[str, jax.Array]
+    rewards: dict[str, jax.Array]
+    alive: dict[str, jax.Array]
+    attention: dict[str, jax.Array]
+
+
+def record_episode(
+    env: Any, env_params: Any, policy: Policy, params: Mapping[str, Tree], key: jax.Array
+) -> Trajectory:
+    """Run and record one episode (batch of one, unbatched outputs).
+
+    Jittable (``env``, ``policy`` static)."""
+    policy.check_env(env)
+    sizes = _team_sizes(env)
+    key_reset, key_steps = jax.random.split(key)
+    obs, state = env.reset(key_reset, env_params)
+
+    def body(c, k):
+        obs, state, carry = c
+        key_act, key_env = jax.random.split(k)
+        alive = env.alive(state)
+        carry, actions, outputs = policy.act(params, carry, obs, alive, key_act)
+        next_obs, next_state, rewards, _, _, info = env.step_env(key_env, state, actions, env_params)
+        att = {
+            t: outputs[t].attention if outputs[t].attention is not None else jnp.zeros((sizes[t], sizes[t]))
+            for t in policy.teams
+        }
+        rec = dict(state=state, obs=obs, actions=actions, rewards=rewards, alive=alive, attention=att)
+        return (next_obs, next_state, carry), rec
+
+    carry0 = policy.initial_carry((), sizes)
+    (_, final_state, _), rec = jax.lax.scan(
+        body, (obs, state, carry0), jax.random.split(key_steps, int(env_params.max_steps))
+    )
+    return Trajectory(
+        states=rec["state"], final_state=final_state, obs=rec["obs"], actions=rec["actions"],
+        rewards=rec["rewards"], alive=rec["alive"], attention=rec["attention"],
+    )
+
+
+def has_attention(policy: Policy, team: str) -> bool:
+    """Whether ``team``'s model reports attention (SARNet, TarMAC)."""
+    return policy.models[team].name in ("sarnet", "tarmac")
+
+
+# ----------------------------------------------------------------- seeds
+def t_quantile_975(dof: int) -> float:
+    """Two-sided 95 % Student-t critical value for ``dof`` degrees of freedom."""
+    from scipy import stats
+
+    return float(stats.t.ppf(0.975, dof))
+
+
+def aggregate_seeds(values: Sequence[float] | np.ndarray) -> dict[str, float]:
+    """Mean, sample standard deviation (ddof 1) and the half-width of the
+    Student-t 95 % confidence interval of the mean over seeds.
+
+    One seed gives ``std = ci95 = nan`` (no spread can be estimated)."""
+    x = np.asarray(values, np.float64).reshape(-1)
+    if x.size == 0:
+        raise ValueError("aggregate_seeds: no values")
+    n = int(x.size)
+    mean = float(np.mean(x))
+    if n == 1:
+        return {"mean": mean, "std": math.nan, "ci95": math.nan, "n": n}
+    std = float(np.std(x, ddof=1))
+    return {"mean": mean, "std": std, "ci95": t_quantile_975(n - 1) * std / math.sqrt(n), "n": n}
+
+
+def aggregate_metrics(per_seed: Mapping[str, Sequence[float] | np.ndarray]) -> dict[str, dict[str, float]]:
+    """:func:`aggregate_seeds` for every metric of ``{name: [S] values}``."""
+    return {name: aggregate_seeds(v) for name, v in per_seed.items()}
+
+
+def format_ci(stats: Mapping[str, float], digits: int = 2) -> str:
+    """``"mean ± ci95"`` (or just the mean for a single seed)."""
+    if math.isnan(stats.get("ci95", math.nan)):
+        return f"{stats['mean']:.{digits}f}"
+    return f"{stats['mean']:.{digits}f} ± {stats['ci95']:.{digits}f}"
+
+
+__all__ = [
+    "ACTING_MODES",
+    "TJ_EVAL",
+    "EpisodeSums",
+    "EvalConfig",
+    "Policy",
+    "Trajectory",
+    "aggregate_metrics",
+    "aggregate_seeds",
+    "evaluate",
+    "format_ci",
+    "has_attention",
+    "logits_to_action",
+    "make_evaluate",
+    "protocol_metrics",
+    "record_episode",
+    "run_episodes",
+    "t_quantile_975",
+]

@@ -1,0 +1,394 @@
+"""Run directories and the algorithm adapters behind the CLI and the table scripts.
+
+An :class:`Algo` adapts a trainer package (TD3, REINFORCE) to one interface:
+its config class, its trainer factory, the acting :class:`~sarnet_jax.evaluate.Policy`
+of a config, where the trained actor parameters sit in its runner state, and
+its default evaluation protocol.
+
+A *run directory* holds one training run (one or several vmapped seeds):
+
+- ``config.json``: the trainer config (``Config.to_json``), enough to rebuild it;
+- ``run.json``: algorithm name, seeds, command line, git commit, wall time,
+  environment steps;
+- ``metrics.csv``: one row per segment (per-seed metrics are ``name[i]``);
+- ``checkpoints/<segments done>/``: the whole runner state (stacked over seeds);
+- ``eval.json``, ``curves.png``, ``episode.gif``: written by the CLI.
+
+:func:`train` trains (or resumes) a run directory; :func:`load` restores its
+latest checkpoint and returns the policy and parameters for evaluation and
+rendering.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+
+import envs
+from sarnet_jax.evaluate import TJ_EVAL, EvalConfig, Policy, td3_policy
+from sarnet_jax.training import Checkpointer, RunResult, run as host_loop
+from sarnet_jax.training.config import Config, ConfigError
+
+Tree = Any
+
+
+# ----------------------------------------------------------------- adapters
+@dataclasses.dataclass(frozen=True)
+class Algo:
+    """One trainer behind a common interface.
+
+    - ``config_cls``: its frozen :class:`~sarnet_jax.training.Config` class;
+    - ``make_trainer(config)``: object with ``init``, ``train_segment``,
+      ``num_segments`` and (TD3) ``warmup``;
+    - ``policy(config) -> Policy``: the deterministic acting policy;
+    - ``actor_params(runner_state) -> {team: params}``;
+    - ``eval_config(config) -> EvalConfig``: the paper's protocol for its env;
+    - ``postfix_keys``: metrics shown on the progress bar;
+    - ``curve_keys``: metrics plotted as learning curves;
+    - ``finite_keys``: metric prefixes the NaN guard checks.
+    """
+
+    name: str
+    config_cls: type
+    make_trainer: Callable[[Any], Any]
+    policy: Callable[[Any], Policy]
+    actor_params: Callable[[Any, Any], dict[str, Tree]]
+    eval_config: Callable[[Any], EvalConfig]
+    postfix_keys: Callable[[Any], tuple[str, ...]]
+    curve_keys: Callable[[Any], tuple[str, ...]]
+    finite_keys: tuple[str, ...] = ("loss/",)
+
+
+def _env_teams(config: Any) -> tuple[str, ...]:
+    env, _ = envs.make(config.env, **dict(config.env_kwargs))
+    return tuple(env.teams)
+
+
+def _td3() -> Algo:
+    from sarnet_jax.algos.td3 import TD3Config, make_trainer
+
+    def curves(c: Any) -> tuple[str, ...]:
+        return tuple(f"return/{t}" for t in _env_teams(c))
+
+    return Algo(
+        name="td3",
+        config_cls=TD3Config,
+        make_trainer=make_trainer,
+        policy=td3_policy,
+        actor_params=lambda config, runner: runner.train.actor,
+        eval_config=lambda c: EvalConfig(),
+        postfix_keys=lambda c: (*curves(c)[:1], "loss/actor"),
+        curve_keys=curves,
+    )
+
+
+def reinforce_policy(config: Any, sample: bool = True) -> Policy:
+    """The acting policy of a :class:`~sarnet_jax.algos.reinforce.ReinforceConfig`
+    run: the model without dropout, actions sampled from ``softmax(ℓ)`` (the
+    original benchmark) or, with ``sample=False``, the argmax."""
+    from sarnet_jax import models
+
+    env, _ = envs.make(config.env, **dict(config.env_kwargs))
+    model = models.make(config.model.name, **dict(config.model.kwargs))
+    mode = "categorical" if sample else "greedy"
+    return Policy({t: model for t in env.teams}, {t: mode for t in env.teams})
+
+
+def _reinforce() -> Algo:
+    from sarnet_jax.algos.reinforce import ReinforceConfig, make_trainer
+
+    def params(config: Any, runner: Any) -> dict[str, Tree]:
+        return {t: runner.train.params for t in _env_teams(config)}
+
+    return Algo(
+        name="reinforce",
+        config_cls=ReinforceConfig,
+        make_trainer=make_trainer,
+        policy=reinforce_policy,
+        actor_params=params,
+        eval_config=lambda c: TJ_EVAL,
+        postfix_keys=lambda c: ("train/success", "eval/success", "loss/total"),
+        curve_keys=lambda c: ("train/success", "eval/success"),
+    )
+
+
+_ALGOS: dict[str, Callable[[], Algo]] = {"td3": _td3, "reinforce": _reinforce}
+
+
+def algo(name: str) -> Algo:
+    """The adapter of a registered algorithm (``td3``, ``reinforce``)."""
+    if name not in _ALGOS:
+        raise ValueError(f"unknown algorithm {name!r}; expected one of {sorted(_ALGOS)}")
+    return _ALGOS[name]()
+
+
+def algo_of(config: Config) -> Algo:
+    """The adapter whose config class ``config`` is an instance of."""
+    for name in _ALGOS:
+        a = algo(name)
+        if isinstance(config, a.config_cls):
+            return a
+    raise TypeError(f"no algorithm takes a {type(config).__name__}")
+
+
+# ------------------------------------------------------------- compilation
+@dataclasses.dataclass(frozen=True)
+class Compiled:
+    """Jitted entry points of one config; ``seeds`` > 1 vmaps every one over a
+    leading seed axis."""
+
+    trainer: Any
+    init: Callable[[jax.Array], Any]
+    warmup: Callable[[Any], Any] | None
+    train_segment: Callable[[Any], tuple[Any, dict[str, Any]]]
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled(algo_name: str, config_json: str, vmapped: bool) -> Compiled:
+    a = algo(algo_name)
+    trainer = a.make_trainer(a.config_cls.from_json(config_json))
+    wrap = jax.vmap if vmapped else (lambda f: f)
+    warmup = getattr(trainer, "warmup", None)
+    # CPU buffers cannot be donated (jax warns and copies), so donate elsewhere only
+    donate = (0,) if jax.default_backend() != "cpu" else ()
+    return Compiled(
+        trainer=trainer,
+        init=jax.jit(wrap(trainer.init)),
+        warmup=jax.jit(wrap(warmup)) if warmup is not None else None,
+        train_segment=jax.jit(wrap(trainer.train_segment), donate_argnums=donate),
+    )
+
+
+def compiled(config: Config, num_seeds: int = 1) -> Compiled:
+    """Cached :class:`Compiled` for ``config`` (vmapped when ``num_seeds > 1``)."""
+    return _compiled(algo_of(config).name, config.to_json(), num_seeds > 1)
+
+
+def seed_keys(seeds: Sequence[int]) -> jax.Array:
+    """One key per seed (``[S]``), or a single key for one seed."""
+    keys = [jax.random.key(int(s)) for s in seeds]
+    return keys[0] if len(keys) == 1 else jnp.stack(keys)
+
+
+# ----------------------------------------------------------------- metadata
+def git_commit() -> str | None:
+    """The repository's HEAD commit (None outside a git checkout)."""
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
+            text=True, timeout=10, check=True,
+        )
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    return json.loads(path.read_text())
+
+
+def _write_json(path: Path, data: Any) -> None:
+    path.write_text(json.dumps(data, indent=2, sort_keys=True, default=_json_default) + "\n")
+
+
+def _json_default(x: Any) -> Any:
+    if hasattr(x, "tolist"):
+        return x.tolist()
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
+
+
+def write_json(path: str | os.PathLike, data: Any) -> None:
+    """JSON with sorted keys (numpy/jax arrays become lists)."""
+    _write_json(Path(path), data)
+
+
+# ----------------------------------------------------------------- training
+@dataclasses.dataclass
+class TrainOutcome:
+    """What :func:`train` returns."""
+
+    run_dir: Path
+    config: Config
+    seeds: tuple[int, ...]
+    result: RunResult
+    wall_time: float
+
+    @property
+    def runner_state(self) -> Any:
+        return self.result.runner_state
+
+
+def train(
+    config: Config,
+    run_dir: str | os.PathLike,
+    *,
+    seeds: Sequence[int] = (0,),
+    num_segments: int | None = None,
+    checkpoint_every: int = 10,
+    max_to_keep: int | None = 2,
+    progress: bool = True,
+    extra_meta: dict[str, Any] | None = None,
+) -> TrainOutcome:
+    """Train ``config`` in ``run_dir`` (resuming its latest checkpoint).
+
+    Several ``seeds`` are trained at once, vmapped (one compiled program; the
+    runner state and checkpoints carry a leading seed axis). A run directory
+    that already holds a different config or other seeds is a
+    :class:`ConfigError`. ``num_segments`` (default the config's) is the total
+    to reach, counting resumed ones."""
+    a = algo_of(config)
+    seeds = tuple(int(s) for s in seeds)
+    if not seeds:
+        raise ValueError("train: seeds must not be empty")
+    out = Path(run_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    config_path, meta_path = out / "config.json", out / "run.json"
+    if config_path.exists():
+        stored = a.config_cls.from_json(config_path.read_text())
+        if stored != config:
+            raise ConfigError(f"train: {config_path} holds a different config; use a new run directory")
+    else:
+        config_path.write_text(config.to_json())
+    meta = _read_json(meta_path) if meta_path.exists() else {}
+    if meta.get("seeds", list(seeds)) != list(seeds):
+        raise ConfigError(f"train: {meta_path} was trained with seeds {meta['seeds']}, not {list(seeds)}")
+    meta.update({
+        "algo": a.name,
+        "seeds": list(seeds),
+        "command": " ".join(sys.argv),
+        "git_commit": git_commit(),
+        **(extra_meta or {}),
+    })
+    _write_json(meta_path, meta)
+
+    comp = compiled(config, len(seeds))
+    total = comp.trainer.num_segments if num_segments is None else num_segments
+    start_time = time.time()
+    checkpointer = Checkpointer(out / "checkpoints", max_to_keep=max_to_keep)
+    try:
+        fresh = comp.init(seed_keys(seeds))
+        restored = checkpointer.restore_latest(fresh)
+        if restored is None:
+            start, state = 0, fresh if comp.warmup is None else comp.warmup(fresh)
+        else:
+            start, state, _ = restored
+        result = host_loop(
+            comp.train_segment,
+            state,
+            total,
+            start_segment=start,
+            checkpointer=checkpointer,
+            checkpoint_every=checkpoint_every,
+            config=config,
+            csv_path=out / "metrics.csv",
+            progress=progress,
+            postfix_keys=_postfix(a.postfix_keys(config), len(seeds)),
+            finite_keys=a.finite_keys,
+        )
+    finally:
+        checkpointer.close()
+    wall = time.time() - start_time
+    env_steps = jax.device_get(result.runner_state.env_steps)
+    meta.update({
+        "wall_time_s": meta.get("wall_time_s", 0.0) + wall,
+        "segments_done": result.segments_done,
+        "env_steps_per_seed": int(jnp.max(jnp.asarray(env_steps))),
+    })
+    _write_json(meta_path, meta)
+    return TrainOutcome(out, config, seeds, result, wall)
+
+
+def _postfix(keys: Sequence[str], num_seeds: int) -> tuple[str, ...]:
+    return tuple(keys) if num_seeds == 1 else tuple(f"{k}[0]" for k in keys)
+
+
+# ------------------------------------------------------------------ loading
+@dataclasses.dataclass(frozen=True)
+class LoadedRun:
+    """A restored run: config, policy, parameters (leading ``[S]`` axis when
+    several seeds were trained), and the run's metadata."""
+
+    run_dir: Path
+    algo: Algo
+    config: Config
+    policy: Policy
+    params: dict[str, Tree]
+    seeds: tuple[int, ...]
+    step: int
+    meta: dict[str, Any]
+
+    @property
+    def env(self) -> tuple[Any, Any]:
+        return envs.make(self.config.env, **dict(self.config.env_kwargs))
+
+    def seed_params(self, index: int) -> dict[str, Tree]:
+        """Parameters of one seed (the only set when one seed was trained)."""
+        if len(self.seeds) == 1:
+            return self.params
+        return jax.tree.map(lambda x: x[index], self.params)
+
+
+def load(run_dir: str | os.PathLike) -> LoadedRun:
+    """Restore the latest readable checkpoint of ``run_dir``."""
+    out = Path(run_dir)
+    meta_path, config_path = out / "run.json", out / "config.json"
+    for p in (meta_path, config_path):
+        if not p.exists():
+            raise FileNotFoundError(f"load: {out} is not a run directory (missing {p.name})")
+    meta = _read_json(meta_path)
+    a = algo(meta["algo"])
+    config = a.config_cls.from_json(config_path.read_text())
+    seeds = tuple(meta["seeds"])
+    comp = compiled(config, len(seeds))
+    template = jax.eval_shape(comp.init, seed_keys(seeds))
+    with Checkpointer(out / "checkpoints") as ckpt:
+        restored = ckpt.restore_latest(template)
+    if restored is None:
+        raise FileNotFoundError(f"load: {out / 'checkpoints'} holds no checkpoint")
+    step, state, _ = restored
+    params = a.actor_params(config, state)
+    return LoadedRun(out, a, config, a.policy(config), params, seeds, int(step), meta)
+
+
+def read_metrics(run_dir: str | os.PathLike) -> list[dict[str, float]]:
+    """The rows of ``run_dir/metrics.csv`` as floats (empty list when absent)."""
+    import csv
+
+    path = Path(run_dir) / "metrics.csv"
+    if not path.exists():
+        return []
+    rows = []
+    with path.open(newline="") as f:
+        for r in csv.DictReader(f):
+            rows.append({k: float(v) if v not in ("", None) else float("nan") for k, v in r.items()})
+    return rows
+
+
+__all__ = [
+    "Algo",
+    "Compiled",
+    "LoadedRun",
+    "TrainOutcome",
+    "algo",
+    "algo_of",
+    "compiled",
+    "git_commit",
+    "load",
+    "read_metrics",
+    "reinforce_policy",
+    "seed_keys",
+    "train",
+    "write_json",
+]
