@@ -1,0 +1,210 @@
+"""Spreading independent runs over every device and host JAX can see.
+
+A sweep (or a batch of seeds) is a set of independent training runs laid out
+on one leading *run* axis. This module shards that axis over a 1-D device
+mesh, so one command uses 1 CPU, 8 GPUs or a TPU slice, on one host or many:
+
+- :func:`initialize` starts ``jax.distributed`` when the launch asks for it
+  (explicit arguments, the ``SARNET_*`` environment variables, or the cluster
+  auto-detection of SLURM / Open MPI / Cloud TPU); a no-op on one process.
+- :func:`run_mesh` builds the ``Mesh(devices, ("runs",))``;
+  :func:`run_sharding` the ``NamedSharding`` that splits a leading axis over it.
+- :func:`put_global` turns a host array that every process holds identically
+  into a global ``jax.Array`` laid out with that sharding (each process only
+  materialises its addressable shards).
+- :func:`gather` brings a (possibly multi-host) result back to every host as
+  numpy.
+- :func:`pad_to_multiple` pads a leading axis (by repeating its last row) so
+  it divides evenly over the devices.
+
+Launch commands are in ``docs/scaling.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Sequence
+from typing import Any
+
+import jax
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+#: name of the mesh axis that independent runs are spread over
+RUN_AXIS = "runs"
+
+_ENV_COORDINATOR = "SARNET_COORDINATOR"
+_ENV_NUM_PROCESSES = "SARNET_NUM_PROCESSES"
+_ENV_PROCESS_ID = "SARNET_PROCESS_ID"
+
+
+def initialize(
+    coordinator_address: str | None = None,
+    num_processes: int | None = None,
+    process_id: int | None = None,
+    *,
+    auto: bool = False,
+) -> bool:
+    """Start multi-host JAX if this launch is multi-process; return whether it did.
+
+    Precedence: explicit arguments, then ``SARNET_COORDINATOR`` (``host:port``
+    of process 0), ``SARNET_NUM_PROCESSES`` and ``SARNET_PROCESS_ID``; with
+    ``auto=True`` and none of those, ``jax.distributed.initialize()`` is
+    called bare so JAX auto-detects SLURM, Open MPI or a Cloud TPU slice.
+    Without any of these it does nothing (one process). Must run before the
+    first computation touches a device. Calling it again after a successful
+    start is a no-op.
+    """
+    coordinator_address = coordinator_address or os.environ.get(_ENV_COORDINATOR)
+    if num_processes is None and os.environ.get(_ENV_NUM_PROCESSES):
+        num_processes = _env_int(_ENV_NUM_PROCESSES)
+    if process_id is None and os.environ.get(_ENV_PROCESS_ID):
+        process_id = _env_int(_ENV_PROCESS_ID)
+    if _distributed_started():
+        return True
+    if coordinator_address is None and num_processes is None and process_id is None:
+        if not auto:
+            return False
+        jax.distributed.initialize()
+        return True
+    missing = [
+        name
+        for name, value in (
+            ("coordinator_address", coordinator_address),
+            ("num_processes", num_processes),
+            ("process_id", process_id),
+        )
+        if value is None
+    ]
+    if missing:
+        raise ValueError(
+            f"initialize: multi-host launch needs coordinator_address, num_processes and process_id "
+            f"(or {_ENV_COORDINATOR}, {_ENV_NUM_PROCESSES}, {_ENV_PROCESS_ID}); missing {missing}"
+        )
+    if not 0 <= process_id < num_processes:
+        raise ValueError(f"initialize: process_id={process_id} must be in [0, num_processes={num_processes})")
+    jax.distributed.initialize(
+        coordinator_address=coordinator_address, num_processes=num_processes, process_id=process_id
+    )
+    return True
+
+
+def _env_int(name: str) -> int:
+    raw = os.environ[name]
+    try:
+        return int(raw)
+    except ValueError:
+        raise ValueError(f"environment variable {name} must be an int, got {raw!r}") from None
+
+
+def _distributed_started() -> bool:
+    try:
+        from jax._src import distributed
+
+        return distributed.global_state.client is not None
+    except (ImportError, AttributeError):  # private API moved: assume not started
+        return False
+
+
+def is_main_process() -> bool:
+    """True on the process that writes files (process 0)."""
+    return jax.process_index() == 0
+
+
+def run_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
+    """A 1-D mesh named ``"runs"`` over ``devices`` (default: every device of
+    every process, ``jax.devices()``)."""
+    devices = list(jax.devices() if devices is None else devices)
+    if not devices:
+        raise ValueError("run_mesh: devices must not be empty")
+    if len({d.id for d in devices}) != len(devices):
+        raise ValueError(f"run_mesh: devices must be distinct, got ids {[d.id for d in devices]}")
+    return Mesh(np.array(devices, dtype=object), (RUN_AXIS,))
+
+
+def run_sharding(mesh: Mesh) -> NamedSharding:
+    """Split the leading axis over the mesh's ``"runs"`` axis; replicate the rest."""
+    return NamedSharding(mesh, PartitionSpec(RUN_AXIS))
+
+
+def pad_to_multiple(tree: Any, multiple: int) -> tuple[Any, int]:
+    """Pad every leaf's leading axis to a multiple of ``multiple`` by repeating
+    its last row; returns ``(padded, original_length)``.
+
+    Repeating a real row (not zeros) keeps padded runs numerically ordinary
+    (no NaN from zero learning rates or keys); their results are dropped."""
+    if multiple < 1:
+        raise ValueError(f"pad_to_multiple: multiple must be >= 1, got {multiple}")
+    leaves = jax.tree.leaves(tree)
+    if not leaves:
+        raise ValueError("pad_to_multiple: tree has no leaves")
+    length = int(np.shape(leaves[0])[0])
+    if any(int(np.shape(x)[0]) != length for x in leaves):
+        raise ValueError(f"pad_to_multiple: leading axes differ: {[np.shape(x) for x in leaves]}")
+    if length == 0:
+        raise ValueError("pad_to_multiple: leading axis is empty")
+    target = math.ceil(length / multiple) * multiple
+    if target == length:
+        return tree, length
+
+    def pad(x):
+        x = np.asarray(x)
+        return np.concatenate([x, np.repeat(x[-1:], target - length, axis=0)], axis=0)
+
+    return jax.tree.map(pad, tree), length
+
+
+def put_global(tree: Any, sharding: NamedSharding) -> Any:
+    """Host numpy leaves (identical on every process) → global ``jax.Array``
+    leaves laid out with ``sharding``; each process builds only the shards on
+    its own devices, so this works unchanged on one host or many."""
+
+    def put(x):
+        x = np.asarray(x)
+        return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+    return jax.tree.map(put, tree)
+
+
+def gather(tree: Any) -> Any:
+    """Global arrays → numpy on every process (an all-gather across hosts when
+    there are several; a device-to-host copy otherwise)."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        return jax.tree.map(np.asarray, multihost_utils.process_allgather(tree, tiled=True))
+    return jax.tree.map(np.asarray, jax.device_get(tree))
+
+
+def device_memory_budget(device: jax.Device, fraction: float = 0.75) -> int:
+    """Bytes one device can give a sweep: ``fraction`` of its memory limit
+    (accelerators), or of physical RAM shared by the host's CPU devices."""
+    if not 0.0 < fraction <= 1.0:
+        raise ValueError(f"device_memory_budget: fraction must be in (0, 1], got {fraction}")
+    stats = None
+    try:
+        stats = device.memory_stats()
+    except (RuntimeError, NotImplementedError):
+        stats = None
+    if stats and stats.get("bytes_limit"):
+        return int(stats["bytes_limit"] * fraction)
+    try:
+        physical = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        physical = 8 * 2**30  # no sysconf (non-POSIX): assume a modest 8 GiB host
+    local_cpus = max(1, sum(d.platform == device.platform for d in jax.local_devices()))
+    return int(physical * fraction / local_cpus)
+
+
+__all__ = [
+    "RUN_AXIS",
+    "device_memory_budget",
+    "gather",
+    "initialize",
+    "is_main_process",
+    "pad_to_multiple",
+    "put_global",
+    "run_mesh",
+    "run_sharding",
+]

@@ -1,0 +1,219 @@
+"""Sweeps: spaces, planning, chunking, equality with individual runs, output.
+
+The machinery is tested on the tiny toy trainer of ``_sweep_toy`` (compiles in
+about a second); ``test_td3_swept_point_equals_individual_run`` (slow) checks
+the same equality on a tiny real TD3 configuration.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+
+import jax
+import numpy as np
+import pytest
+from _sweep_toy import HParams, ToyConfig, make_trainer
+
+import sarnet_jax
+from sarnet_jax import sweep as sweep_mod
+from sarnet_jax.sweep import (
+    Choice,
+    Grid,
+    LogUniform,
+    Random,
+    Uniform,
+    make_plan,
+    parse_space_arg,
+    space_points,
+)
+from sarnet_jax.training.config import ConfigError
+
+CONFIG = ToyConfig()
+SPACE = {"lr": [0.02, 0.1, 0.05], "momentum": [0.0, 0.5]}
+SEEDS = [0, 3, 5]  # not 0..n-1: the key of seed s must be jax.random.key(s)
+
+
+def individual_run(config: ToyConfig, seed: int) -> dict[str, np.ndarray]:
+    """The run a sweep point must reproduce, outside any sweep."""
+    _, metrics = _train_jit(jax.random.key(seed), HParams.from_config(config))
+    return jax.tree.map(np.asarray, metrics)
+
+
+_train_jit = jax.jit(lambda key, hp: make_trainer(CONFIG).train(key, hp))
+
+
+@pytest.fixture(scope="module")
+def full():
+    return sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2)
+
+
+# ------------------------------------------------------------------ spaces
+def test_grid_points_are_the_product_in_field_order():
+    points = space_points(Grid(SPACE))
+    assert points == [{"lr": a, "momentum": b} for a, b in itertools.product(SPACE["lr"], SPACE["momentum"])]
+    assert space_points(SPACE) == points  # a plain mapping is a grid
+    explicit = [{"lr": 0.1, "momentum": 0.2}, {"lr": 0.3, "momentum": 0.0}]
+    assert space_points(explicit) == explicit
+
+
+def test_random_space_is_reproducible_and_in_bounds():
+    space = Random({"lr": LogUniform(1e-4, 1e-1), "noise": Uniform(0.0, 0.5), "momentum": Choice((0.0, 0.9))}, 64, seed=3)
+    points = space.points()
+    assert points == space.points() and len(points) == 64
+    assert points != Random(space.distributions, 64, seed=4).points()
+    lrs = np.array([p["lr"] for p in points])
+    assert np.all((lrs >= 1e-4) & (lrs <= 1e-1))
+    # log-uniform: about as many points per decade
+    decades = np.histogram(np.log10(lrs), bins=[-4, -3, -2, -1])[0]
+    assert decades.min() >= 10
+    assert all(0.0 <= p["noise"] <= 0.5 for p in points)
+    assert {p["momentum"] for p in points} == {0.0, 0.9}
+
+
+def test_parse_space_arg():
+    assert parse_space_arg("lr=1e-3,3e-4") == ("lr", [1e-3, 3e-4])
+    assert parse_space_arg("gamma=uniform:0.9:0.99") == ("gamma", Uniform(0.9, 0.99))
+    assert parse_space_arg("lr=loguniform:1e-4:1e-2") == ("lr", LogUniform(1e-4, 1e-2))
+    assert parse_space_arg("tau=choice:0.01,0.05") == ("tau", Choice((0.01, 0.05)))
+    with pytest.raises(ValueError, match="name=values"):
+        parse_space_arg("lr")
+    with pytest.raises(ValueError, match="low:high"):
+        parse_space_arg("lr=uniform:1")
+    with pytest.raises(ValueError, match="low must be > 0"):
+        LogUniform(0.0, 1.0)
+
+
+def test_bad_points_are_rejected_naming_the_field():
+    with pytest.raises(ConfigError, match=r"ToyConfig\.batch is static"):
+        sarnet_jax.sweep(CONFIG, {"batch": [4, 8]}, 1, metric="loss")
+    with pytest.raises(ConfigError, match="has no field 'learning_rate'"):
+        sarnet_jax.sweep(CONFIG, {"learning_rate": [0.1]}, 1, metric="loss")
+    with pytest.raises(ConfigError, match=r"point 1 \{'lr': -0\.1\} is invalid: ToyConfig\.lr"):
+        sarnet_jax.sweep(CONFIG, {"lr": [0.1, -0.1]}, 1, metric="loss")
+    with pytest.raises(ValueError, match="seeds must be distinct"):
+        sarnet_jax.sweep(CONFIG, {"lr": [0.1]}, [1, 1], metric="loss")
+    with pytest.raises(ValueError, match="mode must be"):
+        sarnet_jax.sweep(CONFIG, {"lr": [0.1]}, 1, metric="loss", mode="best")
+
+
+# ---------------------------------------------------------------- planning
+@pytest.mark.parametrize("capacity", [None, 1, 2, 3, 5, 8])
+def test_plan_covers_every_run_once_within_capacity(capacity):
+    for points, seeds, devices in itertools.product(range(1, 6), range(1, 7), (1, 2, 3, 4)):
+        plan = make_plan(points, seeds, devices, capacity)
+        assert seeds % plan.seeds_per_group == 0
+        assert plan.groups_per_call % devices == 0
+        if capacity is not None:
+            assert plan.runs_per_device <= max(capacity, 1)
+        runs = [
+            (p, s0 + j)
+            for p, s0 in (plan.group(g) for g in range(plan.num_groups))
+            for j in range(plan.seeds_per_group)
+        ]
+        assert sorted(runs) == [(p, s) for p in range(points) for s in range(seeds)]
+        assert plan.num_calls * plan.groups_per_call == plan.num_groups + plan.padding
+        # fewest calls possible at this capacity
+        per_call = devices * (math.inf if capacity is None else capacity)
+        assert plan.num_calls == max(1, math.ceil(points * seeds / per_call))
+
+
+def test_plan_spreads_seeds_over_devices_when_points_are_few():
+    plan = make_plan(1, 16, 4)
+    assert (plan.num_calls, plan.runs_per_device, plan.padding) == (1, 4, 0)
+    plan = make_plan(3, 4, 4)  # 12 runs on 4 devices: 3 each, no padding
+    assert (plan.num_calls, plan.runs_per_device, plan.padding) == (1, 3, 0)
+
+
+# ----------------------------------------------------------------- running
+def test_swept_point_equals_individual_run(full):
+    assert full.metrics["loss"].shape == (6, 3, CONFIG.num_segments)
+    for p, s in [(0, 0), (4, 2), (5, 1)]:
+        alone = individual_run(full.configs[p], SEEDS[s])
+        for name, value in alone.items():
+            np.testing.assert_allclose(full.metrics[name][p, s], value, rtol=1e-6, atol=1e-7, err_msg=name)
+    # points really differ (hyperparameters reached the trainer)
+    assert not np.allclose(full.metrics["loss"][0], full.metrics["loss"][1])
+
+
+def test_ranking_and_scores(full):
+    tail = full.metrics["loss"][:, :, -2:].mean(-1)
+    np.testing.assert_allclose(full.scores, tail)
+    means = [row["mean"] for row in full.rows()]
+    assert means == sorted(means)  # mode="min": best (lowest) first
+    assert full.best[0] == full.points[int(np.argmin(tail.mean(1)))]
+
+
+def test_max_parallel_splits_into_calls_with_equal_results(full):
+    chunked = sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, max_parallel=4)
+    assert chunked.plan.runs_per_device <= 4 and chunked.plan.num_calls == 5
+    for name in full.metrics:
+        np.testing.assert_allclose(chunked.metrics[name], full.metrics[name], rtol=1e-6, atol=1e-7)
+    assert chunked.order == full.order
+
+
+def test_memory_budget_triggers_chunking(full):
+    needed = full.timing["memory_per_device_bytes"]
+    assert needed is not None and needed > 0
+    small = sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, memory_budget=needed // 3)
+    assert small.plan.num_calls > 1
+    assert small.timing["memory_per_device_bytes"] <= needed // 3
+    np.testing.assert_allclose(small.metrics["loss"], full.metrics["loss"], rtol=1e-6, atol=1e-7)
+
+
+def test_unknown_metric_fails_before_running(full):
+    with pytest.raises(ValueError, match=r"metric 'return' is not among the trainer's metrics \['loss', 'w_err'\]"):
+        sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="return")
+
+
+def test_write_json_markdown_and_reproducible_configs(full, tmp_path):
+    full.write(tmp_path)
+    data = json.loads((tmp_path / "sweep.json").read_text())
+    assert data["metric"] == "loss" and data["seeds"] == SEEDS
+    ranking = data["ranking"]
+    assert [r["point"] for r in ranking] == full.order
+    top = ranking[0]
+    assert set(top["per_seed"]) == {"0", "3", "5"}
+    assert top["per_seed"]["3"] == pytest.approx(full.scores[top["point"], 1])
+    assert len(top["curve"]["5"]) == CONFIG.num_segments
+    assert ToyConfig.from_dict(top["config"]) == full.configs[top["point"]]
+    for p, cfg in enumerate(full.configs):
+        assert ToyConfig.from_json((tmp_path / "configs" / f"point_{p}.json").read_text()) == cfg
+    md = (tmp_path / "sweep.md").read_text()
+    assert "| rank | point | lr | momentum | mean | std | seed 0 | seed 3 | seed 5 |" in md
+    assert md.count("\n| ") == 1 + len(full.points)
+
+
+def test_cli_main(tmp_path, capsys):
+    argv = [
+        "--algo", "_sweep_toy:ToyConfig", "--set", "num_segments=2", "--grid", "lr=0.05,0.1",
+        "--seeds", "2", "--metric", "loss", "--mode", "min", "--out", str(tmp_path),
+    ]
+    assert sweep_mod.main(argv) == 0
+    data = json.loads((tmp_path / "sweep.json").read_text())
+    assert [r["values"]["lr"] for r in data["ranking"]] == [0.1, 0.05]  # larger lr converges faster here
+    assert data["ranking"][0]["config"]["num_segments"] == 2
+    assert "sweep.json" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        sweep_mod.main(argv[:4] + ["--seeds", "2", "--metric", "loss", "--out", str(tmp_path)])  # no space
+
+
+# -------------------------------------------------------------------- TD3
+@pytest.mark.slow
+def test_td3_swept_point_equals_individual_run():
+    from sarnet_jax.algos.td3 import HParams as TD3HParams
+    from sarnet_jax.algos.td3 import TD3Config, TeamModel
+    from sarnet_jax.algos.td3 import make_trainer as make_td3
+
+    config = TD3Config(
+        env="cooperative_navigation", env_kwargs={"num_agents": 3, "max_steps": 4},
+        model=TeamModel("rmaddpg", {"encoder_units": 8, "lstm_units": 8}),
+        num_envs=2, chunk_len=2, update_every=2, buffer_capacity=16, learning_starts=4, batch_size=2,
+        critic_units=8, segment_chunks=2, total_env_steps=24, eval_envs=2,
+    )
+    result = sarnet_jax.sweep(config, {"actor_lr": [1e-3, 3e-3]}, [0, 1], metric="return/agents")
+    point = result.configs[1]
+    _, alone = jax.jit(lambda k, h: make_td3(config).train(k, h))(jax.random.key(1), TD3HParams.from_config(point))
+    for name, value in alone.items():
+        np.testing.assert_allclose(result.metrics[name][1, 1], np.asarray(value), rtol=1e-5, atol=1e-6, err_msg=name)
