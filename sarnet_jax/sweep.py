@@ -793,7 +793,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="output directory (sweep.json, sweep.md, configs/)")
     parser.add_argument("--distributed", action="store_true",
                         help="multi-host: call jax.distributed.initialize (SARNET_* env vars or auto-detection)")
-    parser.set_defaults(func=run_cli)
+    parser.set_defaults(func=_cmd_sweep)
 
 
 def add_cli(subparsers: Any) -> argparse.ArgumentParser:
@@ -856,16 +856,21 @@ def run_cli(args: argparse.Namespace) -> SweepResult:
     return result
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    """``func`` of the parsed namespace: run, exit 0; bad input exits 2 with the message."""
+    try:
+        run_cli(args)
+    except (ConfigError, ValueError) as err:
+        raise SystemExit(f"sarnet-jax sweep: error: {err}") from err
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``sarnet-jax sweep ...`` as a standalone entry point."""
     parser = argparse.ArgumentParser(prog="sarnet-jax sweep", description=__doc__.split("\n\n")[0])
     add_arguments(parser)
     args = parser.parse_args(argv)
-    try:
-        args.func(args)
-    except (ConfigError, ValueError) as err:
-        parser.error(str(err))
-    return 0
+    return args.func(args)
 
 
 # ``sarnet_jax.sweep(config, space, seeds, ...)`` calls :func:`sweep` while
@@ -894,3 +899,6 @@ __all__ = [
     "space_points",
     "sweep",
 ]
+
+if __name__ == "__main__":  # python -m sarnet_jax.sweep ...
+    sys.exit(main())

@@ -199,6 +199,21 @@ def test_cli_main(tmp_path, capsys):
         sweep_mod.main(argv[:4] + ["--seeds", "2", "--metric", "loss", "--out", str(tmp_path)])  # no space
 
 
+def test_add_cli_registers_a_sweep_subcommand():
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="sarnet-jax")
+    sweep_mod.add_cli(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["sweep", "--grid", "actor_lr=1e-3,3e-4", "--seeds", "0,2", "--metric", "return/agents",
+                              "--out", "runs/x"])
+    assert args.command == "sweep" and callable(args.func)
+    assert sweep_mod.build_space(args) == Grid({"actor_lr": [1e-3, 3e-4]})
+    args = parser.parse_args(["sweep", "--random", "actor_lr=loguniform:1e-4:1e-2", "--random", "tau=0.01,0.05",
+                              "--num-points", "3", "--metric", "m", "--out", "x"])
+    space = sweep_mod.build_space(args)
+    assert space == Random({"actor_lr": LogUniform(1e-4, 1e-2), "tau": Choice((0.01, 0.05))}, 3, 0)
+
+
 # -------------------------------------------------------------------- TD3
 @pytest.mark.slow
 def test_td3_swept_point_equals_individual_run():
