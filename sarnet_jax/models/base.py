@@ -11,7 +11,9 @@ trainer:
 - ``apply(params, carry, obs, alive, key, train) -> (carry, ModelOutput)`` for
   one time step, with ``obs: [..., N, obs_dim]`` and ``alive: bool[..., N]``.
   ``train=True`` enables dropout (and the gate's sampling noise); ``train=False``
-  is deterministic.
+  is deterministic and ``key`` may then be None. A learned, sampled IC3Net gate
+  also accepts ``apply(..., gate_action=g)`` (``[..., N]``) to replay recorded
+  gate decisions; every other model rejects it.
 """
 
 from __future__ import annotations
@@ -31,8 +33,10 @@ class ModelOutput:
     - ``value``: ``[..., N]`` state-value head (REINFORCE baseline), or None.
     - ``attention``: ``[..., N, N]`` receiver-by-sender weights (SARNet, TarMAC), or None.
     - ``gate_logits``: ``[..., N, 2]`` communication-gate logits (IC3Net), or None;
-      ``gate``: ``[..., N]`` the gate actually applied (0/1), or None;
-      ``gate_log_prob``: ``[..., N]`` log-probability of the sampled gate, or None.
+      ``gate``: ``[..., N]`` the gate chosen at this step (0/1; index 1 of the
+      logits = talk), which gates the *next* step's messages, or None;
+      ``gate_log_prob``: ``[..., N]`` log-probability of the sampled gate
+      (``gate_mode="sample"`` only), or None.
     - ``memory``: ``[..., N, d_m]`` SARNet's memory vector, or None.
     """
 

@@ -142,9 +142,8 @@ class _GatedCommNetCell(nn.Module):
         return IC3NetCarry(h=h, c=c, gate=gate), out
 
     def _choose_gate(self, gate_logits, train, gate_action):
-        """The gate decided at this step ``[..., N]`` (1 = talk) and its log-probability."""
+        """The gate decided at this step ``[..., N]`` (1 = talk) and, for a sampled gate, its log-probability."""
         cfg = self.gate_config
-        log_probs = jax.nn.log_softmax(gate_logits, axis=-1)
         if cfg.gate_mode == "gumbel":
             noisy = gate_logits
             if train:
@@ -152,13 +151,15 @@ class _GatedCommNetCell(nn.Module):
             soft = jax.nn.softmax(noisy / cfg.gate_temperature, axis=-1)
             hard = jax.nn.one_hot(jnp.argmax(soft, axis=-1), 2, dtype=soft.dtype)
             straight_through = hard + soft - jax.lax.stop_gradient(soft)
-            return straight_through[..., 1], jnp.sum(hard * log_probs, axis=-1)
+            # no log-probability: this gate is trained by the path derivative, not as an action
+            return straight_through[..., 1], None
         if gate_action is not None:
             choice = gate_action.astype(jnp.int32)
         elif train:
             choice = jax.random.categorical(self.make_rng("gate"), gate_logits, axis=-1)
         else:
             choice = jnp.argmax(gate_logits, axis=-1)
+        log_probs = jax.nn.log_softmax(gate_logits, axis=-1)
         log_prob = jnp.take_along_axis(log_probs, choice[..., None], axis=-1)[..., 0]
         return choice.astype(jnp.float32), log_prob
 
