@@ -87,6 +87,17 @@ def timeit(fn, *args, repeats: int = 3) -> float:
     return best
 
 
+def time_chained(fn, state, repeats: int):
+    """Best wall time of ``state = fn(state)[0]`` for a function that donates
+    its state (so the replay buffer is updated in place, as in training)."""
+    best = math.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        state = jax.block_until_ready(fn(state))[0]
+        best = min(best, time.perf_counter() - t)
+    return best, state
+
+
 def matmul_roofline() -> dict[str, float]:
     shapes = [(1024, 1024, 1024), (2048, 2048, 2048), (2560, 512, 768), (2560, 256, 512)]
     out = {}
@@ -145,13 +156,15 @@ def main() -> None:
     jax.block_until_ready(runner)
     result["init_and_warmup_s_incl_compile"] = time.perf_counter() - t
 
-    collect = jax.jit(functools.partial(td3.collect_round, ctx))
+    measured_updates = int(runner.train.updates)
+    flop_runner = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), runner)
+    collect = jax.jit(functools.partial(td3.collect_round, ctx), donate_argnums=0)
     update = jax.jit(lambda r, k: td3.update_round(ctx, r.hparams, (r.train, r.buffer), k))
-    segment = jax.jit(trainer.train_segment)
+    segment = jax.jit(trainer.train_segment, donate_argnums=0)
     timings = {}
     for name, fn, fargs in [
-        ("collect_round", collect, (runner,)),
         ("update_round", update, (runner, jax.random.key(1))),
+        ("collect_round", collect, (runner,)),
         ("train_segment", segment, (runner,)),
     ]:
         t = time.perf_counter()
@@ -160,16 +173,20 @@ def main() -> None:
         cost = compiled.cost_analysis()
         cost = cost[0] if isinstance(cost, (list, tuple)) else cost
         timings[f"{name}_xla_cost_flops_loop_bodies_once"] = float(cost.get("flops", float("nan")))
-        jax.block_until_ready(compiled(*fargs))
-        timings[f"{name}_s"] = timeit(compiled, *fargs, repeats=3 if name != "train_segment" else 2)
+        if name == "update_round":
+            jax.block_until_ready(compiled(*fargs))
+            timings[f"{name}_s"] = timeit(compiled, *fargs, repeats=3)
+        else:
+            runner = jax.block_until_ready(compiled(runner))[0]
+            timings[f"{name}_s"], runner = time_chained(compiled, runner, 3 if name == "collect_round" else 2)
         print(name, timings[f"{name}_s"], flush=True)
     result["timings"] = timings
 
     # update rounds alternate critic-only / critic+actor (policy_delay 2)
-    f_collect = count(functools.partial(td3.collect_round, ctx), runner)
+    f_collect = count(functools.partial(td3.collect_round, ctx), flop_runner)
     upd = lambda r, k: td3.update_round(ctx, r.hparams, (r.train, r.buffer), k)
-    f_update_actor = count(upd, runner, jax.random.key(1), cond_branch="max")
-    f_update_critic = count(upd, runner, jax.random.key(1), cond_branch="min")
+    f_update_actor = count(upd, flop_runner, jax.random.key(1), cond_branch="max")
+    f_update_critic = count(upd, flop_runner, jax.random.key(1), cond_branch="min")
     f_update_mean = 0.5 * (f_update_actor + f_update_critic)
     rounds = cfg.segment_chunks
     f_segment = rounds * (f_collect + cfg.updates_per_chunk * f_update_mean)
@@ -182,7 +199,7 @@ def main() -> None:
         "train_segment": f_segment,
     }
     # the measured update_round ran the branch its update counter selected
-    ran_actor = int(runner.train.updates + 1) % cfg.policy_delay == 0
+    ran_actor = (measured_updates + 1) % cfg.policy_delay == 0
     f_measured_update = f_update_actor if ran_actor else f_update_critic
     result["throughput"] = {
         "env_steps_per_s_full_loop": steps_per_segment / seg_s,

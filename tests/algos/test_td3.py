@@ -281,3 +281,20 @@ def test_probe_learning_continuous_mode():
     runner, _ = jax.jit(trainer.train)(jax.random.key(0))
     after = float(ev(runner.train.actor, jax.random.key(9))["return/red"])
     assert after > before + 0.1, (before, after)
+
+
+@pytest.mark.slow
+def test_run_entry_writes_logs_checkpoints_and_resumes(tmp_path):
+    from sarnet_jax.algos.td3 import load_config
+    from sarnet_jax.algos.td3 import run as td3_run
+
+    cfg = tiny_config()
+    first = td3_run(cfg, tmp_path, checkpoint_every=2, eval_every=2, progress=False)
+    assert first.segments_done == cfg.num_segments
+    assert load_config(tmp_path) == cfg
+    assert (tmp_path / "metrics.csv").read_text().count("\n") == cfg.num_segments + 1
+    assert (tmp_path / "eval.csv").read_text().count("\n") == cfg.num_segments // 2 + 1
+    again = td3_run(cfg, tmp_path, progress=False)  # everything done: resumes at the end
+    assert again.history == [] and again.segments_done == cfg.num_segments
+    with pytest.raises(ConfigError, match="different config"):
+        td3_run(cfg.replace(gamma=0.9), tmp_path, progress=False)
