@@ -231,8 +231,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     run_dir = args.run_dir or Path("runs") / name
     seeds = tuple(range(args.seed, args.seed + args.seeds))
     print(f"training {name} ({runs.algo_of(config).name}) in {run_dir}, seeds {list(seeds)}")
-    outcome = runs.train(config, run_dir, seeds=seeds, progress=not args.no_progress,
-                         checkpoint_every=args.checkpoint_every, num_segments=args.segments)
+    from sarnet_jax.training.config import ConfigError
+
+    try:
+        outcome = runs.train(config, run_dir, seeds=seeds, progress=not args.no_progress,
+                             checkpoint_every=args.checkpoint_every, num_segments=args.segments)
+    except ConfigError as err:
+        raise SystemExit(str(err)) from err
     print(f"trained {outcome.result.segments_done} segments in {outcome.wall_time:.0f} s")
     if not args.no_eval:
         report = evaluate_run(run_dir, num_envs=args.eval_envs, num_rounds=args.eval_rounds, truncate=False)

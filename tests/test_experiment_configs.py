@@ -1,0 +1,77 @@
+"""Experiment presets: every table's cells build valid configs with the
+recorded budgets; the markdown writer labels missing paper numbers."""
+
+from __future__ import annotations
+
+import pytest
+
+from experiments import configs
+from experiments.tables import markdown
+from sarnet_jax.algos.reinforce import ReinforceConfig
+from sarnet_jax.algos.td3 import TD3Config
+
+EXPECTED_CELLS = {"table1": 10, "table2": 25, "deception": 5, "memory": 2, "attention": 1}
+
+
+@pytest.mark.parametrize("table", configs.TABLES)
+def test_every_cell_builds_a_valid_config(table):
+    cells = configs.cells(table)
+    assert len(cells) == EXPECTED_CELLS[table]
+    assert len({c.name for c in cells}) == len(cells)
+    for cell in cells:
+        assert cell.budget == configs.DEFAULT_BUDGETS[table]
+        cls = TD3Config if cell.algo == "td3" else ReinforceConfig
+        assert isinstance(cell.config, cls)
+        if cell.algo == "td3":
+            assert cell.config.total_env_steps == cell.budget
+            assert cell.config.num_segments >= 1
+        assert set(cell.paper) == {label for label, _ in cell.columns}
+
+
+def test_table1_cells_cover_the_paper_grid():
+    cells = configs.cells("table1")
+    grid = {(c.config.env_kwargs["num_agents"], c.config.model.name) for c in cells}
+    assert grid == {(n, m) for n in (6, 10) for m in configs.MODELS}
+    # the paper's update-to-data ratio: batch x chunk per (update_every x envs) env steps = 2.56
+    c = cells[0].config
+    assert c.batch_size * c.chunk_len / (c.update_every * c.num_envs) == pytest.approx(2.56)
+
+
+def test_table2_teams_and_tj_budget():
+    cells = {c.name: c for c in configs.cells("table2", budget=200_000)}
+    pp = cells["pp12v4/tarmac"].config
+    assert pp.model_for("predators").name == "tarmac" and pp.model_for("prey").name == "commnet"
+    tj = cells["tj10/ic3net"].config
+    assert tj.env == "tj10" and tj.model.kwargs["gate_mode"] == "sample"
+    # 200k steps / (50 envs x 40 steps x 10 updates) = 10 epochs
+    assert tj.num_epochs == 10
+
+
+def test_memory_ablation_and_quick_mode():
+    full, ablated = configs.cells("memory")
+    assert full.config.model.kwargs["memory"] is True and ablated.config.model.kwargs["memory"] is False
+    quick = configs.cells("table1", quick=True, models=("sarnet",))
+    assert [c.name for c in quick] == ["cn6/sarnet", "cn10/sarnet"]
+    assert quick[0].eval.num_episodes == 4
+
+
+def test_bad_arguments_name_the_problem():
+    with pytest.raises(ValueError, match="unknown table"):
+        configs.cells("table3")
+    with pytest.raises(ValueError, match="unknown model"):
+        configs.cells("table1", models=("maddpg",))
+    with pytest.raises(ValueError, match="budget"):
+        configs.cells("table1", budget=0)
+
+
+def test_markdown_marks_unknown_paper_numbers():
+    cells = configs.cells("memory")
+    agg = {key: {"mean": -1.5, "std": 0.1, "ci95": 0.2, "n": 3} for _, key in cells[0].columns}
+    results = {
+        "table": "memory", "command": "python -m experiments.memory", "git_commit": "abc", "date": "d",
+        "seeds": [0, 1, 2], "quick": False,
+        "cells": {cells[0].name: {"aggregate": agg, "train_wall_time_s": 60.0}},
+    }
+    text = markdown(results, cells)
+    assert "| CN N=6 SARNet |" in text and "-1.50 ± 0.20" in text and "unknown" in text
+    assert "CN N=6 SARNet (no memory)" not in text  # cells without results are left out
