@@ -25,6 +25,8 @@ def test_every_cell_builds_a_valid_config(table):
         if cell.algo == "td3":
             assert cell.config.total_env_steps == cell.budget
             assert cell.config.num_segments >= 1
+        # whole rounds/epochs only: never more than the budget, at least half of it
+        assert cell.budget / 2 <= configs.env_steps_of(cell.config) <= cell.budget
         assert set(cell.paper) == {label for label, _ in cell.columns}
 
 
@@ -53,6 +55,7 @@ def test_memory_ablation_and_quick_mode():
     quick = configs.cells("table1", quick=True, models=("sarnet",))
     assert [c.name for c in quick] == ["cn6/sarnet", "cn10/sarnet"]
     assert quick[0].eval.num_episodes == 4
+    assert quick[0].budget == configs.env_steps_of(quick[0].config) == 160
 
 
 def test_bad_arguments_name_the_problem():

@@ -162,6 +162,19 @@ def reinforce_config(env: str, model: str, *, budget: int, quick: bool = False, 
     return base.replace(num_epochs=epochs, epochs_per_segment=max(1, epochs // 20))
 
 
+def env_steps_of(config: Config) -> int:
+    """Environment steps per seed a TD3 or REINFORCE config trains for
+    (TD3: its whole rounds, warm-up included)."""
+    import envs
+
+    if hasattr(config, "total_env_steps"):
+        rounds = config.warmup_rounds + config.num_segments * config.segment_chunks
+        return rounds * config.steps_per_round
+    _, params = envs.make(config.env, **dict(config.env_kwargs))
+    per_update = config.num_envs * config.episodes_per_update * int(params.max_steps)
+    return config.num_segments * config.updates_per_segment * per_update
+
+
 # ------------------------------------------------------------------ tables
 TABLES = ("table1", "table2", "deception", "memory", "attention")
 
@@ -201,7 +214,9 @@ def cells(
     out: list[Cell] = []
 
     def add(name: str, label: str, algo: str, config: Config, ev: EvalConfig, columns, paper_budget: int, note: str = "") -> None:
-        out.append(Cell(table, name, label, algo, config, _eval(quick, ev), columns, budget, paper_budget,
+        # quick mode ignores the budget: record the steps its tiny config really takes
+        steps = env_steps_of(config) if quick else budget
+        out.append(Cell(table, name, label, algo, config, _eval(quick, ev), columns, steps, paper_budget,
                         _paper(table, name, columns), note))
 
     if table == "table1":
@@ -276,6 +291,7 @@ __all__ = [
     "TABLES",
     "TJ_COLUMNS",
     "cells",
+    "env_steps_of",
     "quickstart_config",
     "reinforce_config",
     "td3_config",
