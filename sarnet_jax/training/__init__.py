@@ -21,12 +21,15 @@ from sarnet_jax.training.checkpoint import CheckpointError, Checkpointer
 from sarnet_jax.training.config import (
     Config,
     ConfigError,
+    TeamModel,
     check_choice,
     check_divides,
     check_float,
     check_int,
     check_positive,
     freeze_mapping,
+    make_env_checked,
+    make_model_checked,
 )
 from sarnet_jax.training.loop import (
     CSVLogger,
@@ -34,6 +37,7 @@ from sarnet_jax.training.loop import (
     RunResult,
     check_finite,
     flatten_metrics,
+    prepare_run_dir,
     resume,
     run,
 )
@@ -54,6 +58,7 @@ __all__ = [
     "ConfigError",
     "NonFiniteMetricError",
     "RunResult",
+    "TeamModel",
     "check_choice",
     "check_divides",
     "check_finite",
@@ -66,11 +71,14 @@ __all__ = [
     "flatten_metrics",
     "freeze_mapping",
     "gumbel_softmax",
+    "make_env_checked",
+    "make_model_checked",
     "make_optimizer",
     "make_rmsprop",
     "optimizer_step",
     "policy_action",
     "polyak",
+    "prepare_run_dir",
     "resume",
     "run",
 ]

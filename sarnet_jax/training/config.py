@@ -183,6 +183,50 @@ def _from_plain(hint: Any, value: Any) -> Any:
     return value
 
 
+@dataclasses.dataclass(frozen=True)
+class TeamModel(Config):
+    """One team's actor: a registered model name and its config fields."""
+
+    #: name accepted by ``sarnet_jax.models.make`` (``sarnet``, ``commnet``, ...)
+    name: str = "sarnet"
+    #: keyword arguments of that model's config dataclass
+    kwargs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+    def validate(self) -> None:
+        if not isinstance(self.name, str):
+            raise ConfigError(f"TeamModel.name must be a str, got {self.name!r}")
+        if not isinstance(self.kwargs, Mapping):
+            raise ConfigError(f"TeamModel.kwargs must be a mapping, got {type(self.kwargs).__name__}")
+
+
+def make_env_checked(env: str, env_kwargs: Mapping[str, Any], *, owner: str) -> tuple[Any, Any]:
+    """``envs.make(env, **env_kwargs)``, with unknown names and rejected
+    arguments reported as :class:`ConfigError` naming ``owner.env``/``owner.env_kwargs``."""
+    import envs
+
+    if env not in envs.registered():
+        raise ConfigError(f"{owner}.env={env!r} is not registered; known: {envs.registered()}")
+    try:
+        return envs.make(env, **dict(env_kwargs))
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{owner}.env_kwargs={dict(env_kwargs)} rejected by {env!r}: {err}") from err
+
+
+def make_model_checked(spec: TeamModel, *, where: str) -> Any:
+    """``sarnet_jax.models.make`` for ``spec``; errors are :class:`ConfigError`
+    naming ``where`` (e.g. ``"TD3Config.team_models['prey']"``)."""
+    from sarnet_jax import models
+
+    if not isinstance(spec, TeamModel):
+        raise ConfigError(f"{where} must be a TeamModel, got {type(spec).__name__}")
+    if spec.name not in models.registered():
+        raise ConfigError(f"{where}.name={spec.name!r} is not a registered model; known: {models.registered()}")
+    try:
+        return models.make(spec.name, **dict(spec.kwargs))
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{where}.kwargs={dict(spec.kwargs)} rejected by model {spec.name!r}: {err}") from err
+
+
 def freeze_mapping(mapping: Mapping[str, Any] | None) -> types.MappingProxyType:
     """A read-only view of a copy of ``mapping`` for use as a frozen config field."""
     return types.MappingProxyType(dict(mapping or {}))

@@ -131,6 +131,27 @@ class RunResult:
     segments_done: int = 0
 
 
+def prepare_run_dir(out_dir: str | os.PathLike, config: Any) -> Path:
+    """Create ``out_dir`` and its ``config.json``; a directory that already
+    holds a different config (``config.to_json()`` mismatch after a round
+    trip through ``type(config).from_json``) is a ``ConfigError``, so a run
+    is only ever resumed with its own config."""
+    from sarnet_jax.training.config import ConfigError
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "config.json"
+    if path.exists():
+        stored = type(config).from_json(path.read_text())
+        if stored != config:
+            raise ConfigError(
+                f"{path} holds a different config; resume with that config or use a new out_dir"
+            )
+    else:
+        path.write_text(config.to_json())
+    return out
+
+
 def resume(checkpointer: Checkpointer | None, fresh_state: Any) -> tuple[int, Any]:
     """``(start_segment, runner_state)`` from the latest readable checkpoint,
     or ``(0, fresh_state)`` when there is none. ``fresh_state`` doubles as the

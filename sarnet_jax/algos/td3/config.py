@@ -23,28 +23,17 @@ from sarnet_jax.training.actions import ACTION_MODES
 from sarnet_jax.training.config import (
     Config,
     ConfigError,
+    TeamModel,
     check_choice,
     check_divides,
     check_float,
     check_int,
     check_positive,
+    make_env_checked,
+    make_model_checked,
 )
 
-
-@dataclasses.dataclass(frozen=True)
-class TeamModel(Config):
-    """One team's actor: a registered model name and its config fields."""
-
-    #: name accepted by ``sarnet_jax.models.make`` (``sarnet``, ``commnet``, ...)
-    name: str = "sarnet"
-    #: keyword arguments of that model's config dataclass
-    kwargs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
-
-    def validate(self) -> None:
-        if not isinstance(self.name, str):
-            raise ConfigError(f"TeamModel.name must be a str, got {self.name!r}")
-        if not isinstance(self.kwargs, Mapping):
-            raise ConfigError(f"TeamModel.kwargs must be a mapping, got {type(self.kwargs).__name__}")
+__all__ = ["TD3Config", "TeamModel"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,8 +135,6 @@ class TD3Config(Config):
         check_float(self.per_eta, "per_eta", low=0.0, high=1.0, owner=own)
         if not isinstance(self.prioritized, bool):
             raise ConfigError(f"{own}.prioritized must be a bool, got {self.prioritized!r}")
-        if not isinstance(self.model, TeamModel):
-            raise ConfigError(f"{own}.model must be a TeamModel, got {type(self.model).__name__}")
         if not isinstance(self.team_models, Mapping) or not all(
             isinstance(v, TeamModel) for v in self.team_models.values()
         ):
@@ -161,18 +148,10 @@ class TD3Config(Config):
             )
 
     def _validate_env_and_models(self) -> None:
-        import envs
         from envs.spaces import Box
 
-        from sarnet_jax import models
-
         own = "TD3Config"
-        if self.env not in envs.registered():
-            raise ConfigError(f"{own}.env={self.env!r} is not registered; known: {envs.registered()}")
-        try:
-            env, params = envs.make(self.env, **dict(self.env_kwargs))
-        except (TypeError, ValueError) as err:
-            raise ConfigError(f"{own}.env_kwargs={dict(self.env_kwargs)} rejected by {self.env!r}: {err}") from err
+        env, params = make_env_checked(self.env, self.env_kwargs, owner=own)
         unknown = sorted(set(self.team_models) - set(env.teams))
         if unknown:
             raise ConfigError(
@@ -193,14 +172,8 @@ class TD3Config(Config):
                 f"max_steps={episode} of {self.env!r} so chunks align with episodes"
             )
         for team in env.teams:
-            spec = self.model_for(team)
             where = f"{own}.team_models[{team!r}]" if team in self.team_models else f"{own}.model"
-            if spec.name not in models.registered():
-                raise ConfigError(f"{where}.name={spec.name!r} is not a registered model; known: {models.registered()}")
-            try:
-                models.make(spec.name, **dict(spec.kwargs))
-            except (TypeError, ValueError) as err:
-                raise ConfigError(f"{where}.kwargs={dict(spec.kwargs)} rejected by model {spec.name!r}: {err}") from err
+            make_model_checked(self.model_for(team), where=where)
 
     # ------------------------------------------------------------- derived
     def model_for(self, team: str) -> TeamModel:

@@ -16,8 +16,7 @@ import jax
 from sarnet_jax.algos.td3.config import TD3Config
 from sarnet_jax.algos.td3.train import RunnerState, make_trainer
 from sarnet_jax.training.checkpoint import Checkpointer
-from sarnet_jax.training.config import ConfigError
-from sarnet_jax.training.loop import CSVLogger, RunResult, flatten_metrics, resume
+from sarnet_jax.training.loop import CSVLogger, RunResult, flatten_metrics, prepare_run_dir, resume
 from sarnet_jax.training.loop import run as run_segments
 
 #: metrics shown on the progress bar
@@ -37,17 +36,9 @@ def run(
     """Train ``config`` into ``out_dir`` (resuming if it holds checkpoints).
 
     Returns the host loop's :class:`~sarnet_jax.training.loop.RunResult`."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    config_path = out / "config.json"
-    if config_path.exists():
-        previous = TD3Config.from_json(config_path.read_text())
-        if previous != config:
-            raise ConfigError(
-                f"{out} holds a run with a different config; use a new out_dir or the saved "
-                f"config ({config_path})"
-            )
-    config_path.write_text(config.to_json())
+    if not isinstance(config, TD3Config):
+        raise TypeError(f"run: config must be a TD3Config, got {type(config).__name__}")
+    out = prepare_run_dir(out_dir, config)
 
     trainer = make_trainer(config)
     init = jax.jit(trainer.init)
