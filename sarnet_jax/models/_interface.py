@@ -107,11 +107,17 @@ def build_model(
     def jitted_init(obs_dim: int, action_dim: int, num_agents: int) -> Callable[[jax.Array], Any]:
         # one compiled initialiser per shape: eager linen init dispatches (and
         # compiles) every op separately, which is several times slower
-        obs = jnp.zeros((num_agents, obs_dim), jnp.float32)
-        alive = jnp.ones((num_agents,), bool)
         cell = make_cell(action_dim)
-        carry = initial_carry((), num_agents)
-        return jax.jit(lambda key: cell.init({"params": key}, carry, obs, alive, False, None)["params"])
+
+        def init_params(key: jax.Array) -> Any:
+            # the dummy inputs are built inside the jitted function: built
+            # outside, a first call under an outer trace (e.g. a jitted
+            # trainer init) would cache its tracers and leak them later
+            obs = jnp.zeros((num_agents, obs_dim), jnp.float32)
+            alive = jnp.ones((num_agents,), bool)
+            return cell.init({"params": key}, initial_carry((), num_agents), obs, alive, False, None)["params"]
+
+        return jax.jit(init_params)
 
     def init(key: jax.Array, obs_dim: int, action_dim: int, num_agents: int) -> Any:
         """One parameter pytree shared by all ``num_agents`` agents of a team."""
