@@ -410,9 +410,29 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
         self.padded_labels = np.pad(
             self.label_grid, vision, constant_values=self.outside_class
         )
+        # Observation tables. A car's observation is the row of its cell in
+        # `obs_table` (the one-hot window, with zeros in the two scalar slots
+        # and the car-count channels) plus the scalars and the car counts,
+        # each added through a constant mask: a gather and one fused
+        # elementwise pass, no per-step one-hot comparison or concatenation.
+        padded_size = self.size + 2 * vision
+        k = self.window**2
         dr, dc = np.meshgrid(np.arange(self.window), np.arange(self.window), indexing="ij")
-        #: ``int32[(2v+1)², 2]`` window offsets in row-major order, relative to the car
-        self.window_offsets = np.stack([dr.ravel(), dc.ravel()], -1).astype(np.int32) - vision
+        #: ``int32[K]`` window cells (row-major) in flat padded-grid coordinates,
+        #: relative to the window's top-left cell (``K = (2v+1)²``)
+        self.window_offsets = (dr.ravel() * padded_size + dc.ravel()).astype(np.int32)
+        onehot = np.eye(self.vocab_size, dtype=np.float32)[self.padded_labels]  # [P, P, V]
+        table = np.zeros((self.size, self.size, self.obs_dim), np.float32)
+        for r in range(self.size):
+            for c in range(self.size):
+                table[r, c, 2:] = onehot[r : r + self.window, c : c + self.window].ravel()
+        #: ``float32[size², obs_dim]`` observation of a lone car with
+        #: ``last_act = route_id = 0`` on each cell, car counts left out
+        self.obs_table = table.reshape(self.size**2, self.obs_dim)
+        #: ``float32[K, obs_dim]`` where window cell k's car count goes
+        self.count_mask = np.zeros((k, self.obs_dim), np.float32)
+        self.count_mask[np.arange(k), 2 + np.arange(k) * self.vocab_size + self.car_class] = 1.0
+        self._padded_size = padded_size
         self._default_params = (
             TrafficJunctionParams(max_steps=_DEFAULTS[difficulty]["max_steps"])
             if default_params is None
@@ -465,7 +485,8 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
             has_failed=jnp.zeros((), bool),
             add_rate=jnp.asarray(params.add_rate(), jnp.float32),
         )
-        return {"agents": self.observe(state)}, state
+        # no car exists at reset, so every slot observes zeros (== observe(state))
+        return {"agents": jnp.zeros((n, self.obs_dim), jnp.float32)}, state
 
     # ------------------------------------------------------------ transitions
     def move_cars(
@@ -595,8 +616,9 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
 
         # collisions: two or more alive cars on the same cell (dead slots sit
         # at (0, 0), which is never a road cell, so they never collide)
-        same = jnp.all(state.car_loc[:, None, :] == state.car_loc[None, :, :], axis=-1)
-        same = same & state.alive[:, None] & state.alive[None, :] & ~jnp.eye(n, dtype=bool)
+        flat = state.car_loc[:, 0] * self.size + state.car_loc[:, 1]
+        same = (flat[:, None] == flat[None, :]) & state.alive[:, None] & state.alive[None, :]
+        same = same & ~jnp.eye(n, dtype=bool)
         crash = jnp.any(same, axis=1)
         reward = TIMESTEP_PENALTY * state.wait.astype(jnp.float32) + jnp.where(
             crash, CRASH_PENALTY, 0.0
@@ -620,27 +642,23 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
     # ------------------------------------------------------------ observation
     def observe(self, state: TrafficJunctionState) -> jax.Array:
         """``float32[N, obs_dim]`` observation of every slot (zeros when dead)."""
-        v = self.vision
+        v, p = self.vision, self._padded_size
         loc = state.car_loc
-        offsets = jnp.asarray(self.window_offsets)
-        cells = loc[:, None, :] + offsets[None, :, :]  # [N, K, 2] unpadded coords
-        labels = jnp.asarray(self.padded_labels)[cells[..., 0] + v, cells[..., 1] + v]
-        # number of slots (alive or dead) on each window cell: [N, K]
-        count = jnp.sum(
-            jnp.all(cells[:, :, None, :] == loc[None, None, :, :], axis=-1), axis=-1
+        # flat padded-grid index of every slot's cell; a car's window starts
+        # (top-left) at its own unpadded coordinates in the padded grid
+        cell = (loc[:, 0] + v) * p + (loc[:, 1] + v)
+        corner = loc[:, 0] * p + loc[:, 1]
+        window = corner[:, None] + jnp.asarray(self.window_offsets)[None, :]  # [N, K]
+        # number of slots (alive or dead, as in the original) on each window cell
+        count = jnp.sum(window[:, :, None] == cell[None, None, :], axis=-1).astype(jnp.float32)
+        e_act = jnp.zeros((self.obs_dim,), jnp.float32).at[0].set(1.0)
+        e_route = jnp.zeros((self.obs_dim,), jnp.float32).at[1].set(1.0)
+        obs = (
+            jnp.asarray(self.obs_table)[loc[:, 0] * self.size + loc[:, 1]]
+            + (state.last_act.astype(jnp.float32) / (NUM_ACTIONS - 1))[:, None] * e_act
+            + (state.route_id.astype(jnp.float32) / (self.npath - 1))[:, None] * e_route
+            + jnp.sum(count[:, :, None] * jnp.asarray(self.count_mask)[None], axis=1)
         )
-        channel = jnp.arange(self.vocab_size, dtype=jnp.int32)
-        window = (labels[..., None] == channel).astype(jnp.float32) + jnp.where(
-            channel == self.car_class, count[..., None].astype(jnp.float32), 0.0
-        )
-        head = jnp.stack(
-            [
-                state.last_act.astype(jnp.float32) / (NUM_ACTIONS - 1),
-                state.route_id.astype(jnp.float32) / (self.npath - 1),
-            ],
-            axis=-1,
-        )
-        obs = jnp.concatenate([head, window.reshape(self.num_cars, -1)], axis=-1)
         return jnp.where(state.alive[:, None], obs, 0.0)
 
 

@@ -465,3 +465,47 @@ def test_params_defaults_are_a_valid_pytree():
     leaves = jax.tree.leaves(p)
     assert len(leaves) == 3
     assert float(p.add_rate()) == pytest.approx(0.3)
+
+
+def _numpy_observation(env: TrafficJunction, state: TrafficJunctionState) -> np.ndarray:
+    """Reference observation by the original's recipe: a padded one-hot grid,
+    +1 at CAR_CLASS of every slot's cell (dead ones at (0,0) too), then each
+    alive car's window."""
+    v, n = env.vision, env.num_cars
+    grid = np.eye(env.vocab_size)[env.padded_labels]
+    loc = np.asarray(state.car_loc)
+    for r, c in loc:
+        grid[r + v, c + v, env.car_class] += 1
+    out = np.zeros((n, env.obs_dim))
+    for i in range(n):
+        if state.alive[i]:
+            r, c = loc[i]
+            win = grid[r : r + 2 * v + 1, c : c + 2 * v + 1]
+            out[i] = np.concatenate([[int(state.last_act[i]), int(state.route_id[i]) / (env.npath - 1)],
+                                     win.ravel()])
+    return out
+
+
+def test_wide_vision_window_counts_dead_slots_at_origin():
+    """Medium dim 6, vision 2: windows of cars near (0, 0) reach the corner
+    where dead slots are parked, and count them (as the original does)."""
+    env, params = make_traffic_junction("medium", num_cars=6, dim=6, vision=2, add_rate=0.3)
+    steps = 30
+
+    def body(state, key):
+        act = (jax.random.uniform(key, (6,)) < 0.2).astype(jnp.int32)  # mostly GAS
+        obs, state, *_ = env.step_env(jax.random.fold_in(key, 1), state, {"agents": act}, params)
+        return state, (state, obs["agents"])
+
+    rollout = jax.jit(lambda key, state: jax.lax.scan(body, state, jax.random.split(key, steps)))
+    _, state = env.reset(jax.random.key(0), params)
+    _, (states, obs) = rollout(jax.random.key(5), state)
+    seen_corner = False
+    for t in range(steps):
+        s = jax.tree.map(lambda x: x[t], states)
+        ref = _numpy_observation(env, s)
+        np.testing.assert_allclose(np.asarray(obs[t]), ref, rtol=0, atol=1e-7)
+        # a window cell at (0,0) with dead slots: its car count is > 0
+        near = np.asarray(s.alive) & np.all(np.asarray(s.car_loc) <= 2, axis=1)
+        seen_corner |= bool(near.any() and (~np.asarray(s.alive)).any())
+    assert seen_corner
