@@ -53,15 +53,20 @@ def unroll_loss(model, params, carry, obs, alive, key, train):
 
 
 def _time(fn, args, repeats):
+    """``(compile wall s, median wall s, median process CPU s)`` per call.
+
+    The CPU time counts every thread of this process; on a shared host it is
+    the less contention-sensitive of the two."""
     start = time.perf_counter()
     jax.block_until_ready(fn(*args))
     compile_s = time.perf_counter() - start
-    samples = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         jax.block_until_ready(fn(*args))
-        samples.append(time.perf_counter() - start)
-    return compile_s, statistics.median(samples)
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    return compile_s, statistics.median(wall), statistics.median(cpu)
 
 
 def bench_model(name, kwargs, obs_dim, action_dim, num_agents, batch, steps, envs, repeats):
@@ -83,10 +88,13 @@ def bench_model(name, kwargs, obs_dim, action_dim, num_agents, batch, steps, env
     act_fwd_bwd = jax.jit(jax.value_and_grad(act_loss))
 
     row = {"model": name, "config": kwargs, "num_params": int(num_params)}
-    row["update_fwd_compile_s"], row["update_fwd_s"] = _time(fwd, (params, carry, obs, key), repeats)
-    row["update_fwd_bwd_compile_s"], row["update_fwd_bwd_s"] = _time(fwd_bwd, (params, carry, obs, key), repeats)
-    row["act_fwd_compile_s"], row["act_fwd_s"] = _time(act, (params, act_carry, act_obs), repeats)
-    row["act_fwd_bwd_compile_s"], row["act_fwd_bwd_s"] = _time(act_fwd_bwd, (params, act_carry, act_obs), repeats)
+    for label, fn, args in [
+        ("update_fwd", fwd, (params, carry, obs, key)),
+        ("update_fwd_bwd", fwd_bwd, (params, carry, obs, key)),
+        ("act_fwd", act, (params, act_carry, act_obs)),
+        ("act_fwd_bwd", act_fwd_bwd, (params, act_carry, act_obs)),
+    ]:
+        row[f"{label}_compile_s"], row[f"{label}_s"], row[f"{label}_cpu_s"] = _time(fn, args, repeats)
     return row
 
 
@@ -104,14 +112,16 @@ def to_markdown(result):
         f"Host 1-minute load average {meta['load_avg_1m_start']:.1f} at the start, "
         f"{meta['load_avg_1m_end']:.1f} at the end (the host is shared: above the core count, timings are inflated).",
         "",
-        "| model | params | update fwd | update fwd+bwd | act fwd | act fwd+bwd | compile (update fwd+bwd, s) |",
+        "Each cell is wall ms / process-CPU ms (CPU time sums all threads of the process).",
+        "",
+        "| model | params | update fwd | update fwd+bwd | act fwd | act fwd+bwd | compile update fwd+bwd (s) |",
         "|---|---:|---:|---:|---:|---:|---:|",
     ]
+    cell = lambda row, label: f"{1e3 * row[label + '_s']:.1f} / {1e3 * row[label + '_cpu_s']:.1f}"  # noqa: E731
     for row in result["rows"]:
         lines.append(
-            f"| {row['model']} | {row['num_params']:,} | {1e3 * row['update_fwd_s']:.1f} | "
-            f"{1e3 * row['update_fwd_bwd_s']:.1f} | {1e3 * row['act_fwd_s']:.2f} | "
-            f"{1e3 * row['act_fwd_bwd_s']:.2f} | {row['update_fwd_bwd_compile_s']:.1f} |"
+            f"| {row['model']} | {row['num_params']:,} | {cell(row, 'update_fwd')} | {cell(row, 'update_fwd_bwd')} | "
+            f"{cell(row, 'act_fwd')} | {cell(row, 'act_fwd_bwd')} | {row['update_fwd_bwd_compile_s']:.1f} |"
         )
     if meta.get("note"):
         lines += ["", meta["note"]]
