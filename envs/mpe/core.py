@@ -122,10 +122,11 @@ def decode_actions(
     ``actions`` is ``float[N, 5]`` soft/continuous vectors or, when
     ``discrete``, ``int[N]`` indices in ``0..4``. ``accel: [N]``."""
     if discrete:
-        a = jax.nn.one_hot(actions, ACTION_DIM, dtype=jnp.float32)
-        sign = "pettingzoo"
-    else:
-        a = actions.astype(jnp.float32)
+        # comparisons instead of a one-hot: 1 -> -x, 2 -> +x, 3 -> -y, 4 -> +y
+        hit = [(actions == i).astype(jnp.float32) for i in range(1, ACTION_DIM)]
+        u = jnp.stack([hit[1] - hit[0], hit[3] - hit[2]], axis=-1)
+        return u * accel[:, None]
+    a = actions.astype(jnp.float32)
     if sign == "openai":
         u = jnp.stack([a[:, 1] - a[:, 2], a[:, 3] - a[:, 4]], axis=-1)
     elif sign == "pettingzoo":
@@ -153,15 +154,18 @@ def contact_forces(
     from ``j`` is ``F_ij`` of the module docstring; it is antisymmetric, so
     summing ``F_ij`` over ``j`` equals the original pairwise accumulation (up to
     float summation order)."""
-    delta = p_agents[:, None, :] - p_colliders[None, :, :]  # [N, C, 2]
-    dist = jnp.sqrt(jnp.sum(jnp.square(delta), axis=-1))  # [N, C]
+    # x and y are kept as separate [N, C] planes: XLA's CPU code vectorises
+    # those far better than arrays with a trailing axis of 2
+    dx = p_agents[:, None, 0] - p_colliders[None, :, 0]
+    dy = p_agents[:, None, 1] - p_colliders[None, :, 1]
+    dist = jnp.sqrt(dx * dx + dy * dy)  # [N, C]
     # the self pair has dist 0: substitute 1 so neither branch produces NaN
     safe = jnp.where(self_mask, 1.0, dist)
     dist_min = r_agents[:, None] + r_colliders[None, :]
     k = contact_margin
     pen = jnp.logaddexp(0.0, -(safe - dist_min) / k) * k
     mag = jnp.where(self_mask, 0.0, contact_force * pen / safe)
-    return jnp.sum(mag[..., None] * delta, axis=1)
+    return jnp.stack([jnp.sum(mag * dx, axis=1), jnp.sum(mag * dy, axis=1)], axis=-1)
 
 
 def integrate(
@@ -185,14 +189,18 @@ def integrate(
 
 
 # ------------------------------------------------------------ observation tools
-def rel_pos(p_from: jax.Array, p_to: jax.Array) -> jax.Array:
-    """``p_to[j] - p_from[i]`` as ``[n_from, n_to, 2]``."""
-    return p_to[None, :, :] - p_from[:, None, :]
+def rel_xy(p_from: jax.Array, p_to: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``p_to[j] - p_from[i]`` as two ``[n_from, n_to]`` planes ``(dx, dy)``.
+
+    Separate planes rather than a trailing axis of 2: XLA's CPU backend
+    vectorises the per-pair arithmetic and reductions much better this way."""
+    return p_to[None, :, 0] - p_from[:, None, 0], p_to[None, :, 1] - p_from[:, None, 1]
 
 
-def norm(x: jax.Array) -> jax.Array:
-    """Euclidean norm over the last axis, ``sqrt(sum(x**2))`` as the original code."""
-    return jnp.sqrt(jnp.sum(jnp.square(x), axis=-1))
+def dist_xy(dx: jax.Array, dy: jax.Array) -> jax.Array:
+    """Euclidean distance ``sqrt(dx**2 + dy**2)``, the original's
+    ``sqrt(sum(square(delta)))`` in the same order of operations."""
+    return jnp.sqrt(dx * dx + dy * dy)
 
 
 def before(d: jax.Array) -> jax.Array:
@@ -213,12 +221,16 @@ def slots_onehot(selected: jax.Array, slot: jax.Array, k: int) -> jax.Array:
     return hit.astype(jnp.float32)
 
 
-def gather_slots(onehot: jax.Array, values: jax.Array) -> jax.Array:
-    """``out[n, s] = sum_j onehot[n, s, j] * values[n, j]`` for ``values: [n, M, 2]``.
+def gather_slots(onehot: jax.Array, vx: jax.Array, vy: jax.Array) -> jax.Array:
+    """Fill slots with 2-vectors: ``out[n, 2s:2s+2] = sum_j onehot[n, s, j] * (vx, vy)[n, j]``.
 
-    With exactly one 1 per filled slot this is an exact gather (adding zeros);
-    empty slots give zeros."""
-    return jnp.sum(onehot[..., None] * values[:, None, :, :], axis=2)
+    ``onehot: [n, k, M]``, ``vx, vy: [n, M]`` -> ``float32[n, 2k]`` (x, y
+    interleaved, the flattened ``[k, 2]`` layout of the observations). With
+    exactly one 1 per filled slot this is an exact gather (adding zeros); empty
+    slots give zeros."""
+    ox = jnp.sum(onehot * vx[:, None, :], axis=-1)
+    oy = jnp.sum(onehot * vy[:, None, :], axis=-1)
+    return jnp.stack([ox, oy], axis=-1).reshape(onehot.shape[0], -1)
 
 
 def nearest_index_order(d: jax.Array, k: int) -> jax.Array:
@@ -231,7 +243,11 @@ def nearest_index_order(d: jax.Array, k: int) -> jax.Array:
         raise ValueError(f"cannot observe {k} nearest of {d.shape[-1]} entities")
     rank = jnp.sum(before(d), axis=1)  # [n, M]: how many come before j
     sel = rank < k
-    slot = jnp.cumsum(sel, axis=-1) - 1
+    # slot = number of selected entities with a lower index (an exclusive
+    # cumsum written as a masked sum: XLA's CPU cumsum is far slower here)
+    m = d.shape[-1]
+    lower = np.arange(m)[:, None] < np.arange(m)[None, :]
+    slot = jnp.sum(sel[:, :, None] & lower[None], axis=1)
     return slots_onehot(sel, slot, k)
 
 
@@ -333,6 +349,20 @@ class MPEEnv(MultiAgentEnv[MPEState, MPEParams]):
         if self.discrete:
             return Discrete(ACTION_DIM)
         return Box(0.0, 1.0, (ACTION_DIM,), jnp.float32)
+
+    def sample_actions(self, key: jax.Array) -> dict[str, jax.Array]:
+        """Uniform random actions for every team (``[n_team, 5]`` in ``[0, 1)`` or
+        ``int32[n_team]`` in ``0..4``), the distribution of ``action_space(team).sample``.
+
+        All teams share one action space, so a single random draw serves every
+        agent; this is several times cheaper under ``vmap`` than one draw per agent.
+        Discrete indices are ``floor(5 u)`` of a float32 uniform ``u`` (bias below 1e-7)."""
+        if self.discrete:
+            u = jax.random.uniform(key, (self.n_agents,), jnp.float32)
+            a = jnp.minimum(jnp.floor(u * ACTION_DIM), ACTION_DIM - 1).astype(jnp.int32)
+        else:
+            a = jax.random.uniform(key, (self.n_agents, ACTION_DIM), jnp.float32)
+        return self.split_teams(a)
 
     def _check_team(self, team: str) -> None:
         if team not in self.teams:

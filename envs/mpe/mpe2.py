@@ -127,7 +127,7 @@ class SimpleSpread(MPEEnv):
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
         n = self.n_agents
         p = state.p_pos[:n]
-        lm = core.rel_pos(p, state.p_pos[n:]).reshape(n, -1)
+        lm = (state.p_pos[None, n:] - p[:, None]).reshape(n, -1)
         others = (p[self._others] - p[:, None, :]).reshape(n, -1)
         comm = jnp.zeros((n, 2 * (n - 1)), jnp.float32)
         return {"agents": jnp.concatenate([state.p_vel[:n], p, lm, others, comm], axis=-1)}
@@ -135,11 +135,11 @@ class SimpleSpread(MPEEnv):
     def rewards_and_benchmark(self, state: MPEState, params: SimpleSpreadParams):
         n = self.n_agents
         p = state.p_pos[:n]
-        d_l = core.norm(core.rel_pos(p, state.p_pos[n:]))  # [N, L]
+        d_l = core.dist_xy(*core.rel_xy(p, state.p_pos[n:]))  # [N, L]
         nearest = jnp.min(d_l, axis=0)  # per landmark
         glob = -jnp.sum(nearest)
         r = params.size[:n]
-        touching = (core.norm(core.rel_pos(p, p)) < r[:, None] + r[None, :]) & ~self._self
+        touching = (core.dist_xy(*core.rel_xy(p, p)) < r[:, None] + r[None, :]) & ~self._self
         collisions = jnp.sum(touching, axis=-1).astype(jnp.float32)
         reward = (1.0 - params.local_ratio) * glob + params.local_ratio * -collisions
         bench = {
@@ -234,7 +234,7 @@ class SimpleTag(MPEEnv):
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
         n = self.n_agents
         p, v = state.p_pos[:n], state.p_vel[:n]
-        lm = core.rel_pos(p, state.p_pos[n:]).reshape(n, -1)
+        lm = (state.p_pos[None, n:] - p[:, None]).reshape(n, -1)
         others = (p[self._others] - p[:, None, :]).reshape(n, -1)
         base = jnp.concatenate([v, p, lm, others], axis=-1)
         out = {}
@@ -246,7 +246,7 @@ class SimpleTag(MPEEnv):
 
     def rewards_and_benchmark(self, state: MPEState, params: SimpleTagParams):
         sp, sq = self.team_slices["predators"], self.team_slices["prey"]
-        d = core.norm(core.rel_pos(state.p_pos[sp], state.p_pos[sq]))
+        d = core.dist_xy(*core.rel_xy(state.p_pos[sp], state.p_pos[sq]))
         touch = (d < params.size[sp][:, None] + params.size[sq][None, :]).astype(jnp.float32)
         captures = jnp.sum(touch, axis=1)
         pred = jnp.full_like(captures, params.capture_reward * jnp.sum(touch))
@@ -322,7 +322,7 @@ class SimpleAdversary(MPEEnv):
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
         n = self.n_agents
         p = state.p_pos[:n]
-        lm = core.rel_pos(p, state.p_pos[n:]).reshape(n, -1)
+        lm = (state.p_pos[None, n:] - p[:, None]).reshape(n, -1)
         others = (p[self._others] - p[:, None, :]).reshape(n, -1)
         base = jnp.concatenate([lm, others], axis=-1)
         sa, sg = self.team_slices["adversaries"], self.team_slices["agents"]
@@ -332,7 +332,8 @@ class SimpleAdversary(MPEEnv):
     def rewards_and_benchmark(self, state: MPEState, params: MPEParams):
         n = self.n_agents
         sa, sg = self.team_slices["adversaries"], self.team_slices["agents"]
-        dist = core.norm(state.p_pos[:n] - state.p_pos[n + state.goal][None])
+        rel = state.p_pos[:n] - state.p_pos[n + state.goal][None]
+        dist = core.dist_xy(rel[:, 0], rel[:, 1])
         good = jnp.sum(dist[sa]) - jnp.min(dist[sg])
         rewards = {"adversaries": -dist[sa], "agents": jnp.full((self.num_agents("agents"),), good)}
         bench = {t: {"goal_dist": dist[s]} for t, s in self.team_slices.items()}

@@ -137,26 +137,24 @@ class CooperativeNavigation(MPEEnv):
         return self.make_params()
 
     def _geometry(self, state: MPEState) -> tuple[jax.Array, ...]:
+        """Landmark and agent offsets ``(dx, dy)`` and distances, all ``[N, L]`` / ``[N, N]``."""
         n = self.n_agents
         p = state.p_pos[:n]
-        rel_l = core.rel_pos(p, state.p_pos[n:])  # [N, L, 2]
-        rel_a = core.rel_pos(p, p)  # [N, N, 2]
-        return p, rel_l, core.norm(rel_l), rel_a, core.norm(rel_a)
+        lx, ly = core.rel_xy(p, state.p_pos[n:])
+        ax, ay = core.rel_xy(p, p)
+        return lx, ly, core.dist_xy(lx, ly), ax, ay, core.dist_xy(ax, ay)
 
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
         n = self.n_agents
-        _, rel_l, d_l, rel_a, d_a = self._geometry(state)
+        lx, ly, d_l, ax, ay, d_a = self._geometry(state)
         d_a = jnp.where(self._self, jnp.inf, d_a)
-        lm = core.gather_slots(core.nearest_index_order(d_l, self.k_landmarks), rel_l)
-        ag = core.gather_slots(core.nearest_index_order(d_a, self.k_agents), rel_a)
-        obs = jnp.concatenate(
-            [state.p_vel[:n], state.p_pos[:n], lm.reshape(n, -1), ag.reshape(n, -1)], axis=-1
-        )
-        return {"agents": obs}
+        lm = core.gather_slots(core.nearest_index_order(d_l, self.k_landmarks), lx, ly)
+        ag = core.gather_slots(core.nearest_index_order(d_a, self.k_agents), ax, ay)
+        return {"agents": jnp.concatenate([state.p_vel[:n], state.p_pos[:n], lm, ag], axis=-1)}
 
     def rewards_and_benchmark(self, state: MPEState, params: CooperativeNavigationParams):
         n = self.n_agents
-        _, _, d_l, _, d_a = self._geometry(state)
+        *_, d_l, _, _, d_a = self._geometry(state)
         r = params.size[:n]
         min_dist = jnp.min(d_l, axis=-1)
         touching = (d_a < r[:, None] + r[None, :]) & ~self._self
@@ -298,23 +296,22 @@ class PredatorPrey(MPEEnv):
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
         n = self.n_agents
         p, v = state.p_pos[:n], state.p_vel[:n]
-        rel_l = core.rel_pos(p, state.p_pos[n:])
-        rel_a = core.rel_pos(p, p)
-        d_a = jnp.where(self._not_self, core.norm(rel_a), jnp.inf)
-        lm = core.gather_slots(core.nearest_index_order(core.norm(rel_l), self.k_landmarks), rel_l)
+        lx, ly = core.rel_xy(p, state.p_pos[n:])
+        ax, ay = core.rel_xy(p, p)
+        d_a = jnp.where(self._not_self, core.dist_xy(ax, ay), jnp.inf)
+        lm = core.gather_slots(core.nearest_index_order(core.dist_xy(lx, ly), self.k_landmarks), lx, ly)
         adv, good = core.adv_good_lists(
             d_a, self._is_adv, self._not_self, self.k_adv, self.k_good, self.original_obs
         )
-        v_all = jnp.broadcast_to(v[None], (n, n, 2))
-        parts = [v, p, lm, core.gather_slots(adv, rel_a), core.gather_slots(good, rel_a),
-                 core.gather_slots(good, v_all)]
-        obs = jnp.concatenate([x.reshape(n, -1) for x in parts], axis=-1)
-        return self.split_teams(obs)
+        vx, vy = (jnp.broadcast_to(v[None, :, i], (n, n)) for i in range(2))
+        parts = [v, p, lm, core.gather_slots(adv, ax, ay), core.gather_slots(good, ax, ay),
+                 core.gather_slots(good, vx, vy)]
+        return self.split_teams(jnp.concatenate(parts, axis=-1))
 
     def _touching(self, state: MPEState, params: MPEParams) -> jax.Array:
         """``bool[P, Q]``: predator ``i`` touches prey ``k``."""
         sp, sq = self.team_slices["predators"], self.team_slices["prey"]
-        d = core.norm(core.rel_pos(state.p_pos[sp], state.p_pos[sq]))
+        d = core.dist_xy(*core.rel_xy(state.p_pos[sp], state.p_pos[sq]))
         return d < params.size[sp][:, None] + params.size[sq][None, :]
 
     def rewards_and_benchmark(self, state: MPEState, params: PredatorPreyParams):
@@ -433,20 +430,18 @@ class PhysicalDeception(MPEEnv):
         n, st, sa = self.n_agents, self.team_slices["agents"], self.team_slices["adversaries"]
         p = state.p_pos[:n]
         g = state.p_pos[n + state.goal]
-        rel_l = core.rel_pos(p, state.p_pos[n:])
-        lm = core.gather_slots(core.nearest_index_order(core.norm(rel_l), self.k_landmarks), rel_l)
-        lm = lm.reshape(n, -1)
+        lx, ly = core.rel_xy(p, state.p_pos[n:])
+        lm = core.gather_slots(core.nearest_index_order(core.dist_xy(lx, ly), self.k_landmarks), lx, ly)
         # the team: goal, landmarks, then the adv/good lists over all agents
         p_t = p[st]
-        rel_a = core.rel_pos(p_t, p)  # [n_team, N, 2]
+        ax, ay = core.rel_xy(p_t, p)  # [n_team, N]
         not_self = self._not_self[st]
-        d_a = jnp.where(not_self, core.norm(rel_a), jnp.inf)
+        d_a = jnp.where(not_self, core.dist_xy(ax, ay), jnp.inf)
         adv, good = core.adv_good_lists(
             d_a, self._is_team, not_self, self.k_adv, self.k_good, self.original_obs
         )
         nt = p_t.shape[0]
-        parts = [g[None] - p_t, lm[st], core.gather_slots(adv, rel_a).reshape(nt, -1),
-                 core.gather_slots(good, rel_a).reshape(nt, -1)]
+        parts = [g[None] - p_t, lm[st], core.gather_slots(adv, ax, ay), core.gather_slots(good, ax, ay)]
         if self.config["pad"]:
             parts.append(jnp.zeros((nt, 2), jnp.float32))
         team = jnp.concatenate(parts, axis=-1)
