@@ -23,7 +23,7 @@ cross-team leak is not reproduced); a dead receiver gets a zero message.
     and the soft sample's gradient backward. ``train=False``: no noise (argmax).
   * ``gate="learned", gate_mode="sample"`` (REINFORCE): the gate is a sampled
     action with ``gate_log_prob`` in the output; ``apply(..., gate_action=g)``
-    replays recorded decisions. ``train=False``: argmax.
+    replays recorded 0/1 decisions. ``train=False``: argmax.
   * ``gate="always"``: the gate is fixed to 1 (IC3Net's traffic-junction
     setting, ``comm_action_one``); no gate head, identical to ``commnet``.
 """
@@ -39,7 +39,15 @@ from flax import struct
 
 from sarnet_jax.models._interface import build_model, check_choice, check_positive_ints
 from sarnet_jax.models.base import Model, ModelOutput
-from sarnet_jax.models.layers import LSTMCarry, RecurrentCore, dense, mean_of_senders, message_lstm_step, pair_mask
+from sarnet_jax.models.layers import (
+    LSTMCarry,
+    RecurrentCore,
+    dense,
+    mean_of_senders,
+    message_lstm_step,
+    pair_mask,
+    policy_heads,
+)
 
 
 @dataclass(frozen=True)
@@ -111,7 +119,14 @@ class _GatedCommNetCell(nn.Module):
     gate_config: IC3NetConfig | None
 
     @nn.compact
-    def __call__(self, carry, obs, alive, train, gate_action):
+    def __call__(
+        self,
+        carry: LSTMCarry | IC3NetCarry,
+        obs: jax.Array,
+        alive: jax.Array,
+        train: bool,
+        gate_action: jax.Array | None,
+    ) -> tuple[LSTMCarry | IC3NetCarry, ModelOutput]:
         core = RecurrentCore(self.encoder_units, self.lstm_units, name="core")
         learned = self.gate_config is not None and self.gate_config.gate == "learned"
         if self.gate_config is None:
@@ -129,8 +144,7 @@ class _GatedCommNetCell(nn.Module):
             carry.c,
             rounds=1,
         )
-        logits = dense(self.action_dim, "logits")(h)
-        value = dense(1, "value")(h)[..., 0]
+        logits, value = policy_heads(h, self.action_dim)
         if self.gate_config is None:
             return LSTMCarry(h=h, c=c), ModelOutput(logits=logits, value=value)
         if not learned:
@@ -141,7 +155,9 @@ class _GatedCommNetCell(nn.Module):
         out = ModelOutput(logits=logits, value=value, gate_logits=gate_logits, gate=gate, gate_log_prob=log_prob)
         return IC3NetCarry(h=h, c=c, gate=gate), out
 
-    def _choose_gate(self, gate_logits, train, gate_action):
+    def _choose_gate(
+        self, gate_logits: jax.Array, train: bool, gate_action: jax.Array | None
+    ) -> tuple[jax.Array, jax.Array | None]:
         """The gate decided at this step ``[..., N]`` (1 = talk) and, for a sampled gate, its log-probability."""
         cfg = self.gate_config
         if cfg.gate_mode == "gumbel":

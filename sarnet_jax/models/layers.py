@@ -50,6 +50,16 @@ def vector_glorot(key: jax.Array, shape: tuple[int, ...], dtype=jnp.float32) -> 
     return jax.random.uniform(key, shape, dtype, -limit, limit)
 
 
+def policy_heads(features: jax.Array, action_dim: int) -> tuple[jax.Array, jax.Array]:
+    """The linear action and value heads every model ends with.
+
+    ``features: [..., N, d]`` -> ``(logits [..., N, action_dim], value [..., N])``.
+    Must be called inside a compact module: it creates the top-level ``logits``
+    and ``value`` layers the interface reads ``action_dim`` from.
+    """
+    return dense(action_dim, "logits")(features), dense(1, "value")(features)[..., 0]
+
+
 class PreEncoder(nn.Module):
     """``x = ReLU(W_pre o + b_pre)``: ``[..., N, obs_dim] -> [..., N, units]``."""
 

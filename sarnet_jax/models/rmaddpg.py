@@ -15,7 +15,7 @@ import jax
 
 from sarnet_jax.models._interface import build_model, check_positive_ints
 from sarnet_jax.models.base import Model, ModelOutput
-from sarnet_jax.models.layers import LSTMCarry, RecurrentCore, dense
+from sarnet_jax.models.layers import LSTMCarry, RecurrentCore, policy_heads
 
 
 @dataclass(frozen=True)
@@ -43,8 +43,7 @@ class RMADDPGCell(nn.Module):
     ) -> tuple[LSTMCarry, ModelOutput]:
         core = RecurrentCore(self.config.encoder_units, self.config.lstm_units, name="core")
         h, c = core.step(core.encode(obs), carry.h, carry.c)
-        logits = dense(self.action_dim, "logits")(h)
-        value = dense(1, "value")(h)[..., 0]
+        logits, value = policy_heads(h, self.action_dim)
         return LSTMCarry(h=h, c=c), ModelOutput(logits=logits, value=value)
 
 

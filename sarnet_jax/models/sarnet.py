@@ -44,7 +44,16 @@ from sarnet_jax.models._interface import (
     check_positive_ints,
 )
 from sarnet_jax.models.base import Model, ModelOutput
-from sarnet_jax.models.layers import RecurrentCore, dense, glorot, masked_softmax, pair_mask, vector_glorot, zeros
+from sarnet_jax.models.layers import (
+    RecurrentCore,
+    dense,
+    glorot,
+    masked_softmax,
+    pair_mask,
+    policy_heads,
+    vector_glorot,
+    zeros,
+)
 
 
 @dataclass(frozen=True)
@@ -184,8 +193,7 @@ class SARNetCell(nn.Module):
             cfg.value_units, cfg.memory_keep, cfg.read_keep, cfg.feed_interactions, cfg.memory, name="memory"
         )(carry.memory, v, attention, train)
         z = ActionUnit(cfg.action_units, name="action")(h, memory)
-        logits = dense(self.action_dim, "logits")(z)
-        value = dense(1, "value")(z)[..., 0]
+        logits, value = policy_heads(z, self.action_dim)
         out = ModelOutput(logits=logits, value=value, attention=attention, memory=memory)
         return SARNetCarry(h=h, c=c, memory=memory), out
 

@@ -24,7 +24,15 @@ import jax.numpy as jnp
 
 from sarnet_jax.models._interface import attention_scale, build_model, check_positive_ints
 from sarnet_jax.models.base import Model, ModelOutput
-from sarnet_jax.models.layers import LSTMCarry, RecurrentCore, dense, masked_softmax, message_lstm_step, pair_mask
+from sarnet_jax.models.layers import (
+    LSTMCarry,
+    RecurrentCore,
+    dense,
+    masked_softmax,
+    message_lstm_step,
+    pair_mask,
+    policy_heads,
+)
 
 
 @dataclass(frozen=True)
@@ -84,8 +92,7 @@ class TarMACCell(nn.Module):
             carry.c,
             cfg.rounds,
         )
-        logits = dense(self.action_dim, "logits")(h)
-        value = dense(1, "value")(h)[..., 0]
+        logits, value = policy_heads(h, self.action_dim)
         return LSTMCarry(h=h, c=c), ModelOutput(logits=logits, value=value, attention=attention)
 
 
