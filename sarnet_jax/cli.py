@@ -23,6 +23,7 @@ import dataclasses
 import importlib
 import json
 import sys
+import types
 import typing
 from collections.abc import Mapping
 from pathlib import Path
@@ -64,7 +65,7 @@ def parse_field_value(config_cls: type, assignment: str) -> tuple[str, Any]:
         raise ValueError(f"--set: {config_cls.__name__} has no field {name!r}; fields: {sorted(fields)}")
     hint = typing.get_type_hints(config_cls)[name]
     origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin is typing.Union or str(origin) == "<class 'types.UnionType'>":
+    if origin in (typing.Union, types.UnionType):
         if raw.lower() in ("none", "null"):
             return name, None
         hint = next(a for a in args if a is not type(None))
@@ -315,7 +316,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--env", default=None, help="registered environment (instead of a preset)")
     t.add_argument("--env-kwargs", default=None, help="JSON object of environment factory arguments")
     t.add_argument("--model", default=None, help="sarnet, tarmac, commnet, ic3net or rmaddpg (instead of a preset)")
-    t.add_argument("--budget", type=int, default=None, help="environment steps per seed")
+    t.add_argument("--budget", type=int, default=None, help="environment steps per seed (default: the preset's; 50000 with --env/--model)")
     t.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a trainer config field (typed; repeatable)")
     t.add_argument("--seed", type=int, default=0, help="first seed (default 0)")

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import re
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -47,6 +48,18 @@ def _host(tree: Any) -> Any:
 def _figure_to_rgb(fig: Any) -> np.ndarray:
     fig.canvas.draw()
     return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+
+
+def _save_figure(plt: Any, fig: Any, path: str | os.PathLike, title: str = "") -> Path:
+    """Title, tight layout, save (creating the folder) and close ``fig``."""
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
 
 
 def save_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float = 10.0) -> Path:
@@ -210,19 +223,15 @@ def plot_curves(
             ax.plot(xs, y, lw=0.8, alpha=0.5 if len(series) > 1 else 1.0)
         if len(series) > 1:
             stacked = np.stack(list(series.values()))
-            ax.plot(next(iter(x.values())), np.nanmean(stacked, 0), lw=2.0, color="black", label="mean")
+            with warnings.catch_warnings():  # a segment where every seed is NaN (no episode ended) stays NaN
+                warnings.simplefilter("ignore", RuntimeWarning)
+                mean = np.nanmean(stacked, 0)
+            ax.plot(next(iter(x.values())), mean, lw=2.0, color="black", label="mean")
             ax.legend(fontsize=7)
         ax.set_xlabel("environment steps")
         ax.set_title(key, fontsize=9)
         ax.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save_figure(plt, fig, path, title)
 
 
 # --------------------------------------------------------------- attention
@@ -256,14 +265,7 @@ def plot_attention_analysis(env: Any, trajectory: Any, team: str, path: str | os
     a1.legend(fontsize=6, ncol=3)
     for ax in (a1, a2):
         ax.grid(alpha=0.3)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save_figure(plt, fig, path, title)
 
 
 __all__ = [

@@ -37,6 +37,7 @@ import jax.numpy as jnp
 import envs
 from sarnet_jax.evaluate import TJ_EVAL, EvalConfig, Policy, td3_policy
 from sarnet_jax.training import Checkpointer, RunResult, run as host_loop
+from sarnet_jax.training.loop import prepare_run_dir, resume
 from sarnet_jax.training.config import Config, ConfigError
 
 Tree = Any
@@ -252,15 +253,8 @@ def train(
     seeds = tuple(int(s) for s in seeds)
     if not seeds:
         raise ValueError("train: seeds must not be empty")
-    out = Path(run_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    config_path, meta_path = out / "config.json", out / "run.json"
-    if config_path.exists():
-        stored = a.config_cls.from_json(config_path.read_text())
-        if stored != config:
-            raise ConfigError(f"train: {config_path} holds a different config; use a new run directory")
-    else:
-        config_path.write_text(config.to_json())
+    out = prepare_run_dir(run_dir, config)
+    meta_path = out / "run.json"
     meta = _read_json(meta_path) if meta_path.exists() else {}
     if meta.get("seeds", list(seeds)) != list(seeds):
         raise ConfigError(f"train: {meta_path} was trained with seeds {meta['seeds']}, not {list(seeds)}")
@@ -278,12 +272,9 @@ def train(
     start_time = time.time()
     checkpointer = Checkpointer(out / "checkpoints", max_to_keep=max_to_keep)
     try:
-        fresh = comp.init(seed_keys(seeds))
-        restored = checkpointer.restore_latest(fresh)
-        if restored is None:
-            start, state = 0, fresh if comp.warmup is None else comp.warmup(fresh)
-        else:
-            start, state, _ = restored
+        start, state = resume(checkpointer, comp.init(seed_keys(seeds)))
+        if start == 0 and comp.warmup is not None:
+            state = comp.warmup(state)  # TD3: fill the buffer to learning_starts
         result = host_loop(
             comp.train_segment,
             state,
