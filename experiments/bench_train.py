@@ -32,11 +32,11 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax.extend import core as jcore
 
 from sarnet_jax.algos.td3 import TD3Config, TeamModel, make_trainer
 from sarnet_jax.algos.td3 import train as td3
+from sarnet_jax.algos.td3.replay import replay_gather, replay_sample_indices
 
 
 # ------------------------------------------------------------ FLOP counting
@@ -110,12 +110,38 @@ def matmul_roofline() -> dict[str, float]:
     return out
 
 
+def profile_update(ctx, runner, peak: float) -> dict[str, dict[str, float]]:
+    """Time and FLOPs of the three parts of an update round on one batch."""
+    cfg = ctx.config
+    indices = replay_sample_indices(runner.buffer, jax.random.key(2), cfg.batch_size, cfg.prioritized)
+    batch = td3.make_batch(ctx, replay_gather(runner.buffer, indices), jnp.ones(indices.shape))
+    train, hp, key = runner.train, runner.hparams, jax.random.key(3)
+    y = jax.jit(lambda b: td3.critic_targets(ctx, train, hp, b, key))(batch)
+    parts = {
+        "critic_targets": lambda b: td3.critic_targets(ctx, train, hp, b, key),
+        "critic_update": lambda b: td3.critic_update(ctx, train, hp, b, y)[1],
+        "actor_update": lambda b: td3.actor_update(ctx, train, hp, b, key)[1],
+    }
+    out = {}
+    for name, fn in parts.items():
+        compiled = jax.jit(fn).lower(batch).compile()
+        jax.block_until_ready(compiled(batch))
+        seconds = timeit(compiled, batch, repeats=3)
+        flops = count(fn, batch)
+        out[name] = {"s": seconds, "matmul_flops": flops, "gflops": flops / seconds / 1e9,
+                     "roofline_fraction": flops / seconds / 1e9 / peak}
+        print(name, out[name], flush=True)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--num-agents", type=int, default=6)
     parser.add_argument("--capacity", type=int, default=100_000)
     parser.add_argument("--segment-chunks", type=int, default=2)
     parser.add_argument("--out", default="experiments/results/bench_train.json")
+    parser.add_argument("--profile", action="store_true",
+                        help="also time the parts of an update round (targets, critic step, actor step)")
     args = parser.parse_args()
 
     result: dict = {
@@ -219,6 +245,8 @@ def main() -> None:
         "roofline_fraction_ge_0.4": result["throughput"]["full_loop_roofline_fraction"] >= 0.4,
         "paper_budget_le_2h": result["throughput"]["paper_budget_hours"] <= 2.0,
     }
+    if args.profile:
+        result["update_breakdown"] = profile_update(ctx, runner, result["roofline_gflops"])
     result["machine"]["load_average_at_end"] = os.getloadavg()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

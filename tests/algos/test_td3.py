@@ -7,7 +7,6 @@ Compiled functions are module-scoped so the file compiles each program once:
 
 from __future__ import annotations
 
-import dataclasses
 
 import jax
 import jax.numpy as jnp

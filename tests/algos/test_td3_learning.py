@@ -3,8 +3,9 @@ deterministic evaluation return over the untrained policy (fixed key).
 
 Small widths and short (25-step) episodes keep it to a few minutes on this
 2-core machine; the paper's hyperparameters (γ, τ, lr, clip, regularisers,
-delay, Gumbel temperature) are unchanged. Measured numbers are in the module
-constants below and in ``experiments/results/td3_learning_cn3.json``.
+delay, Gumbel temperature) are unchanged. Measured (seed 0, recorded in ``experiments/results/td3_learning_cn3.json``):
+return −116.0 → −81.8 (+34.2, 29% of |before|) after 241k env steps, 531 s
+including compilation with the machine shared (load average ~15–19 on 2 cores).
 """
 
 from __future__ import annotations
