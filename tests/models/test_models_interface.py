@@ -260,3 +260,42 @@ def test_training_step_requires_a_key(harness):
     hz = harness("sarnet")
     with pytest.raises(ValueError, match="key is required when train=True"):
         hz.model.apply(hz.params, hz.model.initial_carry((), N), jnp.zeros((N, OBS)), jnp.ones((N,), bool), None, True)
+
+
+def test_traceable_under_scan_and_seed_vmap(model_key, harness):
+    """Shape-level checks (no compilation): ``lax.scan`` over time keeps the carry
+    type, and ``init`` vmaps over seeds."""
+    hz = harness(model_key)
+    carry0 = hz.model.initial_carry((2,), N)
+    obs = jnp.zeros((3, 2, N, OBS))
+    alive = jnp.ones((2, N), bool)
+
+    def unroll(params, carry, obs, key):
+        def body(carry, inputs):
+            obs_t, key_t = inputs
+            carry, out = hz.model.apply(params, carry, obs_t, alive, key_t, True)
+            return carry, out
+
+        return jax.lax.scan(body, carry, (obs, jax.random.split(key, obs.shape[0])))
+
+    carry, outs = jax.eval_shape(unroll, hz.params, carry0, obs, jax.random.key(0))
+    assert jax.tree.map(lambda x: (x.shape, x.dtype), carry) == jax.tree.map(lambda x: (x.shape, x.dtype), carry0)
+    assert outs.logits.shape == (3, 2, N, ACT)
+    seeds = jax.eval_shape(jax.vmap(lambda k: hz.model.init(k, OBS, ACT, N)), jax.random.split(jax.random.key(0), 5))
+    assert all(leaf.shape[0] == 5 for leaf in jax.tree.leaves(seeds))
+
+
+def test_scan_unroll_equals_stepwise_calls(harness):
+    hz = harness("sarnet")
+    carry0 = hz.random_carry((2,), 40)
+    obs = jnp.asarray(np.random.default_rng(41).normal(size=(3, 2, N, OBS)), jnp.float32)
+    alive = jnp.array([[1, 1, 0, 1], [1, 1, 1, 1]], bool)
+    step = lambda carry, obs_t: hz.model.apply(hz.params, carry, obs_t, alive, None, False)  # noqa: E731
+    carry_scan, outs = jax.jit(lambda c, o: jax.lax.scan(step, c, o))(carry0, obs)
+    carry = carry0
+    for t in range(3):
+        carry, out = hz.step(hz.params, carry, obs[t], alive, None, train=False)
+        np.testing.assert_allclose(outs.logits[t], out.logits, atol=1e-5)
+        np.testing.assert_allclose(outs.memory[t], out.memory, atol=1e-5)
+    for x, y in zip(jax.tree.leaves(carry_scan), jax.tree.leaves(carry)):
+        np.testing.assert_allclose(x, y, atol=1e-5)
