@@ -539,8 +539,19 @@ def _train_metrics(trainer: Any, key: Any, hparams: Any) -> Any:
     """One run's metrics: the trainer's ``(state, metrics)`` minus the state
     (dropping it lets XLA free the final replay buffer and networks early)."""
     out = trainer.train(key, hparams)
-    if isinstance(out, tuple) and len(out) == 2:
-        return out[1]
+    metrics = out[1] if isinstance(out, tuple) and len(out) == 2 else out
+    return _flat(metrics) if isinstance(metrics, Mapping) else metrics
+
+
+def _flat(metrics: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested metric dicts → one level with ``/``-joined names (traceable)."""
+    out: dict[str, Any] = {}
+    for name, value in metrics.items():
+        full = f"{prefix}/{name}" if prefix else str(name)
+        if isinstance(value, Mapping):
+            out.update(_flat(value, full))
+        else:
+            out[full] = value
     return out
 
 
@@ -628,6 +639,9 @@ def sweep(
         raise ValueError(f"sweep: last must be an int >= 1, got {last!r}")
     if mode not in ("max", "min"):
         raise ValueError(f"sweep: mode must be 'max' or 'min', got {mode!r}")
+    if memory_budget is not None and (isinstance(memory_budget, bool) or not isinstance(memory_budget, int)
+                                      or memory_budget < 1):
+        raise ValueError(f"sweep: memory_budget must be a positive int of bytes, got {memory_budget!r}")
     if max_parallel is not None and (isinstance(max_parallel, bool) or not isinstance(max_parallel, int) or max_parallel < 1):
         raise ValueError(f"sweep: max_parallel must be an int >= 1, got {max_parallel!r}")
 
@@ -640,7 +654,7 @@ def sweep(
     mesh = sharding.run_mesh(devices)
     num_devices = mesh.devices.size
     shard = sharding.run_sharding(mesh)
-    budget = memory_budget or sharding.device_memory_budget(mesh.devices.flat[0])
+    budget = memory_budget if memory_budget is not None else sharding.device_memory_budget(mesh.devices.flat[0])
 
     def compile_plan(plan: Plan):
         keys_shape = jax.ShapeDtypeStruct((plan.groups_per_call, plan.seeds_per_group, *key_data.shape[1:]), key_data.dtype, sharding=shard)

@@ -75,7 +75,12 @@ class Trainer:
 
     def _segment(self, hp: HParams, state: State, _: Any) -> tuple[State, dict[str, jax.Array]]:
         state, losses = jax.lax.scan(lambda s, x: self._step(hp, s, x), state, None, self.config.steps_per_segment)
-        return state, {"loss": jnp.mean(losses), "w_err": jnp.sum(jnp.square(state.w - state.w_true))}
+        # one nested entry: the sweep flattens it to "stats/w_norm"
+        return state, {
+            "loss": jnp.mean(losses),
+            "w_err": jnp.sum(jnp.square(state.w - state.w_true)),
+            "stats": {"w_norm": jnp.linalg.norm(state.w)},
+        }
 
     def train(self, key: jax.Array, hparams: HParams | None = None) -> tuple[State, dict[str, jax.Array]]:
         hp = HParams.from_config(self.config) if hparams is None else hparams

@@ -131,6 +131,7 @@ def test_swept_point_equals_individual_run(full):
     assert full.metrics["loss"].shape == (6, 3, CONFIG.num_segments)
     for p, s in [(0, 0), (4, 2), (5, 1)]:
         alone = individual_run(full.configs[p], SEEDS[s])
+        alone["stats/w_norm"] = alone.pop("stats")["w_norm"]  # the sweep flattens nested metrics
         for name, value in alone.items():
             np.testing.assert_allclose(full.metrics[name][p, s], value, rtol=1e-6, atol=1e-7, err_msg=name)
     # points really differ (hyperparameters reached the trainer)
@@ -163,7 +164,8 @@ def test_memory_budget_triggers_chunking(full):
 
 
 def test_unknown_metric_fails_before_running(full):
-    with pytest.raises(ValueError, match=r"metric 'return' is not among the trainer's metrics \['loss', 'w_err'\]"):
+    with pytest.raises(ValueError, match=r"metric 'return' is not among the trainer's metrics "
+                       r"\['loss', 'stats/w_norm', 'w_err'\]"):
         sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="return")
 
 
