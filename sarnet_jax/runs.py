@@ -78,7 +78,7 @@ def _env_teams(config: Any) -> tuple[str, ...]:
 def _td3() -> Algo:
     from sarnet_jax.algos.td3 import TD3Config, make_trainer
 
-    def curves(c: Any) -> tuple[str, ...]:
+    def returns(c: Any) -> tuple[str, ...]:
         return tuple(f"return/{t}" for t in _env_teams(c))
 
     return Algo(
@@ -88,8 +88,8 @@ def _td3() -> Algo:
         policy=td3_policy,
         actor_params=lambda config, runner: runner.train.actor,
         eval_config=lambda c: EvalConfig(),
-        postfix_keys=lambda c: (*curves(c)[:1], "loss/actor"),
-        curve_keys=curves,
+        postfix_keys=lambda c: (*returns(c)[:1], "loss/actor"),
+        curve_keys=lambda c: (*returns(c), "loss/critic", "loss/actor"),
     )
 
 
@@ -119,7 +119,7 @@ def _reinforce() -> Algo:
         actor_params=params,
         eval_config=lambda c: TJ_EVAL,
         postfix_keys=lambda c: ("train/success", "eval/success", "loss/total"),
-        curve_keys=lambda c: ("train/success", "eval/success"),
+        curve_keys=lambda c: ("train/success", "eval/success", "loss/total"),
     )
 
 
