@@ -17,20 +17,30 @@ from __future__ import annotations
 
 import functools
 import math
+import numbers
 from dataclasses import fields
 from typing import Any, Callable
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from sarnet_jax.models.base import Model, ModelOutput
 
 
+def _as_int(value: Any) -> int | None:
+    """``value`` as a Python int if it is an integer (numpy integers included, bools not), else None."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        return None
+    return int(value)
+
+
 def _positive_int(value: Any, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+    as_int = _as_int(value)
+    if as_int is None or as_int <= 0:
         raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return value
+    return as_int
 
 
 def check_positive_ints(config: Any, *names: str) -> None:
@@ -93,10 +103,11 @@ def build_model(
 
     def initial_carry(batch_shape: int | tuple[int, ...], num_agents: int) -> Any:
         """All-zero carry; every leaf is ``[*batch_shape, num_agents, ...]``."""
-        shape = (batch_shape,) if isinstance(batch_shape, int) else tuple(batch_shape)
-        if any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in shape):
+        shape = (batch_shape,) if _as_int(batch_shape) is not None else tuple(batch_shape)
+        if any(_as_int(s) is None or s < 0 for s in shape):
             raise ValueError(f"{name}.initial_carry: batch_shape must be ints >= 0, got {batch_shape!r}")
-        _positive_int(num_agents, f"{name}.initial_carry: num_agents")
+        shape = tuple(int(s) for s in shape)
+        num_agents = _positive_int(num_agents, f"{name}.initial_carry: num_agents")
         leaves = {
             field: jnp.zeros(shape + (num_agents,) + (() if width is None else (width,)), jnp.float32)
             for field, width in carry_widths.items()
@@ -121,9 +132,9 @@ def build_model(
 
     def init(key: jax.Array, obs_dim: int, action_dim: int, num_agents: int) -> Any:
         """One parameter pytree shared by all ``num_agents`` agents of a team."""
-        _positive_int(obs_dim, f"{name}.init: obs_dim")
-        _positive_int(action_dim, f"{name}.init: action_dim")
-        _positive_int(num_agents, f"{name}.init: num_agents")
+        obs_dim = _positive_int(obs_dim, f"{name}.init: obs_dim")
+        action_dim = _positive_int(action_dim, f"{name}.init: action_dim")
+        num_agents = _positive_int(num_agents, f"{name}.init: num_agents")
         return jitted_init(obs_dim, action_dim, num_agents)(key)
 
     def apply(

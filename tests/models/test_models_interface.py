@@ -239,6 +239,11 @@ def test_bad_inputs_raise_clear_errors(model_key, harness):
         hz.model.initial_carry((2,), 0)
     with pytest.raises(ValueError, match="obs_dim must be a positive int"):
         hz.model.init(jax.random.key(0), 0, ACT, N)
+    with pytest.raises(ValueError, match="batch_shape must be ints"):
+        hz.model.initial_carry((2.5,), N)
+    # numpy integers (e.g. from space shapes) are fine
+    np_carry = hz.model.initial_carry(np.int64(2), np.int64(N))
+    assert jax.tree.map(jnp.shape, np_carry) == jax.tree.map(jnp.shape, carry)
 
 
 def test_config_validation():
