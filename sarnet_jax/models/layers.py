@@ -9,6 +9,8 @@ forget-gate pre-activation.
 
 from __future__ import annotations
 
+from typing import Callable
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
@@ -143,7 +145,7 @@ def mean_of_senders(values: jax.Array, send: jax.Array, mask: jax.Array, count: 
 
 def message_lstm_step(
     core: RecurrentCore,
-    message_fn,
+    message_fn: Callable[[jax.Array], tuple[jax.Array, jax.Array | None]],
     project: nn.Module,
     x: jax.Array,
     h: jax.Array,
