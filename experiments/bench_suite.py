@@ -172,10 +172,11 @@ def sweep_scaling(quick: bool, counts: Sequence[int]) -> dict[str, Any]:
     from sarnet_jax.algos.td3 import make_trainer
 
     config = _td3_config(quick)
-    trainer = make_trainer(config)
     repeats = 2 if quick else 3
     rows = []
     for n in counts:
+        # a fresh trainer per size: nothing traced for one size is reused by the next
+        trainer = make_trainer(config)
         keys = jax.random.split(jax.random.key(0), n)
         runner = jax.jit(jax.vmap(lambda k: trainer.warmup(trainer.init(k))))(keys)
         segment = jax.jit(jax.vmap(trainer.train_segment), donate_argnums=0)
@@ -392,7 +393,7 @@ def to_markdown(report: dict[str, Any]) -> str:
             lines += [title, "", f"`{' '.join(comp['argv'])}` ({comp['wall_s']:.0f} s)", ""]
             if comp.get("markdown"):
                 body = comp["markdown"].strip().splitlines()
-                body = [("#" + ln if ln.startswith("#") else ln) for ln in body]  # nest its headings
+                body = [("##" + ln if ln.startswith("#") else ln) for ln in body]  # nest under ours
                 lines += [*body, ""]
             elif comp.get("json"):
                 lines += ["```json", json.dumps(_summary(comp["json"]), indent=1)[:4000], "```", ""]
