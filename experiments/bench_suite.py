@@ -63,8 +63,8 @@ SCALING_TARGET = 4.0  # 8 seeds in at most this many times one seed's wall time
 # (and OUT.md where it renders one) for --out OUT.
 COMPONENTS: dict[str, tuple[list[str], list[str]]] = {
     "envs": (["--quick"], []),
-    "tj": (["--presets", "tj6", "tj10", "--batch-sizes", "1", "64", "1024", "--min-time", "0.2"], []),
-    "models": (["--models", "sarnet,rmaddpg", "--repeats", "3"], []),
+    "tj": (["--presets", "tj10", "--batch-sizes", "1", "1024", "--min-time", "0.2"], []),
+    "models": (["--models", "sarnet", "--repeats", "3"], []),
     "train": (["--num-agents", "3", "--capacity", "10000", "--segment-chunks", "1"], []),
     "reinforce": (["--envs", "tj6", "--models", "sarnet", "--updates", "2", "--repeats", "1"], []),
 }
@@ -137,14 +137,15 @@ def _backends() -> dict[str, list[Any]]:
 # ============================================================ TD3 workloads
 def _td3_config(quick: bool, **overrides: Any):
     """The paper's TD3 setting (SARNet, cooperative navigation N = 6, 200
-    environments, batch 256) with a shorter warm-up; ``quick``: N = 3, 16
-    environments, batch 32, narrow critic."""
+    environments, batch 256) with a shorter warm-up; ``quick``: R-MADDPG
+    (no communication: the fastest compile), N = 3, 16 environments, batch 32,
+    narrow networks."""
     from sarnet_jax.algos.td3 import TD3Config, TeamModel
 
     if quick:
         base = dict(
-            env="cooperative_navigation", env_kwargs={"num_agents": 3}, model=TeamModel("sarnet"),
-            num_envs=16, buffer_capacity=2_000, learning_starts=256, batch_size=32, critic_units=64,
+            env="cooperative_navigation", env_kwargs={"num_agents": 3},
+            model=TeamModel("rmaddpg", {"encoder_units": 64, "lstm_units": 64}), num_envs=16, buffer_capacity=2_000, learning_starts=256, batch_size=32, critic_units=64,
             segment_chunks=2, total_env_steps=16 * 10 * (16 + 2),
         )
     else:
@@ -233,20 +234,24 @@ def first_compile(quick: bool) -> dict[str, Any]:
 
 def _compile_row(name: str, config: Any, make_trainer: Callable[[Any], Any]) -> dict[str, Any]:
     trainer = make_trainer(config)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     lowered = jax.jit(trainer.train).lower(jax.random.key(0))
     lower_s = time.perf_counter() - start
     start = time.perf_counter()
     lowered.compile()
     compile_s = time.perf_counter() - start
     total = lower_s + compile_s
-    print(f"  first compile {name}: trace+lower {lower_s:.1f} s, compile {compile_s:.1f} s", flush=True)
+    # CPU seconds of this process: less sensitive than wall time to other load
+    cpu_s = time.process_time() - cpu_start
+    print(f"  first compile {name}: trace+lower {lower_s:.1f} s, compile {compile_s:.1f} s "
+          f"({cpu_s:.1f} CPU s)", flush=True)
     return {
         "trainer": name,
         "config": _describe(config),
         "lower_s": lower_s,
         "compile_s": compile_s,
         "total_s": total,
+        "process_cpu_s": cpu_s,
         "meets_target": bool(total <= COMPILE_TARGET_S),
     }
 
@@ -284,8 +289,9 @@ def run_component(name: str, extra: list[str], out: Path) -> dict[str, Any]:
     except SystemExit as err:
         if err.code not in (0, None):
             return {"status": "failed", "detail": f"exited with {err.code}", "argv": argv}
-    except Exception:  # a failing component must not take the suite down
-        return {"status": "failed", "detail": traceback.format_exc(limit=8), "argv": argv}
+    except Exception as err:  # a failing component must not take the suite down
+        return {"status": "failed", "detail": _summary_line(err), "traceback": traceback.format_exc(limit=8),
+                "argv": argv}
     result: dict[str, Any] = {"status": "ok", "argv": argv, "wall_s": time.perf_counter() - start}
     json_path = out.with_suffix(".json")
     if json_path.exists():
@@ -294,6 +300,11 @@ def run_component(name: str, extra: list[str], out: Path) -> dict[str, Any]:
     if md_path.exists():
         result["markdown"] = md_path.read_text()
     return result
+
+
+def _summary_line(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0] if text else ''}"
 
 
 # ================================================================= report
@@ -355,7 +366,7 @@ def to_markdown(report: dict[str, Any]) -> str:
     for b in backends:
         err = (report["backends"][b].get("sweep_scaling") or {}).get("error")
         if err:
-            lines += [f"Sweep scaling on {b} failed: `{err.splitlines()[-1]}`", ""]
+            lines += [f"Sweep scaling on {b} failed: `{err}`", ""]
     # ---- first compile
     compiles = {b: report["backends"][b].get("first_compile") for b in backends}
     if any(c and "rows" in c for c in compiles.values()):
@@ -365,16 +376,16 @@ def to_markdown(report: dict[str, Any]) -> str:
             f"Trace + lower + XLA compile of `jax.jit(trainer.train)` for one seed (warm-up and every segment), "
             f"a freshly built trainer. Target ≤ {COMPILE_TARGET_S:.0f} s.",
             "",
-            "| trainer | config | " + " | ".join(f"{b}: lower s | {b}: compile s | {b}: total s" for b in backends)
-            + " |",
-            "|---|---|" + "---:|" * (3 * len(backends)),
+            "| trainer | config | "
+            + " | ".join(f"{b}: lower s | {b}: compile s | {b}: total s | {b}: CPU s" for b in backends) + " |",
+            "|---|---|" + "---:|" * (4 * len(backends)),
         ]
         first = next(c for c in compiles.values() if c and "rows" in c)
         for row0 in first["rows"]:
             cells = [row0["trainer"], row0.get("config", "–")]
             for b in backends:
                 row = next((r for r in (compiles[b] or {}).get("rows", []) if r["trainer"] == row0["trainer"]), {})
-                cells += [_fmt(row.get("lower_s")), _fmt(row.get("compile_s")), _fmt(row.get("total_s"))]
+                cells += [_fmt(row.get(k)) for k in ("lower_s", "compile_s", "total_s", "process_cpu_s")]
                 if row.get("error"):
                     cells[-1] = row["error"].splitlines()[-1]
             lines.append("| " + " | ".join(cells) + " |")
@@ -388,7 +399,7 @@ def to_markdown(report: dict[str, Any]) -> str:
             title = f"## `bench_{name}` ({b})"
             if comp["status"] != "ok":
                 lines += [title, "", f"Not measured: {comp['status']}: "
-                          f"{comp['detail'].strip().splitlines()[-1] if comp.get('detail') else ''}", ""]
+                          f"{comp.get('detail', '')}", ""]
                 continue
             lines += [title, "", f"`{' '.join(comp['argv'])}` ({comp['wall_s']:.0f} s)", ""]
             if comp.get("markdown"):
@@ -451,8 +462,8 @@ def run_suite(quick: bool, sections: Sequence[str], out_dir: Path, tj_original: 
                 print(f"-- {name}", flush=True)
                 try:
                     results[name] = fn()
-                except Exception:
-                    results[name] = {"error": traceback.format_exc(limit=8)}
+                except Exception as err:
+                    results[name] = {"error": _summary_line(err), "traceback": traceback.format_exc(limit=8)}
         report["backends"][backend] = results
     report["load_after"] = list(os.getloadavg())
     report["wall_s"] = time.perf_counter() - start

@@ -30,7 +30,7 @@ def test_missing_or_failing_components_do_not_stop_the_suite(tmp_path):
     missing = bench_suite.run_component("nonexistent", [], tmp_path / "x")
     assert missing["status"] == "missing" and "bench_nonexistent.py" in missing["detail"]
     failed = bench_suite.run_component("tj", ["--presets", "tj99"], tmp_path / "y")
-    assert failed["status"] == "failed" and "tj99" in failed["detail"]
+    assert failed["status"] == "failed" and failed["detail"].startswith("ValueError: presets: 'tj99'")
 
 
 def test_report_has_a_column_per_backend(tj_component):
@@ -44,7 +44,7 @@ def test_report_has_a_column_per_backend(tj_component):
         "eight_vs_one": 3.0, "meets_target": True,
     }
     compile_rows = {"rows": [{"trainer": "td3", "config": "tiny", "lower_s": 1.0, "compile_s": 2.0, "total_s": 3.0,
-                              "meets_target": True}], "target_s": 60.0}
+                              "process_cpu_s": 4.0, "meets_target": True}], "target_s": 60.0}
     report = {
         "quick": True, "machine": bench_suite.machine_info(), "load_before": [1.0, 1.0, 1.0],
         "load_after": [1.0, 1.0, 1.0], "wall_s": 10.0,
@@ -59,7 +59,7 @@ def test_report_has_a_column_per_backend(tj_component):
     assert "| 8 | 3 | 3 | 427 | – | – | – |" in md
     assert "Meets the target: cpu: yes (3×), gpu: – (–×)." in md
     assert "## `bench_tj` (cpu)" in md and "### Traffic junction throughput" in md
-    assert "| td3 | tiny | 1 | 2 | 3 | 1 | 2 | 3 |" in md
+    assert "| td3 | tiny | 1 | 2 | 3 | 4 | 1 | 2 | 3 | 4 |" in md
     versions = report["machine"]["versions"]
     assert versions["jax"] and versions["numpy"]
 
