@@ -370,11 +370,18 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
     def __init__(
         self,
         difficulty: str = "easy",
-        num_cars: int = 5,
-        dim: int = 6,
+        num_cars: int | None = None,
+        dim: int | None = None,
         vision: int = 0,
         default_params: TrafficJunctionParams | None = None,
     ):
+        """``num_cars``/``dim`` default per difficulty (5/6, 10/14, 20/18);
+        ``default_params`` (used when ``reset``/``step`` get no params) default
+        to the difficulty's ``max_steps`` and fixed add rate. Prefer
+        ``make_traffic_junction``, which also validates the add-rate settings."""
+        if difficulty in _DEFAULTS:
+            num_cars = _DEFAULTS[difficulty]["num_cars"] if num_cars is None else num_cars
+            dim = _DEFAULTS[difficulty]["dim"] if dim is None else dim
         _check_structure(difficulty, num_cars, dim, vision)
         self.difficulty = difficulty
         self.num_cars = int(num_cars)
@@ -433,11 +440,12 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
         self.count_mask = np.zeros((k, self.obs_dim), np.float32)
         self.count_mask[np.arange(k), 2 + np.arange(k) * self.vocab_size + self.car_class] = 1.0
         self._padded_size = padded_size
-        self._default_params = (
-            TrafficJunctionParams(max_steps=_DEFAULTS[difficulty]["max_steps"])
-            if default_params is None
-            else default_params
-        )
+        if default_params is None:
+            default_params = TrafficJunctionParams(
+                max_steps=_DEFAULTS[difficulty]["max_steps"],
+                add_rate_schedule=jnp.asarray([_DEFAULTS[difficulty]["add_rate"]], jnp.float32),
+            )
+        self._default_params = default_params
 
     # ----------------------------------------------------------------- structure
     def num_agents(self, team: str) -> int:

@@ -509,3 +509,12 @@ def test_wide_vision_window_counts_dead_slots_at_origin():
         near = np.asarray(s.alive) & np.all(np.asarray(s.car_loc) <= 2, axis=1)
         seen_corner |= bool(near.any() and (~np.asarray(s.alive)).any())
     assert seen_corner
+
+
+def test_direct_constructor_defaults_per_difficulty():
+    for diff, (n, dim, T, rate) in {"easy": (5, 6, 20, 0.3), "medium": (10, 14, 40, 0.2),
+                                    "hard": (20, 18, 80, 0.05)}.items():
+        env = TrafficJunction(diff)
+        assert (env.num_cars, env.dim) == (n, dim)
+        assert env.default_params.max_steps == T
+        assert float(env.default_params.add_rate()) == pytest.approx(rate)
