@@ -99,12 +99,7 @@ def _env_int(name: str) -> int:
 
 
 def _distributed_started() -> bool:
-    try:
-        from jax._src import distributed
-
-        return distributed.global_state.client is not None
-    except (ImportError, AttributeError):  # private API moved: assume not started
-        return False
+    return bool(jax.distributed.is_initialized())
 
 
 def is_main_process() -> bool:
