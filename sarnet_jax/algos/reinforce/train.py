@@ -348,6 +348,32 @@ def episode_stats(records: StepRecord, episode_len: int) -> dict[str, jax.Array]
 
 
 # -------------------------------------------------------------------- update
+def records_loss(
+    config: ReinforceConfig, records: StepRecord, hparams: HParams, episode_len: int
+) -> tuple[LossTerms, jax.Array, jax.Array]:
+    """The REINFORCE loss of one update's records ``[K·T, E, N]`` (whole
+    episodes of ``episode_len`` steps back to back on the time axis).
+
+    Returns ``(terms, returns [K·T, E, N], mask [K·T, E, N])``: the returns
+    restart at every episode end and are cut at a slot's exit; the mask is
+    the post-step (``loss_mask="post"``) or pre-step (``"pre"``) alive mask;
+    the summed loss is divided by the env steps ``K·T·E`` (``normalizer=
+    "steps"``) or the number of trained entries (``"alive"``)."""
+    steps, num_envs = records.reward.shape[:2]
+    em = episode_mask(episode_len, steps // episode_len, num_envs)
+    returns = discounted_returns(records.reward, em, records.completed, hparams.gamma, hparams.mean_ratio)
+    mask = (records.next_alive if config.loss_mask == "post" else records.alive).astype(jnp.float32)
+    if config.normalizer == "steps":
+        normalizer = jnp.float32(steps * num_envs)
+    else:
+        normalizer = jnp.maximum(jnp.sum(mask), 1.0)
+    terms = reinforce_loss(
+        records.log_prob, records.value, returns, mask, records.entropy,
+        hparams.value_coeff, hparams.entropy_coeff, normalizer,
+    )
+    return terms, returns, mask
+
+
 def update_loss(
     ctx: Context, params: Tree, hparams: HParams, env_params: Any, key: jax.Array
 ) -> tuple[jax.Array, tuple[LossTerms, StepRecord]]:
@@ -356,17 +382,7 @@ def update_loss(
     cfg = ctx.config
     act = functools.partial(act_policy, ctx, True, False)
     records = rollout_episodes(ctx, act, params, env_params, key, cfg.num_envs, cfg.episodes_per_update)
-    em = episode_mask(ctx.episode_len, cfg.episodes_per_update, cfg.num_envs)
-    returns = discounted_returns(records.reward, em, records.completed, hparams.gamma, hparams.mean_ratio)
-    mask = (records.next_alive if cfg.loss_mask == "post" else records.alive).astype(jnp.float32)
-    if cfg.normalizer == "steps":
-        normalizer = jnp.float32(ctx.steps_per_update)
-    else:
-        normalizer = jnp.maximum(jnp.sum(mask), 1.0)
-    terms = reinforce_loss(
-        records.log_prob, records.value, returns, mask, records.entropy,
-        hparams.value_coeff, hparams.entropy_coeff, normalizer,
-    )
+    terms, _, _ = records_loss(cfg, records, hparams, ctx.episode_len)
     return terms.loss, (terms, records)
 
 

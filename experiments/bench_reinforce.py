@@ -1,0 +1,164 @@
+"""Env-steps per second of REINFORCE training on the traffic junction.
+
+For every (environment, model) pair: build the ``sarnet`` preset (50
+environments, one whole episode per update, the models' default widths),
+compile ``train_segment`` (``--updates`` updates, no evaluation episodes), then
+time ``--repeats`` warm segments and report the best and median env steps per
+second (an env step = one step of one environment, all its car slots).
+
+Also timed, to justify differentiating the rollout in place (see
+:mod:`sarnet_jax.algos.reinforce.train`): the rollout alone without gradients
+(``rollout_only``), and a forward pass of the model alone over one update's
+observations (``model_forward``), the extra work a trainer that re-runs the
+model over stored observations would do on top of the rollout and backward.
+
+Usage::
+
+    python experiments/bench_reinforce.py --out experiments/results/bench_reinforce
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+
+from sarnet_jax.algos.reinforce import make_trainer, sarnet_preset
+from sarnet_jax.algos.reinforce.train import act_policy, rollout_episodes
+from sarnet_jax.algos.td3.config import TeamModel
+
+
+def _time(fn, *args, repeats: int) -> list[float]:
+    out = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        out.append(time.perf_counter() - start)
+    return out
+
+
+def bench_one(env: str, model: str, num_envs: int, updates: int, repeats: int) -> dict:
+    cfg = sarnet_preset(env=env, model=TeamModel(model), num_envs=num_envs, updates_per_epoch=updates,
+                        num_epochs=1, eval_envs=0)
+    trainer = make_trainer(cfg)
+    ctx = trainer.context
+    runner = jax.jit(trainer.init)(jax.random.key(0))
+    segment = jax.jit(trainer.train_segment)
+    start = time.perf_counter()
+    runner, metrics = segment(runner)
+    jax.block_until_ready(metrics)
+    compile_s = time.perf_counter() - start
+
+    seg_times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        runner, metrics = segment(runner)
+        jax.block_until_ready(metrics)
+        seg_times.append(time.perf_counter() - start)
+    steps = ctx.steps_per_update * updates
+
+    params = runner.train.params
+    act = functools.partial(act_policy, ctx, True, False)
+    rollout = jax.jit(lambda p, k: rollout_episodes(ctx, act, p, ctx.env_params, k, num_envs, 1).log_prob)
+    jax.block_until_ready(rollout(params, jax.random.key(1)))
+    rollout_s = _time(rollout, params, jax.random.key(2), repeats=repeats)
+
+    obs = jax.random.uniform(jax.random.key(3), (ctx.episode_len, num_envs, ctx.num_agents, ctx.obs_dim))
+    alive = jnp.ones(obs.shape[:-1], bool)
+
+    @jax.jit
+    def model_forward(p, obs, alive, key):
+        def body(carry, xs):
+            o, a, k = xs
+            carry, out = ctx.model.apply(p, carry, o, a, k, True)
+            return carry, out.logits
+        keys = jax.random.split(key, obs.shape[0])
+        return jax.lax.scan(body, ctx.model.initial_carry((num_envs,), ctx.num_agents), (obs, alive, keys))[1]
+
+    jax.block_until_ready(model_forward(params, obs, alive, jax.random.key(4)))
+    forward_s = _time(model_forward, params, obs, alive, jax.random.key(5), repeats=repeats)
+    update_s = statistics.median(seg_times) / updates
+    return {
+        "env": env,
+        "model": model,
+        "num_envs": num_envs,
+        "episode_len": ctx.episode_len,
+        "num_cars": ctx.num_agents,
+        "steps_per_update": ctx.steps_per_update,
+        "updates_per_segment": updates,
+        "compile_s": round(compile_s, 2),
+        "segment_s": [round(t, 4) for t in seg_times],
+        "env_steps_per_s_best": round(steps / min(seg_times), 1),
+        "env_steps_per_s_median": round(steps / statistics.median(seg_times), 1),
+        "update_s_median": round(update_s, 5),
+        "rollout_only_s_median": round(statistics.median(rollout_s), 5),
+        "model_forward_s_median": round(statistics.median(forward_s), 5),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--envs", default="tj6,tj10,tj20")
+    parser.add_argument("--models", default="sarnet,commnet")
+    parser.add_argument("--num-envs", type=int, default=50)
+    parser.add_argument("--updates", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--out", default="experiments/results/bench_reinforce")
+    args = parser.parse_args()
+    rows = []
+    for env in args.envs.split(","):
+        for model in args.models.split(","):
+            row = bench_one(env, model, args.num_envs, args.updates, args.repeats)
+            print(json.dumps(row), flush=True)
+            rows.append(row)
+    meta = {
+        "backend": jax.default_backend(),
+        "devices": [str(d) for d in jax.devices()],
+        "jax": jax.__version__,
+        "cpu_count": os.cpu_count(),
+        "platform": platform.platform(),
+        "load_average_after": os.getloadavg(),
+        "preset": "sarnet (Adam, gamma 0.96, pre-step alive mask), model default widths, no eval episodes",
+    }
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2) + "\n")
+    lines = [
+        "# REINFORCE training throughput (traffic junction)",
+        "",
+        f"`python experiments/bench_reinforce.py` on {meta['backend']} ({meta['cpu_count']} CPU cores, "
+        f"load average after the run {', '.join(f'{x:.1f}' for x in meta['load_average_after'])}; "
+        "the machine was shared with other jobs, so these are lower bounds). "
+        f"{args.num_envs} environments, one whole episode per update, {args.updates} updates per timed "
+        f"segment, {args.repeats} repeats.",
+        "",
+        "| env | model | cars | T | env steps / update | env steps/s (median) | best | compile s "
+        "| update s | rollout only s | model forward s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['env']} | {r['model']} | {r['num_cars']} | {r['episode_len']} | {r['steps_per_update']} "
+            f"| {r['env_steps_per_s_median']:.0f} | {r['env_steps_per_s_best']:.0f} | {r['compile_s']:.0f} "
+            f"| {r['update_s_median']:.4f} | {r['rollout_only_s_median']:.4f} | {r['model_forward_s_median']:.4f} |"
+        )
+    lines += [
+        "",
+        "`update s`: one whole update (rollout inside `value_and_grad`, returns, loss, optimiser step). "
+        "`rollout only s`: the same rollout without gradients. `model forward s`: the model alone "
+        "over one update's observations, the work a re-running trainer would add per update.",
+        "",
+    ]
+    out.with_suffix(".md").write_text("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
