@@ -117,17 +117,19 @@ def bench_jax(name: str, num_envs: int, cfg: BenchConfig) -> dict:
     t0 = time.perf_counter()
     carry = jax.block_until_ready(rollout(key, obs["agents"], state))
     compile_s = time.perf_counter() - t0
-    reps, elapsed = 0, 0.0
+    reps, elapsed, cpu = 0, 0.0, 0.0
     while reps < cfg.min_reps or elapsed < cfg.min_time:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         carry = jax.block_until_ready(rollout(*carry))
         elapsed += time.perf_counter() - t0
+        cpu += time.process_time() - c0
         reps += 1
     sps = num_envs * cfg.steps * reps / elapsed
     obs_bytes = env.num_cars * env.obs_dim * 4
     return dict(
         preset=name, num_envs=num_envs, steps_per_call=cfg.steps, reps=reps,
-        seconds=elapsed, first_call_seconds=compile_s, env_steps_per_s=sps,
+        seconds=elapsed, cpu_seconds=cpu, first_call_seconds=compile_s, env_steps_per_s=sps,
+        env_steps_per_cpu_s=num_envs * cfg.steps * reps / cpu,
         obs_bytes_per_env_step=obs_bytes, obs_bytes_per_s=sps * obs_bytes,
     )
 
@@ -189,10 +191,10 @@ def bench_original(env_cls, name: str, cfg: BenchConfig) -> dict:
     n, T = env_jax.num_cars, int(params.max_steps)
     assert flatten_obs(env.reset(0)).shape == (n, env_jax.obs_dim)
 
-    def run(build_obs: bool) -> tuple[int, float]:
+    def run(build_obs: bool) -> tuple[int, float, float]:
         rng = np.random.RandomState(0)
         np.random.seed(0)
-        steps, t0 = 0, time.perf_counter()
+        steps, t0, c0 = 0, time.perf_counter(), time.process_time()
         while time.perf_counter() - t0 < cfg.original_time:
             raw = env.reset(0)
             for _ in range(T):
@@ -200,13 +202,15 @@ def bench_original(env_cls, name: str, cfg: BenchConfig) -> dict:
                 if build_obs:
                     flatten_obs(raw)
                 steps += 1
-        return steps, time.perf_counter() - t0
+        return steps, time.perf_counter() - t0, time.process_time() - c0
 
-    steps, elapsed = run(build_obs=True)
-    raw_steps, raw_elapsed = run(build_obs=False)
+    steps, elapsed, cpu = run(build_obs=True)
+    raw_steps, raw_elapsed, raw_cpu = run(build_obs=False)
     return dict(
-        preset=name, env_steps=steps, seconds=elapsed, env_steps_per_s=steps / elapsed,
+        preset=name, env_steps=steps, seconds=elapsed, cpu_seconds=cpu,
+        env_steps_per_s=steps / elapsed, env_steps_per_cpu_s=steps / cpu,
         step_only_env_steps_per_s=raw_steps / raw_elapsed,
+        step_only_env_steps_per_cpu_s=raw_steps / raw_cpu,
     )
 
 
@@ -226,27 +230,44 @@ def to_markdown(result: dict) -> str:
         "# Traffic junction throughput",
         "",
         f"Machine: {m['backend']} ({m['device']}), {m['cpu_count']} CPUs, jax {m['jax']}, "
-        f"load average at start {m['load_average'][0]:.1f}; {m['time']}.",
+        f"load average at start {m['load_average'][0]:.1f}, at end "
+        f"{result['load_average_end'][0]:.1f}; {m['time']}.",
         f"Work per env-step: uniform random actions, one step with the full observation, "
         f"auto-reset; {result['config']['steps']} steps per jitted call.",
         "",
     ]
     orig = {r["preset"]: r for r in result["original"]}
+    lines += [
+        "Throughput is given per wall-clock second and per process CPU second (user + system, all "
+        "threads). On a shared machine the CPU-second figures are the fairer comparison: other "
+        "processes inflate wall time but not this process's CPU time. Ratios use the original's "
+        "figure of the same kind (with the obs array).",
+        "",
+    ]
     if orig:
-        lines += ["Original numpy env (IC3Net `ic3net-envs`, one env, serial, incl. building the "
-                  "obs array):", ""]
-        lines += ["| preset | env-steps/s (with obs array) | env-steps/s (`step` only) |",
+        lines += ["Original numpy env (IC3Net `ic3net-envs`, one env, serial):", ""]
+        lines += ["| preset | with obs array, env-steps/s (wall / CPU) | `step` only |",
                   "|---|---|---|"]
-        lines += [f"| {p} | {r['env_steps_per_s']:,.0f} | {r['step_only_env_steps_per_s']:,.0f} |"
-                  for p, r in orig.items()]
+        for p, r in orig.items():
+            lines.append(
+                f"| {p} | {r['env_steps_per_s']:,.0f} / {r['env_steps_per_cpu_s']:,.0f} | "
+                f"{r['step_only_env_steps_per_s']:,.0f} / "
+                f"{r['step_only_env_steps_per_cpu_s']:,.0f} |"
+            )
         lines += [""]
-    lines += ["| preset | envs | env-steps/s | obs MB/s | vs original |", "|---|---|---|---|---|"]
+    lines += ["| preset | envs | env-steps/s (wall) | env-steps per CPU-s | obs MB/s (wall) | "
+              "vs original (wall) | vs original (CPU) |", "|---|---|---|---|---|---|---|"]
     for r in result["jax"]:
         o = orig.get(r["preset"])
-        ratio = f"{r['env_steps_per_s'] / o['env_steps_per_s']:,.1f}×" if o else "–"
+        if o:
+            wall = r["env_steps_per_s"] / o["env_steps_per_s"]
+            cpu = r["env_steps_per_cpu_s"] / o["env_steps_per_cpu_s"]
+            ratio = f"{wall:,.1f}× | {cpu:,.1f}×"
+        else:
+            ratio = "– | –"
         lines.append(
             f"| {r['preset']} | {r['num_envs']} | {r['env_steps_per_s']:,.0f} | "
-            f"{r['obs_bytes_per_s'] / 1e6:,.1f} | {ratio} |"
+            f"{r['env_steps_per_cpu_s']:,.0f} | {r['obs_bytes_per_s'] / 1e6:,.1f} | {ratio} |"
         )
     return "\n".join(lines) + "\n"
 
@@ -279,6 +300,7 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"jax {name} B={b}: {r['env_steps_per_s']:,.0f} env-steps/s, "
                   f"{r['obs_bytes_per_s'] / 1e6:,.1f} MB/s obs", flush=True)
             result["jax"].append(r)
+    result["load_average_end"] = os.getloadavg()
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(result, indent=1, default=list))
