@@ -22,9 +22,10 @@ writes ``experiments/results/bench.md`` and ``bench.json``. Sections:
 
 When an accelerator is visible, every section runs once on the CPU and once
 on it (``jax.default_device``), and the tables get one column per backend.
-``--quick`` shrinks every workload so the whole suite takes a few minutes on
-a laptop CPU (the sizes are printed in the report); the full mode uses the
-paper's sizes and takes much longer.
+``--quick`` shrinks every workload (sizes are in the report) and leaves out
+the ``train`` / ``reinforce`` component scripts: it is a smoke run of every
+figure, aimed at a few minutes on an idle CPU, dominated by the TD3 compiles.
+The full mode uses the paper's sizes and takes much longer.
 """
 
 from __future__ import annotations
