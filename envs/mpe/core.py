@@ -371,6 +371,14 @@ class MPEEnv(MultiAgentEnv[MPEState, MPEParams]):
             a = jax.random.uniform(key, (self.n_agents, ACTION_DIM), jnp.float32)
         return self.split_teams(a)
 
+    def make_params(self, **kwargs: Any) -> MPEParams:
+        """The scenario's params; subclasses define the keyword arguments."""
+        raise NotImplementedError
+
+    @property
+    def default_params(self) -> MPEParams:
+        return self.make_params()
+
     def _check_team(self, team: str) -> None:
         if team not in self.teams:
             raise ValueError(f"{self.name}: unknown team {team!r}; teams are {list(self.teams)}")
@@ -462,6 +470,16 @@ def _as_index(idx: np.ndarray) -> slice | np.ndarray:
     if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
         return slice(int(idx[0]), int(idx[0] + len(idx)))
     return idx
+
+
+def lookup_config(name: str, args: str, key: tuple, table: dict) -> dict:
+    """``table[key]``, or a ``ValueError`` naming the arguments and the supported values."""
+    if key not in table:
+        raise ValueError(
+            f"{name}: {args}={key} is not supported; expected one of {list(table)} "
+            "(the original scenarios' sizes and neighbour counts)"
+        )
+    return table[key]
 
 
 def check_choice(name: str, arg: str, value: Any, allowed: Any) -> None:

@@ -66,6 +66,14 @@ def _others_index(n: int) -> np.ndarray:
     return np.stack([np.delete(np.arange(n), i) for i in range(n)])
 
 
+def _full_view(state: MPEState, n: int, others: np.ndarray) -> tuple[jax.Array, jax.Array]:
+    """mpe2's full observability: every landmark relative (``[n, 2L]``) and every
+    other agent relative in index order (``[n, 2(n-1)]``)."""
+    p = state.p_pos[:n]
+    lm = (state.p_pos[None, n:] - p[:, None]).reshape(n, -1)
+    return lm, (p[others] - p[:, None, :]).reshape(n, -1)
+
+
 # ================================================================ simple_spread
 @struct.dataclass
 class SimpleSpreadParams(MPEParams):
@@ -120,15 +128,11 @@ class SimpleSpread(MPEEnv):
             **core.physics_arrays(np.full(n, 0.15), np.full(n, 0.05), np.full(n, 5.0), np.full(n, np.inf)),
         )
 
-    @property
-    def default_params(self) -> SimpleSpreadParams:
-        return self.make_params()
 
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
         n = self.n_agents
         p = state.p_pos[:n]
-        lm = (state.p_pos[None, n:] - p[:, None]).reshape(n, -1)
-        others = (p[self._others] - p[:, None, :]).reshape(n, -1)
+        lm, others = _full_view(state, n, self._others)
         comm = jnp.zeros((n, 2 * (n - 1)), jnp.float32)
         return {"agents": jnp.concatenate([state.p_vel[:n], p, lm, others, comm], axis=-1)}
 
@@ -227,15 +231,11 @@ class SimpleTag(MPEEnv):
             ),
         )
 
-    @property
-    def default_params(self) -> SimpleTagParams:
-        return self.make_params()
 
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
         n = self.n_agents
         p, v = state.p_pos[:n], state.p_vel[:n]
-        lm = (state.p_pos[None, n:] - p[:, None]).reshape(n, -1)
-        others = (p[self._others] - p[:, None, :]).reshape(n, -1)
+        lm, others = _full_view(state, n, self._others)
         base = jnp.concatenate([v, p, lm, others], axis=-1)
         out = {}
         for team, sl in self.team_slices.items():
@@ -315,15 +315,11 @@ class SimpleAdversary(MPEEnv):
             ),
         )
 
-    @property
-    def default_params(self) -> MPEParams:
-        return self.make_params()
 
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
         n = self.n_agents
         p = state.p_pos[:n]
-        lm = (state.p_pos[None, n:] - p[:, None]).reshape(n, -1)
-        others = (p[self._others] - p[:, None, :]).reshape(n, -1)
+        lm, others = _full_view(state, n, self._others)
         base = jnp.concatenate([lm, others], axis=-1)
         sa, sg = self.team_slices["adversaries"], self.team_slices["agents"]
         goal_rel = state.p_pos[n + state.goal][None] - p[sg]

@@ -132,9 +132,6 @@ class CooperativeNavigation(MPEEnv):
             ),
         )
 
-    @property
-    def default_params(self) -> CooperativeNavigationParams:
-        return self.make_params()
 
     def _geometry(self, state: MPEState) -> tuple[jax.Array, ...]:
         """Landmark and agent offsets ``(dx, dy)`` and distances, all ``[N, L]`` / ``[N, N]``."""
@@ -247,13 +244,7 @@ class PredatorPrey(MPEEnv):
     name = "predator_prey"
 
     def __init__(self, num_predators: int = 3, num_prey: int = 1, *, original_obs: bool = True) -> None:
-        key = (num_predators, num_prey)
-        if key not in PP_CONFIGS:
-            raise ValueError(
-                f"{self.name}: (num_predators, num_prey)={key} is not supported; expected one of "
-                f"{list(PP_CONFIGS)} (the original scenarios' sizes and neighbour counts)"
-            )
-        cfg = PP_CONFIGS[key]
+        cfg = core.lookup_config(self.name, "(num_predators, num_prey)", (num_predators, num_prey), PP_CONFIGS)
         self.config = cfg
         self.original_obs = bool(original_obs)
         self.k_landmarks, self.k_adv, self.k_good = cfg["k_l"], cfg["k_adv"], cfg["k_good"]
@@ -289,9 +280,6 @@ class PredatorPrey(MPEEnv):
             ),
         )
 
-    @property
-    def default_params(self) -> PredatorPreyParams:
-        return self.make_params()
 
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
         n = self.n_agents
@@ -383,13 +371,7 @@ class PhysicalDeception(MPEEnv):
     name = "physical_deception"
 
     def __init__(self, num_agents: int = 4, num_adversaries: int = 1, *, original_obs: bool = True) -> None:
-        key = (num_agents, num_adversaries)
-        if key not in PD_CONFIGS:
-            raise ValueError(
-                f"{self.name}: (num_agents, num_adversaries)={key} is not supported; expected one "
-                f"of {list(PD_CONFIGS)} (the original scenarios' sizes and neighbour counts)"
-            )
-        cfg = PD_CONFIGS[key]
+        cfg = core.lookup_config(self.name, "(num_agents, num_adversaries)", (num_agents, num_adversaries), PD_CONFIGS)
         self.config = cfg
         self.original_obs = bool(original_obs)
         self.k_landmarks, self.k_adv, self.k_good = cfg["k_l"], cfg["k_adv"], cfg["k_good"]
@@ -422,9 +404,6 @@ class PhysicalDeception(MPEEnv):
             ),
         )
 
-    @property
-    def default_params(self) -> PhysicalDeceptionParams:
-        return self.make_params()
 
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
         n, st, sa = self.n_agents, self.team_slices["agents"], self.team_slices["adversaries"]
