@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from sarnet_jax.algos.reinforce import make_trainer, run, sarnet_preset
-from sarnet_jax.algos.reinforce.train import _compiled, act_policy, curriculum_params, records_loss, rollout_episodes
+from sarnet_jax.algos.reinforce.run import compiled
+from sarnet_jax.algos.reinforce.train import act_policy, curriculum_params, records_loss, rollout_episodes
 from sarnet_jax.algos.td3.config import TeamModel
 from sarnet_jax.training import ConfigError
 
@@ -89,7 +90,7 @@ def test_resume_reproduces_the_uninterrupted_run(full_run, tmp_path):
 @pytest.mark.slow
 def test_vmap_over_seeds_matches_single_runs():
     cfg = TINY.replace(num_envs=4, eval_envs=4, num_epochs=3)
-    trainer, init, segment = _compiled(cfg.to_json())
+    trainer, init, segment = compiled(cfg.to_json())
     keys = jax.random.split(jax.random.key(7), 2)
     _, stacked = jax.jit(jax.vmap(trainer.train))(keys)
     for i in range(2):
@@ -107,13 +108,14 @@ def test_commnet_beats_always_gas():
     fresh episodes at the final add rate against always-GAS on the same count."""
     import time
 
-    trainer, init, segment = _compiled(LEARN.to_json())
+    trainer, init, segment = compiled(LEARN.to_json())
     start = time.perf_counter()
     state = init(jax.random.key(0))
     for _ in range(LEARN.num_segments):
         state, metrics = segment(state)
-    learned = jax.jit(lambda p, k: trainer.evaluate(p, k, 4000, True))(state.train.params, jax.random.key(9))
-    gas = trainer.evaluate_fixed(0, jax.random.key(9), 4000)
+    final = LEARN.num_epochs  # both evaluated at the final add rate, 0.49
+    learned = jax.jit(lambda p, k: trainer.evaluate(p, k, 4000, True, final))(state.train.params, jax.random.key(9))
+    gas = trainer.evaluate_fixed(0, jax.random.key(9), 4000, final)
     elapsed = time.perf_counter() - start
     print(f"learned {float(learned['success']):.3f} vs always-GAS {float(gas['success']):.3f} in {elapsed:.0f} s")
     assert float(learned["success"]) > float(gas["success"]) + 0.2

@@ -13,7 +13,13 @@ Algorithm (``traffic_junction.md`` §2.4, ``sarnet_original.md`` §4.4):
   divided by the env steps or by the trained entries; the recurrent state is
   detached every ``detach_gap`` steps; one optimiser step per update;
 - the add-rate curriculum advances by epoch (``updates_per_epoch`` updates),
-  taking effect at the next reset as in the original.
+  taking effect at the next reset as in the original;
+- the model's train-time noise (SARNet's dropout, IC3Net's sampled gate) is on
+  in the training rollouts, as the originals acted, and off in evaluation.
+
+The loss is differentiated through the rollout's own forward pass (the
+environment's integer state carries no tangents), which a test checks against
+the textbook re-run of the model over the stored observations.
 
 Presets: :func:`ic3net_preset` (IC3Net's trainer, faithful including the
 post-step alive mask) and :func:`sarnet_preset` (the paper's setting with the
@@ -50,7 +56,8 @@ rewards, crashes, losses, entropy, the add rate, IC3Net's ``comm_rate``.
 
 Public API: :class:`ReinforceConfig`, the presets, :func:`make_train`,
 :func:`make_trainer` (init / train_segment / train / evaluate /
-evaluate_fixed) and :func:`run` (host loop with checkpoints and logs).
+evaluate_fixed), :func:`run` (host loop with checkpoints and logs, resuming)
+and :func:`load_config`.
 """
 
 from sarnet_jax.algos.reinforce.config import (
@@ -61,6 +68,7 @@ from sarnet_jax.algos.reinforce.config import (
     sarnet_preset,
 )
 from sarnet_jax.algos.reinforce.losses import LossTerms, discounted_returns, reinforce_loss
+from sarnet_jax.algos.reinforce.run import load_config, run
 from sarnet_jax.algos.reinforce.train import (
     HParams,
     RunnerState,
@@ -69,7 +77,6 @@ from sarnet_jax.algos.reinforce.train import (
     TrainState,
     make_train,
     make_trainer,
-    run,
 )
 
 __all__ = [
@@ -84,6 +91,7 @@ __all__ = [
     "Trainer",
     "discounted_returns",
     "ic3net_preset",
+    "load_config",
     "make_train",
     "make_trainer",
     "reinforce_loss",

@@ -27,9 +27,7 @@ Shapes: ``T`` episode length, ``K`` episodes per update, ``E`` environments,
 from __future__ import annotations
 
 import functools
-import os
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Callable
 
 import jax
@@ -40,10 +38,7 @@ import envs
 from sarnet_jax import models
 from sarnet_jax.algos.reinforce.config import REQUIRED_INFO, ReinforceConfig
 from sarnet_jax.algos.reinforce.losses import LossTerms, discounted_returns, reinforce_loss
-from sarnet_jax.training.checkpoint import Checkpointer
 from sarnet_jax.training.config import ConfigError
-from sarnet_jax.training.loop import RunResult, resume
-from sarnet_jax.training.loop import run as host_loop
 from sarnet_jax.training.optim import make_optimizer, make_rmsprop, optimizer_step
 
 Tree = Any
@@ -199,14 +194,18 @@ def make_context(config: ReinforceConfig) -> Context:
     )
 
 
+def epoch_params(ctx: Context, epoch: jax.Array | int | None) -> Any:
+    """The env params at curriculum ``epoch`` (None, or an environment without
+    an ``epoch`` parameter: the params unchanged)."""
+    if epoch is None or not hasattr(ctx.env_params, "epoch"):
+        return ctx.env_params
+    return ctx.env_params.replace(epoch=jnp.asarray(epoch, jnp.int32))
+
+
 def curriculum_params(ctx: Context, updates: jax.Array) -> Any:
     """The env params of the update after ``updates`` updates: the curriculum
-    epoch is ``updates // updates_per_epoch`` (environments without an
-    ``epoch`` parameter are returned unchanged)."""
-    if not hasattr(ctx.env_params, "epoch"):
-        return ctx.env_params
-    epoch = (updates // ctx.config.updates_per_epoch).astype(jnp.int32)
-    return ctx.env_params.replace(epoch=epoch)
+    epoch is ``updates // updates_per_epoch``."""
+    return epoch_params(ctx, updates // ctx.config.updates_per_epoch)
 
 
 # ------------------------------------------------------------------- acting
@@ -477,8 +476,10 @@ class Trainer:
       updates, then ``eval_envs`` evaluation episodes; scalar metrics
     - ``train(key, hparams=None) -> (runner, metrics)``: the whole run,
       metrics stacked ``[num_segments]``
-    - ``evaluate(params, key, num_envs=None, greedy=None) -> metrics``
-    - ``evaluate_fixed(action, key, num_envs=None) -> metrics``: constant-action baseline
+    - ``evaluate(params, key, num_envs=None, greedy=None, epoch=None) -> metrics``
+      (``epoch``: the curriculum epoch of the env params; None: the factory's)
+    - ``evaluate_fixed(action, key, num_envs=None, epoch=None) -> metrics``:
+      constant-action baseline (0 = always GAS)
     """
 
     context: Context
@@ -519,14 +520,18 @@ def make_trainer(config: ReinforceConfig) -> Trainer:
     def train(key: jax.Array, hparams: HParams | None = None):
         return jax.lax.scan(lambda r, _: train_segment(r), init(key, hparams), None, config.num_segments)
 
-    def evaluate_fn(params: Tree, key: jax.Array, num_envs: int | None = None, greedy: bool | None = None):
+    def evaluate_fn(
+        params: Tree, key: jax.Array, num_envs: int | None = None, greedy: bool | None = None, epoch=None
+    ):
         return evaluate(
             ctx, params, key, config.eval_envs if num_envs is None else num_envs,
-            config.eval_greedy if greedy is None else greedy,
+            config.eval_greedy if greedy is None else greedy, epoch_params(ctx, epoch),
         )
 
-    def evaluate_fixed_fn(action: int, key: jax.Array, num_envs: int | None = None):
-        return evaluate_fixed(ctx, action, key, config.eval_envs if num_envs is None else num_envs)
+    def evaluate_fixed_fn(action: int, key: jax.Array, num_envs: int | None = None, epoch=None):
+        return evaluate_fixed(
+            ctx, action, key, config.eval_envs if num_envs is None else num_envs, epoch_params(ctx, epoch)
+        )
 
     return Trainer(ctx, init, train_segment, train, evaluate_fn, evaluate_fixed_fn)
 
@@ -536,69 +541,3 @@ def make_train(config: ReinforceConfig) -> Callable[..., tuple[RunnerState, dict
     one pure, jittable, vmappable function (metrics stacked per segment)."""
     return make_trainer(config).train
 
-
-# ------------------------------------------------------------------ host run
-@functools.lru_cache(maxsize=8)
-def _compiled(config_json: str) -> tuple[Trainer, Callable, Callable]:
-    """``(trainer, jitted init, jitted train_segment)`` for a config, cached by
-    its JSON so repeated :func:`run` calls (resumes, tests) compile once."""
-    trainer = make_trainer(ReinforceConfig.from_json(config_json))
-    # CPU buffers cannot be donated (jax warns and copies), so donate elsewhere only
-    donate = (0,) if jax.default_backend() != "cpu" else ()
-    return trainer, jax.jit(trainer.init), jax.jit(trainer.train_segment, donate_argnums=donate)
-
-
-def run(
-    config: ReinforceConfig,
-    out_dir: str | os.PathLike,
-    *,
-    seed: int = 0,
-    num_segments: int | None = None,
-    checkpoint_every: int = 1,
-    max_to_keep: int | None = 3,
-    progress: bool = True,
-    on_segment: Callable[[int, dict[str, float], Any], None] | None = None,
-) -> RunResult:
-    """Train ``config`` in ``out_dir`` with checkpoints and a CSV log, resuming
-    from the latest readable checkpoint there.
-
-    Writes ``out_dir/config.json`` (a different config already there is a
-    :class:`ConfigError`), ``out_dir/metrics.csv`` (one row per segment) and
-    ``out_dir/checkpoints/<segments done>/``. ``num_segments`` (default: the
-    config's) is the total to reach, counting resumed ones. The NaN guard
-    checks the ``loss/*`` metrics."""
-    if not isinstance(config, ReinforceConfig):
-        raise TypeError(f"run: config must be a ReinforceConfig, got {type(config).__name__}")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    config_path = out / "config.json"
-    if config_path.exists():
-        stored = ReinforceConfig.from_json(config_path.read_text())
-        if stored != config:
-            raise ConfigError(
-                f"run: {config_path} holds a different config; resume with that config or use a "
-                "new out_dir"
-            )
-    else:
-        config_path.write_text(config.to_json())
-    trainer, init, train_segment = _compiled(config.to_json())
-    total = config.num_segments if num_segments is None else num_segments
-    checkpointer = Checkpointer(out / "checkpoints", max_to_keep=max_to_keep)
-    try:
-        start, state = resume(checkpointer, init(jax.random.key(seed)))
-        return host_loop(
-            train_segment,
-            state,
-            total,
-            start_segment=start,
-            checkpointer=checkpointer,
-            checkpoint_every=checkpoint_every,
-            config=config,
-            csv_path=out / "metrics.csv",
-            progress=progress,
-            postfix_keys=("train/success", "eval/success", "loss/total"),
-            finite_keys=("loss/",),
-            on_segment=on_segment,
-        )
-    finally:
-        checkpointer.close()
