@@ -90,7 +90,7 @@ class BenchConfig:
 
 QUICK = BenchConfig(
     envs=(("simple_spread", ()), ("cooperative_navigation", (("num_agents", 6),))),
-    batch_sizes=(1, 1024),
+    batch_sizes=(1024,),
     steps=25,
     min_time=0.2,
     min_reps=1,
@@ -285,7 +285,7 @@ def markdown(result: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="a < 1 minute smoke run (2 envs, 2 batch sizes)")
+    ap.add_argument("--quick", action="store_true", help="a < 1 minute smoke run (2 envs at 1024 parallel envs, JaxMARL and mpe2)")
     ap.add_argument("--batch-sizes", nargs="+", type=int, default=None)
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--min-time", type=float, default=None)
