@@ -42,8 +42,9 @@ CASES = [
     ("simple_tag", {}, True),
     ("simple_adversary", {}, False),
     ("simple_adversary", {}, True),
-    ("simple_tag", dict(num_good=2, num_adversaries=4, num_obstacles=3), False),
-    ("simple_spread", dict(N=5, local_ratio=0.25), True),
+    # non-default sizes (several prey, other local_ratio): slow, run with -m slow
+    pytest.param("simple_tag", dict(num_good=2, num_adversaries=4, num_obstacles=3), False, marks=pytest.mark.slow),
+    pytest.param("simple_spread", dict(N=5, local_ratio=0.25), True, marks=pytest.mark.slow),
 ]
 
 
