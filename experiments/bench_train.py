@@ -116,18 +116,21 @@ def profile_update(ctx, runner, peak: float) -> dict[str, dict[str, float]]:
     indices = replay_sample_indices(runner.buffer, jax.random.key(2), cfg.batch_size, cfg.prioritized)
     batch = td3.make_batch(ctx, replay_gather(runner.buffer, indices), jnp.ones(indices.shape))
     train, hp, key = runner.train, runner.hparams, jax.random.key(3)
-    y = jax.jit(lambda b: td3.critic_targets(ctx, train, hp, b, key))(batch)
+    # everything is passed as an argument: closed-over parameters would be
+    # compile-time constants, which XLA folds and lays out differently
+    y = jax.jit(lambda t, h, b, k: td3.critic_targets(ctx, t, h, b, k))(train, hp, batch, key)
     parts = {
-        "critic_targets": lambda b: td3.critic_targets(ctx, train, hp, b, key),
-        "critic_update": lambda b: td3.critic_update(ctx, train, hp, b, y)[1],
-        "actor_update": lambda b: td3.actor_update(ctx, train, hp, b, key)[1],
+        "critic_targets": lambda t, h, b, k, y: td3.critic_targets(ctx, t, h, b, k),
+        "critic_update": lambda t, h, b, k, y: td3.critic_update(ctx, t, h, b, y)[:2],
+        "actor_update": lambda t, h, b, k, y: td3.actor_update(ctx, t, h, b, k),
     }
     out = {}
     for name, fn in parts.items():
-        compiled = jax.jit(fn).lower(batch).compile()
-        jax.block_until_ready(compiled(batch))
-        seconds = timeit(compiled, batch, repeats=3)
-        flops = count(fn, batch)
+        args = (train, hp, batch, key, y)
+        compiled = jax.jit(fn).lower(*args).compile()
+        jax.block_until_ready(compiled(*args))
+        seconds = timeit(compiled, *args, repeats=3)
+        flops = count(fn, *args)
         out[name] = {"s": seconds, "matmul_flops": flops, "gflops": flops / seconds / 1e9,
                      "roofline_fraction": flops / seconds / 1e9 / peak}
         print(name, out[name], flush=True)
