@@ -256,9 +256,10 @@ def plot_attention_analysis(env: Any, trajectory: Any, team: str, path: str | os
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.5, 4.5), dpi=100, sharex=True)
     for j in range(att.shape[1]):
         label = f"agent {j + 1}" + (" (self)" if j == agent else "")
-        a1.plot(steps, att[:, j], label=label, lw=1.2, ls="--" if j == agent else "-")
+        colour = f"C{j % 10}"  # the same colour for agent j in both panels
+        a1.plot(steps, att[:, j], label=label, lw=1.2, ls="--" if j == agent else "-", color=colour)
         if j != agent:
-            a2.plot(steps, dist[:, j], label=label, lw=1.2)
+            a2.plot(steps, dist[:, j], label=label, lw=1.2, color=colour)
     a1.set_ylabel(f"attention of agent {agent + 1}")
     a2.set_ylabel("normalised distance")
     a2.set_xlabel("episode step")
