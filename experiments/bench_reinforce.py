@@ -112,7 +112,14 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=5)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", default="experiments/results/bench_reinforce")
+    parser.add_argument("--markdown-only", action="store_true",
+                        help="rewrite the .md from the existing .json without benchmarking")
     args = parser.parse_args()
+    if args.markdown_only:
+        saved = json.loads(Path(args.out).with_suffix(".json").read_text())
+        settings = saved.get("settings", {"num_envs": args.num_envs, "updates": args.updates, "repeats": args.repeats})
+        write_markdown(Path(args.out), saved["meta"], settings, saved["rows"])
+        return
     rows = []
     for env in args.envs.split(","):
         for model in args.models.split(","):
@@ -130,15 +137,22 @@ def main() -> None:
     }
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2) + "\n")
+    settings = {"num_envs": args.num_envs, "updates": args.updates, "repeats": args.repeats}
+    out.with_suffix(".json").write_text(
+        json.dumps({"meta": meta, "settings": settings, "rows": rows}, indent=2) + "\n"
+    )
+    write_markdown(out, meta, settings, rows)
+
+
+def write_markdown(out: Path, meta: dict, settings: dict, rows: list[dict]) -> None:
     lines = [
         "# REINFORCE training throughput (traffic junction)",
         "",
         f"`python experiments/bench_reinforce.py` on {meta['backend']} ({meta['cpu_count']} CPU cores, "
         f"load average after the run {', '.join(f'{x:.1f}' for x in meta['load_average_after'])}; "
         "the machine was shared with other jobs, so these are lower bounds). "
-        f"{args.num_envs} environments, one whole episode per update, {args.updates} updates per timed "
-        f"segment, {args.repeats} repeats.",
+        f"{settings['num_envs']} environments, one whole episode per update, {settings['updates']} updates "
+        f"per timed segment, {settings['repeats']} repeats.",
         "",
         "| env | model | cars | T | env steps / update | env steps/s (median) | best | compile s "
         "| update s | rollout only s | model forward s |",
@@ -150,11 +164,16 @@ def main() -> None:
             f"| {r['env_steps_per_s_median']:.0f} | {r['env_steps_per_s_best']:.0f} | {r['compile_s']:.0f} "
             f"| {r['update_s_median']:.4f} | {r['rollout_only_s_median']:.4f} | {r['model_forward_s_median']:.4f} |"
         )
+    extra = [r["model_forward_s_median"] / r["update_s_median"] for r in rows]
     lines += [
         "",
         "`update s`: one whole update (rollout inside `value_and_grad`, returns, loss, optimiser step). "
         "`rollout only s`: the same rollout without gradients. `model forward s`: the model alone "
         "over one update's observations, the work a re-running trainer would add per update.",
+        "",
+        f"Differentiating the rollout in place avoids that second forward pass: a re-running trainer "
+        f"would need {100 * min(extra):.0f}–{100 * max(extra):.0f} % more time per update on these "
+        "settings (model forward / update).",
         "",
     ]
     out.with_suffix(".md").write_text("\n".join(lines))
