@@ -169,7 +169,8 @@ def markdown(results: dict[str, Any], table_cells: Sequence[configs.Cell]) -> st
             res = results["cells"].get(cell.name)
             if res is None:
                 continue
-            row = [cell.label, f"{cell.budget:.3g} ({cell.paper_budget:.3g})"]
+            paper_budget = "unknown" if cell.paper_budget is None else f"{cell.paper_budget:.3g}"
+            row = [cell.label, f"{cell.budget:.3g} ({paper_budget})"]
             for label, key in columns:
                 row.append(_fmt(res["aggregate"].get(key)))
                 paper = cell.paper.get(label)

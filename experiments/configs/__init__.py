@@ -88,7 +88,7 @@ class Cell:
     - ``table``/``name``: e.g. ``"table1"``, ``"cn6/sarnet"``;
     - ``algo``: ``"td3"`` or ``"reinforce"``; ``config``: its trainer config;
     - ``eval``: the evaluation protocol; ``columns``: (label, metric key);
-    - ``budget``: environment steps per run; ``paper_budget``: the paper's;
+    - ``budget``: environment steps per run; ``paper_budget``: the paper's (None: unknown);
     - ``paper``: column label → the paper's number or None (unknown).
     """
 
@@ -100,7 +100,7 @@ class Cell:
     eval: EvalConfig
     columns: tuple[tuple[str, str], ...]
     budget: int
-    paper_budget: int
+    paper_budget: int | None
     paper: Mapping[str, float | None]
     note: str = ""
 
@@ -213,7 +213,8 @@ def cells(
     td3 = lambda env, kw, m, **more: td3_config(env, kw, m, budget=budget, quick=quick, paper_scale=paper_scale, **more)
     out: list[Cell] = []
 
-    def add(name: str, label: str, algo: str, config: Config, ev: EvalConfig, columns, paper_budget: int, note: str = "") -> None:
+    def add(name: str, label: str, algo: str, config: Config, ev: EvalConfig, columns, paper_budget: int | None,
+            note: str = "") -> None:
         # quick mode ignores the budget: record the steps its tiny config really takes
         steps = env_steps_of(config) if quick else budget
         out.append(Cell(table, name, label, algo, config, _eval(quick, ev), columns, steps, paper_budget,
@@ -235,7 +236,8 @@ def cells(
             for m in chosen:
                 add(f"tj{n}/{m}", f"TJ N={n} {MODELS[m]}", "reinforce",
                     reinforce_config(f"tj{n}", m, budget=budget, quick=quick, paper_scale=paper_scale),
-                    TJ_EVAL, TJ_COLUMNS, PAPER_TJ_BUDGET, "categorical actions at evaluation (as the original)")
+                    TJ_EVAL, TJ_COLUMNS, PAPER_TJ_BUDGET if n == 6 else None,
+                    "categorical actions at evaluation (as the original); the paper's TJ10/TJ20 budgets are unknown")
     elif table == "deception":
         for m in chosen:
             add(f"pd4v2/{m}", f"PD 4v2 {MODELS[m]}", "td3",
