@@ -13,7 +13,9 @@ Subcommands (``sarnet-jax <command> --help`` for the options of each):
 - ``render``: a GIF of one episode (attention edges for SARNet / TarMAC) and
   the learning curves of a run directory.
 - ``table``: one of the paper's tables (``experiments/<table>.py``).
-- ``bench``: one of ``experiments/bench_*.py``.
+- ``sweep``: hyperparameter points × seeds in one jit (:mod:`sarnet_jax.sweep`).
+- ``bench``: one of ``experiments/bench_*.py``; ``bench suite`` runs them all
+  side by side and writes ``experiments/results/bench.md``.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Sequence
 
-BENCHES = ("envs", "tj", "train", "reinforce", "models")
+BENCHES = ("suite", "envs", "tj", "train", "reinforce", "models")
 TJ_ENVS = ("tj6", "tj10", "tj20", "traffic_junction")
 
 
@@ -307,7 +309,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------ parser
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="sarnet-jax", description=__doc__.split("\n\n")[0])
-    sub = p.add_subparsers(dest="command", metavar="{train,eval,render,table,bench}")
+    sub = p.add_subparsers(dest="command", metavar="{train,eval,render,table,sweep,bench}")
 
     t = sub.add_parser("train", help="train a preset or environment x model, then evaluate and render",
                        description="Train, then evaluate (paper protocol) and write curves.png / episode.gif.")
@@ -353,7 +355,11 @@ def build_parser() -> argparse.ArgumentParser:
     tb.add_argument("rest", nargs=argparse.REMAINDER, help="options of python -m experiments.<name>")
     tb.set_defaults(func=cmd_table)
 
-    b = sub.add_parser("bench", help="run experiments/bench_<name>.py (arguments are passed on)")
+    from sarnet_jax.sweep import add_cli as add_sweep_cli
+
+    add_sweep_cli(sub)
+
+    b = sub.add_parser("bench", help="run experiments/bench_<name>.py (arguments are passed on; suite = all)")
     b.add_argument("name", help=f"one of {', '.join(BENCHES)} (those present)")
     b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark")
     b.set_defaults(func=cmd_bench)
