@@ -360,7 +360,8 @@ def build_parser() -> argparse.ArgumentParser:
     add_sweep_cli(sub)
 
     b = sub.add_parser("bench", help="run experiments/bench_<name>.py (arguments are passed on; suite = all)")
-    b.add_argument("name", help=f"one of {', '.join(BENCHES)} (those present)")
+    b.add_argument("name", nargs="?", default="suite",
+                   help=f"one of {', '.join(BENCHES)} (those present; default suite: all, side by side)")
     b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark")
     b.set_defaults(func=cmd_bench)
     return p

@@ -138,3 +138,17 @@ def test_td3_train_eval_render_end_to_end(tmp_path, capsys):
     dist, coll = report["per_seed"]["agents/min_dist"][0], report["per_seed"]["agents/collisions"][0]
     assert reward == pytest.approx(-(dist + coll), rel=1e-5)
     assert (run_dir / "episode.gif").is_file() and (run_dir / "curves.png").is_file()
+
+
+def test_bench_defaults_to_the_suite_and_sweep_is_registered():
+    from sarnet_jax.cli import build_parser
+
+    parser = build_parser()
+    args = parser.parse_args(["bench"])
+    assert args.name == "suite"
+    args = parser.parse_args(["bench", "envs", "--quick"])
+    assert args.name == "envs" and args.rest == ["--quick"]
+    args = parser.parse_args(
+        ["sweep", "--metric", "return/agents", "--grid", "actor_lr=0.001,0.0003", "--out", "sweep_out"]
+    )
+    assert callable(args.func)
