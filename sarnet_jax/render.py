@@ -50,6 +50,16 @@ def _figure_to_rgb(fig: Any) -> np.ndarray:
     return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
 
 
+def _finish_frame(plt: Any, fig: Any, ax: Any, title: str, t: int) -> np.ndarray:
+    """No ticks, ``"<title> t=<t>"``, render ``fig`` to ``uint8[H, W, 3]`` and close it."""
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_title(f"{title} t={t}", fontsize=9)
+    frame = _figure_to_rgb(fig)
+    plt.close(fig)
+    return frame
+
+
 def _save_figure(plt: Any, fig: Any, path: str | os.PathLike, title: str = "") -> Path:
     """Title, tight layout, save (creating the folder) and close ``fig``."""
     if title:
@@ -117,12 +127,7 @@ def _mpe_frame(plt: Any, env: Any, params: Any, traj: Any, t: int, attention_tea
     ax.set_xlim(-lim, lim)
     ax.set_ylim(-lim, lim)
     ax.set_aspect("equal")
-    ax.set_xticks([])
-    ax.set_yticks([])
-    ax.set_title(f"{title} t={t}", fontsize=9)
-    frame = _figure_to_rgb(fig)
-    plt.close(fig)
-    return frame
+    return _finish_frame(plt, fig, ax, title, t)
 
 
 def _tj_frame(plt: Any, env: Any, traj: Any, t: int, attention_teams: Sequence[str], min_weight: float, title: str) -> np.ndarray:
@@ -144,12 +149,7 @@ def _tj_frame(plt: Any, env: Any, traj: Any, t: int, attention_teams: Sequence[s
     if "agents" in attention_teams:
         xy = np.stack([loc[:, 1], loc[:, 0]], -1).astype(float)
         _attention_edges(ax, xy, traj.attention["agents"][t], alive, min_weight, "yellow")
-    ax.set_xticks([])
-    ax.set_yticks([])
-    ax.set_title(f"{title} t={t}", fontsize=9)
-    frame = _figure_to_rgb(fig)
-    plt.close(fig)
-    return frame
+    return _finish_frame(plt, fig, ax, title, t)
 
 
 def render_episode(
