@@ -11,7 +11,10 @@ import json
 from functools import lru_cache
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
+
+from envs.mpe import MPEState
 
 FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 
@@ -72,3 +75,14 @@ def decision_margins(ep: dict, thresholds: list[float]) -> np.ndarray:
                     m = min(m, np.min(np.diff(s)))
         out[t] = m
     return out
+
+
+def mpe_state(pos, vel, step, goal) -> MPEState:
+    """An injected ``MPEState`` (float32 positions/velocities, int32 step/goal);
+    leading axes of the inputs become leading axes of the state."""
+    return MPEState(
+        step=jnp.asarray(step, jnp.int32),
+        p_pos=jnp.asarray(pos, jnp.float32),
+        p_vel=jnp.asarray(vel, jnp.float32),
+        goal=jnp.asarray(goal, jnp.int32),
+    )

@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 import envs
-from envs.mpe import MPEState
+from mpe_fixture_utils import mpe_state
 
 pytest.importorskip("mpe2")
 from mpe2 import simple_adversary_v3, simple_spread_v3, simple_tag_v3  # noqa: E402
@@ -112,15 +112,6 @@ def _record_episode(name, kwargs, continuous, seed):
     return rec
 
 
-def _state(pos, vel, step, goal) -> MPEState:
-    return MPEState(
-        step=jnp.asarray(step, jnp.int32),
-        p_pos=jnp.asarray(pos, jnp.float32),
-        p_vel=jnp.asarray(vel, jnp.float32),
-        goal=jnp.asarray(goal, jnp.int32),
-    )
-
-
 @pytest.mark.parametrize("name,kwargs,continuous", CASES, ids=lambda x: str(x))
 def test_parity_with_mpe2(name, kwargs, continuous):
     env, params, run = _compiled(name, tuple(sorted(kwargs.items())), continuous)
@@ -132,8 +123,8 @@ def test_parity_with_mpe2(name, kwargs, continuous):
         for team, sl in env.team_slices.items():
             a = np.array([row[sl] for row in acts])
             actions[team] = jnp.asarray(a, jnp.float32 if continuous else jnp.int32)
-        states = _state(pos[:-1], vel[:-1], np.arange(STEPS), np.full(STEPS, rec["goal"]))
-        init = _state(pos[0], vel[0], 0, rec["goal"])
+        states = mpe_state(pos[:-1], vel[:-1], np.arange(STEPS), np.full(STEPS, rec["goal"]))
+        init = mpe_state(pos[0], vel[0], 0, rec["goal"])
         (obs, nxt, rew, _, trunc, _), (ol_obs, ol_rew, ol_pos, ol_vel, ol_trunc) = run(states, actions, init)
 
         # initial observation from the injected reset state

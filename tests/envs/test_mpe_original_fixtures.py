@@ -26,10 +26,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from mpe_fixture_utils import NEAR_TIE, decision_margins, episode_arrays, load
+from mpe_fixture_utils import NEAR_TIE, decision_margins, episode_arrays, load, mpe_state
 
 import envs
-from envs.mpe import MPEState
 
 ATOL = 1e-5
 
@@ -83,15 +82,6 @@ def _params(fixture: str, env, ep: dict):
     return env.default_params
 
 
-def _state(pos, vel, step, goal) -> MPEState:
-    return MPEState(
-        step=jnp.asarray(step, jnp.int32),
-        p_pos=jnp.asarray(pos, jnp.float32),
-        p_vel=jnp.asarray(vel, jnp.float32),
-        goal=jnp.asarray(goal, jnp.int32),
-    )
-
-
 def _thresholds(name: str, params) -> list[float]:
     if name == "cooperative_navigation":
         return [float(params.occupancy_dist), float(params.benchmark_occupied_dist)]
@@ -139,9 +129,9 @@ def test_replay_original_trace(fixture):
         )
         if name == "cooperative_navigation":
             assert params.occupancy_dist == pytest.approx(ep["scenario_params"]["occ_land_dist"], abs=1e-12)
-        states = _state(arr["pos"][:-1], arr["vel"][:-1], np.arange(n_steps), np.full(n_steps, goal))
+        states = mpe_state(arr["pos"][:-1], arr["vel"][:-1], np.arange(n_steps), np.full(n_steps, goal))
         actions = {t: jnp.asarray(arr["actions"][:, sl], jnp.float32) for t, sl in env.team_slices.items()}
-        init = _state(arr["pos"][0], arr["vel"][0], 0, goal)
+        init = mpe_state(arr["pos"][0], arr["vel"][0], 0, goal)
         (obs, nxt, rew, term, trunc, info), traj, obs0 = replay(params, states, actions, init)
 
         # ------------------------------------------------ initial observation
@@ -185,8 +175,8 @@ def test_paper_and_head_thresholds_differ_exactly_where_recorded():
         params = _params("mpe_simple_spread_6_state_injection", env, ep)
         arr = episode_arrays(ep)
         n = len(ep["steps"])
-        states = _state(arr["pos"][:-1], arr["vel"][:-1], np.arange(n), np.zeros(n))
-        init = _state(arr["pos"][0], arr["vel"][0], 0, 0)
+        states = mpe_state(arr["pos"][:-1], arr["vel"][:-1], np.arange(n), np.zeros(n))
+        init = mpe_state(arr["pos"][0], arr["vel"][0], 0, 0)
         forced, _, _ = replay(params, states, {"agents": jnp.asarray(arr["actions"], jnp.float32)}, init)
         got[ep["scenario_version"]] = (np.asarray(forced[2]["agents"]), arr["rewards"])
     (ours_h, rec_h), (ours_p, rec_p) = got["head"], got["paper"]
