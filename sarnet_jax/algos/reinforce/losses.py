@@ -17,6 +17,8 @@ loss mask decides whether such steps are trained.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from flax import struct
@@ -54,17 +56,17 @@ def discounted_returns(
     mm = 1.0 - jnp.asarray(completed, jnp.float32)  # [T, B, N]
     zeros = jnp.zeros(rewards.shape[1:], jnp.float32)
     _, (coop, indiv) = jax.lax.scan(
-        _return_step,
+        functools.partial(_return_step, jnp.asarray(gamma, jnp.float32)),
         _ReturnCarry(coop=zeros, indiv=zeros),
-        (rewards, em, mm, jnp.broadcast_to(jnp.asarray(gamma, jnp.float32), rewards.shape[:1])),
+        (rewards, em, mm),
         reverse=True,
     )
     lam = jnp.asarray(mean_ratio, jnp.float32)
     return lam * jnp.mean(coop, axis=-1, keepdims=True) + (1.0 - lam) * indiv
 
 
-def _return_step(carry: _ReturnCarry, xs):
-    r, em, mm, gamma = xs
+def _return_step(gamma: jax.Array, carry: _ReturnCarry, xs):
+    r, em, mm = xs
     coop = r + gamma * carry.coop * em
     indiv = r + gamma * carry.indiv * em * mm
     return _ReturnCarry(coop=coop, indiv=indiv), (coop, indiv)
