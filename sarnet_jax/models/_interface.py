@@ -84,6 +84,7 @@ def build_model(
     carry_widths: dict[str, int | None],
     rng_streams: tuple[str, ...] = (),
     accepts_gate_action: bool = False,
+    explore_streams: tuple[str, ...] = (),
 ) -> Model:
     """Wrap a cell into a :class:`Model`.
 
@@ -97,7 +98,12 @@ def build_model(
       rng_streams: linen rng names the cell draws from when ``train=True``
         (each gets an independent subkey of ``key``).
       accepts_gate_action: whether ``apply(..., gate_action=...)`` is meaningful.
+      explore_streams: the subset of ``rng_streams`` that is exploration noise
+        of the acting policy (IC3Net's gate), drawn by ``apply(..., explore=True)``
+        even when ``train=False`` (no dropout).
     """
+    if not set(explore_streams) <= set(rng_streams):
+        raise ValueError(f"explore_streams {explore_streams} must be a subset of rng_streams {rng_streams}")
     if {f.name for f in fields(carry_cls)} != set(carry_widths):
         raise ValueError(f"carry_widths {sorted(carry_widths)} do not match the fields of {carry_cls.__name__}")
 
@@ -146,6 +152,7 @@ def build_model(
         train: bool,
         *,
         gate_action: jax.Array | None = None,
+        explore: bool = False,
     ) -> tuple[Any, ModelOutput]:
         """One time step for every agent (see :mod:`sarnet_jax.models.base`).
 
@@ -154,6 +161,9 @@ def build_model(
         and gate noise at trace time). ``key`` may be None when ``train=False``.
         ``gate_action: [..., N]`` (IC3Net only) replays given gate decisions
         instead of sampling them, and returns their log-probabilities.
+        ``explore=True`` (static) draws the policy's exploration noise (IC3Net's
+        gate is sampled, not argmax) from ``key`` without train-time noise
+        (no dropout): the acting and target passes of an off-policy trainer.
         """
         if not isinstance(train, bool):
             raise TypeError(f"{name}.apply: train must be a Python bool (static), got {type(train).__name__}")
@@ -179,11 +189,17 @@ def build_model(
                 raise ValueError(
                     f"{name}.apply: gate_action must be obs.shape[:-1] = {obs.shape[:-1]}, got {gate_action.shape}"
                 )
+        if not isinstance(explore, bool):
+            raise TypeError(f"{name}.apply: explore must be a Python bool (static), got {type(explore).__name__}")
         rngs = {}
-        if train and rng_streams:
+        streams = rng_streams if train else (explore_streams if explore else ())
+        if streams:
             if key is None:
-                raise ValueError(f"{name}.apply: key is required when train=True (streams {rng_streams})")
-            rngs = dict(zip(rng_streams, jax.random.split(key, len(rng_streams))))
+                why = "train=True" if train else "explore=True"
+                raise ValueError(f"{name}.apply: key is required when {why} (streams {streams})")
+            # split over every stream so a stream's key does not depend on the mode
+            keys = dict(zip(rng_streams, jax.random.split(key, len(rng_streams))))
+            rngs = {s: keys[s] for s in streams}
         cell = make_cell(action_dim_of(params))
         return cell.apply({"params": params}, carry, obs.astype(jnp.float32), alive.astype(bool), train, gate_action, rngs=rngs)
 

@@ -11,7 +11,9 @@ trainer:
 - ``apply(params, carry, obs, alive, key, train) -> (carry, ModelOutput)`` for
   one time step, with ``obs: [..., N, obs_dim]`` and ``alive: bool[..., N]``.
   ``train=True`` enables dropout (and the gate's sampling noise); ``train=False``
-  is deterministic and ``key`` may then be None. A learned, sampled IC3Net gate
+  is deterministic and ``key`` may then be None; ``apply(..., explore=True)``
+  with ``train=False`` draws only the policy's exploration noise (IC3Net's
+  gate) from ``key``, without dropout. A learned, sampled IC3Net gate
   also accepts ``apply(..., gate_action=g)`` (``[..., N]``) to replay recorded
   gate decisions; every other model rejects it.
 """

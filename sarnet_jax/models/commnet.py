@@ -20,10 +20,13 @@ cross-team leak is not reproduced); a dead receiver gets a zero message.
 
   * ``gate="learned", gate_mode="gumbel"`` (TD3): straight-through
     Gumbel-softmax at ``gate_temperature``; the hard 0/1 gate is used forward
-    and the soft sample's gradient backward. ``train=False``: no noise (argmax).
+    and the soft sample's gradient backward. Gumbel noise is drawn while
+    training and with ``apply(..., explore=True)`` (TD3's acting and target
+    passes, like the actions' own noise); otherwise argmax (evaluation).
   * ``gate="learned", gate_mode="sample"`` (REINFORCE): the gate is a sampled
     action with ``gate_log_prob`` in the output; ``apply(..., gate_action=g)``
-    replays recorded 0/1 decisions. ``train=False``: argmax.
+    replays recorded 0/1 decisions. Sampled with ``train=True`` or
+    ``explore=True``, argmax otherwise.
   * ``gate="always"``: the gate is fixed to 1 (IC3Net's traffic-junction
     setting, ``comm_action_one``); no gate head, identical to ``commnet``.
 """
@@ -162,7 +165,8 @@ class _GatedCommNetCell(nn.Module):
         cfg = self.gate_config
         if cfg.gate_mode == "gumbel":
             noisy = gate_logits
-            if train:
+            # the "gate" stream is present while training and while exploring (acting, target passes)
+            if self.has_rng("gate"):
                 noisy = gate_logits + jax.random.gumbel(self.make_rng("gate"), gate_logits.shape)
             soft = jax.nn.softmax(noisy / cfg.gate_temperature, axis=-1)
             hard = jax.nn.one_hot(jnp.argmax(soft, axis=-1), 2, dtype=soft.dtype)
@@ -171,7 +175,7 @@ class _GatedCommNetCell(nn.Module):
             return straight_through[..., 1], None
         if gate_action is not None:
             choice = gate_action.astype(jnp.int32)
-        elif train:
+        elif self.has_rng("gate"):
             choice = jax.random.categorical(self.make_rng("gate"), gate_logits, axis=-1)
         else:
             choice = jnp.argmax(gate_logits, axis=-1)
@@ -204,4 +208,5 @@ def make_ic3net(**config) -> Model:
         {"h": cfg.lstm_units, "c": cfg.lstm_units, "gate": None},
         rng_streams=("gate",) if learned else (),
         accepts_gate_action=learned and cfg.gate_mode == "sample",
+        explore_streams=("gate",) if learned else (),
     )

@@ -1,7 +1,7 @@
 """TarMAC: targeted multi-agent communication (Das et al., ICML 2019).
 
 Per step, for every round ``r = 1..rounds`` (``traffic_junction.md`` §3):
-each sender ``j`` emits a signature ``k_j = W_k h_j`` (``key_units``, 16) and a
+each sender ``j`` emits a signature ``k_j = W_k h_j`` (``key_units``, 32) and a
 value ``v_j = W_v h_j`` (``value_units``, 32) from its hidden state before the
 round (the previous step's ``h`` in round 1); each receiver forms a query
 ``q_i = W_q h_i``; ``α_ij = softmax_j(q_i·k_j / sqrt(d_k))`` over live senders,
@@ -43,8 +43,11 @@ class TarMACConfig:
     """Pre-encoder width (also the width ``C`` projects messages to)."""
     lstm_units: int = 128
     """LSTM width."""
-    key_units: int = 16
-    """Signature/query width ``d_k``; logits are scaled by ``1/sqrt(d_k)``."""
+    key_units: int = 32
+    """Signature/query width ``d_k``; logits are scaled by ``1/sqrt(d_k)``. 32 as the
+    original SARNet code's TarMAC (``tarmac_query``/``tarmac_keyval``, 128→32, scale
+    1/√32), whose numbers the paper reports; the TarMAC paper's own traffic-junction
+    setting uses 16 (``key_units=16``)."""
     value_units: int = 32
     """Message value width."""
     rounds: int = 1

@@ -15,7 +15,11 @@ Algorithm (``sarnet_original.md`` §4; defaults = the paper's configuration):
   limit (``truncated``); critic loss MSE + 1e-3·mean Q²; actor update every
   2nd critic update with ``−Q1`` where the agent's own action is a
   reparameterised Gumbel-softmax sample and the others' come from the buffer,
-  + 1e-3·mean Σ logits²; Polyak 0.05, Adam 1e-3, per-variable clip 0.5;
+  + 1e-3·mean Σ logits²; Polyak 0.05, Adam 1e-3, per-variable clip 0.5
+  (each twin's variables clipped separately, as the original's separate Q1
+  and Q2 steps);
+- IC3Net's learned gate is sampled (Gumbel) while acting and in the target
+  passes, as the actions are; argmax only in evaluation;
 - optional prioritised replay (α 0.8, β 0.6) from |δ|;
 - ``action_mode="continuous"``: deterministic tanh policy, Gaussian acting
   noise, TD3's clipped Gaussian target smoothing; env action ``(a + 1) / 2``.
@@ -32,10 +36,17 @@ Deviations from the original code, each deliberate:
 4. Priorities use ``min(|δ1|, |δ2|)``, not the signed errors (which floor most
    priorities at 0.01); mixture ``η max_t + (1 − η) mean_t`` with η = 0.8 (the
    original reused α = 0.8 as η), clipped to [0.01, 2], raised to α.
-5. The shared actor of a team takes one Adam step per actor update on the
-   mean of its agents' losses (each on that agent's own minibatch), with
-   Polyak τ = 0.05, instead of one step per agent with τ/N; one Adam state per
-   critic (per agent), one per team actor.
+5. ``actor_update="per_agent"`` (default) is the original's schedule: per
+   actor update, the team's agents take one Adam step each in turn (a
+   ``lax.scan``; agent p's gradient at the parameters after agent p − 1's
+   step, p's own Adam state over the shared parameters, Polyak τ/n after each
+   step). The deviation is only that all critics are updated before the
+   actors (the original interleaves agent p's critic and actor steps), and
+   each agent's Adam state serves its actor steps only (the original shared
+   one instance per agent between its Q1, Q2 and actor steps, i.e. the β-power
+   counters). ``actor_update="mean"`` takes one step on the mean of the
+   agents' losses with τ (about n× less movement per update: Adam's step does
+   not scale with the number of losses averaged).
 6. The update rounds of a chunk (``chunk_len / update_every``, 2 by default)
    run after the chunk is stored, not interleaved at steps 5 and 10; the
    update-to-data ratio is unchanged.

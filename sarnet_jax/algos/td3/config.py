@@ -33,7 +33,10 @@ from sarnet_jax.training.config import (
     make_model_checked,
 )
 
-__all__ = ["TD3Config", "TeamModel"]
+__all__ = ["ACTOR_UPDATES", "TD3Config", "TeamModel"]
+
+#: values of :attr:`TD3Config.actor_update`
+ACTOR_UPDATES = ("per_agent", "mean")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,6 +71,11 @@ class TD3Config(Config):
     policy_delay: int = 2
     #: width of the critics' input layer and GRU
     critic_units: int = 256
+    #: how a team's shared actor is stepped per actor update: ``"per_agent"`` (the
+    #: original: one Adam step per agent in turn, each agent with its own Adam state
+    #: and Polyak τ/n after each step) or ``"mean"`` (one step on the mean of the
+    #: agents' losses, Polyak τ)
+    actor_update: str = "per_agent"
     #: total environment steps (``num_envs`` × vectorised steps), warm-up included
     total_env_steps: int = 5_000_000
     #: chunk rounds (``chunk_len`` vectorised steps + their updates) per ``train_segment``
@@ -126,6 +134,7 @@ class TD3Config(Config):
                 f"{self.buffer_capacity} (one chunk per environment is written at once)"
             )
         check_choice(self.action_mode, "action_mode", ACTION_MODES, owner=own)
+        check_choice(self.actor_update, "actor_update", ACTOR_UPDATES, owner=own)
         check_float(self.gamma, "gamma", low=0.0, high=1.0, owner=own)
         check_float(self.tau, "tau", low=0.0, high=1.0, low_inclusive=False, owner=own)
         for name in ("actor_lr", "critic_lr", "max_grad_norm", "gumbel_temperature"):

@@ -111,7 +111,9 @@ class Chunk:
 @struct.dataclass
 class TrainState:
     """Networks and optimisers. Actor trees are dicts keyed by team; critic
-    leaves are ``[N, 2, ...]`` and the critic optimiser state ``[N, ...]``."""
+    leaves and the critic optimiser state are ``[N, 2, ...]``; with
+    ``actor_update="per_agent"`` a team's actor optimiser state is stacked
+    ``[n, ...]`` (one Adam state per agent over the shared parameters)."""
 
     actor: dict[str, Tree]
     actor_target: dict[str, Tree]
@@ -251,17 +253,19 @@ def unroll_actor(
     alive: jax.Array,
     key: jax.Array | None,
     train: bool,
+    explore: bool = False,
 ) -> tuple[jax.Array, Any]:
     """Run a team actor over ``obs: [T, ..., n, obs_dim]`` from ``carry``.
 
     Returns ``(logits [T, ..., n, A], carries [T, ...])`` with ``carries[t]``
-    the carry after step t. ``key`` may be None when ``train=False``."""
+    the carry after step t. ``key`` may be None when neither ``train`` nor
+    ``explore`` (the model's exploration noise, e.g. IC3Net's sampled gate) is set."""
     steps = obs.shape[0]
     keys = jax.random.split(key, steps) if key is not None else None
 
     def body(c, inputs):
         o, a, k = inputs
-        c, out = model.apply(params, c, o, a, k, train)
+        c, out = model.apply(params, c, o, a, k, train, explore=explore)
         return c, (out.logits, c)
 
     _, (logits, carries) = jax.lax.scan(body, carry, (obs, alive, keys))
@@ -278,14 +282,16 @@ def _env_step(
     act_keys = dict(zip(ctx.teams, jax.random.split(key_act, len(ctx.teams))))
     alive = jax.vmap(ctx.env.alive)(rollout.env_state)
 
-    # --- act: the deterministic network (no dropout) + exploration noise
+    # --- act: the network without dropout, with exploration noise (actions; IC3Net's gate)
     carry_after, actions = {}, {}
     for team in ctx.teams:
+        key_model, key_action = jax.random.split(act_keys[team])
         carry_after[team], out = ctx.models[team].apply(
-            train.actor[team], rollout.actor_carry[team], rollout.obs[team], alive[team], None, False
+            train.actor[team], rollout.actor_carry[team], rollout.obs[team], alive[team], key_model, False,
+            explore=True,
         )
         actions[team] = policy_action(
-            act_keys[team], out.logits, cfg.action_mode,
+            key_action, out.logits, cfg.action_mode,
             temperature=hparams.gumbel_temperature, noise=hparams.explore_noise,
         )
     # --- the online critics' states follow the executed (o_t, a_t)
@@ -442,12 +448,13 @@ def target_actions(ctx: Context, train: TrainState, hparams: HParams, batch: Bat
     cfg = ctx.config
     out = {}
     for team, k in zip(ctx.teams, jax.random.split(key, len(ctx.teams))):
+        key_model, key_action = jax.random.split(k)
         logits, _ = unroll_actor(
             ctx.models[team], train.actor_target[team], batch.actor_carry_next[team],
-            batch.next_obs[team], batch.next_alive[team], None, False,
+            batch.next_obs[team], batch.next_alive[team], key_model, False, explore=True,
         )
         out[team] = policy_action(
-            k, logits, cfg.action_mode, temperature=hparams.gumbel_temperature,
+            key_action, logits, cfg.action_mode, temperature=hparams.gumbel_temperature,
             noise=hparams.target_noise, noise_clip=hparams.target_noise_clip,
         )
     return out
@@ -483,8 +490,11 @@ def critic_update(
     (loss, (q, abs_err)), grads = grad_fn(
         train.critic, _own_critic_carry(batch.critic_carry), x, y, valid, batch.weights, hparams.q_reg
     )
-    step = functools.partial(optimizer_step, ctx.critic_optimizer)
-    critic, critic_opt = jax.vmap(step, in_axes=(0, 0, 0, None))(train.critic, grads, train.critic_opt, hparams.critic_lr)
+    # vmapped over agents and twins: the per-variable clip sees each twin's own
+    # variables (as the original's separate Q1/Q2 steps); Adam is elementwise anyway
+    step = jax.vmap(jax.vmap(functools.partial(optimizer_step, ctx.critic_optimizer), in_axes=(0, 0, 0, None)),
+                    in_axes=(0, 0, 0, None))
+    critic, critic_opt = step(train.critic, grads, train.critic_opt, hparams.critic_lr)
     metrics = {
         "loss/critic": jnp.mean(loss),
         "q/mean": jnp.mean(jax.vmap(masked_mean)(q[:, 0], valid)),
@@ -494,51 +504,130 @@ def critic_update(
     return train.replace(critic=critic, critic_opt=critic_opt), metrics, abs_err
 
 
-def _team_actor_loss(ctx: Context, team: str, actor_params, critic, hparams: HParams, batch: Batch, key):
-    """Mean over the team's agents ``p`` of agent p's actor loss on its own
-    batch: p's action is a fresh reparameterised sample of the current
-    policy, every other agent's action comes from the buffer."""
-    cfg = ctx.config
+@struct.dataclass
+class AgentActorBatch:
+    """What agent ``p``'s actor loss reads: p's own minibatch (``[T, B, ...]``
+    sequences, every team's agents on the axis after ``B``), its first critic
+    and that critic's stored state. Stacked ``[n, ...]`` over a team's agents
+    by :func:`_team_actor_batches`."""
+
+    agent: jax.Array  # int32 index of p within its team
+    obs: dict[str, jax.Array]  # [T, B, n_t, obs]
+    actions: dict[str, jax.Array]  # [T, B, n_t, A] buffer actions
+    alive: jax.Array  # bool[T, B, n] of p's team
+    valid: jax.Array  # [T, B]
+    actor_carry: Any  # [B, n, ...]
+    q1: Tree  # p's first critic, leaves without the [N, 2] axes
+    q1_carry: jax.Array  # [B, U]
+    key: jax.Array
+
+
+def _team_actor_batches(ctx: Context, team: str, critic: Tree, batch: Batch, key: jax.Array) -> AgentActorBatch:
+    """Every agent of ``team``'s :class:`AgentActorBatch`, stacked ``[n, ...]``."""
     sl = ctx.agent_slice(team)
     n = ctx.team_sizes[team]
-    pick = lambda x: x[:, sl]  # sequence leaves [T, N, B, ...] -> the team's batches
-    key_net, key_act = jax.random.split(key)
-    carry0 = jax.tree.map(lambda x: x[sl], batch.actor_carry[team])
+    agent_major = lambda x: jnp.moveaxis(x[:, sl], 1, 0)  # [T, N, B, ...] -> [n, T, B, ...]
+    return AgentActorBatch(
+        agent=jnp.arange(n, dtype=jnp.int32),
+        obs=jax.tree.map(agent_major, batch.obs),
+        actions=jax.tree.map(agent_major, batch.actions),
+        alive=agent_major(batch.alive[team]),
+        valid=agent_major(batch.valid),
+        actor_carry=jax.tree.map(lambda x: x[sl], batch.actor_carry[team]),
+        q1=jax.tree.map(lambda p: p[sl, 0], critic),
+        q1_carry=_own_critic_carry(batch.critic_carry, twin=0)[sl],
+        key=jax.random.split(key, n),
+    )
+
+
+def agent_actor_loss(ctx: Context, team: str, actor_params: Tree, hparams: HParams, ab: AgentActorBatch) -> jax.Array:
+    """Agent p's actor loss on its own batch (one element of
+    :func:`_team_actor_batches`): p's action is a fresh reparameterised sample
+    of the current policy (dropout on), every other agent's action comes from
+    the buffer; ``−mean Q_p1 + logit_reg · mean Σ ℓ_p²``."""
+    cfg = ctx.config
+    n = ctx.team_sizes[team]
+    key_net, key_act = jax.random.split(ab.key)
     logits, _ = unroll_actor(
-        ctx.models[team], actor_params, carry0, pick(batch.obs[team]), pick(batch.alive[team]), key_net, True
-    )  # [T, n(batch), B, n(agent), A]
-    own_logits = jnp.moveaxis(jnp.diagonal(logits, axis1=1, axis2=3), -1, 1)  # [T, n, B, A]
+        ctx.models[team], actor_params, ab.actor_carry, ab.obs[team], ab.alive, key_net, True
+    )  # [T, B, n, A]
+    own_logits = jnp.take(logits, ab.agent, axis=2)  # [T, B, A]
     own_action = policy_action(
         key_act, own_logits, cfg.action_mode, temperature=hparams.gumbel_temperature,
         explore=cfg.action_mode == "discrete",
     )
-    eye = jnp.eye(n, dtype=bool)[None, :, None, :, None]
-    actions = {t: pick(batch.actions[t]) for t in ctx.teams}
-    actions[team] = jnp.where(eye, own_action[:, :, :, None, :], actions[team])
-    obs = {t: pick(batch.obs[t]) for t in ctx.teams}
-    x = jnp.moveaxis(critic_input(obs, actions, ctx.teams), 1, 0)  # [n, T, B, D]
-    q1_params = jax.tree.map(lambda p: p[sl, 0], critic)
-    h0 = _own_critic_carry(batch.critic_carry, twin=0)[sl]  # [n, B, U]
-    q1, _ = jax.vmap(critic_unroll_one)(q1_params, h0, x)  # [n, T, B]
-    losses = jax.vmap(actor_loss, in_axes=(0, 1, 1, None))(
-        q1, own_logits, pick(batch.valid), hparams.logit_reg
-    )
-    return jnp.mean(losses)
+    is_own = (jnp.arange(n) == ab.agent)[None, None, :, None]
+    actions = {**ab.actions, team: jnp.where(is_own, own_action[:, :, None, :], ab.actions[team])}
+    q1, _ = critic_unroll_one(ab.q1, ab.q1_carry, critic_input(ab.obs, actions, ctx.teams))  # [T, B]
+    return actor_loss(q1, own_logits, ab.valid, hparams.logit_reg)
+
+
+def _actor_opt_init(ctx: Context, team: str, params: Tree) -> Tree:
+    """A team actor's optimiser state: one per agent (stacked ``[n, ...]``) for
+    ``actor_update="per_agent"``, one for the team for ``"mean"``."""
+    state = ctx.actor_optimizer.init(params)
+    if ctx.config.actor_update == "mean":
+        return state
+    n = ctx.team_sizes[team]
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,) + jnp.shape(x)), state)
+
+
+@struct.dataclass
+class ActorStepCarry:
+    """Carry of :func:`_agent_actor_step` (scan over a team's agents)."""
+
+    params: Tree
+    target: Tree
+
+
+def _agent_actor_step(
+    ctx: Context, team: str, hparams: HParams, carry: ActorStepCarry, inputs: tuple[AgentActorBatch, Tree]
+) -> tuple[ActorStepCarry, tuple[jax.Array, Tree]]:
+    """Agent p's turn (scan body): its loss's gradient at the parameters left by
+    agent p − 1, one step with p's own Adam state, Polyak τ/n of the target."""
+    ab, opt_state = inputs
+    loss, grads = jax.value_and_grad(functools.partial(agent_actor_loss, ctx, team))(carry.params, hparams, ab)
+    params, opt_state = optimizer_step(ctx.actor_optimizer, carry.params, grads, opt_state, hparams.actor_lr)
+    target = polyak(carry.target, params, hparams.tau / ctx.team_sizes[team])
+    return ActorStepCarry(params=params, target=target), (loss, opt_state)
+
+
+def team_actor_update(
+    ctx: Context, team: str, params: Tree, target: Tree, opt_state: Tree, critic: Tree, hparams: HParams,
+    batch: Batch, key: jax.Array,
+) -> tuple[Tree, Tree, Tree, jax.Array]:
+    """One actor update of ``team``'s shared actor; returns ``(params, target,
+    opt_state, mean loss)``.
+
+    - ``actor_update="per_agent"`` (the original): a ``lax.scan`` over the
+      team's agents; agent p's gradient is taken at the parameters after agent
+      p − 1's step, with p's own Adam state, and the target moves τ/n after
+      each step (≈ τ per update);
+    - ``"mean"``: one step on the mean of the agents' losses, target τ."""
+    abs_ = _team_actor_batches(ctx, team, critic, batch, key)
+    if ctx.config.actor_update == "per_agent":
+        body = functools.partial(_agent_actor_step, ctx, team, hparams)
+        carry, (losses, opt_state) = jax.lax.scan(body, ActorStepCarry(params, target), (abs_, opt_state))
+        return carry.params, carry.target, opt_state, jnp.mean(losses)
+
+    def mean_loss(p):
+        return jnp.mean(jax.vmap(functools.partial(agent_actor_loss, ctx, team, p, hparams))(abs_))
+
+    loss, grads = jax.value_and_grad(mean_loss)(params)
+    params, opt_state = optimizer_step(ctx.actor_optimizer, params, grads, opt_state, hparams.actor_lr)
+    return params, polyak(target, params, hparams.tau), opt_state, loss
 
 
 def actor_update(
     ctx: Context, train: TrainState, hparams: HParams, batch: Batch, key: jax.Array
 ) -> tuple[TrainState, jax.Array]:
-    """One Adam step per team actor on the mean of its agents' losses, then
-    the Polyak update of the team's target actor."""
+    """One actor update of every team (:func:`team_actor_update`)."""
     actor, actor_opt, target, losses = {}, {}, {}, []
     for team, k in zip(ctx.teams, jax.random.split(key, len(ctx.teams))):
-        loss_fn = functools.partial(_team_actor_loss, ctx, team)
-        loss, grads = jax.value_and_grad(loss_fn)(train.actor[team], train.critic, hparams, batch, k)
-        actor[team], actor_opt[team] = optimizer_step(
-            ctx.actor_optimizer, train.actor[team], grads, train.actor_opt[team], hparams.actor_lr
+        actor[team], target[team], actor_opt[team], loss = team_actor_update(
+            ctx, team, train.actor[team], train.actor_target[team], train.actor_opt[team], train.critic,
+            hparams, batch, k,
         )
-        target[team] = polyak(train.actor_target[team], actor[team], hparams.tau)
         losses.append(loss)
     new = train.replace(actor=actor, actor_opt=actor_opt, actor_target=target, actor_updates=train.actor_updates + 1)
     return new, jnp.mean(jnp.stack(losses))
@@ -679,10 +768,10 @@ def init_runner(ctx: Context, key: jax.Array, hparams: HParams | None = None) ->
     train = TrainState(
         actor=actor,
         actor_target=jax.tree.map(jnp.copy, actor),
-        actor_opt={t: ctx.actor_optimizer.init(actor[t]) for t in ctx.teams},
+        actor_opt={t: _actor_opt_init(ctx, t, actor[t]) for t in ctx.teams},
         critic=critic,
         critic_target=jax.tree.map(jnp.copy, critic),
-        critic_opt=jax.vmap(ctx.critic_optimizer.init)(critic),
+        critic_opt=jax.vmap(jax.vmap(ctx.critic_optimizer.init))(critic),
         updates=jnp.int32(0),
         actor_updates=jnp.int32(0),
     )
