@@ -16,6 +16,13 @@ Subcommands (``sarnet-jax <command> --help`` for the options of each):
 - ``sweep``: hyperparameter points × seeds in one jit (:mod:`sarnet_jax.sweep`).
 - ``bench``: one of ``experiments/bench_*.py``; ``bench suite`` runs them all
   side by side and writes ``experiments/results/bench.md``.
+
+Errors. A mistake in the input (an option, a config field, a run directory)
+is one line ``sarnet-jax <command>: error: <what is wrong and what to do>`` on
+stderr and exit status 2, reported before anything is compiled or written; a
+run that fails (the NaN guard stopped training, no checkpoint is readable, an
+I/O error) is one such line and exit status 1. ``SARNET_JAX_TRACEBACK=1``
+shows the Python traceback instead.
 """
 
 from __future__ import annotations
@@ -24,15 +31,110 @@ import argparse
 import dataclasses
 import importlib
 import json
+import os
 import sys
 import types
 import typing
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 BENCHES = ("suite", "envs", "tj", "train", "reinforce", "models")
 TJ_ENVS = ("tj6", "tj10", "tj20", "traffic_junction")
+#: sizes, budgets and seeds are int32 inside the compiled programs
+INT32_MAX = 2**31 - 1
+#: set to show the Python traceback of an error instead of its one-line message
+TRACEBACK_ENV = "SARNET_JAX_TRACEBACK"
+
+
+# ------------------------------------------------------------------ errors
+class UsageError(Exception):
+    """A mistake in the command line or in the files it names: one line, exit 2."""
+
+
+class CLIExit(SystemExit):
+    """How :func:`main` exits after printing an error's one-line message:
+    ``code`` is the exit status and ``str()`` the message."""
+
+    def __init__(self, message: str, code: int):
+        super().__init__(message)
+        self.code = code
+
+
+def _one_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return " ".join(text.splitlines()[0].split()).rstrip(":") if text else type(err).__name__
+
+
+def classify_error(err: BaseException) -> tuple[int, str] | None:
+    """``(exit status, one-line message)`` of a user-facing error, or None for
+    a bug (which keeps its traceback): 2 for usage errors (options, configs,
+    run directories), 1 for run failures (NaN guard, unreadable checkpoints,
+    I/O errors)."""
+    from sarnet_jax.runs import RunDirError
+    from sarnet_jax.training.checkpoint import CheckpointError
+    from sarnet_jax.training.config import ConfigError
+    from sarnet_jax.training.loop import NonFiniteMetricError
+
+    if isinstance(err, (UsageError, RunDirError, ConfigError)):
+        return 2, _one_line(err)
+    if isinstance(err, NonFiniteMetricError):
+        return 1, (f"{_one_line(err)} Train with a changed config (e.g. lower learning rates with --set) "
+                   "in a new --run-dir")
+    if isinstance(err, CheckpointError):
+        return 1, (f"{_one_line(err)}; move the damaged checkpoints/<step> directories aside to start "
+                   "over, or use a new --run-dir")
+    if isinstance(err, OSError):
+        return 1, f"{_one_line(err)} (set {TRACEBACK_ENV}=1 for the traceback)"
+    return None
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line (and exit status 2)."""
+
+    def error(self, message: str) -> typing.NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
+def int_arg(minimum: int = 1, maximum: int = INT32_MAX) -> Callable[[str], int]:
+    """An argparse ``type``: an integer in ``[minimum, maximum]``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if not minimum <= value <= maximum:
+            raise argparse.ArgumentTypeError(f"must be an integer in [{minimum}, {maximum}], got {value}")
+        return value
+
+    parse.__name__ = "int"
+    return parse
+
+
+def positive_float_arg(text: str) -> float:
+    """An argparse ``type``: a finite number > 0."""
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text}")
+    return value
+
+
+def json_object_arg(text: str) -> dict[str, Any]:
+    """An argparse ``type``: a JSON object (``--env-kwargs``)."""
+    example = """ such as '{"num_agents": 6}'"""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise argparse.ArgumentTypeError(f"{text!r} is not valid JSON ({err}); expected an object{example}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object{example}, got a {type(value).__name__}: {text}")
+    return value
 
 
 # ----------------------------------------------------------------- helpers
@@ -40,7 +142,7 @@ def _configs():
     try:
         from experiments import configs
     except ImportError as err:  # pragma: no cover - only without the repository layout
-        raise SystemExit(f"the experiment presets are not importable ({err}); run from the repository") from err
+        raise UsageError(f"the experiment presets are not importable ({err}); run from the repository") from err
     return configs
 
 
@@ -98,51 +200,99 @@ def parse_field_value(config_cls: type, assignment: str) -> tuple[str, Any]:
 def build_config(args: argparse.Namespace) -> tuple[Any, str]:
     """The trainer config of ``train``'s options and a short name for it.
 
-    An invalid combination exits with the config's message (naming the field)."""
-    from sarnet_jax.training.config import ConfigError
+    The preset (or ``--env``/``--model``), then ``--env-kwargs`` (merged into
+    the preset's environment arguments), then every ``--set`` are applied, and
+    the result is validated once; when no ``--set chunk_len`` is given, a TD3
+    ``chunk_len`` that does not divide the environment's episode length is
+    replaced by one that does (:func:`fit_chunk_len`). An invalid combination
+    is a :class:`UsageError` with the config's message (naming the field)."""
+    from sarnet_jax.training.config import ConfigError, validate_all
 
     try:
-        return _build_config(args)
+        config, name = _build_config(args)
+        return validate_all(config), name
     except ConfigError as err:
-        raise SystemExit(f"invalid configuration: {err}") from err
+        raise UsageError(f"invalid configuration: {err}") from err
 
 
 def _build_config(args: argparse.Namespace) -> tuple[Any, str]:
     configs = _configs()
     from sarnet_jax import runs
+    from sarnet_jax.training.config import deferred_validation
 
-    if args.env is not None or args.model is not None:
-        env = args.env or "cooperative_navigation"
-        model = args.model or "sarnet"
-        env_kwargs = json.loads(args.env_kwargs) if args.env_kwargs else {}
-        budget = args.budget or 50_000
-        if env in TJ_ENVS:
-            if env_kwargs:
-                raise SystemExit("--env-kwargs is not supported with the traffic-junction presets; use --set env_kwargs=...")
-            config = configs.reinforce_config(env, model, budget=budget)
+    env_kwargs = dict(args.env_kwargs or {})
+    with deferred_validation():  # overrides first, one validation at the end
+        if args.env is not None or args.model is not None:
+            env = args.env or "cooperative_navigation"
+            model = args.model or "sarnet"
+            budget = 50_000 if args.budget is None else args.budget
+            if env in TJ_ENVS:
+                config = configs.reinforce_config(env, model, budget=budget)
+            else:
+                config = configs.td3_config(env, env_kwargs, model, budget=budget)
+                env_kwargs = {}
+            name = f"{env}_{model}"
+        elif args.preset == "quickstart":
+            config = configs.quickstart_config(40_000 if args.budget is None else args.budget)
+            name = "quickstart"
         else:
-            config = configs.td3_config(env, env_kwargs, model, budget=budget)
-        name = f"{env}_{model}"
-    elif args.preset == "quickstart":
-        config = configs.quickstart_config(args.budget or 40_000)
-        name = "quickstart"
-    else:
-        table, _, cell_name = args.preset.partition("/")
-        if table not in configs.TABLES or not cell_name:
-            raise SystemExit(f"unknown preset {args.preset!r}; see `sarnet-jax train --list-presets`")
-        matches = [c for c in configs.cells(table, budget=args.budget) if c.name == cell_name]
-        if not matches:
-            raise SystemExit(f"unknown preset {args.preset!r}; see `sarnet-jax train --list-presets`")
-        config = matches[0].config
-        name = args.preset.replace("/", "_")
-    if args.set:
+            table, _, cell_name = args.preset.partition("/")
+            matches = [c for c in configs.cells(table, budget=args.budget) if c.name == cell_name] \
+                if table in configs.TABLES and cell_name else []
+            if not matches:
+                raise UsageError(f"unknown preset {args.preset!r}; see `sarnet-jax train --list-presets`")
+            config = matches[0].config
+            name = args.preset.replace("/", "_")
+        if env_kwargs:
+            config = config.replace(env_kwargs={**dict(config.env_kwargs), **env_kwargs})
         cls = runs.algo_of(config).config_cls
         try:
             changes = dict(parse_field_value(cls, s) for s in args.set)
-            config = config.replace(**changes)
         except ValueError as err:
-            raise SystemExit(str(err)) from err
+            raise UsageError(str(err)) from err
+        config = config.replace(**changes)
+        if "chunk_len" not in changes:
+            config = fit_chunk_len(config, keep_update_every="update_every" in changes)
     return config, name
+
+
+def fit_chunk_len(config: Any, *, keep_update_every: bool = False) -> Any:
+    """``config`` with a ``chunk_len`` that divides its environment's episode
+    length (TD3 chunks align with episodes), and an ``update_every`` that
+    divides that ``chunk_len``.
+
+    Unchanged when the chunk length already divides it, when ``config`` has
+    no ``chunk_len`` or when the environment cannot be built (validation then
+    names the problem). Otherwise the largest divisor of the episode length
+    not above the current ``chunk_len`` that ``update_every`` divides is
+    chosen; failing that (and unless ``keep_update_every``) the largest such
+    divisor, with ``update_every`` lowered to its largest divisor not above
+    the current value. A note on stdout says what changed."""
+    import envs
+
+    chunk, every = getattr(config, "chunk_len", None), getattr(config, "update_every", None)
+    if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in (chunk, every)):
+        return config
+    try:
+        _, params = envs.make(config.env, **dict(config.env_kwargs))
+        episode = int(params.max_steps)
+    except Exception:  # noqa: BLE001 - the config's validation reports it
+        return config
+    if episode < 1 or episode % chunk == 0:
+        return config
+    divisors = [d for d in range(min(chunk, episode), 0, -1) if episode % d == 0]
+    fitting = [d for d in divisors if d % every == 0]
+    if fitting:
+        new_chunk, new_every = fitting[0], every
+    elif keep_update_every:
+        return config
+    else:
+        new_chunk = divisors[0]
+        new_every = next(d for d in range(min(every, new_chunk), 0, -1) if new_chunk % d == 0)
+    also = f" and update_every={new_every} (was {every})" if new_every != every else ""
+    print(f"note: chunk_len={new_chunk}{also}: the preset's chunk_len={chunk} does not divide the episode "
+          f"length max_steps={episode} of {config.env!r} (--set chunk_len=N chooses another)")
+    return config.replace(chunk_len=new_chunk, update_every=new_every)
 
 
 def print_metrics(metrics: Mapping[str, Any], title: str = "evaluation") -> None:
@@ -174,6 +324,8 @@ def evaluate_run(run_dir: Path, *, num_envs: int | None, num_rounds: int | None,
     from sarnet_jax import runs
     from sarnet_jax.evaluate import Policy, aggregate_metrics, make_evaluate
 
+    meta, _ = runs.read_run_dir(run_dir)  # a missing or damaged run directory: before any tracing
+    _check_key(key, len(meta["seeds"]), "--key")
     loaded = runs.load(run_dir)
     protocol = loaded.algo.eval_config(loaded.config)
     changes = {k: v for k, v in (("num_envs", num_envs), ("num_rounds", num_rounds)) if v is not None}
@@ -206,15 +358,21 @@ def render_run(run_dir: Path, out: Path | None = None, *, seed_index: int = 0, k
     from sarnet_jax.evaluate import has_attention, record_episode
     from sarnet_jax.render import plot_curves, render_episode
 
+    meta, _ = runs.read_run_dir(run_dir)  # a missing or damaged run directory: before any tracing
+    if not 0 <= seed_index < len(meta["seeds"]):
+        raise UsageError(f"--seed-index must be in [0, {len(meta['seeds'])}) for the {len(meta['seeds'])} "
+                         f"seed(s) of {run_dir}, got {seed_index}")
+    gif = Path(out) if out is not None else Path(run_dir) / "episode.gif"
+    if gif.is_dir():
+        raise UsageError(f"--out {gif} is a directory; pass a file name such as {gif / 'episode.gif'}")
+    runs.check_run_dir_usable(gif.parent, "--out directory")
     loaded = runs.load(run_dir)
-    if not 0 <= seed_index < len(loaded.seeds):
-        raise SystemExit(f"--seed-index must be in [0, {len(loaded.seeds)}), got {seed_index}")
     env, env_params = loaded.env
     traj = jax.jit(lambda p, k: record_episode(env, env_params, loaded.policy, p, k))(
         loaded.seed_params(seed_index), jax.random.key(key)
     )
     teams = tuple(t for t in env.teams if has_attention(loaded.policy, t))
-    gif = out or Path(run_dir) / "episode.gif"
+    gif.parent.mkdir(parents=True, exist_ok=True)
     label = f"{loaded.config.env} {'/'.join(sorted({m.name for m in loaded.policy.models.values()}))}"
     written = [render_episode(env, env_params, traj, gif, attention_teams=teams, fps=fps, title=label)]
     rows = runs.read_metrics(run_dir)
@@ -230,17 +388,20 @@ def cmd_train(args: argparse.Namespace) -> int:
         return 0
     from sarnet_jax import runs
 
+    # everything the user gave is checked here, before anything is compiled or written
     config, name = build_config(args)
     run_dir = args.run_dir or Path("runs") / name
+    if args.seed + args.seeds - 1 > INT32_MAX:
+        raise UsageError(f"--seed {args.seed} with --seeds {args.seeds} runs past the largest seed {INT32_MAX}")
     seeds = tuple(range(args.seed, args.seed + args.seeds))
+    runs.check_run_dir_usable(run_dir, "--run-dir")
+    done = runs.checkpoint_steps(run_dir)
+    if args.segments is not None and done and args.segments < done[-1]:
+        raise UsageError(f"--segments {args.segments} is below the {done[-1]} segments {run_dir} already holds; "
+                         f"pass --segments {done[-1]} or more, or another --run-dir")
     print(f"training {name} ({runs.algo_of(config).name}) in {run_dir}, seeds {list(seeds)}")
-    from sarnet_jax.training.config import ConfigError
-
-    try:
-        outcome = runs.train(config, run_dir, seeds=seeds, progress=not args.no_progress,
-                             checkpoint_every=args.checkpoint_every, num_segments=args.segments)
-    except ConfigError as err:
-        raise SystemExit(str(err)) from err
+    outcome = runs.train(config, run_dir, seeds=seeds, progress=not args.no_progress,
+                         checkpoint_every=args.checkpoint_every, num_segments=args.segments)
     print(f"trained {outcome.result.segments_done} segments in {outcome.wall_time:.0f} s")
     if not args.no_eval:
         report = evaluate_run(run_dir, num_envs=args.eval_envs, num_rounds=args.eval_rounds, truncate=False)
@@ -261,6 +422,11 @@ def _print_report(report: Mapping[str, Any]) -> None:
         print_metrics({k: v for k, v in report["aggregate"].items() if not k.endswith("_std")}, title)
 
 
+def _check_key(key: int, num_seeds: int, option: str) -> None:
+    if not 0 <= key <= INT32_MAX - (num_seeds - 1):
+        raise UsageError(f"{option} must be in [0, {INT32_MAX - (num_seeds - 1)}] (seed i uses {option[2:]} + i), got {key}")
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     report = evaluate_run(args.run, num_envs=args.envs, num_rounds=args.rounds, truncate=args.truncated,
                           greedy=args.greedy, key=args.key)
@@ -278,7 +444,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 def cmd_table(args: argparse.Namespace) -> int:
     configs = _configs()
     if args.name not in configs.TABLES:
-        raise SystemExit(f"unknown table {args.name!r}; expected one of {configs.TABLES}")
+        raise UsageError(f"unknown table {args.name!r}; expected one of {configs.TABLES}")
     if args.name == "attention":
         from experiments import attention
 
@@ -298,17 +464,17 @@ def available_benches() -> list[str]:
 def cmd_bench(args: argparse.Namespace) -> int:
     found = available_benches()
     if args.name not in found:
-        raise SystemExit(f"no benchmark {args.name!r}; available: {found or 'none'} (experiments/bench_<name>.py)")
+        raise UsageError(f"no benchmark {args.name!r}; available: {found or 'none'} (experiments/bench_<name>.py)")
     module = importlib.import_module(f"experiments.bench_{args.name}")
     if not hasattr(module, "main"):
-        raise SystemExit(f"experiments/bench_{args.name}.py has no main(argv)")
+        raise UsageError(f"experiments/bench_{args.name}.py has no main(argv)")
     module.main(list(args.rest))
     return 0
 
 
 # ------------------------------------------------------------------ parser
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="sarnet-jax", description=__doc__.split("\n\n")[0])
+    p = _Parser(prog="sarnet-jax", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", metavar="{train,eval,render,table,sweep,bench}")
 
     t = sub.add_parser("train", help="train a preset or environment x model, then evaluate and render",
@@ -316,18 +482,19 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--preset", default="quickstart", help="quickstart (default) or <table>/<cell>; see --list-presets")
     t.add_argument("--list-presets", action="store_true", help="print the preset names and exit")
     t.add_argument("--env", default=None, help="registered environment (instead of a preset)")
-    t.add_argument("--env-kwargs", default=None, help="JSON object of environment factory arguments")
+    t.add_argument("--env-kwargs", type=json_object_arg, default=None,
+                   help="JSON object of environment factory arguments (merged into the preset's)")
     t.add_argument("--model", default=None, help="sarnet, tarmac, commnet, ic3net or rmaddpg (instead of a preset)")
-    t.add_argument("--budget", type=int, default=None, help="environment steps per seed (default: the preset's; 50000 with --env/--model)")
+    t.add_argument("--budget", type=int_arg(1), default=None, help="environment steps per seed (default: the preset's; 50000 with --env/--model)")
     t.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override a trainer config field (typed; repeatable)")
-    t.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
-    t.add_argument("--seeds", type=int, default=1, help="number of seeds, trained vmapped (default 1)")
+                   help="override a trainer config field (typed; repeatable; applied last)")
+    t.add_argument("--seed", type=int_arg(0), default=0, help="first seed (default 0)")
+    t.add_argument("--seeds", type=int_arg(1), default=1, help="number of seeds, trained vmapped (default 1)")
     t.add_argument("--run-dir", type=Path, default=None, help="run directory (default runs/<preset>)")
-    t.add_argument("--segments", type=int, default=None, help="stop after this many segments in total")
-    t.add_argument("--checkpoint-every", type=int, default=10, help="segments between checkpoints (default 10)")
-    t.add_argument("--eval-envs", type=int, default=None, help="evaluation environments (default: the protocol's)")
-    t.add_argument("--eval-rounds", type=int, default=None, help="evaluation episodes per environment")
+    t.add_argument("--segments", type=int_arg(1), default=None, help="stop after this many segments in total")
+    t.add_argument("--checkpoint-every", type=int_arg(1), default=10, help="segments between checkpoints (default 10)")
+    t.add_argument("--eval-envs", type=int_arg(1), default=None, help="evaluation environments (default: the protocol's)")
+    t.add_argument("--eval-rounds", type=int_arg(1), default=None, help="evaluation episodes per environment")
     t.add_argument("--no-eval", action="store_true", help="skip the evaluation")
     t.add_argument("--no-render", action="store_true", help="skip curves.png and episode.gif")
     t.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -335,19 +502,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("eval", help="evaluate a run directory with the paper's protocol")
     e.add_argument("run", type=Path, help="run directory")
-    e.add_argument("--envs", type=int, default=None, help="environments per round (default 200; TJ 50)")
-    e.add_argument("--rounds", type=int, default=None, help="rounds of one episode per environment (default 4; TJ 80)")
+    e.add_argument("--envs", type=int_arg(1), default=None, help="environments per round (default 200; TJ 50)")
+    e.add_argument("--rounds", type=int_arg(1), default=None, help="rounds of one episode per environment (default 4; TJ 80)")
     e.add_argument("--truncated", action="store_true", help="also the publication-time int()-truncated sums (@int)")
     e.add_argument("--greedy", action="store_true", help="argmax instead of sampled actions for discrete envs")
-    e.add_argument("--key", type=int, default=10_000, help="evaluation key offset (seed i uses key+i)")
+    e.add_argument("--key", type=int_arg(0), default=10_000, help="evaluation key offset (seed i uses key+i)")
     e.set_defaults(func=cmd_eval)
 
     r = sub.add_parser("render", help="GIF of one episode and the learning curves of a run directory")
     r.add_argument("run", type=Path, help="run directory")
     r.add_argument("--out", type=Path, default=None, help="GIF path (default <run>/episode.gif)")
-    r.add_argument("--seed-index", type=int, default=0, help="which trained seed to render")
-    r.add_argument("--key", type=int, default=0, help="episode key")
-    r.add_argument("--fps", type=float, default=10.0)
+    r.add_argument("--seed-index", type=int_arg(0), default=0, help="which trained seed to render")
+    r.add_argument("--key", type=int_arg(0), default=0, help="episode key")
+    r.add_argument("--fps", type=positive_float_arg, default=10.0)
     r.set_defaults(func=cmd_render)
 
     tb = sub.add_parser("table", help="run one of the paper's tables (arguments are passed on)")
@@ -374,7 +541,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     if getattr(args, "func", None) is None:
         parser.print_help()
         return 0
-    return int(args.func(args) or 0)
+    prog = f"sarnet-jax {args.command}"
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        if os.environ.get(TRACEBACK_ENV):
+            raise
+        message = "interrupted; rerun the same command to resume from the last checkpoint"
+        print(f"\n{prog}: {message}", file=sys.stderr)
+        raise CLIExit(message, 130) from None
+    except Exception as err:
+        failure = classify_error(err)
+        if failure is None or os.environ.get(TRACEBACK_ENV):
+            raise
+        code, message = failure
+        print(f"{prog}: error: {message}", file=sys.stderr)
+        raise CLIExit(message, code) from None
 
 
 if __name__ == "__main__":  # pragma: no cover

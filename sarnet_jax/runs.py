@@ -38,9 +38,14 @@ import envs
 from sarnet_jax.evaluate import TJ_EVAL, EvalConfig, Policy, td3_policy
 from sarnet_jax.training import Checkpointer, RunResult, run as host_loop
 from sarnet_jax.training.loop import prepare_run_dir, resume
-from sarnet_jax.training.config import Config, ConfigError
+from sarnet_jax.training.config import INT32_MAX, Config, ConfigError, check_int
 
 Tree = Any
+
+
+class RunDirError(ValueError):
+    """A path that is not a usable run directory (missing, not a directory,
+    no ``config.json`` / ``run.json``, one of them unreadable, no checkpoint)."""
 
 
 # ----------------------------------------------------------------- adapters
@@ -199,6 +204,55 @@ def _read_json(path: Path) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
+def _read_run_json(path: Path) -> dict[str, Any]:
+    """``run.json``: a JSON object, or a :class:`RunDirError` saying it is damaged."""
+    try:
+        meta = _read_json(path)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise RunDirError(f"{path} is unreadable ({type(err).__name__}: {err}); restore it or use a new run directory") from err
+    if not isinstance(meta, dict):
+        raise RunDirError(f"{path} is not a JSON object; restore it or use a new run directory")
+    return meta
+
+
+def _read_config(path: Path, cls: type) -> Config:
+    """``config.json`` as a ``cls``, or a :class:`RunDirError` saying it is damaged."""
+    try:
+        return cls.from_json(path.read_text())
+    except (OSError, UnicodeDecodeError, ValueError, TypeError) as err:  # JSONDecodeError, ConfigError
+        msg = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise RunDirError(
+            f"{path} is not a valid {cls.__name__} ({msg}); restore it or use a new run directory"
+        ) from err
+
+
+def checkpoint_steps(run_dir: str | os.PathLike) -> list[int]:
+    """The step numbers of ``run_dir/checkpoints/<step>/`` directories, sorted,
+    read from the file system alone (no checkpoint is opened or created)."""
+    root = Path(run_dir) / "checkpoints"
+    if not root.is_dir():
+        return []
+    return sorted(int(p.name) for p in root.iterdir() if p.name.isdigit() and p.is_dir())
+
+
+def check_run_dir_usable(run_dir: str | os.PathLike, what: str = "run directory") -> Path:
+    """``run_dir`` is a directory or can be created as one (its nearest
+    existing ancestor is a writable directory); a :class:`RunDirError` names
+    the blocking path otherwise. Creates nothing."""
+    out = Path(run_dir)
+    probe = out
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if probe.exists() and not probe.is_dir():
+        blocker = "is a file" if probe == out else f"cannot be created: {probe} is not a directory"
+        raise RunDirError(f"{what} {out} {blocker}; choose another {what}")
+    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
+        raise RunDirError(f"{what} {out} cannot be written: {probe} is not writable; choose another {what}")
+    return out
+
+
 def _write_json(path: Path, data: Any) -> None:
     path.write_text(json.dumps(data, indent=2, sort_keys=True, default=_json_default) + "\n")
 
@@ -251,16 +305,37 @@ def train(
     that already holds a different config or other seeds is a
     :class:`ConfigError`. ``num_segments`` (default the config's) is the total
     to reach, counting resumed ones. ``on_segment(done, metrics, runner_state)``
-    is the host loop's hook (e.g. TD3's periodic evaluation)."""
+    is the host loop's hook (e.g. TD3's periodic evaluation).
+
+    Everything is checked before anything is written or compiled: the seeds
+    (ints in ``[0, 2**31)``), ``num_segments`` / ``checkpoint_every`` (>= 1),
+    a ``run_dir`` that cannot be a directory (:class:`RunDirError`), a damaged
+    ``config.json`` / ``run.json`` (:class:`RunDirError`), another config or
+    other seeds in ``run_dir``, and a ``num_segments`` below the checkpoints
+    the directory already holds (:class:`ConfigError`)."""
     a = algo_of(config)
-    seeds = tuple(int(s) for s in seeds)
+    seeds = tuple(check_int(s, f"seeds[{i}]", minimum=0, owner="train") for i, s in enumerate(seeds))
     if not seeds:
-        raise ValueError("train: seeds must not be empty")
-    out = prepare_run_dir(run_dir, config)
-    meta_path = out / "run.json"
-    meta = _read_json(meta_path) if meta_path.exists() else {}
+        raise ConfigError("train: seeds must not be empty")
+    if num_segments is not None:
+        num_segments = check_int(num_segments, "num_segments", owner="train")
+    checkpoint_every = check_int(checkpoint_every, "checkpoint_every", owner="train")
+    out = check_run_dir_usable(run_dir)
+    meta_path, config_path = out / "run.json", out / "config.json"
+    if config_path.exists():
+        stored = _read_config(config_path, type(config))
+        if stored != config:
+            raise ConfigError(f"train: {config_path} holds a different config; resume with that config or use a new run directory")
+    meta = _read_run_json(meta_path) if meta_path.exists() else {}
     if meta.get("seeds", list(seeds)) != list(seeds):
         raise ConfigError(f"train: {meta_path} was trained with seeds {meta['seeds']}, not {list(seeds)}")
+    done = checkpoint_steps(out)
+    if num_segments is not None and done and num_segments < done[-1]:
+        raise ConfigError(
+            f"train: num_segments={num_segments} is below the {done[-1]} segments {out} already holds "
+            f"(checkpoint {done[-1]}); ask for at least {done[-1]} or use a new run directory"
+        )
+    out = prepare_run_dir(out, config)
     meta.update({
         "algo": a.name,
         "seeds": list(seeds),
@@ -336,25 +411,50 @@ class LoadedRun:
 
 
 def load(run_dir: str | os.PathLike) -> LoadedRun:
-    """Restore the latest readable checkpoint of ``run_dir``."""
+    """Restore the latest readable checkpoint of ``run_dir``.
+
+    A missing or empty directory, a missing or damaged ``run.json`` /
+    ``config.json`` and a directory without checkpoints are a
+    :class:`RunDirError`, raised before anything is traced; a directory whose
+    checkpoints are all unreadable is a
+    :class:`~sarnet_jax.training.CheckpointError`."""
     out = Path(run_dir)
-    meta_path, config_path = out / "run.json", out / "config.json"
-    for p in (meta_path, config_path):
-        if not p.exists():
-            raise FileNotFoundError(f"load: {out} is not a run directory (missing {p.name})")
-    meta = _read_json(meta_path)
+    meta, config = read_run_dir(out)
     a = algo(meta["algo"])
-    config = a.config_cls.from_json(config_path.read_text())
     seeds = tuple(meta["seeds"])
+    if not checkpoint_steps(out):
+        raise RunDirError(f"{out / 'checkpoints'} holds no checkpoint; train (or resume) the run first")
     comp = compiled(config, len(seeds))
     template = jax.eval_shape(comp.init, seed_keys(seeds))
     with Checkpointer(out / "checkpoints") as ckpt:
         restored = ckpt.restore_latest(template)
     if restored is None:
-        raise FileNotFoundError(f"load: {out / 'checkpoints'} holds no checkpoint")
+        raise RunDirError(f"{out / 'checkpoints'} holds no checkpoint; train (or resume) the run first")
     step, state, _ = restored
     params = a.actor_params(config, state)
     return LoadedRun(out, a, config, a.policy(config), params, seeds, int(step), meta)
+
+
+def read_run_dir(run_dir: str | os.PathLike) -> tuple[dict[str, Any], Config]:
+    """``(run.json, config)`` of a run directory, checked without tracing or
+    writing anything: a :class:`RunDirError` names what is missing or damaged."""
+    out = Path(run_dir)
+    if not out.exists():
+        raise RunDirError(f"{out} does not exist; pass a run directory written by training")
+    if not out.is_dir():
+        raise RunDirError(f"{out} is not a directory; pass a run directory written by training")
+    meta_path, config_path = out / "run.json", out / "config.json"
+    for p in (config_path, meta_path):
+        if not p.is_file():
+            raise RunDirError(f"{out} is not a run directory (no {p.name}); pass a run directory written by training")
+    meta = _read_run_json(meta_path)
+    if meta.get("algo") not in _ALGOS:
+        raise RunDirError(f"{meta_path}: 'algo' must be one of {sorted(_ALGOS)}, got {meta.get('algo')!r}")
+    seeds = meta.get("seeds")
+    if (not isinstance(seeds, list) or not seeds
+            or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= INT32_MAX for s in seeds)):
+        raise RunDirError(f"{meta_path}: 'seeds' must be a non-empty list of seeds, got {seeds!r}")
+    return meta, _read_config(config_path, algo(meta["algo"]).config_cls)
 
 
 def read_metrics(run_dir: str | os.PathLike) -> list[dict[str, float]]:
@@ -375,13 +475,17 @@ __all__ = [
     "Algo",
     "Compiled",
     "LoadedRun",
+    "RunDirError",
     "TrainOutcome",
     "algo",
     "algo_of",
     "compiled",
     "git_commit",
+    "check_run_dir_usable",
+    "checkpoint_steps",
     "load",
     "read_metrics",
+    "read_run_dir",
     "reinforce_policy",
     "seed_keys",
     "train",

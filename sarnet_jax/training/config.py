@@ -13,19 +13,50 @@ state so that a run can be rebuilt from its directory alone.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import dataclasses
 import json
 import math
+import numbers
 import types
 import typing
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from typing import Any, TypeVar
 
+import numpy as np
+
 C = TypeVar("C", bound="Config")
+
+#: the largest size a config may hold: sizes become int32 inside the compiled programs
+INT32_MAX = 2**31 - 1
 
 
 class ConfigError(ValueError):
     """An invalid configuration value; the message names the field."""
+
+
+def plain_scalar(value: Any) -> Any:
+    """A numpy scalar (or 0-d array) as the Python scalar it holds
+    (``np.int64(3)`` -> ``3``, ``np.float32(0.5)`` -> ``0.5``, ``np.bool_(True)``
+    -> ``True``); any other value unchanged."""
+    if isinstance(value, np.generic) or (isinstance(value, np.ndarray) and value.ndim == 0):
+        if value.dtype.kind in "biuf":
+            return value.item()
+    return value
+
+
+def _plain_field(value: Any) -> Any:
+    """:func:`plain_scalar` on a field value and on the items of a tuple or
+    plain dict field (so configs stay JSON-able); the same object if nothing
+    changes."""
+    if isinstance(value, tuple) and not hasattr(value, "_fields"):
+        items = tuple(plain_scalar(v) for v in value)
+        return value if all(a is b for a, b in zip(items, value)) else items
+    if type(value) is dict:
+        items = {k: plain_scalar(v) for k, v in value.items()}
+        return value if all(items[k] is value[k] for k in value) else items
+    return plain_scalar(value)
 
 
 # ---------------------------------------------------------------- validators
@@ -33,13 +64,22 @@ def _where(owner: str, field: str) -> str:
     return f"{owner}.{field}" if owner else field
 
 
-def check_int(value: Any, field: str, *, minimum: int | None = 1, owner: str = "") -> int:
-    """``value`` is a Python int (not bool) and ``>= minimum`` (default: positive)."""
+def check_int(
+    value: Any, field: str, *, minimum: int | None = 1, maximum: int | None = INT32_MAX, owner: str = ""
+) -> int:
+    """``value`` is an integer (a Python int or a numpy integer scalar, not a
+    bool) in ``[minimum, maximum]`` (default: positive and at most
+    :data:`INT32_MAX`, since sizes are int32 in the compiled programs).
+    Returns it as a Python int."""
     name = _where(owner, field)
-    if isinstance(value, bool) or not isinstance(value, int):
+    value = plain_scalar(value)
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise ConfigError(f"{name} must be an int, got {value!r} ({type(value).__name__})")
+    value = int(value)
     if minimum is not None and value < minimum:
         raise ConfigError(f"{name} must be >= {minimum}, got {value}")
+    if maximum is not None and value > maximum:
+        raise ConfigError(f"{name} must be <= {maximum} (sizes are int32), got {value}")
     return value
 
 
@@ -55,8 +95,13 @@ def check_float(
 ) -> float:
     """``value`` is a finite real number in the given (closed by default) interval."""
     name = _where(owner, field)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    value = plain_scalar(value)
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ConfigError(f"{name} must be a number, got {value!r} ({type(value).__name__})")
+    try:
+        value = float(value)
+    except OverflowError:
+        value = math.inf if value > 0 else -math.inf
     if not math.isfinite(value):
         raise ConfigError(f"{name} must be finite, got {value}")
     too_low = low is not None and (value < low or (value == low and not low_inclusive))
@@ -68,7 +113,7 @@ def check_float(
             + ("]" if high_inclusive else ")")
         )
         raise ConfigError(f"{name} must be in {interval}, got {value}")
-    return float(value)
+    return value
 
 
 def check_positive(value: Any, field: str, *, owner: str = "") -> float:
@@ -97,6 +142,40 @@ def check_divides(
         )
 
 
+# ------------------------------------------------------- deferred validation
+_DEFERRED: contextvars.ContextVar[bool] = contextvars.ContextVar("sarnet_jax_defer_validation", default=False)
+
+
+@contextlib.contextmanager
+def deferred_validation() -> Iterator[None]:
+    """Within this context, constructing (or :meth:`Config.replace`-ing) a
+    config does not validate it.
+
+    For building a config in steps (a preset, then the user's overrides) whose
+    intermediate states need not be valid; validate the result once with
+    :func:`validate_all` after the context."""
+    token = _DEFERRED.set(True)
+    try:
+        yield
+    finally:
+        _DEFERRED.reset(token)
+
+
+def validate_all(config: C) -> C:
+    """Validate ``config`` and every :class:`Config` nested in its fields
+    (innermost first; mappings and tuples of configs included); returns it."""
+    if _DEFERRED.get():
+        raise RuntimeError("validate_all inside deferred_validation() validates nothing")
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        nested = value.values() if isinstance(value, Mapping) else value if isinstance(value, tuple) else (value,)
+        for item in nested:
+            if isinstance(item, Config):
+                validate_all(item)
+    config.validate()
+    return config
+
+
 # ---------------------------------------------------------------- base class
 @dataclasses.dataclass(frozen=True)
 class Config:
@@ -108,7 +187,15 @@ class Config:
     """
 
     def __post_init__(self) -> None:
-        self.validate()
+        # numpy scalars (np.int64(3), np.float32(0.5)) become Python scalars, so
+        # they validate like any int/float and the config stays JSON-able
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            plain = _plain_field(value)
+            if plain is not value:
+                object.__setattr__(self, f.name, plain)
+        if not _DEFERRED.get():
+            self.validate()
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` naming the field of any invalid value."""
