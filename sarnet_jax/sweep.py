@@ -687,15 +687,15 @@ def sweep(
         per_run = needed / plan.runs_per_device
         capacity = max(1, min(plan.runs_per_device - 1, int(budget // per_run)))
         if verbose:
-            print(f"sweep: {plan.runs_per_device} runs/device need {_mib(needed)} > budget "
-                  f"{_mib(budget)}; retrying with {capacity}", file=sys.stderr)
+            print(f"sweep: {plan.runs_per_device} runs/device need {format_bytes(needed)} > budget "
+                  f"{format_bytes(budget)}; retrying with {capacity}", file=sys.stderr)
         plan = make_plan(len(points), len(seed_list), num_devices, capacity)
     if needed is not None and needed > budget and max_parallel is None:
-        print(f"sweep: warning: one run needs {_mib(needed)} per device, over the budget "
-              f"{_mib(budget)}; running anyway", file=sys.stderr)
+        print(f"sweep: warning: one run per device needs {format_bytes(needed)}, over the budget "
+              f"{format_bytes(budget)}; running anyway", file=sys.stderr)
     if verbose:
         print(f"sweep: {plan}, {plan.num_calls} call(s), "
-              f"{'?' if needed is None else _mib(needed)}/device", file=sys.stderr)
+              f"{'?' if needed is None else format_bytes(needed)}/device", file=sys.stderr)
 
     # ---- run the calls
     outputs = []
@@ -741,8 +741,15 @@ def sweep(
     return result
 
 
-def _mib(num_bytes: float) -> str:
-    return f"{num_bytes / 2**20:.2f} MiB"
+def format_bytes(num_bytes: float) -> str:
+    """``num_bytes`` in the largest binary unit that keeps it >= 1 (B, KiB,
+    MiB, GiB, TiB), three significant figures: ``"6.18 KiB"``, ``"512 B"``."""
+    value = float(num_bytes)
+    for unit in ("B", "KiB", "MiB", "GiB"):
+        if abs(value) < 1024:
+            return f"{value:.0f} {unit}" if unit == "B" else f"{value:.3g} {unit}"
+        value /= 1024
+    return f"{value:.3g} TiB"
 
 
 def _seed_list(seeds: int | Sequence[int]) -> list[int]:

@@ -100,7 +100,8 @@ def test_put_global_and_gather_round_trip():
     import jax
 
     mesh = sharding.run_mesh()
-    x = {"k": np.arange(12, dtype=np.float32).reshape(12, 1)}
+    rows = 3 * jax.device_count()  # any device count divides it
+    x = {"k": np.arange(rows, dtype=np.float32).reshape(rows, 1)}
     put = sharding.put_global(x, sharding.run_sharding(mesh))
     assert put["k"].sharding.spec == jax.sharding.PartitionSpec(sharding.RUN_AXIS)
     np.testing.assert_array_equal(sharding.gather(put)["k"], x["k"])

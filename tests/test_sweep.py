@@ -147,20 +147,47 @@ def test_ranking_and_scores(full):
 
 
 def test_max_parallel_splits_into_calls_with_equal_results(full):
-    chunked = sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, max_parallel=4)
-    assert chunked.plan.runs_per_device <= 4 and chunked.plan.num_calls == 5
+    # any device count (the suite also runs with 2, 4 and 8 forced host devices):
+    # a cap small enough that the 18 runs need several calls of the same program
+    devices = jax.device_count()
+    cap = 4 if 4 * devices < 18 else 1
+    chunked = sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, max_parallel=cap)
+    assert chunked.plan.num_devices == devices and chunked.plan.runs_per_device <= cap
+    assert chunked.plan.num_calls == math.ceil(6 * 3 / (cap * devices)) > 1
     for name in full.metrics:
         np.testing.assert_allclose(chunked.metrics[name], full.metrics[name], rtol=1e-6, atol=1e-7)
     assert chunked.order == full.order
 
 
-def test_memory_budget_triggers_chunking(full):
+def test_memory_budget_triggers_chunking(full, capsys):
     needed = full.timing["memory_per_device_bytes"]
     assert needed is not None and needed > 0
-    small = sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, memory_budget=needed // 3)
-    assert small.plan.num_calls > 1
-    assert small.timing["memory_per_device_bytes"] <= needed // 3
+    assert full.plan.num_calls == 1 and full.plan.runs_per_device > 1
+    # A program's memory is a fixed part (code, constants) plus a part per run,
+    # so the smallest program (one run per device) is measured, not assumed.
+    one = sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, max_parallel=1)
+    floor = one.timing["memory_per_device_bytes"]
+    assert floor < needed
+    budget = (floor + needed) // 2  # fits one run per device, not all of them
+    small = sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, memory_budget=budget)
+    assert small.plan.num_calls > 1 and small.plan.runs_per_device < full.plan.runs_per_device
+    assert small.timing["memory_per_device_bytes"] <= budget
+    assert small.timing["memory_budget_bytes"] == budget
     np.testing.assert_allclose(small.metrics["loss"], full.metrics["loss"], rtol=1e-6, atol=1e-7)
+    assert "over the budget" not in capsys.readouterr().err
+    # below the one-run floor it still runs (one run per device) and says so in real units
+    tiny = sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, memory_budget=floor // 2)
+    assert tiny.plan.runs_per_device == 1
+    err = capsys.readouterr().err
+    assert f"needs {sweep_mod.format_bytes(floor)}, over the budget {sweep_mod.format_bytes(floor // 2)}" in err
+    assert "0.00 MiB" not in err
+    np.testing.assert_allclose(tiny.metrics["loss"], full.metrics["loss"], rtol=1e-6, atol=1e-7)
+
+
+def test_format_bytes_picks_a_readable_unit():
+    fmt = sweep_mod.format_bytes
+    assert [fmt(0), fmt(512), fmt(6328), fmt(3 * 2**20), fmt(1.5 * 2**30)] == [
+        "0 B", "512 B", "6.18 KiB", "3 MiB", "1.5 GiB"]
 
 
 def test_unknown_metric_fails_before_running(full):
