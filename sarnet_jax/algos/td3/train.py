@@ -479,6 +479,17 @@ def _agent_critic_loss(params, h0, x, y, valid, weights, q_reg):
     return loss, (q, abs_err)
 
 
+def critic_optimizer_step(
+    ctx: Context, critic: Tree, grads: Tree, opt_state: Tree, lr: jax.Array
+) -> tuple[Tree, Tree]:
+    """Adam step of all ``[N, 2]`` critics, vmapped over agents *and* twins so
+    the per-variable clip sees each twin's own variables (the original's
+    separate Q1 and Q2 steps); Adam itself is elementwise."""
+    step = functools.partial(optimizer_step, ctx.critic_optimizer)
+    both = jax.vmap(jax.vmap(step, in_axes=(0, 0, 0, None)), in_axes=(0, 0, 0, None))
+    return both(critic, grads, opt_state, lr)
+
+
 def critic_update(
     ctx: Context, train: TrainState, hparams: HParams, batch: Batch, y: jax.Array
 ) -> tuple[TrainState, dict[str, jax.Array], jax.Array]:
@@ -490,11 +501,7 @@ def critic_update(
     (loss, (q, abs_err)), grads = grad_fn(
         train.critic, _own_critic_carry(batch.critic_carry), x, y, valid, batch.weights, hparams.q_reg
     )
-    # vmapped over agents and twins: the per-variable clip sees each twin's own
-    # variables (as the original's separate Q1/Q2 steps); Adam is elementwise anyway
-    step = jax.vmap(jax.vmap(functools.partial(optimizer_step, ctx.critic_optimizer), in_axes=(0, 0, 0, None)),
-                    in_axes=(0, 0, 0, None))
-    critic, critic_opt = step(train.critic, grads, train.critic_opt, hparams.critic_lr)
+    critic, critic_opt = critic_optimizer_step(ctx, train.critic, grads, train.critic_opt, hparams.critic_lr)
     metrics = {
         "loss/critic": jnp.mean(loss),
         "q/mean": jnp.mean(jax.vmap(masked_mean)(q[:, 0], valid)),

@@ -1,0 +1,182 @@
+"""The TD3 actor schedules and the critics' per-twin clip, against plain
+references on the two-team probe (team ``red``: 2 agents, ``blue``: 1)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+import _td3_probe
+from sarnet_jax.algos.td3 import TD3Config, TeamModel, make_trainer
+from sarnet_jax.algos.td3 import train as td3
+from sarnet_jax.algos.td3.replay import replay_gather
+from sarnet_jax.training.optim import clip_by_norm_per_variable
+
+_td3_probe.register()
+
+TINY = {"encoder_units": 8, "lstm_units": 8}
+
+
+def _config(**changes) -> TD3Config:
+    base = dict(
+        env="td3_probe", model=TeamModel("commnet", TINY), team_models={"blue": TeamModel("rmaddpg", TINY)},
+        num_envs=4, chunk_len=2, buffer_capacity=64, learning_starts=8, batch_size=4, update_every=1,
+        critic_units=8, segment_chunks=2, total_env_steps=4 * 2 * 6, eval_envs=4,
+        actor_lr=3e-2,  # large steps, so the order of the agents' steps matters measurably
+    )
+    base.update(changes)
+    return TD3Config(**base)
+
+
+@pytest.fixture(scope="module")
+def probe():
+    """Contexts of both schedules, a warm runner (shared: the schedules only
+    differ in the actor update) and one sampled batch."""
+    per_agent = make_trainer(_config())
+    mean = make_trainer(_config(actor_update="mean"))
+    runner = jax.jit(lambda k: per_agent.warmup(per_agent.init(k)))(jax.random.key(0))
+    idx = jnp.array([[0, 1, 2, 3], [4, 5, 6, 7], [1, 3, 5, 7]])  # [N, B]: each agent its own batch
+    batch = td3.make_batch(per_agent.context, replay_gather(runner.buffer, idx), jnp.ones(idx.shape))
+    return per_agent.context, mean.context, runner, batch
+
+
+def _tree_close(a, b, **kw):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), **kw)
+
+
+def test_per_agent_schedule_matches_a_sequential_loop(probe):
+    ctx, _, runner, batch = probe
+    team, key = "red", jax.random.key(3)
+    train = runner.train
+    assert jax.tree.leaves(train.actor_opt[team])[0].shape[0] == 2  # one Adam state per agent
+    got = jax.jit(lambda: td3.team_actor_update(
+        ctx, team, train.actor[team], train.actor_target[team], train.actor_opt[team], train.critic,
+        runner.hparams, batch, key))()
+
+    # reference: a Python loop, agent p's gradient at the parameters after p - 1's step
+    per_agent = td3._team_actor_batches(ctx, team, train.critic, batch, key)
+    params, target = train.actor[team], train.actor_target[team]
+    lr, tau = float(runner.hparams.actor_lr), float(runner.hparams.tau)
+    states, losses = [], []
+    for p in range(2):
+        ab = jax.tree.map(lambda x: x[p], per_agent)
+        state = jax.tree.map(lambda x: x[p], train.actor_opt[team])
+        loss, grads = jax.value_and_grad(lambda w: td3.agent_actor_loss(ctx, team, w, runner.hparams, ab))(params)
+        direction, state = ctx.actor_optimizer.update(grads, state, params)
+        params = jax.tree.map(lambda w, d: w - lr * d, params, direction)
+        target = jax.tree.map(lambda t, w: (1 - tau / 2) * t + tau / 2 * w, target, params)
+        states.append(state)
+        losses.append(loss)
+    _tree_close(got[0], params, rtol=2e-5, atol=1e-6)
+    _tree_close(got[1], target, rtol=2e-5, atol=1e-6)
+    _tree_close(got[2], jax.tree.map(lambda *x: jnp.stack(x), *states), rtol=2e-5, atol=1e-6)
+    np.testing.assert_allclose(float(got[3]), float(np.mean(losses)), rtol=1e-5)
+    # the second agent's step saw the first agent's: the schedule is not a mean step
+    one_step = jax.tree.map(lambda w: w, train.actor[team])
+    assert not np.allclose(np.asarray(jax.tree.leaves(got[0])[0]), np.asarray(jax.tree.leaves(one_step)[0]))
+
+
+def test_mean_schedule_is_one_step_on_the_mean_loss(probe):
+    _, ctx, runner, batch = probe
+    team, key = "red", jax.random.key(3)
+    train = runner.train
+    params = train.actor[team]
+    state = ctx.actor_optimizer.init(params)
+    got = jax.jit(lambda: td3.team_actor_update(
+        ctx, team, params, train.actor_target[team], state, train.critic, runner.hparams, batch, key))()
+    per_agent = td3._team_actor_batches(ctx, team, train.critic, batch, key)
+
+    def mean_loss(w):
+        return sum(td3.agent_actor_loss(ctx, team, w, runner.hparams, jax.tree.map(lambda x: x[p], per_agent))
+                   for p in range(2)) / 2
+
+    loss, grads = jax.value_and_grad(mean_loss)(params)
+    direction, _ = ctx.actor_optimizer.update(grads, state, params)
+    lr, tau = float(runner.hparams.actor_lr), float(runner.hparams.tau)
+    expected = jax.tree.map(lambda w, d: w - lr * d, params, direction)
+    _tree_close(got[0], expected, rtol=2e-5, atol=1e-6)
+    _tree_close(got[1], jax.tree.map(lambda t, w: (1 - tau) * t + tau * w, train.actor_target[team], expected),
+                rtol=2e-5, atol=1e-6)
+    np.testing.assert_allclose(float(got[3]), float(loss), rtol=1e-5)
+
+
+def test_schedules_agree_for_a_one_agent_team(probe):
+    """With n = 1 the per-agent scan is exactly the mean step (τ/1 = τ)."""
+    ctx_pa, ctx_mean, runner, batch = probe
+    team, key = "blue", jax.random.key(4)
+    train = runner.train
+    pa = td3.team_actor_update(ctx_pa, team, train.actor[team], train.actor_target[team], train.actor_opt[team],
+                               train.critic, runner.hparams, batch, key)
+    mean = td3.team_actor_update(ctx_mean, team, train.actor[team], train.actor_target[team],
+                                 ctx_mean.actor_optimizer.init(train.actor[team]), train.critic, runner.hparams,
+                                 batch, key)
+    _tree_close(pa[0], mean[0], rtol=1e-5, atol=1e-7)
+    _tree_close(pa[1], mean[1], rtol=1e-5, atol=1e-7)
+
+
+def test_critic_clip_is_per_twin(probe):
+    """A huge gradient on twin 0 does not shrink twin 1's step: each twin's
+    variables are clipped at 0.5 on their own. Adam's moments are warmed up
+    with small gradients first (Adam's first step is scale-free, so only a
+    warmed-up state shows the clip)."""
+    ctx, _, runner, _ = probe
+    critic, opt = runner.train.critic, runner.train.critic_opt
+    keys = jax.random.split(jax.random.key(9), 4)
+    steps = [jax.tree.map(lambda w: jax.random.normal(k, w.shape) * 0.01, critic) for k in keys]
+    steps[-1] = jax.tree.map(lambda g: g.at[:, 0].multiply(1e4), steps[-1])  # twin 0 far above the clip
+    lr = jnp.float32(1e-3)
+    new = critic
+    for g in steps:
+        new, opt = td3.critic_optimizer_step(ctx, new, g, opt, lr)
+
+    clip, adam = clip_by_norm_per_variable(0.5), optax.scale_by_adam()
+
+    def reference(leaf_of, clip_twins_together: bool):
+        w = jax.tree.map(leaf_of, critic)
+        state = adam.init(w)
+        for g in steps:
+            if clip_twins_together:  # the old behaviour: one norm over [2, ...]
+                both = jax.tree.map(lambda x: x[agent], g)
+                g = jax.tree.map(lambda x: x[twin], clip.update(both, clip.init(both))[0])
+            else:
+                g = clip.update(jax.tree.map(leaf_of, g), clip.init(w))[0]
+            d, state = adam.update(g, state, w)
+            w = jax.tree.map(lambda a, b: a - lr * b, w, d)
+        return w
+
+    for agent in range(ctx.num_agents):
+        for twin in range(2):
+            leaf_of = lambda x: x[agent, twin]  # noqa: E731
+            _tree_close(jax.tree.map(leaf_of, new), reference(leaf_of, False), rtol=1e-4, atol=1e-7)
+    # the joint clip would have moved twin 1 differently: the test can tell the two apart
+    agent, twin = 0, 1
+    joint = reference(lambda x: x[0, 1], True)
+    assert not np.allclose(np.asarray(joint["w_in"]), np.asarray(new["w_in"][0, 1]), rtol=1e-3, atol=1e-6)
+
+
+def test_acting_samples_the_ic3net_gate_and_evaluation_does_not():
+    cfg = _config(model=TeamModel("ic3net", TINY))
+    trainer = make_trainer(cfg)
+    ctx = trainer.context
+    runner = jax.jit(trainer.init)(jax.random.key(0))
+    actor = runner.train.actor["red"]
+    gate = {"kernel": jnp.zeros_like(actor["gate"]["kernel"]), "bias": jnp.array([1.0, -1.0])}  # P(talk) 0.12
+    train = runner.train.replace(actor={**runner.train.actor, "red": {**actor, "gate": gate}})
+    collect = jax.jit(lambda r, k: td3.collect_chunk(ctx, train, r.hparams, r.rollout, k))
+    gates = []
+    for k in jax.random.split(jax.random.key(1), 25):
+        rollout, records, _ = collect(runner.replace(train=train), k)
+        gates.append(np.asarray(records.actor_carry_after["red"].gate))
+        runner = runner.replace(rollout=rollout)
+    talk = np.mean(np.concatenate(gates))
+    assert 0.05 < talk < 0.2, talk  # sampled: about P(talk)
+    # the deterministic evaluation policy keeps the closed gate closed
+    model = ctx.models["red"]
+    carry = model.initial_carry((8,), 2)
+    obs = jax.random.normal(jax.random.key(2), (8, 2, ctx.obs_dims["red"]))
+    carry, out = model.apply(train.actor["red"], carry, obs, jnp.ones((8, 2), bool), None, False)
+    np.testing.assert_array_equal(np.asarray(out.gate), 0.0)
