@@ -119,7 +119,7 @@ def run_cell(cell: configs.Cell, num_seeds: int, out: Path, *, truncated: bool =
         "label": cell.label,
         "algo": cell.algo,
         "config": cell.config.to_dict(),
-        "eval": cell.eval.to_dict() | {"truncate": truncated},
+        "eval": protocol.to_dict(),
         "budget_env_steps": cell.budget,
         "paper_budget_env_steps": cell.paper_budget,
         "env_steps_per_seed": env_steps.tolist(),
@@ -189,36 +189,74 @@ def markdown(results: dict[str, Any], table_cells: Sequence[configs.Cell]) -> st
     for cell in table_cells:
         by_columns.setdefault(cell.columns, []).append(cell)
     for columns, group in by_columns.items():
+        shown = [c for c in group if c.name in results["cells"]]
+        # int-truncated sums (the paper's numbers) first where the cells have them
+        has_int = {key: any(f"{key}@int" in results["cells"][c.name]["aggregate"] for c in shown) for _, key in columns}
         header = ["cell", "budget (env steps; paper)"]
-        for label, _ in columns:
-            header += [label, f"{label} (paper)"]
+        for label, key in columns:
+            header += [f"{label} (int)", f"{label} (paper)", label] if has_int[key] else [label, f"{label} (paper)"]
         lines.append("| " + " | ".join(header) + " |")
         lines.append("|" + "---|" * len(header))
-        for cell in group:
-            res = results["cells"].get(cell.name)
-            if res is None:
-                continue
+        for cell in shown:
+            res = results["cells"][cell.name]
             paper_budget = "unknown" if cell.paper_budget is None else f"{cell.paper_budget:.3g}"
             row = [cell.label, f"{res.get('budget_env_steps', cell.budget):.3g} ({paper_budget})"]
             for label, key in columns:
-                row.append(_fmt(res["aggregate"].get(key)))
                 paper = cell.paper.get(label)
-                row.append("unknown" if paper is None else f"{paper:g}")
+                paper_text = "unknown" if paper is None else f"{paper:g}"
+                if has_int[key]:
+                    row += [_fmt(res["aggregate"].get(f"{key}@int")), paper_text, _fmt(res["aggregate"].get(key))]
+                else:
+                    row += [_fmt(res["aggregate"].get(key)), paper_text]
             lines.append("| " + " | ".join(row) + " |")
         lines.append("")
     lines += [
         "Notes:",
-        "- The paper's tables are not in the shared reference material, so every paper entry is `unknown`; "
-        "no agreement or disagreement with the paper can be stated yet.",
-        "- Budgets are far below the paper's (see the budget column): these are early-training numbers.",
+        "- Paper numbers: `shared/reference/paper_results.md` (the paper's Tables 1 and 2; its `±` is undefined, "
+        "so only the means are listed; `unknown` where the paper gives none). The particle-environment numbers "
+        "are the publication-time int()-truncated per-step sums: compare them with the `(int)` columns; the "
+        "untruncated sums follow each. Traffic-junction rates are fractions; the paper's success definition is "
+        "ambiguous, so its number stands next to both.",
+        "- Budgets are far below the paper's (see the budget column) unless the budget column says otherwise.",
     ]
     notes = sorted({c.note for c in table_cells if c.note})
     lines += [f"- {n}." for n in notes]
     walls = [r["train_wall_time_s"] for r in results["cells"].values()]
     if walls:
         lines.append(f"- Training wall time: {sum(walls) / 60:.1f} min over {len(walls)} cells.")
-    lines.append("")
+    lines += ["", GENERATED_END, ""]
     return "\n".join(lines)
+
+
+#: the line that ends the generated part of a table's README; text after it is
+#: hand-written and kept by :func:`render`
+GENERATED_END = "<!-- end of the generated table; notes below are kept by `experiments.tables render` -->"
+
+
+def render(out: Path, table: str | None = None) -> None:
+    """Rewrite ``out/README.md``'s generated table from ``out/results.json``,
+    keeping the hand-written notes after it (after :data:`GENERATED_END`, or,
+    in a README written before the marker existed, from the first paragraph
+    after the generated notes list)."""
+    path = out / "results.json"
+    if not path.exists():
+        raise FileNotFoundError(f"render: {path} does not exist (not a table's results directory)")
+    results = json.loads(path.read_text())
+    table = table or results["table"]
+    readme = out / "README.md"
+    tail = ""
+    if readme.exists():
+        text = readme.read_text()
+        if GENERATED_END in text:
+            tail = text.split(GENERATED_END, 1)[1].lstrip("\n")
+        else:
+            lines = text.splitlines()
+            if "Notes:" in lines:
+                i = lines.index("Notes:") + 1
+                while i < len(lines) and lines[i].startswith("- "):
+                    i += 1
+                tail = "\n".join(lines[i:]).lstrip("\n")
+    readme.write_text(markdown(results, configs.cells(table)) + (tail + ("\n" if tail and not tail.endswith("\n") else "")))
 
 
 def _provenance(results: dict[str, Any]) -> dict[str, Any]:
@@ -312,9 +350,10 @@ if __name__ == "__main__":  # pragma: no cover
         prog="python -m experiments.tables",
         description="merge: combine runs of one table (each a directory with results.json) into OUT; "
         "replot: redraw OUT's learning curves from its runs/*/metrics.csv; "
+        "render: rewrite OUT/README.md's table from OUT/results.json (hand-written notes kept); "
         "tables themselves run as python -m experiments.table1 (or table2, deception, memory, attention)",
     )
-    ap.add_argument("command", choices=["merge", "replot"])
+    ap.add_argument("command", choices=["merge", "replot", "render"])
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--table", default=None, help="merge: target table (default: the sources' table)")
     ap.add_argument("sources", type=Path, nargs="*")
@@ -322,6 +361,9 @@ if __name__ == "__main__":  # pragma: no cover
     if a.command == "replot":
         replot(a.out)
         print(f"redrew {a.out / 'curves'}")
+    elif a.command == "render":
+        render(a.out, a.table)
+        print(f"rewrote {a.out / 'README.md'}")
     else:
         merge(a.out, a.sources, a.table)
         print(f"wrote {a.out / 'results.json'} and {a.out / 'README.md'}")

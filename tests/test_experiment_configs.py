@@ -84,6 +84,49 @@ def test_markdown_marks_unknown_paper_numbers():
     assert "CN N=6 SARNet (no memory)" not in text  # cells without results are left out
 
 
+def test_markdown_puts_int_truncated_columns_next_to_the_paper():
+    cells = [c for c in configs.cells("table1") if c.name == "cn6/sarnet"]
+    agg = {}
+    for i, (_, key) in enumerate(cells[0].columns):
+        agg[key] = {"mean": -100.0 - i, "std": 1.0, "ci95": 2.0, "n": 2}
+        agg[f"{key}@int"] = {"mean": -10.0 - i, "std": 1.0, "ci95": 2.0, "n": 2}
+    results = {"table": "table1", "command": "c", "git_commit": "abc", "date": "d", "seeds": [0, 1],
+               "quick": False, "cells": {"cn6/sarnet": {"aggregate": agg, "train_wall_time_s": 1.0}}}
+    text = markdown(results, cells)
+    header = next(line for line in text.splitlines() if line.startswith("| cell |"))
+    assert "| Reward (int) | Reward (paper) | Reward | Coll. (int) |" in header
+    row = next(line for line in text.splitlines() if line.startswith("| CN N=6 SARNet |"))
+    # int-truncated mean, the paper's -12.39 from paper_results.md, then the untruncated sum
+    assert "| -10.00 ± 2.00 | -12.39 | -100.00 ± 2.00 |" in row
+    assert "| 11.17 |" in row and "| 0.77 |" in row
+
+
+def test_paper_numbers_cover_tables_1_and_2():
+    p = configs.PAPER_NUMBERS
+    assert p[("table1", "cn10/rmaddpg", "Reward")] == -20.97
+    assert p[("table2", "pp12v4/sarnet", "# captures")] == 25.34
+    assert p[("table2", "tj20/commnet", "Success (crash-free)")] == 0.5371
+    assert all(c.eval.truncate for t in ("table1", "deception") for c in configs.cells(t))
+
+
+def test_render_rewrites_the_table_and_keeps_hand_written_notes(tmp_path):
+    import json
+
+    from experiments.tables import render
+
+    cells = configs.cells("memory")
+    agg = {key: {"mean": -1.5, "std": 0.1, "ci95": 0.2, "n": 3} for _, key in cells[0].columns}
+    results = {"table": "memory", "command": "c", "git_commit": "abc", "date": "d", "seeds": [0], "quick": False,
+               "cells": {cells[0].name: {"aggregate": agg, "train_wall_time_s": 60.0}}}
+    (tmp_path / "results.json").write_text(json.dumps(results))
+    (tmp_path / "README.md").write_text("# old\n\nNotes:\n- generated\nHow it was made: by hand.\n")
+    render(tmp_path)
+    first = (tmp_path / "README.md").read_text()
+    assert "How it was made: by hand." in first and "- generated" not in first and "-1.50 ± 0.20" in first
+    render(tmp_path)  # idempotent through the marker
+    assert (tmp_path / "README.md").read_text() == first
+
+
 def _fake_run(path, table, cell_names, *, budget, command, quick=False):
     """A results directory as ``run_table`` writes it (synthetic numbers)."""
     import json

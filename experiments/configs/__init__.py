@@ -75,10 +75,39 @@ PAPER_TJ_BUDGET = 10_000_000
 #: default per-run budgets (environment steps) of each table at 5 seeds on 2 CPU cores
 DEFAULT_BUDGETS = {"table1": 50_000, "table2": 50_000, "deception": 100_000, "memory": 100_000, "attention": 200_000}
 
-#: the paper's numbers per (table, cell name, column). The shared reference
-#: material (``shared/reference``) does not contain the paper's tables, so no
-#: number is sourced yet: every entry is unknown (None) and the markdown says so.
+#: the paper's numbers per (table, cell name, column), from
+#: ``shared/reference/paper_results.md`` (the paper's Tables 1 and 2, means; the
+#: paper's "±" is undefined there). The particle-environment numbers are the
+#: publication-time int()-truncated per-step sums, to be compared with the
+#: ``@int`` metrics; the traffic-junction success rates are given as fractions and
+#: attached to both success definitions (which one the paper used is ambiguous).
 PAPER_NUMBERS: dict[tuple[str, str, str], float] = {}
+_TABLE1 = {  # model: (CN6 reward, coll., avg. dist.), (CN10 ...)
+    "sarnet": ((-12.39, 11.17, 0.77), (-14.73, 14.5, 0.23)),
+    "tarmac": ((-17.16, 16.34, 0.81), (-21.71, 21.4, 0.3)),
+    "commnet": ((-23.34, 22.51, 0.81), (-21.31, 21.03, 0.28)),
+    "ic3net": ((-16.97, 13.62, 3.35), (-27.67, 27.35, 0.28)),
+    "rmaddpg": ((-13.12, 12.11, 1.01), (-20.97, 20.82, 0.14)),
+}
+_TABLE2_PP = {"sarnet": (17.51, 25.34), "tarmac": (16.18, 23.33), "commnet": (13.14, 18.83),
+              "ic3net": (13.22, 17.16), "rmaddpg": (13.52, 15.33)}
+_TABLE2_TJ = {"sarnet": (74.27, 94.81, 65.65), "tarmac": (76.35, 85.94, 59.36),
+              "commnet": (77.08, 83.58, 53.71), "ic3net": (76.40, 89.82, 56.95)}
+for _m, _rows in _TABLE1.items():
+    for _n, _row in zip((6, 10), _rows):
+        for (_label, _), _v in zip(CN_COLUMNS, _row):
+            PAPER_NUMBERS[("table1", f"cn{_n}/{_m}", _label)] = _v
+    for _pp, _v in zip(("pp6v2", "pp12v4"), _TABLE2_PP[_m]):
+        PAPER_NUMBERS[("table2", f"{_pp}/{_m}", PP_COLUMNS[0][0])] = _v
+for _m, _rates in _TABLE2_TJ.items():
+    for _n, _v in zip((6, 10, 20), _rates):
+        for _label, _ in TJ_COLUMNS:
+            PAPER_NUMBERS[("table2", f"tj{_n}/{_m}", _label)] = _v / 100.0
+# the memory and attention cells are table 1's CN6 SARNet configuration
+for (_n, _m), _row in {(6, "sarnet"): _TABLE1["sarnet"][0]}.items():
+    for (_label, _), _v in zip(CN_COLUMNS, _row):
+        PAPER_NUMBERS[("memory", "cn6/sarnet", _label)] = _v
+        PAPER_NUMBERS[("attention", "cn6/sarnet", _label)] = _v
 
 
 @dataclasses.dataclass(frozen=True)
@@ -183,8 +212,13 @@ def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[
     return {label: PAPER_NUMBERS.get((table, name, label)) for label, _ in columns}
 
 
-def _eval(quick: bool, base: EvalConfig = EvalConfig()) -> EvalConfig:
-    return EvalConfig(num_envs=4, num_rounds=1) if quick else base
+#: the particle-environment protocol: 800 episodes, also the publication-time
+#: int()-truncated sums (``@int`` metrics, the ones the paper's numbers are)
+MPE_EVAL = EvalConfig(truncate=True)
+
+
+def _eval(quick: bool, base: EvalConfig = MPE_EVAL) -> EvalConfig:
+    return EvalConfig(num_envs=4, num_rounds=1, truncate=base.truncate) if quick else base
 
 
 def cells(
@@ -224,14 +258,14 @@ def cells(
         for n in (6, 10):
             for m in chosen:
                 add(f"cn{n}/{m}", f"CN N={n} {MODELS[m]}", "td3", td3("cooperative_navigation", {"num_agents": n}, m),
-                    EvalConfig(), CN_COLUMNS, PAPER_BUDGET)
+                    MPE_EVAL, CN_COLUMNS, PAPER_BUDGET)
     elif table == "table2":
         prey = _prey_model()
         for p, q in ((6, 2), (12, 4)):
             for m in chosen:
                 add(f"pp{p}v{q}/{m}", f"PP {p}v{q} {MODELS[m]}", "td3",
                     td3("predator_prey", {"num_predators": p, "num_prey": q}, m, team_models={"prey": prey}),
-                    EvalConfig(), PP_COLUMNS, PAPER_BUDGET, "prey: CommNet, trained alongside")
+                    MPE_EVAL, PP_COLUMNS, PAPER_BUDGET, "prey: CommNet, trained alongside")
         for n in (6, 10, 20):
             for m in chosen:
                 add(f"tj{n}/{m}", f"TJ N={n} {MODELS[m]}", "reinforce",
@@ -243,7 +277,7 @@ def cells(
             add(f"pd4v2/{m}", f"PD 4v2 {MODELS[m]}", "td3",
                 td3("physical_deception", {"num_agents": 4, "num_adversaries": 2}, m,
                     team_models={"adversaries": _prey_model()}),
-                EvalConfig(), PD_COLUMNS, PAPER_BUDGET, "adversaries: CommNet, trained alongside")
+                MPE_EVAL, PD_COLUMNS, PAPER_BUDGET, "adversaries: CommNet, trained alongside")
     elif table == "memory":
         for memory in (True, False):
             name = "sarnet" if memory else "sarnet-no-memory"
@@ -251,10 +285,10 @@ def cells(
                 # the full model keeps SARNet's default kwargs, so this cell's config is table1's
                 # cn6/sarnet exactly and ``experiments.tables.merge`` can reuse a run of either
                 td3("cooperative_navigation", {"num_agents": 6}, "sarnet", model_kwargs={} if memory else {"memory": False}),
-                EvalConfig(), CN_COLUMNS, PAPER_BUDGET)
+                MPE_EVAL, CN_COLUMNS, PAPER_BUDGET)
     else:  # attention
         add("cn6/sarnet", "CN N=6 SARNet", "td3", td3("cooperative_navigation", {"num_agents": 6}, "sarnet"),
-            EvalConfig(), CN_COLUMNS, PAPER_BUDGET)
+            MPE_EVAL, CN_COLUMNS, PAPER_BUDGET)
     return out
 
 
@@ -286,6 +320,7 @@ __all__ = [
     "CN_COLUMNS",
     "Cell",
     "DEFAULT_BUDGETS",
+    "MPE_EVAL",
     "MODELS",
     "PAPER_BUDGET",
     "PAPER_NUMBERS",
