@@ -221,6 +221,9 @@ def _build_config(args: argparse.Namespace) -> tuple[Any, str]:
     from sarnet_jax.training.config import deferred_validation
 
     env_kwargs = dict(args.env_kwargs or {})
+    if args.preset is not None and (args.env is not None or args.model is not None):
+        raise UsageError(f"--preset {args.preset} and --env/--model are alternatives; give one of them")
+    preset = args.preset or "quickstart"
     with deferred_validation():  # overrides first, one validation at the end
         if args.env is not None or args.model is not None:
             env = args.env or "cooperative_navigation"
@@ -232,17 +235,17 @@ def _build_config(args: argparse.Namespace) -> tuple[Any, str]:
                 config = configs.td3_config(env, env_kwargs, model, budget=budget)
                 env_kwargs = {}
             name = f"{env}_{model}"
-        elif args.preset == "quickstart":
+        elif preset == "quickstart":
             config = configs.quickstart_config(40_000 if args.budget is None else args.budget)
             name = "quickstart"
         else:
-            table, _, cell_name = args.preset.partition("/")
+            table, _, cell_name = preset.partition("/")
             matches = [c for c in configs.cells(table, budget=args.budget) if c.name == cell_name] \
                 if table in configs.TABLES and cell_name else []
             if not matches:
-                raise UsageError(f"unknown preset {args.preset!r}; see `sarnet-jax train --list-presets`")
+                raise UsageError(f"unknown preset {preset!r}; see `sarnet-jax train --list-presets`")
             config = matches[0].config
-            name = args.preset.replace("/", "_")
+            name = preset.replace("/", "_")
         if env_kwargs:
             config = config.replace(env_kwargs={**dict(config.env_kwargs), **env_kwargs})
         cls = runs.algo_of(config).config_cls
@@ -479,7 +482,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train a preset or environment x model, then evaluate and render",
                        description="Train, then evaluate (paper protocol) and write curves.png / episode.gif.")
-    t.add_argument("--preset", default="quickstart", help="quickstart (default) or <table>/<cell>; see --list-presets")
+    t.add_argument("--preset", default=None, help="quickstart (default) or <table>/<cell>; see --list-presets")
     t.add_argument("--list-presets", action="store_true", help="print the preset names and exit")
     t.add_argument("--env", default=None, help="registered environment (instead of a preset)")
     t.add_argument("--env-kwargs", type=json_object_arg, default=None,
@@ -535,7 +538,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; ``argv`` defaults to ``sys.argv[1:]``. No command = ``--help``."""
+    """Entry point; ``argv`` defaults to ``sys.argv[1:]``. No command = ``--help``.
+
+    A user error (:func:`classify_error`) prints ``sarnet-jax <command>: error:
+    <message>`` on stderr and raises :class:`CLIExit` (a ``SystemExit`` with the
+    exit status as ``code`` and the message as ``str()``); any other exception
+    keeps its traceback. ``SARNET_JAX_TRACEBACK=1`` re-raises user errors too."""
     parser = build_parser()
     args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
     if getattr(args, "func", None) is None:
@@ -547,7 +555,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         if os.environ.get(TRACEBACK_ENV):
             raise
-        message = "interrupted; rerun the same command to resume from the last checkpoint"
+        message = "interrupted" + ("; rerun the same command to resume from the last checkpoint"
+                                   if args.command == "train" else "")
         print(f"\n{prog}: {message}", file=sys.stderr)
         raise CLIExit(message, 130) from None
     except Exception as err:

@@ -120,6 +120,12 @@ def test_env_kwargs_are_merged_into_the_preset_config():
     assert dict(config.env_kwargs) == {"num_agents": 10}  # --set applies last
 
 
+def test_preset_and_env_together_are_refused(cwd):
+    result = cli("train", "--preset", "table1/cn6/sarnet", "--model", "tarmac", "--run-dir", "r", cwd=cwd)
+    assert_error(result, 2, "--preset", "--env/--model", "alternatives")
+    assert not (cwd / "r").exists()
+
+
 def test_max_steps_zero_is_rejected_at_the_cli(cwd):
     result = cli("train", "--env-kwargs", '{"max_steps": 0}', "--run-dir", "r", cwd=cwd)
     assert_error(result, 2, "max_steps", "got 0")
