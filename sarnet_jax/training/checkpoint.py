@@ -13,8 +13,16 @@ checkpoint holds two items:
 Restoring needs a *template* of the state (a freshly initialised runner state,
 or its ``jax.eval_shape``): leaves are checked against it by path, shape and
 dtype. If the latest checkpoint cannot be read (truncated or corrupt files, a
-mismatching tree), :meth:`Checkpointer.restore_latest` warns, names the step
-and the error, and falls back to the newest earlier checkpoint that restores.
+mismatching tree), :meth:`Checkpointer.restore_latest` falls back to the newest
+earlier checkpoint that restores and logs one line (logger
+``sarnet_jax.checkpoint``, printed to stderr as ``warning: ...``) naming the
+skipped step, the error and the step used. With ``set_aside=True`` (what
+:func:`sarnet_jax.training.resume` does, i.e. training) the unreadable step
+directories are renamed ``<step>.unreadable`` (``.unreadable-2``, ... if that
+exists): nothing is deleted, and the resumed run can write that step again.
+Entries of the directory that are neither checkpoints nor set-aside ones (a
+stray file, an unfinished step directory) are reported in one line too. (A step written again by :meth:`Checkpointer.save` sets the
+old directory aside as ``<step>.superseded``.)
 
 Saving is synchronous on purpose: the host loop donates the runner state to
 the next segment, so the arrays must be on disk before ``save`` returns.
@@ -23,8 +31,10 @@ the next segment, so the arrays must be on disk before ``save`` returns.
 from __future__ import annotations
 
 import json
+import logging
 import os
-import warnings
+import re
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +45,117 @@ import orbax.checkpoint as ocp
 
 
 class CheckpointError(RuntimeError):
-    """No usable checkpoint, or a checkpoint that does not match the template."""
+    """No usable checkpoint, or a checkpoint that does not match the template.
+
+    The message is one line (the CLI prints it as is)."""
+
+
+class _StderrHandler(logging.Handler):
+    """Writes ``warning: <message>`` to the *current* ``sys.stderr`` (so
+    redirections and pytest's capture see it)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            sys.stderr.write(f"{record.levelname.lower()}: {self.format(record)}\n")
+            sys.stderr.flush()
+        except Exception:  # pragma: no cover - like logging.StreamHandler
+            self.handleError(record)
+
+
+#: one-line messages about fallbacks and set-aside checkpoints. It prints on its
+#: own (orbax configures the root logger with a ``WARNING:name:`` format, which
+#: would otherwise print a second copy); attach handlers to change that.
+log = logging.getLogger("sarnet_jax.checkpoint")
+if not log.handlers:
+    log.addHandler(_StderrHandler())
+    log.propagate = False
+
+#: suffix of a step directory set aside because it could not be restored
+SET_ASIDE_SUFFIX = ".unreadable"
+#: suffix of a step directory set aside because the step was written again
+SUPERSEDED_SUFFIX = ".superseded"
+_SET_ASIDE = re.compile(r"\d+(\.unreadable|\.superseded)(-\d+)?")
+_ORBAX_TMP = ".orbax-checkpoint-tmp"  # orbax's in-progress save directories
+
+
+def _short(err: BaseException | str, limit: int = 200) -> str:
+    """First line of an error, whitespace-collapsed and cut to ``limit`` chars."""
+    text = str(err).strip()
+    text = " ".join(text.splitlines()[0].split()) if text else ""
+    if isinstance(err, BaseException):
+        text = f"{type(err).__name__}: {text}" if text else type(err).__name__
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _is_orphaned_loop_callback(unraisable: Any) -> bool:
+    """tensorstore reads still in flight when orbax's restore gave up (on a
+    corrupt file) complete later and try to post to orbax's closed asyncio
+    loop: a harmless ``RuntimeError('Event loop is closed')`` from
+    ``call_soon_threadsafe``, reported once per pending read (hundreds of
+    tracebacks)."""
+    err = unraisable.exc_value
+    if not (isinstance(err, RuntimeError) and str(err) == "Event loop is closed"):
+        return False
+    tb, names = unraisable.exc_traceback, set()
+    while tb is not None:
+        names.add(tb.tb_frame.f_code.co_name)
+        tb = tb.tb_next
+    return "call_soon_threadsafe" in names
+
+
+def _silence_orphaned_loop_callbacks() -> None:
+    """Install (once) an ``sys.unraisablehook`` that drops exactly the errors
+    of :func:`_is_orphaned_loop_callback` and passes everything else on. They
+    arrive after the failed restore has returned, so the filter stays."""
+    previous = sys.unraisablehook
+    if getattr(previous, "_sarnet_filter", False):
+        return
+
+    def hook(unraisable: Any) -> None:
+        if not _is_orphaned_loop_callback(unraisable):
+            previous(unraisable)
+
+    hook._sarnet_filter = True  # type: ignore[attr-defined]
+    sys.unraisablehook = hook
+
+
+def directory_entries(directory: str | os.PathLike) -> tuple[list[int], list[str], list[str]]:
+    """``(step directories, set-aside directories, other entries)`` of a
+    checkpoint directory, from the file system alone (nothing is opened or
+    created). "Other" entries are described, e.g. ``"'notes.txt' (a file)"``;
+    orbax's temporary directories of an interrupted save are not listed."""
+    root = Path(directory)
+    if not root.is_dir():
+        return [], [], []
+    steps, aside, other = [], [], []
+    for p in sorted(root.iterdir(), key=lambda q: q.name):
+        name = p.name
+        if name.isdigit() and p.is_dir():
+            steps.append(int(name))
+        elif _SET_ASIDE.fullmatch(name) and p.is_dir():
+            aside.append(name)
+        elif _ORBAX_TMP in name:
+            continue
+        else:
+            kind = "a directory" if p.is_dir() else "a file"
+            other.append(f"{name!r} ({kind}, not a checkpoint step directory)")
+    return sorted(steps), aside, other
+
+
+def no_checkpoint_message(directory: str | os.PathLike) -> str:
+    """One line for a directory without checkpoints that says what it holds
+    instead: ``"<dir> holds no checkpoint"``, ``"<dir> does not exist"``, or
+    ``"<dir> holds no checkpoint, only 'notes.txt' (a file, ...)"``."""
+    root = Path(directory)
+    if not root.exists():
+        return f"{root} does not exist (no checkpoint)"
+    if not root.is_dir():
+        return f"{root} is a file, not a checkpoint directory"
+    _, aside, other = directory_entries(root)
+    held = other + [f"{name!r} (a checkpoint set aside)" for name in aside]
+    if not held:
+        return f"{root} holds no checkpoint"
+    return f"{root} holds no checkpoint, only {', '.join(held)}"
 
 
 def _is_key(x: Any) -> bool:
@@ -98,6 +218,8 @@ class Checkpointer:
 
     def __init__(self, directory: str | os.PathLike, max_to_keep: int | None = 3):
         self.directory = Path(directory).absolute()
+        #: steps the last :meth:`restore_latest` skipped as unreadable (newest first)
+        self.skipped: list[int] = []
         options = ocp.CheckpointManagerOptions(
             max_to_keep=max_to_keep,
             create=True,
@@ -119,10 +241,19 @@ class Checkpointer:
     # ----------------------------------------------------------------- save
     def save(self, step: int, state: Any, config: Any = None) -> None:
         """Write checkpoint ``step`` (blocking). ``config`` is a :class:`Config`,
-        a JSON-able dict, or None."""
+        a JSON-able dict, or None.
+
+        A ``<step>`` directory already on disk (orbax would refuse to write the
+        step again, even with ``force=True``) is set aside first, never
+        deleted: the caller has resumed from an earlier step, so it was not
+        used."""
         if hasattr(config, "to_dict"):
             config = config.to_dict()
         config_json = {"config": json.loads(json.dumps(config))}
+        if (self.directory / str(step)).exists():
+            moved = self._set_aside(step, SUPERSEDED_SUFFIX)
+            log.warning(f"checkpoint {step} already exists in {self.directory} and is written again; "
+                        f"the old one was set aside as {moved.name}")
         self._manager.save(
             step,
             args=ocp.args.Composite(
@@ -152,33 +283,70 @@ class Checkpointer:
                 ),
             )
         except Exception as err:  # orbax/tensorstore raise many types on corrupt files
-            raise CheckpointError(f"{where} could not be read: {type(err).__name__}: {err}") from err
+            _silence_orphaned_loop_callbacks()
+            raise CheckpointError(f"{where} could not be read: {_short(err)}") from err
         state = _unflatten(dict(restored["state"]), template, where)
         config = (restored["config"] or {}).get("config")
         return state, config
 
-    def restore_latest(self, template: Any) -> tuple[int, Any, Any] | None:
+    def restore_latest(self, template: Any, *, set_aside: bool = False) -> tuple[int, Any, Any] | None:
         """Restore the newest readable checkpoint: ``(step, state, config)``,
         or None if the directory holds no checkpoint.
 
-        Unreadable checkpoints are skipped with a warning naming the step and
-        the error; if none is readable, :class:`CheckpointError` is raised."""
+        Unreadable checkpoints are skipped; once an earlier one restores, one
+        line is logged naming the skipped steps, the first error and the step
+        used (also kept as :attr:`skipped`). ``set_aside=True`` renames the
+        skipped step directories ``<step>.unreadable`` so that the resumed
+        run can write those steps again. If no checkpoint is readable,
+        :class:`CheckpointError` is raised (one line) and nothing is renamed.
+        Entries that are not checkpoints are reported in one line."""
         steps = self.all_steps()
+        _, _, other = directory_entries(self.directory)
+        if other:
+            log.warning(f"{self.directory}: ignoring {len(other)} "
+                        f"{'entry that is not a checkpoint' if len(other) == 1 else 'entries that are not checkpoints'}"
+                        f": {', '.join(other)}")
+        self.skipped = []
         if not steps:
             return None
-        errors = []
+        errors: list[tuple[int, CheckpointError]] = []
         for step in reversed(steps):
             try:
                 state, config = self.restore(step, template)
             except CheckpointError as err:
-                errors.append(str(err))
-                warnings.warn(f"skipping unreadable checkpoint: {err}", RuntimeWarning, stacklevel=2)
+                errors.append((step, err))
                 continue
+            if errors:
+                self.skipped = [s for s, _ in errors]
+                skipped = ", ".join(str(s) for s, _ in errors)
+                where = ""
+                if set_aside:
+                    moved = [self._set_aside(s).name for s, _ in errors]
+                    where = f"; set aside as {', '.join(moved)}"
+                cause = errors[0][1].__cause__ or errors[0][1]
+                log.warning(
+                    f"checkpoint{'s' if len(errors) > 1 else ''} {skipped} in {self.directory} "
+                    f"unreadable ({_short(cause)}){where}; using checkpoint {step}"
+                )
             return step, state, config
+        first_step, first = errors[0]
         raise CheckpointError(
-            f"no readable checkpoint in {self.directory}; tried steps {steps[::-1]}:\n  "
-            + "\n  ".join(errors)
+            f"no readable checkpoint in {self.directory} (tried steps {steps[::-1]}; "
+            f"checkpoint {first_step}: {_short(first.__cause__ or first)})"
         )
+
+    def _set_aside(self, step: int, suffix: str = SET_ASIDE_SUFFIX) -> Path:
+        """Rename ``<step>/`` to ``<step><suffix>`` (or ``<step><suffix>-<n>``,
+        the first free name); returns the new path."""
+        source = self.directory / str(step)
+        target = self.directory / f"{step}{suffix}"
+        n = 2
+        while target.exists():
+            target = self.directory / f"{step}{suffix}-{n}"
+            n += 1
+        source.rename(target)
+        self._manager.reload()
+        return target
 
     def close(self) -> None:
         self._manager.close()

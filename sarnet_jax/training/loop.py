@@ -16,7 +16,9 @@ inside one jit (a ``lax.scan`` of rollouts and updates). :func:`run` calls it
 :func:`resume` restores the latest readable checkpoint (or returns the fresh
 state), so a killed run continues from its last checkpoint; because the
 runner state carries every key and counter, the resumed run reproduces the
-uninterrupted one exactly.
+uninterrupted one exactly. Unreadable newer checkpoints are set aside
+(renamed ``<step>.unreadable``, never deleted) with a one-line warning, so the
+resumed run can write those steps again and finishes.
 """
 
 from __future__ import annotations
@@ -192,10 +194,11 @@ def prepare_run_dir(out_dir: str | os.PathLike, config: Any) -> Path:
 def resume(checkpointer: Checkpointer | None, fresh_state: Any) -> tuple[int, Any]:
     """``(start_segment, runner_state)`` from the latest readable checkpoint,
     or ``(0, fresh_state)`` when there is none. ``fresh_state`` doubles as the
-    restore template."""
+    restore template. Newer unreadable checkpoints are set aside
+    (:meth:`Checkpointer.restore_latest` with ``set_aside=True``)."""
     if checkpointer is None:
         return 0, fresh_state
-    restored = checkpointer.restore_latest(fresh_state)
+    restored = checkpointer.restore_latest(fresh_state, set_aside=True)
     if restored is None:
         return 0, fresh_state
     step, state, _ = restored

@@ -59,7 +59,7 @@ def test_template_mismatch_is_a_clear_error(tmp_path):
             ck.restore(1, bad)
 
 
-def test_corrupt_latest_falls_back_to_previous(tmp_path):
+def test_corrupt_latest_falls_back_to_previous(tmp_path, capsys):
     s1, _ = toy_segment(fresh())
     s2, _ = toy_segment(s1)
     with Checkpointer(tmp_path) as ck:
@@ -70,10 +70,14 @@ def test_corrupt_latest_falls_back_to_previous(tmp_path):
         if f.is_file():
             f.write_bytes(b"garbage")
     with Checkpointer(tmp_path) as ck:
-        with pytest.warns(RuntimeWarning, match="checkpoint 2"):
-            step, restored, _ = ck.restore_latest(fresh())
+        step, restored, _ = ck.restore_latest(fresh())
+        assert ck.skipped == [2]
     assert step == 1
     np.testing.assert_array_equal(restored.x, s1.x)
+    warning = capsys.readouterr().err.splitlines()
+    assert len(warning) == 1 and warning[0].startswith("warning: checkpoint 2 in ")
+    assert warning[0].endswith("; using checkpoint 1")
+    assert (tmp_path / "2").is_dir()  # restore_latest alone (e.g. eval) renames nothing
 
 
 def test_no_readable_checkpoint_raises(tmp_path):
@@ -82,9 +86,11 @@ def test_no_readable_checkpoint_raises(tmp_path):
     for f in (tmp_path / "1" / "state").rglob("*"):
         if f.is_file():
             f.write_bytes(b"garbage")
-    with Checkpointer(tmp_path) as ck, pytest.warns(RuntimeWarning):
-        with pytest.raises(CheckpointError, match="no readable checkpoint"):
-            ck.restore_latest(fresh())
+    with Checkpointer(tmp_path) as ck:
+        with pytest.raises(CheckpointError, match=r"no readable checkpoint .*tried steps \[1\]") as info:
+            ck.restore_latest(fresh(), set_aside=True)
+    assert "\n" not in str(info.value)
+    assert (tmp_path / "1").is_dir()  # nothing to fall back to: nothing is set aside
 
 
 def _rows(path: Path) -> list[dict[str, str]]:

@@ -1,0 +1,140 @@
+"""Damaged checkpoint directories: a corrupted latest checkpoint is set aside
+(renamed, never deleted) and the run finishes; every fallback and every stray
+entry is one visible line; orbax's orphaned asyncio callbacks stay quiet.
+
+The CLI end to end (issue 14's reproduction B) is ``tests/test_checkpoint_resume_cli.py``."""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+import types
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import struct
+
+from sarnet_jax.training import Checkpointer, resume, run
+from sarnet_jax.training import checkpoint as ckpt_mod
+
+
+@struct.dataclass
+class Toy:
+    x: jax.Array
+    key: jax.Array
+    count: jax.Array
+
+
+def fresh() -> Toy:
+    return Toy(jnp.zeros(64), jax.random.key(1), jnp.int32(0))
+
+
+@jax.jit
+def segment(state: Toy):
+    key, sub = jax.random.split(state.key)
+    x = state.x + jax.random.normal(sub, state.x.shape)
+    return Toy(x, key, state.count + 1), {"loss": jnp.sum(x**2)}
+
+
+def truncate_largest_file(step_dir: Path) -> Path:
+    """The issue's damage: the largest file of a step cut to half its size."""
+    big = max((p for p in step_dir.rglob("*") if p.is_file()), key=lambda p: p.stat().st_size)
+    with big.open("r+b") as f:
+        f.truncate(big.stat().st_size // 2)
+    return big
+
+
+def _files(path: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(path)): p.read_bytes() for p in sorted(path.rglob("*")) if p.is_file()}
+
+
+def test_corrupted_latest_is_set_aside_and_the_run_finishes(tmp_path, capsys):
+    full = run(segment, fresh(), 9, progress=False)
+    ck = Checkpointer(tmp_path, max_to_keep=2)
+    run(segment, fresh(), 9, checkpointer=ck, checkpoint_every=3, progress=False)
+    assert ck.all_steps() == [6, 9]
+    truncate_largest_file(tmp_path / "9")
+    damaged = _files(tmp_path / "9")
+    capsys.readouterr()
+
+    for attempt in range(2):  # the rerun after a fixed run is an ordinary resume
+        start, state = resume(ck, fresh())
+        err = capsys.readouterr().err
+        if attempt == 0:
+            assert start == 6
+            lines = err.splitlines()
+            assert len(lines) == 1, err
+            assert lines[0].startswith("warning: checkpoint 9 in ") and "unreadable (" in lines[0]
+            assert lines[0].endswith("; set aside as 9.unreadable; using checkpoint 6")
+            # renamed, not deleted: the damaged files are all still there, byte for byte
+            assert _files(tmp_path / "9.unreadable") == damaged
+            assert ck.all_steps() == [6]
+        else:
+            assert start == 9 and err == ""
+        result = run(segment, state, 9, start_segment=start, checkpointer=ck, checkpoint_every=3, progress=False)
+        assert result.segments_done == 9 and ck.all_steps() == [6, 9]
+        assert "Traceback" not in capsys.readouterr().err
+    np.testing.assert_array_equal(result.runner_state.x, full.runner_state.x)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["6", "9", "9.unreadable"]
+    ck.close()
+
+
+def test_saving_a_step_that_exists_sets_the_old_one_aside(tmp_path, capsys):
+    one, _ = segment(fresh())
+    with Checkpointer(tmp_path) as ck:
+        ck.save(1, fresh())
+        ck.save(1, one)  # orbax alone refuses this even with force=True
+        assert ck.all_steps() == [1]
+        _, restored, _ = ck.restore_latest(fresh())
+    np.testing.assert_array_equal(restored.x, one.x)
+    assert (tmp_path / "1.superseded").is_dir()
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "set aside as 1.superseded" in err[0]
+
+
+def test_a_stray_file_is_reported_and_the_empty_message_is_accurate(tmp_path, capsys):
+    root = tmp_path / "checkpoints"
+    root.mkdir()
+    (root / "notes.txt").write_text("x")
+    assert ckpt_mod.directory_entries(root)[2] == ["'notes.txt' (a file, not a checkpoint step directory)"]
+    assert ckpt_mod.no_checkpoint_message(root) == (
+        f"{root} holds no checkpoint, only 'notes.txt' (a file, not a checkpoint step directory)")
+    with Checkpointer(root) as ck:
+        assert ck.restore_latest(fresh()) is None
+        err = capsys.readouterr().err.splitlines()
+        assert err == [f"warning: {root}: ignoring 1 entry that is not a checkpoint: "
+                       "'notes.txt' (a file, not a checkpoint step directory)"]
+        ck.save(2, fresh())
+        assert ck.restore_latest(fresh())[0] == 2  # still reported, still ignored
+        assert "notes.txt" in capsys.readouterr().err
+    (root / "notes.txt").unlink()
+    (root / "2").rename(root / "2.unreadable")  # set-aside steps are expected, not stray
+    assert ckpt_mod.directory_entries(root) == ([], ["2.unreadable"], [])
+    assert ckpt_mod.no_checkpoint_message(root) == f"{root} holds no checkpoint, only '2.unreadable' (a checkpoint set aside)"
+    assert ckpt_mod.no_checkpoint_message(tmp_path / "nowhere").endswith("does not exist (no checkpoint)")
+
+
+def test_orphaned_event_loop_callbacks_are_silenced_and_nothing_else(monkeypatch, capsys):
+    seen = []
+    monkeypatch.setattr(sys, "unraisablehook", lambda u: seen.append(u.exc_value))
+    ckpt_mod._silence_orphaned_loop_callbacks()
+    ckpt_mod._silence_orphaned_loop_callbacks()  # idempotent: one filter
+    hook = sys.unraisablehook
+    assert getattr(hook, "_sarnet_filter", False)
+
+    loop = asyncio.new_event_loop()
+    loop.close()
+    try:  # what a tensorstore read finishing after orbax gave up does
+        loop.call_soon_threadsafe(lambda: None)
+    except RuntimeError as err:
+        orphan = types.SimpleNamespace(exc_type=RuntimeError, exc_value=err, exc_traceback=err.__traceback__,
+                                       err_msg=None, object=None)
+    other_err = RuntimeError("Event loop is closed")  # same text, not from call_soon_threadsafe
+    other = types.SimpleNamespace(exc_type=RuntimeError, exc_value=other_err, exc_traceback=None,
+                                  err_msg=None, object=None)
+    hook(orphan)
+    hook(other)
+    assert seen == [other_err]
