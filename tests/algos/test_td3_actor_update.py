@@ -180,3 +180,42 @@ def test_acting_samples_the_ic3net_gate_and_evaluation_does_not():
     obs = jax.random.normal(jax.random.key(2), (8, 2, ctx.obs_dims["red"]))
     carry, out = model.apply(train.actor["red"], carry, obs, jnp.ones((8, 2), bool), None, False)
     np.testing.assert_array_equal(np.asarray(out.gate), 0.0)
+
+
+@pytest.mark.parametrize("actor_update", ["mean", "per_agent"])
+def test_shared_batch_equals_per_agent_batches_drawing_the_same_indices(probe, actor_update):
+    """A shared batch ([1, B]) gives the update that per-agent batches give
+    when every agent draws the same indices ([N, B], equal rows). Continuous
+    actions without target smoothing and models without dropout make the
+    update deterministic (the noise of a shared batch is drawn once for all
+    agents, not per agent: the one intended difference)."""
+    _, _, runner, _ = probe
+    det = dict(action_mode="continuous", target_noise=0.0, actor_update=actor_update)
+    shared_ctx = make_trainer(_config(**det, shared_batch=True)).context
+    own_ctx = make_trainer(_config(**det)).context
+    rows = jnp.array([[0, 3, 5, 7]])
+    train = runner.train
+    hparams = runner.hparams.replace(target_noise=jnp.float32(0.0))
+    if actor_update == "mean":
+        train = train.replace(actor_opt={t: own_ctx.actor_optimizer.init(train.actor[t]) for t in own_ctx.teams})
+
+    def update(ctx, idx):
+        batch = td3.make_batch(ctx, replay_gather(runner.buffer, idx), jnp.ones(idx.shape))
+        y = td3.critic_targets(ctx, train, hparams, batch, jax.random.key(1))
+        new, metrics, _ = td3.critic_update(ctx, train, hparams, batch, y)
+        new, loss = td3.actor_update(ctx, new, hparams, batch, jax.random.key(2))
+        return y, new, loss
+
+    shared = jax.jit(lambda: update(shared_ctx, rows))()
+    own = jax.jit(lambda: update(own_ctx, jnp.repeat(rows, 3, axis=0)))()
+    np.testing.assert_allclose(np.asarray(shared[0]), np.asarray(own[0]), rtol=1e-5, atol=1e-6)
+    _tree_close(shared[1].critic, own[1].critic, rtol=1e-5, atol=1e-6)
+    _tree_close(shared[1].actor, own[1].actor, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(float(shared[2]), float(own[2]), rtol=1e-5)
+
+
+def test_shared_batch_rejects_prioritized_replay():
+    from sarnet_jax.training import ConfigError
+
+    with pytest.raises(ConfigError, match="shared_batch=True needs prioritized=False"):
+        _config(shared_batch=True, prioritized=True).validate()

@@ -56,6 +56,11 @@ Deviations from the original code, each deliberate:
    termination, never in the particle environments) are masked out of the
    losses instead of being trained through a reset; ``(1 − terminated)``
    is applied (the original had no done mask, equivalent for time limits).
+9. ``shared_batch=True`` (off by default): one index set per update round
+   for all agents instead of one per agent, so the target actors run once
+   per round and, with ``actor_update="mean"``, the team's actor unroll too;
+   target-action and own-action noise are then drawn once for the shared
+   batch. Uniform replay only.
 
 Public API: :class:`TD3Config`, :class:`TeamModel`, :func:`make_train`,
 :func:`make_trainer` (init / warmup / train_segment / train / evaluate) and

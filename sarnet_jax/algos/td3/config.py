@@ -76,6 +76,11 @@ class TD3Config(Config):
     #: and Polyak τ/n after each step) or ``"mean"`` (one step on the mean of the
     #: agents' losses, Polyak τ)
     actor_update: str = "per_agent"
+    #: one sampled index set per update round for all agents (the original samples one
+    #: per agent): the target actors run once per round instead of once per agent, and
+    #: with ``actor_update="mean"`` the team's actor unroll too (a deviation; uniform
+    #: replay only)
+    shared_batch: bool = False
     #: total environment steps (``num_envs`` × vectorised steps), warm-up included
     total_env_steps: int = 5_000_000
     #: chunk rounds (``chunk_len`` vectorised steps + their updates) per ``train_segment``
@@ -144,6 +149,12 @@ class TD3Config(Config):
         check_float(self.per_eta, "per_eta", low=0.0, high=1.0, owner=own)
         if not isinstance(self.prioritized, bool):
             raise ConfigError(f"{own}.prioritized must be a bool, got {self.prioritized!r}")
+        if not isinstance(self.shared_batch, bool):
+            raise ConfigError(f"{own}.shared_batch must be a bool, got {self.shared_batch!r}")
+        if self.shared_batch and self.prioritized:
+            raise ConfigError(
+                f"{own}.shared_batch=True needs prioritized=False: priorities are per agent, a shared batch is not"
+            )
         if not isinstance(self.team_models, Mapping) or not all(
             isinstance(v, TeamModel) for v in self.team_models.values()
         ):

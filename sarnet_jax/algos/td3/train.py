@@ -386,8 +386,11 @@ def _next_obs(obs: jax.Array, final_obs: jax.Array, valid: jax.Array) -> jax.Arr
 
 @struct.dataclass
 class Batch:
-    """Per-agent minibatches, time-major: sequence leaves ``[T, N, B, ...]``,
-    carries ``[N, B, ...]``, ``weights: [N, B]``."""
+    """Per-agent minibatches, time-major: sequence leaves ``[T, N_b, B, ...]``,
+    carries ``[N_b, B, ...]``, ``weights: [N_b, B]``, with ``N_b = N`` (each
+    agent its own batch) or ``N_b = 1`` (``shared_batch``: one batch for all
+    agents, broadcast by :func:`_per_agent` where per-agent work needs it);
+    ``rewards`` is always ``[T, N, B]``, each agent's own reward."""
 
     obs: dict[str, jax.Array]
     next_obs: dict[str, jax.Array]
@@ -414,8 +417,10 @@ def make_batch(ctx: Context, items: Chunk, weights: jax.Array) -> Batch:
     # the bootstrap step reuses the current alive mask (constant in the particle envs)
     next_alive = {t: jnp.concatenate([alive[t][1:], alive[t][-1:]], axis=0) for t in ctx.teams}
     rewards_all = _global(ctx, jax.tree.map(tm, items.rewards))  # [T, N(batch), B, N(agent)]
-    # agent p's own reward in its own batch
-    rewards = jnp.moveaxis(jnp.diagonal(rewards_all, axis1=1, axis2=3), -1, 1)  # [T, N, B]
+    if rewards_all.shape[1] == ctx.num_agents:  # agent p's own reward in its own batch
+        rewards = jnp.moveaxis(jnp.diagonal(rewards_all, axis1=1, axis2=3), -1, 1)  # [T, N, B]
+    else:  # shared batch: every agent's reward in the one batch
+        rewards = jnp.moveaxis(rewards_all[:, 0], -1, 1)
     return Batch(
         obs=obs,
         next_obs=next_obs,
@@ -433,11 +438,22 @@ def make_batch(ctx: Context, items: Chunk, weights: jax.Array) -> Batch:
     )
 
 
+def _per_agent(x: jax.Array, num_agents: int, axis: int = 1) -> jax.Array:
+    """Broadcast a shared batch's size-1 batch-agent ``axis`` to ``num_agents``
+    (a per-agent batch passes through)."""
+    if x.shape[axis] == num_agents:
+        return x
+    return jnp.broadcast_to(x, x.shape[:axis] + (num_agents,) + x.shape[axis + 1:])
+
+
 def _own_critic_carry(carry: jax.Array, twin: int | None = None) -> jax.Array:
-    """``[N, B, N, 2, U]`` → agent p's own state in its own batch ``[N, B, 2, U]``
+    """``[N_b, B, N, 2, U]`` → agent p's own state in its batch ``[N, B, 2, U]``
     (or ``[N, B, U]`` for one ``twin``)."""
-    own = jnp.arange(carry.shape[0])
-    out = carry[own, :, own]  # advanced indices split by a slice lead: [N, B, 2, U]
+    if carry.shape[0] == carry.shape[2]:
+        own = jnp.arange(carry.shape[0])
+        out = carry[own, :, own]  # advanced indices split by a slice lead: [N, B, 2, U]
+    else:  # shared batch
+        out = jnp.moveaxis(carry[0], 1, 0)
     return out if twin is None else out[..., twin, :]
 
 
@@ -463,12 +479,14 @@ def target_actions(ctx: Context, train: TrainState, hparams: HParams, batch: Bat
 def critic_targets(ctx: Context, train: TrainState, hparams: HParams, batch: Batch, key: jax.Array) -> jax.Array:
     """``y: [N, T, B]``, each agent's TD target on its own batch."""
     next_actions = target_actions(ctx, train, hparams, batch, key)
-    x_next = critic_input(batch.next_obs, next_actions, ctx.teams)  # [T, N, B, D]
+    # [T, N, B, D]; with a shared batch the target actor ran once, for all agents
+    x_next = _per_agent(critic_input(batch.next_obs, next_actions, ctx.teams), ctx.num_agents)
     h0 = _own_critic_carry(batch.critic_carry_next)  # [N, B, 2, U]
     q_next, _ = jax.vmap(twin_unroll, in_axes=(0, 0, 1))(train.critic_target, h0, x_next)  # [N, 2, T, B]
     swap = lambda x: jnp.moveaxis(x, 1, 0)  # [T, N, B] -> [N, T, B]
     return jax.vmap(td_target, in_axes=(0, 0, 0, 0, None))(
-        swap(batch.rewards), swap(batch.terminated), q_next[:, 0], q_next[:, 1], hparams.gamma
+        swap(batch.rewards), swap(_per_agent(batch.terminated, ctx.num_agents)), q_next[:, 0], q_next[:, 1],
+        hparams.gamma
     )
 
 
@@ -495,11 +513,12 @@ def critic_update(
 ) -> tuple[TrainState, dict[str, jax.Array], jax.Array]:
     """One Adam step of every agent's twin critics; returns the new state,
     metrics and ``|δ|: [N, 2, T, B]``."""
-    x = jnp.moveaxis(critic_input(batch.obs, batch.actions, ctx.teams), 1, 0)  # [N, T, B, D]
-    valid = jnp.moveaxis(batch.valid, 1, 0)
+    n = ctx.num_agents
+    x = jnp.moveaxis(_per_agent(critic_input(batch.obs, batch.actions, ctx.teams), n), 1, 0)  # [N, T, B, D]
+    valid = jnp.moveaxis(_per_agent(batch.valid, n), 1, 0)
     grad_fn = jax.vmap(jax.value_and_grad(_agent_critic_loss, has_aux=True), in_axes=(0, 0, 0, 0, 0, 0, None))
     (loss, (q, abs_err)), grads = grad_fn(
-        train.critic, _own_critic_carry(batch.critic_carry), x, y, valid, batch.weights, hparams.q_reg
+        train.critic, _own_critic_carry(batch.critic_carry), x, y, valid, _per_agent(batch.weights, n, 0), hparams.q_reg
     )
     critic, critic_opt = critic_optimizer_step(ctx, train.critic, grads, train.critic_opt, hparams.critic_lr)
     metrics = {
@@ -532,32 +551,42 @@ class AgentActorBatch:
 def _team_actor_batches(ctx: Context, team: str, critic: Tree, batch: Batch, key: jax.Array) -> AgentActorBatch:
     """Every agent of ``team``'s :class:`AgentActorBatch`, stacked ``[n, ...]``."""
     sl = ctx.agent_slice(team)
-    n = ctx.team_sizes[team]
-    agent_major = lambda x: jnp.moveaxis(x[:, sl], 1, 0)  # [T, N, B, ...] -> [n, T, B, ...]
+    n, total = ctx.team_sizes[team], ctx.num_agents
+    agent_major = lambda x: jnp.moveaxis(_per_agent(x, total)[:, sl], 1, 0)  # [T, N, B, ...] -> [n, T, B, ...]
     return AgentActorBatch(
         agent=jnp.arange(n, dtype=jnp.int32),
         obs=jax.tree.map(agent_major, batch.obs),
         actions=jax.tree.map(agent_major, batch.actions),
         alive=agent_major(batch.alive[team]),
         valid=agent_major(batch.valid),
-        actor_carry=jax.tree.map(lambda x: x[sl], batch.actor_carry[team]),
+        actor_carry=jax.tree.map(lambda x: _per_agent(x, total, 0)[sl], batch.actor_carry[team]),
         q1=jax.tree.map(lambda p: p[sl, 0], critic),
         q1_carry=_own_critic_carry(batch.critic_carry, twin=0)[sl],
         key=jax.random.split(key, n),
     )
 
 
-def agent_actor_loss(ctx: Context, team: str, actor_params: Tree, hparams: HParams, ab: AgentActorBatch) -> jax.Array:
+def team_actor_logits(ctx: Context, team: str, actor_params: Tree, ab: AgentActorBatch) -> jax.Array:
+    """The team actor unrolled (dropout on) over one agent's batch: ``[T, B, n, A]``."""
+    key_net, _ = jax.random.split(ab.key)
+    logits, _ = unroll_actor(ctx.models[team], actor_params, ab.actor_carry, ab.obs[team], ab.alive, key_net, True)
+    return logits
+
+
+def agent_actor_loss(
+    ctx: Context, team: str, actor_params: Tree, hparams: HParams, ab: AgentActorBatch,
+    logits: jax.Array | None = None,
+) -> jax.Array:
     """Agent p's actor loss on its own batch (one element of
     :func:`_team_actor_batches`): p's action is a fresh reparameterised sample
     of the current policy (dropout on), every other agent's action comes from
-    the buffer; ``−mean Q_p1 + logit_reg · mean Σ ℓ_p²``."""
+    the buffer; ``−mean Q_p1 + logit_reg · mean Σ ℓ_p²``. ``logits``: the
+    team's unroll on this batch when already computed (a shared batch)."""
     cfg = ctx.config
     n = ctx.team_sizes[team]
-    key_net, key_act = jax.random.split(ab.key)
-    logits, _ = unroll_actor(
-        ctx.models[team], actor_params, ab.actor_carry, ab.obs[team], ab.alive, key_net, True
-    )  # [T, B, n, A]
+    _, key_act = jax.random.split(ab.key)
+    if logits is None:
+        logits = team_actor_logits(ctx, team, actor_params, ab)  # [T, B, n, A]
     own_logits = jnp.take(logits, ab.agent, axis=2)  # [T, B, A]
     own_action = policy_action(
         key_act, own_logits, cfg.action_mode, temperature=hparams.gumbel_temperature,
@@ -618,7 +647,11 @@ def team_actor_update(
         return carry.params, carry.target, opt_state, jnp.mean(losses)
 
     def mean_loss(p):
-        return jnp.mean(jax.vmap(functools.partial(agent_actor_loss, ctx, team, p, hparams))(abs_))
+        logits = None
+        if ctx.config.shared_batch:  # one batch: the team's unroll is shared by its agents' losses
+            logits = team_actor_logits(ctx, team, p, jax.tree.map(lambda x: x[0], abs_))
+        per_agent = jax.vmap(lambda ab: agent_actor_loss(ctx, team, p, hparams, ab, logits))
+        return jnp.mean(per_agent(abs_))
 
     loss, grads = jax.value_and_grad(mean_loss)(params)
     params, opt_state = optimizer_step(ctx.actor_optimizer, params, grads, opt_state, hparams.actor_lr)
@@ -649,6 +682,8 @@ def update_round(
     train, buffer = state
     key_sample, key_target, key_actor = jax.random.split(key, 3)
     indices = replay_sample_indices(buffer, key_sample, cfg.batch_size, cfg.prioritized)  # [N, B]
+    if cfg.shared_batch:  # one index set for every agent (agent 0's draw): [1, B]
+        indices = indices[:1]
     if cfg.prioritized:
         weights = importance_weights(buffer, indices, hparams.per_beta)
     else:
