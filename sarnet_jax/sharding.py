@@ -16,6 +16,10 @@ mesh, so one command uses 1 CPU, 8 GPUs or a TPU slice, on one host or many:
   numpy.
 - :func:`pad_to_multiple` pads a leading axis (by repeating its last row) so
   it divides evenly over the devices.
+- :func:`min_over_processes` makes every process agree on a host-dependent
+  integer (e.g. a memory budget), so all of them plan the same program;
+  :func:`check_same_on_all_processes` turns a disagreement that is left (e.g.
+  different arguments per process) into an error instead of a hang.
 
 Launch commands are in ``docs/scaling.md``.
 """
@@ -172,6 +176,52 @@ def gather(tree: Any) -> Any:
     return jax.tree.map(np.asarray, jax.device_get(tree))
 
 
+def min_over_processes(value: int) -> int:
+    """The smallest of ``value`` over all processes (``value`` itself on one).
+
+    Every process of a multi-host launch must compile the same program, so
+    anything a plan depends on that can differ between hosts (a memory budget
+    read from the local device or RAM) is agreed on first. Exact for any
+    non-negative int below 2**62 (sent as two int32 halves, since jax's default
+    int32 would truncate byte counts)."""
+    value = int(value)
+    if jax.process_count() == 1:
+        return value
+    if not 0 <= value < 2**62:
+        raise ValueError(f"min_over_processes: value must be in [0, 2**62), got {value}")
+    from jax.experimental import multihost_utils
+
+    halves = np.array([value >> 31, value & (2**31 - 1)], np.int32)
+    gathered = np.asarray(multihost_utils.process_allgather(halves)).reshape(-1, 2)
+    return min((int(hi) << 31) | int(lo) for hi, lo in gathered)
+
+
+def check_same_on_all_processes(what: str, values: Sequence[int]) -> None:
+    """Raise ``ValueError`` (on every process) unless every process passes the
+    same int32 ``values``: a multi-host launch whose processes planned
+    different programs would otherwise wait forever in the first collective."""
+    if jax.process_count() == 1:
+        return
+    from jax.experimental import multihost_utils
+
+    mine = np.asarray(values, np.int32).reshape(-1)
+    gathered = np.asarray(multihost_utils.process_allgather(mine)).reshape(jax.process_count(), -1)
+    if not np.all(gathered == gathered[0]):
+        shown = "; ".join(f"process {i}: {tuple(int(v) for v in row)}" for i, row in enumerate(gathered))
+        raise ValueError(
+            f"{what} differs between processes ({shown}); run the same command with the same "
+            "arguments on every process"
+        )
+
+
+def local_device(devices: Sequence[jax.Device]) -> jax.Device:
+    """The first of ``devices`` that belongs to this process (memory stats are
+    only readable there); the first device when none does."""
+    devices = list(devices)
+    here = jax.process_index()
+    return next((d for d in devices if d.process_index == here), devices[0])
+
+
 def device_memory_budget(device: jax.Device, fraction: float = 0.75) -> int:
     """Bytes one device can give a sweep: ``fraction`` of its memory limit
     (accelerators), or of physical RAM shared by the host's CPU devices."""
@@ -198,6 +248,9 @@ __all__ = [
     "gather",
     "initialize",
     "is_main_process",
+    "check_same_on_all_processes",
+    "local_device",
+    "min_over_processes",
     "pad_to_multiple",
     "put_global",
     "run_mesh",

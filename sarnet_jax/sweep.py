@@ -55,6 +55,7 @@ import math
 import sys
 import time
 import types
+import zlib
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -654,7 +655,13 @@ def sweep(
     mesh = sharding.run_mesh(devices)
     num_devices = mesh.devices.size
     shard = sharding.run_sharding(mesh)
-    budget = memory_budget if memory_budget is not None else sharding.device_memory_budget(mesh.devices.flat[0])
+    if memory_budget is not None:
+        budget = memory_budget
+    else:
+        # read on this process's own device; the smallest over hosts, so that
+        # every process of a multi-host launch plans (and compiles) the same calls
+        budget = sharding.min_over_processes(sharding.device_memory_budget(sharding.local_device(mesh.devices.flat)))
+    say = verbose and sharding.is_main_process()
 
     def compile_plan(plan: Plan):
         keys_shape = jax.ShapeDtypeStruct((plan.groups_per_call, plan.seeds_per_group, *key_data.shape[1:]), key_data.dtype, sharding=shard)
@@ -686,14 +693,21 @@ def sweep(
         # Every run of a call holds its own state: scale the capacity down.
         per_run = needed / plan.runs_per_device
         capacity = max(1, min(plan.runs_per_device - 1, int(budget // per_run)))
-        if verbose:
+        if say:
             print(f"sweep: {plan.runs_per_device} runs/device need {format_bytes(needed)} > budget "
                   f"{format_bytes(budget)}; retrying with {capacity}", file=sys.stderr)
         plan = make_plan(len(points), len(seed_list), num_devices, capacity)
-    if needed is not None and needed > budget and max_parallel is None:
+    # Multi-host: every process must run this very plan (else the first call hangs).
+    fingerprint = json.dumps([points, seed_list, metric, type(config).__qualname__], sort_keys=True, default=str)
+    sharding.check_same_on_all_processes(
+        "sweep: the plan (points, seeds, seeds per group, groups per call, calls, space)",
+        (plan.num_points, plan.num_seeds, plan.seeds_per_group, plan.groups_per_call, plan.num_calls,
+         zlib.crc32(fingerprint.encode()) & 0x7FFFFFFF),
+    )
+    if needed is not None and needed > budget and max_parallel is None and sharding.is_main_process():
         print(f"sweep: warning: one run per device needs {format_bytes(needed)}, over the budget "
               f"{format_bytes(budget)}; running anyway", file=sys.stderr)
-    if verbose:
+    if say:
         print(f"sweep: {plan}, {plan.num_calls} call(s), "
               f"{'?' if needed is None else format_bytes(needed)}/device", file=sys.stderr)
 
