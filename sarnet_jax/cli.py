@@ -409,10 +409,41 @@ def cmd_train(args: argparse.Namespace) -> int:
     if not args.no_eval:
         report = evaluate_run(run_dir, num_envs=args.eval_envs, num_rounds=args.eval_rounds, truncate=False)
         _print_report(report)
+        if name == "quickstart":
+            print_reference_comparison(report)
     if not args.no_render:
         for p in render_run(run_dir):
             print(f"wrote {p}")
     return 0
+
+
+def print_reference_comparison(report: Mapping[str, Any]) -> None:
+    """This run's numbers next to a random policy's and the committed long-run
+    reference of the quickstart preset (``experiments/results/quickstart``)."""
+    import numpy as np
+
+    try:
+        from experiments.quickstart import COMPARED, reference_path
+    except ImportError:  # pragma: no cover - only without the repository layout
+        return
+    path = reference_path()
+    try:
+        ref = json.loads(path.read_text())
+        random, reference = ref["random"]["aggregate"], ref["reference"]["aggregate"]
+        ref_steps = ref["reference"]["env_steps_per_seed"]
+    except (OSError, ValueError, KeyError, TypeError):
+        print(f"(no committed reference at {path}; run `python -m experiments.quickstart` to make one)")
+        return
+    mine = {k: float(np.mean(v)) for k, v in report["per_seed"].items()}
+    print(f"compared (per agent and episode; {path.parent}):")
+    width = max(len(k) for k in COMPARED)
+    print(f"  {'':<{width}}  {'this run':>10}  {'random':>10}  {f'reference ({ref_steps:,} steps)':>28}")
+    for k in COMPARED:
+        if k in mine and k in random and k in reference:
+            print(f"  {k:<{width}}  {mine[k]:>10.2f}  {random[k]['mean']:>10.2f}  {reference[k]['mean']:>28.2f}")
+    print("  reward = -(collisions + distance to the nearest landmark), summed over the 100-step episode;")
+    print("  occupied = steps an agent sits on a landmark. Next: `sarnet-jax train --list-presets` (a Table 1 cell),")
+    print("  `sarnet-jax sweep --help`, or examples/quickstart.ipynb.")
 
 
 def _print_report(report: Mapping[str, Any]) -> None:

@@ -60,7 +60,10 @@ from sarnet_jax.models.base import Model, ModelOutput
 from sarnet_jax.training.actions import env_action, policy_action
 from sarnet_jax.training.config import Config, check_int
 
-ACTING_MODES = ("softmax", "tanh", "categorical", "greedy")
+#: ``"uniform"`` (Box actions of the particle environments) ignores the network:
+#: a uniformly random one-hot soft action each step, the random baseline a
+#: trained policy is read against
+ACTING_MODES = ("softmax", "tanh", "categorical", "greedy", "uniform")
 
 Tree = Any
 
@@ -130,7 +133,7 @@ class Policy:
                     f"Policy.modes[{team!r}]={mode!r} does not fit {env.name}'s Discrete({space.n}) "
                     "actions; use 'categorical' or 'greedy'"
                 )
-            if isinstance(space, Box) and mode not in ("softmax", "tanh"):
+            if isinstance(space, Box) and mode not in ("softmax", "tanh", "uniform"):
                 raise ValueError(
                     f"Policy.modes[{team!r}]={mode!r} does not fit {env.name}'s Box actions; "
                     "use 'softmax' or 'tanh'"
@@ -164,7 +167,7 @@ class Policy:
 
 def logits_to_action(key: jax.Array, logits: jax.Array, mode: str) -> jax.Array:
     """Environment action from ``logits: [..., A]`` under acting ``mode`` (no
-    exploration noise; ``key`` is used only by ``"categorical"``)."""
+    exploration noise; ``key`` is used only by ``"categorical"`` and ``"uniform"``)."""
     if mode == "softmax":
         return env_action(policy_action(None, logits, "discrete", explore=False), "discrete")
     if mode == "tanh":
@@ -173,6 +176,9 @@ def logits_to_action(key: jax.Array, logits: jax.Array, mode: str) -> jax.Array:
         return jax.random.categorical(key, logits, axis=-1).astype(jnp.int32)
     if mode == "greedy":
         return jnp.argmax(logits, axis=-1).astype(jnp.int32)
+    if mode == "uniform":
+        choice = jax.random.randint(key, logits.shape[:-1], 0, logits.shape[-1])
+        return jax.nn.one_hot(choice, logits.shape[-1], dtype=jnp.float32)
     raise ValueError(f"unknown acting mode {mode!r}; expected one of {ACTING_MODES}")
 
 

@@ -195,15 +195,6 @@ class TD3Config(Config):
             where = f"{own}.team_models[{team!r}]" if team in self.team_models else f"{own}.model"
             make_model_checked(self.model_for(team), where=where)
 
-    @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> TD3Config:
-        """:meth:`Config.from_dict`; a config written before ``actor_update``
-        existed trained with one mean-loss step per actor update, so it reads
-        as ``actor_update="mean"`` (its runs resume and are labelled as run)."""
-        if isinstance(data, Mapping) and "actor_update" not in data:
-            data = {**data, "actor_update": "mean"}
-        return super().from_dict(data)
-
     # ------------------------------------------------------------- derived
     def model_for(self, team: str) -> TeamModel:
         """The actor spec used for ``team``."""

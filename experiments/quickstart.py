@@ -1,0 +1,165 @@
+"""The evidence behind ``sarnet-jax train`` (the quickstart preset).
+
+Trains the quickstart preset (:func:`experiments.configs.quickstart_config`)
+at its own budget and at a long reference budget, ``--seeds`` seeds vmapped in
+one run each, evaluates both with the paper's protocol (800 episodes per seed,
+int-truncated sums too) next to a uniformly random policy, and writes
+``experiments/results/quickstart/``:
+
+- ``results.json``: per-seed and aggregate metrics of ``quickstart``,
+  ``reference`` and ``random``, budgets, wall times, command, commit, date;
+- ``README.md``: the table; ``curves/*.png``: learning curves of both runs
+  (against environment steps); ``runs/*/``: their logs and configs.
+
+``sarnet-jax train`` prints its own evaluation next to the ``random`` and
+``reference`` entries of this file.
+
+    python -m experiments.quickstart --seeds 3 --reference-budget 400000
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import jax
+import numpy as np
+
+import envs
+from experiments import configs
+from experiments.tables import RESULTS, RUN_FILES
+from sarnet_jax import runs
+from sarnet_jax.evaluate import EvalConfig, Policy, aggregate_metrics, format_ci, make_evaluate
+
+OUT = RESULTS / "quickstart"
+#: the metrics the CLI and the README compare (per agent, per episode)
+COMPARED = ("agents/reward", "agents/collisions", "agents/min_dist", "agents/occupied")
+PROTOCOL = EvalConfig(truncate=True)
+
+
+def reference_path() -> Path:
+    return OUT / "results.json"
+
+
+def _evaluate(config: Any, policy: Policy, params: Any, seeds: Sequence[int]) -> dict[str, Any]:
+    env, env_params = envs.make(config.env, **dict(config.env_kwargs))
+    fn = make_evaluate(env, env_params, policy, PROTOCOL, seeds=len(seeds) > 1)
+    metrics = jax.device_get(fn(params, runs.seed_keys([10_000 + s for s in seeds])))
+    per_seed = {k: np.atleast_1d(np.asarray(v, np.float64)).tolist() for k, v in sorted(metrics.items())}
+    return {"per_seed": per_seed, "aggregate": aggregate_metrics(per_seed)}
+
+
+def train_and_evaluate(name: str, config: Any, seeds: Sequence[int], out: Path) -> dict[str, Any]:
+    """Train ``config`` for ``seeds`` (vmapped) in ``out/runs/<name>`` and evaluate it."""
+    run_dir = out / "runs" / name
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    print(f"[quickstart] {name}: {config.total_env_steps} env steps x {len(seeds)} seeds")
+    t0 = time.time()
+    outcome = runs.train(config, run_dir, seeds=tuple(seeds), progress=False,
+                         checkpoint_every=max(1, config.num_segments))
+    wall = time.time() - t0
+    algo = runs.algo_of(config)
+    params = algo.actor_params(config, outcome.runner_state)
+    result = _evaluate(config, algo.policy(config), params, seeds)
+    from sarnet_jax.render import plot_curves
+
+    plot_curves(runs.read_metrics(run_dir), algo.curve_keys(config), out / "curves" / f"{name}.png",
+                title=f"quickstart preset, {config.total_env_steps} env steps")
+    for f in run_dir.iterdir():  # keep logs and configs, not checkpoints
+        if f.is_dir():
+            shutil.rmtree(f)
+        elif f.name not in RUN_FILES:
+            f.unlink()
+    return result | {
+        "config": config.to_dict(),
+        "env_steps_per_seed": configs.env_steps_of(config),
+        "train_wall_time_s_incl_compile": wall,
+    }
+
+
+def random_baseline(config: Any, seeds: Sequence[int]) -> dict[str, Any]:
+    """A uniformly random one-hot action each step (the network is ignored)."""
+    algo = runs.algo_of(config)
+    trained_policy = algo.policy(config)
+    policy = Policy(trained_policy.models, {t: "uniform" for t in trained_policy.teams})
+    trainer = algo.make_trainer(config)
+    runner = jax.jit(trainer.init)(jax.random.key(0))
+    params = algo.actor_params(config, runner)
+    return _evaluate(config, policy, params, [seeds[0]])
+
+
+def markdown(results: dict[str, Any]) -> str:
+    q, r, rnd = results["quickstart"], results["reference"], results["random"]
+    lines = [
+        "# The quickstart preset (`sarnet-jax train`)",
+        "",
+        f"Command: `{results['command']}`  ",
+        f"Commit: `{results['git_commit']}`, date {results['date']}, seeds {results['seeds']}, "
+        f"machine: {results['machine']}.",
+        "",
+        "Cooperative navigation N = 3 (100-step episodes), SARNet, TD3; the paper's evaluation protocol "
+        "(800 episodes per seed, softmax actions, per agent and episode sums). Entries: mean ± 95 % CI over "
+        "seeds (Student t); the random policy is one evaluation of uniformly random one-hot actions.",
+        "",
+        "| metric | random policy | quickstart "
+        f"({q['env_steps_per_seed']:,} env steps) | reference ({r['env_steps_per_seed']:,} env steps) |",
+        "|---|---|---|---|",
+    ]
+    for key in COMPARED + tuple(f"{k}@int" for k in COMPARED):
+        row = [key]
+        for res in (rnd, q, r):
+            stats = res["aggregate"].get(key)
+            row.append("n/a" if stats is None else format_ci(stats, 2))
+        lines.append("| " + " | ".join(row) + " |")
+    lines += [
+        "",
+        f"Training wall time including compilation, {len(results['seeds'])} seeds vmapped in one run: "
+        f"quickstart {q['train_wall_time_s_incl_compile']:.0f} s, reference "
+        f"{r['train_wall_time_s_incl_compile']:.0f} s. A single seed (`sarnet-jax train`) is faster; "
+        "the README's first-run figure is a single seed from a fresh install.",
+        "",
+        "Learning curves: `curves/quickstart.png`, `curves/reference.png` (training metrics per segment, "
+        "exploring policy). Run logs and configs: `runs/`.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(prog="python -m experiments.quickstart", description=__doc__.split("\n\n")[0])
+    p.add_argument("--seeds", type=int, default=3)
+    p.add_argument("--reference-budget", type=int, default=400_000, help="env steps of the long reference run")
+    p.add_argument("--out", type=Path, default=OUT)
+    p.add_argument("--machine", default="2-core development CPU")
+    args = p.parse_args(argv)
+    seeds = list(range(args.seeds))
+    out = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    quick = configs.quickstart_config()
+    reference = configs.quickstart_config(budget=args.reference_budget)
+    results: dict[str, Any] = {
+        "command": " ".join(["python -m experiments.quickstart", *(argv if argv is not None else sys.argv[1:])]),
+        "git_commit": runs.git_commit(),
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "seeds": seeds,
+        "machine": args.machine,
+        "protocol": PROTOCOL.to_dict(),
+    }
+    results["random"] = random_baseline(quick, seeds)
+    results["quickstart"] = train_and_evaluate("quickstart", quick, seeds, out)
+    runs.write_json(out / "results.json", results | {"reference": None})
+    results["reference"] = train_and_evaluate("reference", reference, seeds, out)
+    runs.write_json(out / "results.json", results)
+    (out / "README.md").write_text(markdown(results))
+    print(f"wrote {out / 'results.json'} and {out / 'README.md'}")
+    return results
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
