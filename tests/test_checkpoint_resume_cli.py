@@ -32,7 +32,7 @@ CASES = {
                       "--set", "num_envs=2", "--set", "updates_per_epoch=1", "--set", "num_epochs=9",
                       "--set", "eval_envs=2"],
     # B: --env cooperative_navigation --model sarnet --budget ... --set critic_units=...
-    # 9 segments of 2 chunks x 2 steps x 2 envs = 72 env steps
+    # segments of 2 chunks x 2 steps x 2 envs = 8 env steps
     "td3_sarnet_cn": ["--env", "cooperative_navigation", "--env-kwargs", '{"max_steps": 4}', "--model", "sarnet",
                       "--budget", "72", "--set", "critic_units=8", "--set", f"model={TINY_SARNET}",
                       "--set", "num_envs=2", "--set", "chunk_len=2", "--set", "update_every=2",
@@ -74,10 +74,11 @@ def snapshot(path: Path) -> dict[str, bytes]:
 
 @pytest.mark.parametrize("case", ["reinforce_tj6", pytest.param("td3_sarnet_cn", marks=pytest.mark.slow)])
 def test_corrupted_latest_checkpoint_is_set_aside_and_the_run_finishes(tmp_path, case):
-    train = ["train", *CASES[case], *COMMON, "--run-dir", "runs/c"]
+    # B with --segments 9 throughout (the tiny TD3 budget alone would end at segment 8)
+    train = ["train", *CASES[case], *COMMON, "--segments", "9", "--run-dir", "runs/c"]
     run_dir, ckpts = tmp_path / "runs" / "c", tmp_path / "runs" / "c" / "checkpoints"
 
-    ok(cli(*train, "--no-eval", "--segments", "9", cwd=tmp_path))
+    ok(cli(*train, "--no-eval", cwd=tmp_path))
     assert sorted(p.name for p in ckpts.iterdir()) == ["6", "9"]
     truncate_largest_file(ckpts / "9")
     damaged = snapshot(ckpts / "9")
