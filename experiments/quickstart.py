@@ -46,15 +46,15 @@ def reference_path() -> Path:
     return OUT / "results.json"
 
 
-def _evaluate(config: Any, policy: Policy, params: Any, seeds: Sequence[int]) -> dict[str, Any]:
+def _evaluate(config: Any, policy: Policy, params: Any, seeds: Sequence[int], protocol: EvalConfig) -> dict[str, Any]:
     env, env_params = envs.make(config.env, **dict(config.env_kwargs))
-    fn = make_evaluate(env, env_params, policy, PROTOCOL, seeds=len(seeds) > 1)
+    fn = make_evaluate(env, env_params, policy, protocol, seeds=len(seeds) > 1)
     metrics = jax.device_get(fn(params, runs.seed_keys([10_000 + s for s in seeds])))
     per_seed = {k: np.atleast_1d(np.asarray(v, np.float64)).tolist() for k, v in sorted(metrics.items())}
     return {"per_seed": per_seed, "aggregate": aggregate_metrics(per_seed)}
 
 
-def train_and_evaluate(name: str, config: Any, seeds: Sequence[int], out: Path) -> dict[str, Any]:
+def train_and_evaluate(name: str, config: Any, seeds: Sequence[int], out: Path, protocol: EvalConfig = PROTOCOL) -> dict[str, Any]:
     """Train ``config`` for ``seeds`` (vmapped) in ``out/runs/<name>`` and evaluate it."""
     run_dir = out / "runs" / name
     if run_dir.exists():
@@ -66,7 +66,7 @@ def train_and_evaluate(name: str, config: Any, seeds: Sequence[int], out: Path) 
     wall = time.time() - t0
     algo = runs.algo_of(config)
     params = algo.actor_params(config, outcome.runner_state)
-    result = _evaluate(config, algo.policy(config), params, seeds)
+    result = _evaluate(config, algo.policy(config), params, seeds, protocol)
     from sarnet_jax.render import plot_curves
 
     plot_curves(runs.read_metrics(run_dir), algo.curve_keys(config), out / "curves" / f"{name}.png",
@@ -83,7 +83,7 @@ def train_and_evaluate(name: str, config: Any, seeds: Sequence[int], out: Path) 
     }
 
 
-def random_baseline(config: Any, seeds: Sequence[int]) -> dict[str, Any]:
+def random_baseline(config: Any, seeds: Sequence[int], protocol: EvalConfig = PROTOCOL) -> dict[str, Any]:
     """A uniformly random one-hot action each step (the network is ignored)."""
     algo = runs.algo_of(config)
     trained_policy = algo.policy(config)
@@ -91,7 +91,7 @@ def random_baseline(config: Any, seeds: Sequence[int]) -> dict[str, Any]:
     trainer = algo.make_trainer(config)
     runner = jax.jit(trainer.init)(jax.random.key(0))
     params = algo.actor_params(config, runner)
-    return _evaluate(config, policy, params, [seeds[0]])
+    return _evaluate(config, policy, params, [seeds[0]], protocol)
 
 
 def markdown(results: dict[str, Any]) -> str:
@@ -137,24 +137,32 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--reference-budget", type=int, default=400_000, help="env steps of the long reference run")
     p.add_argument("--out", type=Path, default=OUT)
     p.add_argument("--machine", default="2-core development CPU")
+    p.add_argument("--quick", action="store_true", help="smoke mode: tiny sizes and budgets, numbers meaningless")
     args = p.parse_args(argv)
     seeds = list(range(args.seeds))
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
-    quick = configs.quickstart_config()
-    reference = configs.quickstart_config(budget=args.reference_budget)
+    protocol = PROTOCOL
+    if args.quick:
+        tiny = configs.td3_config("cooperative_navigation", {"num_agents": 3}, "sarnet", budget=1, quick=True)
+        quick, reference = tiny, tiny
+        protocol = PROTOCOL.replace(num_envs=4, num_rounds=1)
+    else:
+        quick = configs.quickstart_config()
+        reference = configs.quickstart_config(budget=args.reference_budget)
     results: dict[str, Any] = {
         "command": " ".join(["python -m experiments.quickstart", *(argv if argv is not None else sys.argv[1:])]),
         "git_commit": runs.git_commit(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "seeds": seeds,
         "machine": args.machine,
-        "protocol": PROTOCOL.to_dict(),
+        "protocol": protocol.to_dict(),
+        "quick": bool(args.quick),
     }
-    results["random"] = random_baseline(quick, seeds)
-    results["quickstart"] = train_and_evaluate("quickstart", quick, seeds, out)
+    results["random"] = random_baseline(quick, seeds, protocol)
+    results["quickstart"] = train_and_evaluate("quickstart", quick, seeds, out, protocol)
     runs.write_json(out / "results.json", results | {"reference": None})
-    results["reference"] = train_and_evaluate("reference", reference, seeds, out)
+    results["reference"] = train_and_evaluate("reference", reference, seeds, out, protocol)
     runs.write_json(out / "results.json", results)
     (out / "README.md").write_text(markdown(results))
     print(f"wrote {out / 'results.json'} and {out / 'README.md'}")
