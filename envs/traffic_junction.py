@@ -7,7 +7,11 @@ replayed bit-for-bit by the tests.
 
 Up to ``num_cars`` cars (one slot each, the team ``"agents"``) drive along
 fixed routes through a junction grid. Each step a car either presses GAS
-(action 0, advance one cell along its route) or BRAKE (action 1, stay). New
+(action 0, advance one cell along its route) or BRAKE (action 1, stay); any
+other integer (negative, or 2 and above: outside the ``Discrete(2)`` space)
+is taken as BRAKE, the safe action (the original accepted such values as an
+unlabelled stay that left ``last_act`` unchanged; valid actions, and so the
+recorded traces, behave exactly as there). New
 cars enter at each entry point with probability ``add_rate``. Cars that share a
 cell crash (−10 each); every alive car pays ``−0.01 · wait`` per step, where
 ``wait`` is the number of steps since it entered. Episodes have a fixed length
@@ -359,7 +363,7 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
 
     Static structure only: difficulty, grid, routes, vision and slot count.
     Observations ``{"agents": float32[N, obs_dim]}``, actions
-    ``{"agents": int32[N]}`` (0 = GAS, 1 = BRAKE), rewards
+    ``{"agents": int32[N]}`` (0 = GAS, 1 = BRAKE; any other value brakes), rewards
     ``{"agents": float32[N]}``. ``terminated`` is always False; ``truncated``
     after ``params.max_steps`` steps.
     """
@@ -502,14 +506,14 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
     ) -> tuple[TrafficJunctionState, jax.Array]:
         """The action phase of a step: ``(state after moves, is_completed bool[N])``.
 
-        Dead slots ignore their action. Action values other than 0 and 1 only
-        count ``wait`` (as the original, which accepts them)."""
+        Dead slots ignore their action. Any action other than GAS (0), i.e.
+        BRAKE (1) and out-of-space values, brakes."""
         act = jnp.asarray(actions["agents"])
         route_len = jnp.asarray(self.route_lengths)
         routes = jnp.asarray(self.route_cells)
         alive = state.alive
         gas = alive & (act == GAS)
-        brake = alive & (act == BRAKE)
+        brake = alive & (act != GAS)
         route_pos = state.route_pos + gas.astype(jnp.int32)
         rid = jnp.clip(state.route_id, 0, self.npath - 1)
         exited = gas & (route_pos == route_len[rid])

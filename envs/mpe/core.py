@@ -25,6 +25,16 @@ Actions are 5-vectors ``a`` per agent; ``a[0]`` (no-op) has no effect. The
 ``u = (a2 - a1, a4 - a3) * accel``. Discrete indices ``0..4`` are decoded as the
 one-hot 5-vector with the "pettingzoo" sign (1: -x, 2: +x, 3: -y, 4: +y), which
 is what both the original MPE and mpe2 do.
+
+Action input contract (what ``step`` does with values outside the action space):
+
+- continuous: a non-finite entry (NaN, +inf, -inf) counts as 0, i.e. it exerts
+  no force, so one bad policy output cannot poison the particle state; finite
+  values are used as given (not clipped to ``[0, 1]``, exactly as the original
+  MPE and mpe2, which the parity tests replay bit for bit);
+- discrete: an index outside ``0..4`` is a no-op (no force), like index 0.
+
+Shapes, team keys and dtypes are still checked at trace time (``check_actions``).
 """
 
 from __future__ import annotations
@@ -120,13 +130,18 @@ def decode_actions(
     """Movement force ``u: float32[N, 2]`` from actions.
 
     ``actions`` is ``float[N, 5]`` soft/continuous vectors or, when
-    ``discrete``, ``int[N]`` indices in ``0..4``. ``accel: [N]``."""
+    ``discrete``, ``int[N]`` indices in ``0..4``. ``accel: [N]``.
+
+    Out-of-space input (the module's contract): non-finite continuous entries
+    count as 0; discrete indices outside ``0..4`` are a no-op."""
     if discrete:
         # comparisons instead of a one-hot: 1 -> -x, 2 -> +x, 3 -> -y, 4 -> +y
+        # (any other index matches nothing: no force)
         hit = [(actions == i).astype(jnp.float32) for i in range(1, ACTION_DIM)]
         u = jnp.stack([hit[1] - hit[0], hit[3] - hit[2]], axis=-1)
         return u * accel[:, None]
     a = actions.astype(jnp.float32)
+    a = jnp.where(jnp.isfinite(a), a, 0.0)  # identity on finite values: parity is unchanged
     if sign == "openai":
         u = jnp.stack([a[:, 1] - a[:, 2], a[:, 3] - a[:, 4]], axis=-1)
     elif sign == "pettingzoo":
