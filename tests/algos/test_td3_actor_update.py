@@ -219,3 +219,26 @@ def test_shared_batch_rejects_prioritized_replay():
 
     with pytest.raises(ConfigError, match="shared_batch=True needs prioritized=False"):
         _config(shared_batch=True, prioritized=True).validate()
+
+
+def test_static_delay_schedule_equals_the_counter_schedule(probe):
+    """With policy_delay dividing the rounds per chunk, the static schedule
+    (no lax.cond, so vmapped seeds do not run the actor every round) gives
+    exactly the counter-driven one."""
+    ctx, _, runner, _ = probe
+    ctx = make_trainer(_config(update_every=1, chunk_len=4, total_env_steps=4 * 4 * 6)).context  # 4 rounds, delay 2
+    assert ctx.config.updates_per_chunk % ctx.config.policy_delay == 0
+    state = (runner.train, runner.buffer)
+    key = jax.random.key(11)
+    static = jax.jit(lambda s: td3.update_rounds(ctx, runner.hparams, s, key))(state)
+    keys = jax.random.split(key, ctx.config.updates_per_chunk)
+    counter = jax.jit(lambda s: jax.lax.scan(lambda c, k: td3.update_round(ctx, runner.hparams, c, k), s, keys))(state)
+    _tree_close(static[0][0].actor, counter[0][0].actor, rtol=1e-6, atol=1e-7)
+    _tree_close(static[0][0].critic, counter[0][0].critic, rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(np.asarray(static[1]["actor_step"]), [0, 1, 0, 1])
+    np.testing.assert_array_equal(np.asarray(static[1]["actor_step"]), np.asarray(counter[1]["actor_step"]))
+    jaxpr = str(jax.make_jaxpr(lambda s: td3.update_rounds(ctx, runner.hparams, s, key))(state))
+    assert " cond[" not in jaxpr
+    counter_jaxpr = str(jax.make_jaxpr(
+        lambda s: jax.lax.scan(lambda c, k: td3.update_round(ctx, runner.hparams, c, k), s, keys))(state))
+    assert " cond[" in counter_jaxpr  # the check above can see a cond

@@ -674,10 +674,15 @@ def actor_update(
 
 
 def update_round(
-    ctx: Context, hparams: HParams, state: tuple[TrainState, ReplayState], key: jax.Array
+    ctx: Context, hparams: HParams, state: tuple[TrainState, ReplayState], key: jax.Array,
+    actor: bool | None = None,
 ) -> tuple[tuple[TrainState, ReplayState], dict[str, jax.Array]]:
     """One update round (scan body): sample, critic step, delayed actor step,
-    Polyak, priorities."""
+    Polyak, priorities.
+
+    ``actor``: whether this round steps the actors, when the schedule is known
+    at trace time (:func:`update_rounds`); ``None`` decides from the update
+    counter with a ``lax.cond`` (every ``policy_delay``-th critic update)."""
     cfg = ctx.config
     train, buffer = state
     key_sample, key_target, key_actor = jax.random.split(key, 3)
@@ -694,21 +699,60 @@ def update_round(
     train, metrics, abs_err = critic_update(ctx, train, hparams, batch, y)
     train = train.replace(updates=train.updates + 1)
 
-    do_actor = train.updates % cfg.policy_delay == 0
-    train, a_loss = jax.lax.cond(
-        do_actor,
-        lambda t: actor_update(ctx, t, hparams, batch, key_actor),
-        lambda t: (t, jnp.float32(0.0)),
-        train,
-    )
+    if actor is None:
+        do_actor = train.updates % cfg.policy_delay == 0
+        train, a_loss = jax.lax.cond(
+            do_actor,
+            lambda t: actor_update(ctx, t, hparams, batch, key_actor),
+            lambda t: (t, jnp.float32(0.0)),
+            train,
+        )
+    elif actor:
+        do_actor = jnp.bool_(True)
+        train, a_loss = actor_update(ctx, train, hparams, batch, key_actor)
+    else:
+        do_actor, a_loss = jnp.bool_(False), jnp.float32(0.0)
     train = train.replace(critic_target=polyak(train.critic_target, train.critic, hparams.tau))
 
     if cfg.prioritized:
-        valid = jnp.moveaxis(batch.valid, 1, 0)  # [N, T, B]
+        valid = jnp.moveaxis(_per_agent(batch.valid, ctx.num_agents), 1, 0)  # [N, T, B]
         prio = jax.vmap(chunk_priority, in_axes=(0, 0, None, None))(abs_err, valid, hparams.per_eta, hparams.per_alpha)
         buffer = replay_update_priorities(buffer, indices, prio)
     metrics = {**metrics, "loss/actor": a_loss, "actor_step": do_actor.astype(jnp.float32)}
     return (train, buffer), metrics
+
+
+def _delay_group(
+    ctx: Context, hparams: HParams, state: tuple[TrainState, ReplayState], keys: jax.Array
+) -> tuple[tuple[TrainState, ReplayState], dict[str, jax.Array]]:
+    """``policy_delay`` update rounds, the last one with the actor step (scan body)."""
+    delay = ctx.config.policy_delay
+    out = []
+    for j in range(delay):
+        state, metrics = update_round(ctx, hparams, state, keys[j], actor=j == delay - 1)
+        out.append(metrics)
+    return state, jax.tree.map(lambda *m: jnp.stack(m), *out)
+
+
+def update_rounds(
+    ctx: Context, hparams: HParams, state: tuple[TrainState, ReplayState], key: jax.Array
+) -> tuple[tuple[TrainState, ReplayState], dict[str, jax.Array]]:
+    """A chunk round's ``chunk_len / update_every`` update rounds; metrics ``[U]``.
+
+    When ``policy_delay`` divides the rounds per chunk (the default: 2 and 2),
+    every chunk round starts at a multiple of ``policy_delay`` updates, so which
+    rounds step the actors is static: a scan over groups of ``policy_delay``
+    rounds whose last one steps them. No ``lax.cond`` on the update counter is
+    left, which under ``vmap`` (seeds, sweeps) would become a select that runs
+    the actor update in *every* round. Otherwise the counter decides (cond)."""
+    cfg = ctx.config
+    rounds, delay = cfg.updates_per_chunk, cfg.policy_delay
+    keys = jax.random.split(key, rounds)
+    if rounds % delay == 0:
+        body = functools.partial(_delay_group, ctx, hparams)
+        state, upd = jax.lax.scan(body, state, keys.reshape(rounds // delay, delay))
+        return state, jax.tree.map(lambda x: x.reshape((rounds,) + x.shape[2:]), upd)
+    return jax.lax.scan(functools.partial(update_round, ctx, hparams), state, keys)
 
 
 # ----------------------------------------------------------- chunk rounds
@@ -740,10 +784,7 @@ def train_round(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[Runne
     rounds (scan body of ``train_segment``)."""
     runner, stats = collect_round(ctx, runner)
     key, key_update = jax.random.split(runner.key)
-    body = functools.partial(update_round, ctx, runner.hparams)
-    (train, buffer), upd = jax.lax.scan(
-        body, (runner.train, runner.buffer), jax.random.split(key_update, ctx.config.updates_per_chunk)
-    )
+    (train, buffer), upd = update_rounds(ctx, runner.hparams, (runner.train, runner.buffer), key_update)
     runner = runner.replace(train=train, buffer=buffer, key=key)
     return runner, {**stats, "updates": upd}
 
