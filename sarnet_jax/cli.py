@@ -236,7 +236,7 @@ def _build_config(args: argparse.Namespace) -> tuple[Any, str]:
                 env_kwargs = {}
             name = f"{env}_{model}"
         elif preset == "quickstart":
-            config = configs.quickstart_config(40_000 if args.budget is None else args.budget)
+            config = configs.quickstart_config(configs.QUICKSTART_BUDGET if args.budget is None else args.budget)
             name = "quickstart"
         else:
             table, _, cell_name = preset.partition("/")
@@ -448,8 +448,8 @@ def print_reference_comparison(report: Mapping[str, Any]) -> None:
 
 def _print_report(report: Mapping[str, Any]) -> None:
     protocol = report["protocol"]
-    title = (f"evaluation ({protocol['num_rounds']} x {protocol['num_envs']} episodes, "
-             f"acting {sorted(set(report['acting'].values()))})")
+    title = (f"evaluation of checkpoint {report['checkpoint_step']} ({protocol['num_rounds']} x "
+             f"{protocol['num_envs']} episodes, acting {sorted(set(report['acting'].values()))})")
     if len(report["seeds"]) == 1:
         print_metrics({k: v[0] for k, v in report["per_seed"].items()}, title)
     else:

@@ -37,6 +37,7 @@ import jax.numpy as jnp
 import envs
 from sarnet_jax.evaluate import TJ_EVAL, EvalConfig, Policy, td3_policy
 from sarnet_jax.training import Checkpointer, RunResult, run as host_loop
+from sarnet_jax.training.checkpoint import no_checkpoint_message
 from sarnet_jax.training.loop import prepare_run_dir, resume
 from sarnet_jax.training.config import INT32_MAX, Config, ConfigError, check_int
 
@@ -423,13 +424,13 @@ def load(run_dir: str | os.PathLike) -> LoadedRun:
     a = algo(meta["algo"])
     seeds = tuple(meta["seeds"])
     if not checkpoint_steps(out):
-        raise RunDirError(f"{out / 'checkpoints'} holds no checkpoint; train (or resume) the run first")
+        raise RunDirError(f"{no_checkpoint_message(out / 'checkpoints')}; train (or resume) the run first")
     comp = compiled(config, len(seeds))
     template = jax.eval_shape(comp.init, seed_keys(seeds))
     with Checkpointer(out / "checkpoints") as ckpt:
         restored = ckpt.restore_latest(template)
     if restored is None:
-        raise RunDirError(f"{out / 'checkpoints'} holds no checkpoint; train (or resume) the run first")
+        raise RunDirError(f"{no_checkpoint_message(out / 'checkpoints')}; train (or resume) the run first")
     step, state, _ = restored
     params = a.actor_params(config, state)
     return LoadedRun(out, a, config, a.policy(config), params, seeds, int(step), meta)

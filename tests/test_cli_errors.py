@@ -202,7 +202,7 @@ def test_corrupt_config_json(cwd):
 
 def test_a_run_directory_without_checkpoints(cwd):
     _tiny_reinforce_run_dir(cwd / "run")
-    assert_error(cli("eval", "run", cwd=cwd), 2, "holds no checkpoint", "train")
+    assert_error(cli("eval", "run", cwd=cwd), 2, "checkpoints does not exist (no checkpoint)", "train")
 
 
 def test_all_checkpoints_unreadable_is_a_run_failure(cwd):

@@ -298,21 +298,44 @@ def _prey_model() -> Any:
     return TeamModel("commnet")
 
 
-def quickstart_config(budget: int = 40_000) -> Config:
-    """The README's default run: SARNet on cooperative navigation N = 3 with
-    TD3 for ``budget`` environment steps (a few minutes on two CPU cores,
-    compilation included)."""
+#: actor of the quickstart preset: SARNet at half the paper's widths (64 instead of 128)
+QUICKSTART_MODEL = {"encoder_units": 64, "lstm_units": 64, "action_units": 64}
+#: environment steps of ``sarnet-jax train`` with no arguments (about 5 minutes on 2 cores)
+QUICKSTART_BUDGET = 160_000
+
+
+def quickstart_config(budget: int = QUICKSTART_BUDGET) -> Config:
+    """The README's default run: SARNet on cooperative navigation N = 3 (the
+    paper's 100-step episodes and rewards) with TD3 for ``budget`` environment
+    steps, sized to finish within about five minutes on two CPU cores,
+    compilation and evaluation included.
+
+    Deviations from the paper's configuration (``TD3Config`` defaults), each
+    for wall-clock speed on a CPU; the algorithm (per-agent actor steps,
+    twin critics, delay 2, γ, τ, learning rates, Gumbel exploration) is the
+    paper's:
+
+    - actor SARNet at widths 64 (encoder, LSTM, action layer; q/k/v stay 32),
+      critics GRU-64 instead of 256 (3 agents' observations and actions are a
+      69-wide input);
+    - 32 environments instead of 200; one update round every vectorised step
+      (``update_every=1``) instead of every 5, with 32 chunks per agent instead
+      of 256: 10 sampled transitions per environment step per agent, as the
+      paper's 2.56 × 4 — more updates per environment step, smaller ones;
+    - learning starts after 320 chunks (one chunk round of 32 environments)
+      instead of 1e4; replay capacity 10,000 chunks (the whole run) instead of 1e5.
+    """
     from sarnet_jax.algos.td3 import TD3Config, TeamModel
 
     num_envs, chunk = 32, 10
-    learning_starts = 320
+    learning_starts = num_envs * chunk
     rounds = budget // (num_envs * chunk)
     warm = math.ceil(learning_starts / num_envs)
     return TD3Config(
-        env="cooperative_navigation", env_kwargs={"num_agents": 3}, model=TeamModel("sarnet"),
-        num_envs=num_envs, chunk_len=chunk, buffer_capacity=5_000, learning_starts=learning_starts,
-        batch_size=32, update_every=5, segment_chunks=max(1, (rounds - warm) // 10), total_env_steps=budget,
-        eval_envs=num_envs,
+        env="cooperative_navigation", env_kwargs={"num_agents": 3}, model=TeamModel("sarnet", dict(QUICKSTART_MODEL)),
+        num_envs=num_envs, chunk_len=chunk, buffer_capacity=max(learning_starts, min(100_000, budget // chunk)),
+        learning_starts=learning_starts, batch_size=32, update_every=1, critic_units=64,
+        segment_chunks=max(1, (rounds - warm) // 20), total_env_steps=budget, eval_envs=num_envs,
     )
 
 
@@ -325,6 +348,8 @@ __all__ = [
     "PAPER_BUDGET",
     "PAPER_NUMBERS",
     "PAPER_TJ_BUDGET",
+    "QUICKSTART_BUDGET",
+    "QUICKSTART_MODEL",
     "PD_COLUMNS",
     "PP_COLUMNS",
     "TABLES",

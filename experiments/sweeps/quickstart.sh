@@ -14,11 +14,12 @@ run() {  # name, extra args...
   /usr/bin/time -f "$name wall %e s" python -m sarnet_jax sweep --algo td3 --config "$base" --seeds 2 \
     --metric "$metric" --last 3 --out "$out/$name" "$@"
 }
-names=("$@"); [ ${#names[@]} -eq 0 ] && names=(lr lr_mean ep25)
+names=("$@"); [ ${#names[@]} -eq 0 ] && names=(lr lr_mean gamma_temp ep25)
 for n in "${names[@]}"; do
   case $n in
     lr) run lr --grid actor_lr=1e-3,3e-3 --grid critic_lr=1e-3,3e-3 ;;
     lr_mean) run lr_mean --set 'actor_update="mean"' --grid actor_lr=1e-3,3e-3 --grid critic_lr=1e-3,3e-3 ;;
+    gamma_temp) run gamma_temp --set total_env_steps=128000 --grid gamma=0.96,0.99 --grid gumbel_temperature=0.5,1.0 ;;
     ep25) run ep25 --set 'env_kwargs={"num_agents": 3, "max_steps": 25}' --set chunk_len=5 \
             --grid actor_lr=1e-3,3e-3 --grid critic_lr=1e-3,3e-3 ;;
     *) echo "unknown sweep $n"; exit 2 ;;
