@@ -10,7 +10,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from flax import struct
+from _checkpoint_toy import Toy
+from _checkpoint_toy import fresh as fresh_toy
 
 from sarnet_jax.training import (
     CheckpointError,
@@ -21,15 +22,8 @@ from sarnet_jax.training import (
 )
 
 
-@struct.dataclass
-class Toy:
-    x: jax.Array
-    key: jax.Array
-    count: jax.Array
-
-
 def fresh() -> Toy:
-    return Toy(jnp.zeros(3), jax.random.key(1), jnp.int32(0))
+    return fresh_toy(3)
 
 
 @jax.jit
