@@ -121,8 +121,7 @@ def markdown(results: dict[str, Any]) -> str:
         "",
         f"Training wall time including compilation, {len(results['seeds'])} seeds vmapped in one run: "
         f"quickstart {q['train_wall_time_s_incl_compile']:.0f} s, reference "
-        f"{r['train_wall_time_s_incl_compile']:.0f} s. A single seed (`sarnet-jax train`) is faster; "
-        "the README's first-run figure is a single seed from a fresh install.",
+        f"{r['train_wall_time_s_incl_compile']:.0f} s (a single seed, as `sarnet-jax train` runs it, is faster).",
         "",
         "Learning curves: `curves/quickstart.png`, `curves/reference.png` (training metrics per segment, "
         "exploring policy). Run logs and configs: `runs/`.",

@@ -49,10 +49,8 @@ def test_cli_comparison_reads_the_committed_layout(tmp_path, capsys, monkeypatch
 
 def test_committed_reference_is_readable():
     """The committed results hold every compared metric for the CLI."""
-    path = quickstart.reference_path()
-    if not path.exists():
-        pytest.skip("no committed quickstart reference yet")
-    saved = json.loads(path.read_text())
+    saved = json.loads(quickstart.reference_path().read_text())
+    assert saved["quick"] is False
     for part in ("random", "quickstart", "reference"):
         assert set(quickstart.COMPARED) <= set(saved[part]["aggregate"]), part
 

@@ -59,3 +59,27 @@ def test_sarnet_td3_learns_cooperative_navigation():
     margin = result["after"] - result["before"]
     # a clear margin: at least 15% of the untrained policy's |return|
     assert margin > 0.15 * abs(result["before"]), result
+
+
+@pytest.mark.slow
+def test_quickstart_preset_clears_a_measured_reward_threshold():
+    """The fast CN N=3 preset (``sarnet-jax train``'s default) within its own
+    budget: the paper's protocol reward per agent and episode, seed 0, over
+    200 episodes. Measured (``experiments/results/quickstart``, 800 episodes
+    per seed): seeds 0/1/2 reach −55.2 / −69.1 / −50.1 against −107.4 for a
+    uniformly random policy; the threshold −80 sits below every seed and far
+    above random. About 4 minutes on an idle 2-core CPU."""
+    import envs
+    from experiments import configs
+    from sarnet_jax import runs
+    from sarnet_jax.evaluate import EvalConfig, make_evaluate
+
+    cfg = configs.quickstart_config()
+    trainer = make_trainer(cfg)
+    runner, _ = jax.jit(trainer.train)(jax.random.key(0))
+    algo = runs.algo_of(cfg)
+    env, env_params = envs.make(cfg.env, **dict(cfg.env_kwargs))
+    evaluate = make_evaluate(env, env_params, algo.policy(cfg), EvalConfig(num_envs=200, num_rounds=1))
+    metrics = evaluate(algo.actor_params(cfg, runner), jax.random.key(10_000))
+    reward = float(metrics["agents/reward"])
+    assert reward > -80.0, reward
