@@ -28,13 +28,11 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import jax
-import numpy as np
 
-import envs
 from experiments import configs
-from experiments.tables import RESULTS, RUN_FILES
+from experiments.tables import RESULTS, RUN_FILES, evaluate_seeds
 from sarnet_jax import runs
-from sarnet_jax.evaluate import EvalConfig, Policy, aggregate_metrics, format_ci, make_evaluate
+from sarnet_jax.evaluate import EvalConfig, Policy, aggregate_metrics, format_ci
 
 OUT = RESULTS / "quickstart"
 #: the metrics the CLI and the README compare (per agent, per episode)
@@ -47,10 +45,7 @@ def reference_path() -> Path:
 
 
 def _evaluate(config: Any, policy: Policy, params: Any, seeds: Sequence[int], protocol: EvalConfig) -> dict[str, Any]:
-    env, env_params = envs.make(config.env, **dict(config.env_kwargs))
-    fn = make_evaluate(env, env_params, policy, protocol, seeds=len(seeds) > 1)
-    metrics = jax.device_get(fn(params, runs.seed_keys([10_000 + s for s in seeds])))
-    per_seed = {k: np.atleast_1d(np.asarray(v, np.float64)).tolist() for k, v in sorted(metrics.items())}
+    per_seed = evaluate_seeds(config, policy, params, seeds, protocol)
     return {"per_seed": per_seed, "aggregate": aggregate_metrics(per_seed)}
 
 

@@ -105,14 +105,10 @@ def run_cell(cell: configs.Cell, num_seeds: int, out: Path, *, truncated: bool =
     train_wall = time.time() - t0
     a = runs.algo(cell.algo)
     params = a.actor_params(cell.config, outcome.runner_state)
-    env, env_params = envs.make(cell.config.env, **dict(cell.config.env_kwargs))
     protocol = cell.eval.replace(truncate=truncated) if truncated else cell.eval
-    evaluate = make_evaluate(env, env_params, a.policy(cell.config), protocol, seeds=num_seeds > 1)
-    eval_keys = runs.seed_keys([10_000 + s for s in seeds])
     t1 = time.time()
-    metrics = jax.device_get(evaluate(params, eval_keys))
+    per_seed = evaluate_seeds(cell.config, a.policy(cell.config), params, seeds, protocol)
     eval_wall = time.time() - t1
-    per_seed = {k: np.atleast_1d(np.asarray(v, np.float64)).tolist() for k, v in sorted(metrics.items())}
     _plot_cell(out, cell.name, cell.label, cell.algo, cell.config)
     env_steps = np.asarray(jax.device_get(outcome.runner_state.env_steps)).reshape(-1)
     return {
@@ -131,6 +127,16 @@ def run_cell(cell: configs.Cell, num_seeds: int, out: Path, *, truncated: bool =
         "per_seed": per_seed,
         "aggregate": aggregate_metrics(per_seed),
     }
+
+
+def evaluate_seeds(config: Any, policy: Any, params: Any, seeds: Sequence[int], protocol: Any) -> dict[str, list[float]]:
+    """``protocol`` on ``config``'s environment for each training seed's
+    ``params`` (stacked over seeds when there are several; evaluation key
+    ``10_000 + seed``): ``{metric: [per-seed value]}``."""
+    env, env_params = envs.make(config.env, **dict(config.env_kwargs))
+    evaluate = make_evaluate(env, env_params, policy, protocol, seeds=len(seeds) > 1)
+    metrics = jax.device_get(evaluate(params, runs.seed_keys([10_000 + s for s in seeds])))
+    return {k: np.atleast_1d(np.asarray(v, np.float64)).tolist() for k, v in sorted(metrics.items())}
 
 
 def _plot_cell(out: Path, name: str, label: str, algo: str, config: Any) -> None:
