@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import envs
 from sarnet_jax.evaluate import TJ_EVAL, EvalConfig, Policy, td3_policy
 from sarnet_jax.training import Checkpointer, RunResult, run as host_loop
-from sarnet_jax.training.checkpoint import directory_entries, no_checkpoint_message
+from sarnet_jax.training.checkpoint import no_checkpoint_message
 from sarnet_jax.training.loop import prepare_run_dir, resume
 from sarnet_jax.training.config import INT32_MAX, Config, ConfigError, check_int
 
@@ -230,7 +230,10 @@ def _read_config(path: Path, cls: type) -> Config:
 def checkpoint_steps(run_dir: str | os.PathLike) -> list[int]:
     """The step numbers of ``run_dir/checkpoints/<step>/`` directories, sorted,
     read from the file system alone (no checkpoint is opened or created)."""
-    return directory_entries(Path(run_dir) / "checkpoints")[0]
+    root = Path(run_dir) / "checkpoints"
+    if not root.is_dir():
+        return []
+    return sorted(int(p.name) for p in root.iterdir() if p.name.isdigit() and p.is_dir())
 
 
 def check_run_dir_usable(run_dir: str | os.PathLike, what: str = "run directory") -> Path:
