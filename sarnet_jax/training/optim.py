@@ -64,13 +64,19 @@ def make_rmsprop(
     decay: float = 0.97,
     eps: float = 1e-6,
     max_grad_norm: float | None = None,
+    bias_correction: bool = False,
 ) -> optax.GradientTransformation:
     """RMSprop direction (without the learning rate) as PyTorch computes it:
     ``v ← decay·v + (1 − decay)·g²`` from ``v = 0``, direction ``g / (√v + eps)``
     (eps *outside* the square root: optax's ``eps_in_sqrt=False``), no momentum,
     no centering, no bias correction; after an optional per-variable clip.
-    The defaults are IC3Net's ``RMSprop(alpha=0.97, eps=1e-6)``."""
-    rms = optax.scale_by_rms(decay=decay, eps=eps, initial_scale=0.0, eps_in_sqrt=False, bias_correction=False)
+    The defaults are IC3Net's ``RMSprop(alpha=0.97, eps=1e-6)``.
+    ``bias_correction``: divide ``v`` by ``1 − decay^t`` as Adam does, so the
+    first steps are not ≈ ``1/√(1 − decay)`` times the learning rate (5.8× at
+    decay 0.97) — a deviation from PyTorch's RMSprop."""
+    rms = optax.scale_by_rms(
+        decay=decay, eps=eps, initial_scale=0.0, eps_in_sqrt=False, bias_correction=bias_correction
+    )
     if max_grad_norm is None:
         return rms
     return optax.chain(clip_by_norm_per_variable(max_grad_norm), rms)

@@ -29,6 +29,8 @@ from sarnet_jax.training.config import (
 
 #: which alive mask selects the trained (slot, step) entries
 LOSS_MASKS = ("post", "pre")
+#: which alive mask weights the entropy bonus: the loss mask, or the pre-step mask
+ENTROPY_MASKS = ("loss", "pre")
 #: divisor of the summed loss
 NORMALIZERS = ("steps", "alive")
 OPTIMIZERS = ("rmsprop", "adam")
@@ -75,6 +77,17 @@ class ReinforceConfig(Config):
     loss_mask: str = "pre"
     #: ``"steps"``: summed loss / env steps (IC3Net); ``"alive"``: / masked entries (a mean)
     normalizer: str = "alive"
+    #: standardise the advantages over each update's trained entries (mean 0, std 1)
+    normalize_advantages: bool = False
+    #: ``"loss"``: the entropy bonus over the loss mask; ``"pre"``: over the cars the model saw
+    entropy_mask: str = "loss"
+    #: anneal the entropy weight linearly from ``entropy_coeff`` to ``entropy_final``
+    #: over this many updates, then hold it (0: a constant ``entropy_coeff``)
+    entropy_anneal_updates: int = 0
+    #: the first updates train only the value head (policy and entropy terms off)
+    value_warmup_updates: int = 0
+    #: linear learning-rate warm-up from ``learning_rate / lr_warmup_updates`` (0: none)
+    lr_warmup_updates: int = 0
 
     # ------------------------------------------------- traced hyperparameters
     gamma: float = 0.96
@@ -82,12 +95,16 @@ class ReinforceConfig(Config):
     mean_ratio: float = 0.0
     value_coeff: float = 1.0
     entropy_coeff: float = 0.0
+    #: the entropy weight at the end of the anneal (``entropy_anneal_updates`` > 0)
+    entropy_final: float = 0.0
     learning_rate: float = 1e-3
 
     # ------------------------------------------------------- optimiser (static)
     optimizer: str = "adam"
     #: RMSprop's ``decay`` (PyTorch's alpha)
     rms_decay: float = 0.97
+    #: RMSprop's second moment bias-corrected as Adam's (PyTorch's and IC3Net's is not)
+    rms_bias_correction: bool = False
     #: RMSprop / Adam epsilon (RMSprop: outside the square root)
     optimizer_eps: float = 1e-6
     #: per-variable gradient-norm clip; None: no clipping (both originals)
@@ -99,10 +116,13 @@ class ReinforceConfig(Config):
         for name in ("num_envs", "episodes_per_update", "updates_per_epoch", "num_epochs",
                      "epochs_per_segment", "detach_gap"):
             check_int(getattr(self, name), name, owner=own)
-        check_int(self.eval_envs, "eval_envs", minimum=0, owner=own)
+        for name in ("eval_envs", "entropy_anneal_updates", "value_warmup_updates", "lr_warmup_updates"):
+            check_int(getattr(self, name), name, minimum=0, owner=own)
         check_divides(self.epochs_per_segment, "epochs_per_segment", self.num_epochs, "num_epochs", owner=own)
-        if not isinstance(self.eval_greedy, bool):
-            raise ConfigError(f"{own}.eval_greedy must be a bool, got {self.eval_greedy!r}")
+        for name in ("eval_greedy", "normalize_advantages", "rms_bias_correction"):
+            if not isinstance(getattr(self, name), bool):
+                raise ConfigError(f"{own}.{name} must be a bool, got {getattr(self, name)!r}")
+        check_choice(self.entropy_mask, "entropy_mask", ENTROPY_MASKS, owner=own)
         check_choice(self.loss_mask, "loss_mask", LOSS_MASKS, owner=own)
         check_choice(self.normalizer, "normalizer", NORMALIZERS, owner=own)
         check_choice(self.optimizer, "optimizer", OPTIMIZERS, owner=own)
@@ -110,6 +130,7 @@ class ReinforceConfig(Config):
         check_float(self.mean_ratio, "mean_ratio", low=0.0, high=1.0, owner=own)
         check_float(self.value_coeff, "value_coeff", low=0.0, owner=own)
         check_float(self.entropy_coeff, "entropy_coeff", low=0.0, owner=own)
+        check_float(self.entropy_final, "entropy_final", low=0.0, owner=own)
         check_positive(self.learning_rate, "learning_rate", owner=own)
         check_float(self.rms_decay, "rms_decay", low=0.0, high=1.0, high_inclusive=False, owner=own)
         check_positive(self.optimizer_eps, "optimizer_eps", owner=own)

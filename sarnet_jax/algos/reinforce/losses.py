@@ -84,6 +84,18 @@ class LossTerms:
     mask_count: jax.Array
 
 
+def normalized_advantages(adv: jax.Array, mask: jax.Array, eps: float = 1e-8) -> jax.Array:
+    """``(A − μ) / (σ + eps)`` with the mean and standard deviation over the
+    trained entries (``mask`` ≠ 0) of the whole batch; entries outside the mask
+    keep the shifted value but are never trained. Constant in the parameters
+    (the statistics are of ``stop_gradient`` advantages)."""
+    mask = jnp.asarray(mask, jnp.float32)
+    count = jnp.maximum(jnp.sum(mask), 1.0)
+    mean = jnp.sum(mask * adv) / count
+    var = jnp.sum(mask * jnp.square(adv - mean)) / count
+    return (adv - mean) / (jnp.sqrt(var) + eps)
+
+
 def reinforce_loss(
     log_prob: jax.Array,
     value: jax.Array,
@@ -93,11 +105,16 @@ def reinforce_loss(
     value_coeff: float | jax.Array,
     entropy_coeff: float | jax.Array,
     normalizer: float | jax.Array,
+    *,
+    policy_coeff: float | jax.Array = 1.0,
+    entropy_mask: jax.Array | None = None,
+    normalize_advantages: bool = False,
 ) -> LossTerms:
     """REINFORCE with a learned baseline.
 
-    ``loss = [Σ mask·(−A·logπ) + c_v·Σ mask·(V − R)² − c_e·Σ mask·H] / normalizer``
-    with ``A = R − stop_gradient(V)``.
+    ``loss = [c_p·Σ mask·(−A·logπ) + c_v·Σ mask·(V − R)² − c_e·Σ emask·H] / normalizer``
+    with ``A = R − stop_gradient(V)`` (or its batch-normalised version,
+    :func:`normalized_advantages`, when ``normalize_advantages``).
 
     Args:
       log_prob: ``[T, B, N]`` log-probability of the taken action, summed over
@@ -109,19 +126,27 @@ def reinforce_loss(
       value_coeff, entropy_coeff: loss weights.
       normalizer: divisor of the summed loss — the number of env steps (IC3Net)
         or the number of masked entries (mean over alive slots).
+      policy_coeff: weight of the policy term (0 during a value warm-up).
+      entropy_mask: ``[T, B, N]`` entries whose entropy earns the bonus
+        (default: ``mask``); the pre-step alive mask keeps the bonus on the cars
+        the model saw even when the loss uses the post-step mask.
+      normalize_advantages: standardise ``A`` over the trained entries first.
     """
     mask = jnp.asarray(mask, jnp.float32)
+    emask = mask if entropy_mask is None else jnp.asarray(entropy_mask, jnp.float32)
     adv = returns - jax.lax.stop_gradient(value)
+    if normalize_advantages:
+        adv = normalized_advantages(adv, mask)
     policy = jnp.sum(mask * (-adv * log_prob))
     value_l = jnp.sum(mask * jnp.square(value - returns))
-    ent = jnp.sum(mask * entropy)
-    loss = (policy + value_coeff * value_l - entropy_coeff * ent) / normalizer
+    ent = jnp.sum(emask * entropy)
+    loss = (policy_coeff * policy + value_coeff * value_l - entropy_coeff * ent) / normalizer
     count = jnp.maximum(jnp.sum(mask), 1.0)
     return LossTerms(
         loss=loss,
         policy_loss=policy / normalizer,
         value_loss=value_l / normalizer,
-        entropy=ent / count,
+        entropy=ent / jnp.maximum(jnp.sum(emask), 1.0),
         mean_advantage=jnp.sum(mask * adv) / count,
         mask_count=jnp.sum(mask),
     )

@@ -53,6 +53,7 @@ class HParams:
     mean_ratio: jax.Array
     value_coeff: jax.Array
     entropy_coeff: jax.Array
+    entropy_final: jax.Array
     learning_rate: jax.Array
 
     @classmethod
@@ -177,7 +178,9 @@ def make_context(config: ReinforceConfig) -> Context:
             "is None); REINFORCE needs it as the baseline"
         )
     if config.optimizer == "rmsprop":
-        optimizer = make_rmsprop(config.rms_decay, config.optimizer_eps, config.max_grad_norm)
+        optimizer = make_rmsprop(
+            config.rms_decay, config.optimizer_eps, config.max_grad_norm, bias_correction=config.rms_bias_correction
+        )
     else:
         optimizer = make_optimizer(config.max_grad_norm, eps=config.optimizer_eps)
     return Context(
@@ -346,9 +349,58 @@ def episode_stats(records: StepRecord, episode_len: int) -> dict[str, jax.Array]
     }
 
 
+# ---------------------------------------------------------------- schedules
+@struct.dataclass
+class Coefficients:
+    """The loss weights and learning rate of one update (traced scalars)."""
+
+    policy: jax.Array
+    entropy: jax.Array
+    learning_rate: jax.Array
+
+
+def _ramp(updates: jax.Array, length: int) -> jax.Array:
+    """``min(1, (updates + 1) / length)``: 1/length at the first update, 1 from
+    update ``length − 1`` on (1 when ``length`` is 0)."""
+    if length == 0:
+        return jnp.float32(1.0)
+    return jnp.minimum(1.0, (jnp.asarray(updates, jnp.float32) + 1.0) / length)
+
+
+def coefficients(config: ReinforceConfig, hparams: HParams, updates: jax.Array | int) -> Coefficients:
+    """The schedules at the update that follows ``updates`` done updates.
+
+    - policy weight: 0 for the first ``value_warmup_updates`` updates (the
+      value head fits the returns before the policy moves), then 1;
+    - entropy weight: ``entropy_coeff`` → ``entropy_final`` linearly over the
+      ``entropy_anneal_updates`` updates after the warm-up, then held (a
+      constant ``entropy_coeff`` when the anneal length is 0); 0 during the
+      warm-up;
+    - learning rate: ``learning_rate · min(1, (u + 1) / lr_warmup_updates)``,
+      ``u`` counting from the end of the value warm-up (the value-only updates
+      run at the full rate)."""
+    u = jnp.asarray(updates, jnp.int32)
+    warm = config.value_warmup_updates
+    policy_on = (u >= warm).astype(jnp.float32)
+    after = jnp.maximum(u - warm, 0)
+    if config.entropy_anneal_updates == 0:
+        entropy = hparams.entropy_coeff
+    else:
+        frac = jnp.minimum(1.0, after.astype(jnp.float32) / config.entropy_anneal_updates)
+        entropy = hparams.entropy_coeff + frac * (hparams.entropy_final - hparams.entropy_coeff)
+    lr_scale = jnp.where(policy_on > 0, _ramp(after, config.lr_warmup_updates), 1.0)
+    return Coefficients(
+        policy=policy_on, entropy=policy_on * entropy, learning_rate=hparams.learning_rate * lr_scale
+    )
+
+
 # -------------------------------------------------------------------- update
 def records_loss(
-    config: ReinforceConfig, records: StepRecord, hparams: HParams, episode_len: int
+    config: ReinforceConfig,
+    records: StepRecord,
+    hparams: HParams,
+    episode_len: int,
+    coeffs: Coefficients | None = None,
 ) -> tuple[LossTerms, jax.Array, jax.Array]:
     """The REINFORCE loss of one update's records ``[K·T, E, N]`` (whole
     episodes of ``episode_len`` steps back to back on the time axis).
@@ -357,7 +409,10 @@ def records_loss(
     restart at every episode end and are cut at a slot's exit; the mask is
     the post-step (``loss_mask="post"``) or pre-step (``"pre"``) alive mask;
     the summed loss is divided by the env steps ``K·T·E`` (``normalizer=
-    "steps"``) or the number of trained entries (``"alive"``)."""
+    "steps"``) or the number of trained entries (``"alive"``). ``coeffs``
+    (default: the schedules at update 0 — no warm-up or anneal in effect when
+    none is configured) weighs the policy and entropy terms."""
+    coeffs = coefficients(config, hparams, 0) if coeffs is None else coeffs
     steps, num_envs = records.reward.shape[:2]
     em = episode_mask(episode_len, steps // episode_len, num_envs)
     returns = discounted_returns(records.reward, em, records.completed, hparams.gamma, hparams.mean_ratio)
@@ -366,22 +421,25 @@ def records_loss(
         normalizer = jnp.float32(steps * num_envs)
     else:
         normalizer = jnp.maximum(jnp.sum(mask), 1.0)
+    entropy_mask = records.alive.astype(jnp.float32) if config.entropy_mask == "pre" else mask
     terms = reinforce_loss(
         records.log_prob, records.value, returns, mask, records.entropy,
-        hparams.value_coeff, hparams.entropy_coeff, normalizer,
+        hparams.value_coeff, coeffs.entropy, normalizer,
+        policy_coeff=coeffs.policy, entropy_mask=entropy_mask,
+        normalize_advantages=config.normalize_advantages,
     )
     return terms, returns, mask
 
 
 def update_loss(
-    ctx: Context, params: Tree, hparams: HParams, env_params: Any, key: jax.Array
+    ctx: Context, params: Tree, hparams: HParams, coeffs: Coefficients, env_params: Any, key: jax.Array
 ) -> tuple[jax.Array, tuple[LossTerms, StepRecord]]:
     """Roll out one update's episodes with ``params`` and return the REINFORCE
     loss (differentiable in ``params``) with its terms and the records."""
     cfg = ctx.config
     act = functools.partial(act_policy, ctx, True, False)
     records = rollout_episodes(ctx, act, params, env_params, key, cfg.num_envs, cfg.episodes_per_update)
-    terms, _, _ = records_loss(cfg, records, hparams, ctx.episode_len)
+    terms, _, _ = records_loss(cfg, records, hparams, ctx.episode_len, coeffs)
     return terms.loss, (terms, records)
 
 
@@ -390,10 +448,11 @@ def update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[Runne
     train = runner.train
     key, key_roll = jax.random.split(runner.key)
     env_params = curriculum_params(ctx, train.updates)
+    coeffs = coefficients(ctx.config, runner.hparams, train.updates)
     (_, (terms, records)), grads = jax.value_and_grad(
         functools.partial(update_loss, ctx), has_aux=True
-    )(train.params, runner.hparams, env_params, key_roll)
-    params, opt_state = optimizer_step(ctx.optimizer, train.params, grads, train.opt_state, runner.hparams.learning_rate)
+    )(train.params, runner.hparams, coeffs, env_params, key_roll)
+    params, opt_state = optimizer_step(ctx.optimizer, train.params, grads, train.opt_state, coeffs.learning_rate)
     grad_norm = jnp.sqrt(sum(jnp.sum(jnp.square(g)) for g in jax.tree.leaves(grads)))
     metrics = {
         **{f"train/{k}": v for k, v in episode_stats(records, ctx.episode_len).items()},
@@ -403,6 +462,8 @@ def update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[Runne
         "entropy": terms.entropy,
         "advantage": terms.mean_advantage,
         "grad_norm": grad_norm,
+        "coeff/entropy": coeffs.entropy,
+        "coeff/learning_rate": coeffs.learning_rate,
         "add_rate": env_params.add_rate() if hasattr(env_params, "add_rate") else jnp.float32(jnp.nan),
     }
     if records.gate is not None:
