@@ -1,6 +1,9 @@
-"""REINFORCE with a learned value baseline for the traffic junction.
+"""The on-policy trainer: REINFORCE with a learned value baseline for the
+traffic junction, or PPO (``ReinforceConfig.update``), on the traffic junction
+and on single-team particle environments with discrete actions.
 
-Algorithm (``traffic_junction.md`` §2.4, ``sarnet_original.md`` §4.4):
+REINFORCE (``update="reinforce"``, ``traffic_junction.md`` §2.4,
+``sarnet_original.md`` §4.4):
 
 - every update rolls out ``episodes_per_update`` whole fixed-length episodes
   from ``num_envs`` environments in lockstep, all reset together, the model
@@ -20,6 +23,37 @@ Algorithm (``traffic_junction.md`` §2.4, ``sarnet_original.md`` §4.4):
 The loss is differentiated through the rollout's own forward pass (the
 environment's integer state carries no tangents), which a test checks against
 the textbook re-run of the model over the stored observations.
+
+PPO (``update="ppo"``, :mod:`~sarnet_jax.algos.reinforce.ppo`) shares the
+rollout, the models, the schedules (value warm-up, entropy anneal, learning-rate
+warm-up), the loss and entropy masks, the normaliser, the curriculum, the host
+loop, checkpoints and sweeps:
+
+- the rollout runs outside the gradient and is stored: observations, the
+  pre-step alive mask, actions (and IC3Net's gate), log π_old, V_old, rewards
+  and masks, each environment's per-step policy key (the train-time noise,
+  e.g. SARNet's dropout, is redrawn identically when re-evaluated), and the
+  model carry at every chunk start (every ``detach_gap`` steps);
+- GAE(λ) advantages with the value head as baseline, with the masks of the
+  returns (:func:`gae_advantages`: episode end, a slot's exit, ``mean_ratio``
+  mixing team-mean and individual streams; an untrained value, e.g. of an empty
+  slot, is never bootstrapped from); value targets ``A + V_old``; at λ = 1
+  they are REINFORCE's returns;
+- ``ppo_epochs`` passes × ``num_minibatches`` minibatches of whole
+  environments; each minibatch re-runs the model over its chunks from the
+  stored carries (truncated backpropagation over ``detach_gap`` steps) and
+  takes one optimiser step on ``[c_p·Σ mask·(−min(ρA, clip(ρ, 1±ε)A)) + c_v·Σ
+  mask·max((V − G)², (V_clip − G)²) − c_e·Σ emask·H] / normalizer``
+  (:func:`ppo_loss`; ``A`` standardised per minibatch with
+  ``normalize_advantages=True``, PPO's usual setting);
+- traced hyperparameters ``gae_lambda``, ``clip_eps``, ``value_clip_eps`` in
+  :class:`HParams`; IC3Net's learned gate is replayed as a stored action, so
+  its log-probability joins the action's as in REINFORCE.
+
+Environments without the junction's ``info`` keys (alive / is_completed /
+success; e.g. ``simple_spread`` with discrete actions, or ``jaxmarl`` with
+``MPE_simple_spread_v3``) have every slot alive, no slot completing, and report
+episode returns (``train/reward``, ``train/return``) instead of successes.
 
 Presets: :func:`ic3net_preset` (IC3Net's trainer, faithful including the
 post-step alive mask) and :func:`sarnet_preset` (the paper's setting with the
@@ -53,11 +87,15 @@ crash: what SARNet's training log calls "mean episode success"),
 ``eval/success`` and ``eval/steps_before_first_crash`` from ``eval_envs``
 separate evaluation episodes (deterministic model, argmax actions by default),
 rewards, crashes, losses, entropy, the add rate, IC3Net's ``comm_rate``.
+PPO adds ``ppo/approx_kl``, ``ppo/clip_fraction`` and
+``ppo/value_clip_fraction`` (means over its minibatches, as its losses).
 
 Public API: :class:`ReinforceConfig`, the presets, :func:`make_train`,
 :func:`make_trainer` (init / train_segment / train / evaluate /
 evaluate_fixed), :func:`run` (host loop with checkpoints and logs, resuming)
-and :func:`load_config`.
+and :func:`load_config`; the losses (:func:`discounted_returns`,
+:func:`reinforce_loss`, :func:`gae_advantages`, :func:`ppo_loss`) and PPO's
+update (:func:`ppo_update_step`, :class:`PPOBatch`).
 """
 
 from sarnet_jax.algos.reinforce.config import (
@@ -67,7 +105,15 @@ from sarnet_jax.algos.reinforce.config import (
     ic3net_preset,
     sarnet_preset,
 )
-from sarnet_jax.algos.reinforce.losses import LossTerms, discounted_returns, reinforce_loss
+from sarnet_jax.algos.reinforce.losses import (
+    LossTerms,
+    PPOLossTerms,
+    discounted_returns,
+    gae_advantages,
+    ppo_loss,
+    reinforce_loss,
+)
+from sarnet_jax.algos.reinforce.ppo import PPOBatch, ppo_update_step
 from sarnet_jax.algos.reinforce.run import load_config, run
 from sarnet_jax.algos.reinforce.train import (
     HParams,
@@ -84,16 +130,21 @@ __all__ = [
     "PRESETS",
     "HParams",
     "LossTerms",
+    "PPOBatch",
+    "PPOLossTerms",
     "ReinforceConfig",
     "RunnerState",
     "StepRecord",
     "TrainState",
     "Trainer",
     "discounted_returns",
+    "gae_advantages",
     "ic3net_preset",
     "load_config",
     "make_train",
     "make_trainer",
+    "ppo_loss",
+    "ppo_update_step",
     "reinforce_loss",
     "run",
     "sarnet_preset",

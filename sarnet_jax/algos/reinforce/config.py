@@ -1,12 +1,15 @@
-"""Typed, validated configuration of the REINFORCE-with-baseline trainer.
+"""Typed, validated configuration of the on-policy trainer (REINFORCE with a
+learned baseline, or PPO: ``update``).
 
 Two presets (:func:`ic3net_preset`, :func:`sarnet_preset`) give the original
 settings; every field can be overridden. Static sizes (``num_envs``,
-``episodes_per_update``, ``detach_gap``, ...) are Python ints baked into the
-compiled program; the float hyperparameters (``gamma``, ``mean_ratio``,
-``value_coeff``, ``entropy_coeff``, ``learning_rate``) are copied into a traced
-:class:`~sarnet_jax.algos.reinforce.train.HParams` pytree in the runner state,
-so they can be vmapped for sweeps and are saved with every checkpoint.
+``episodes_per_update``, ``detach_gap``, ``ppo_epochs``, ``num_minibatches``,
+...) are Python ints baked into the compiled program; the float
+hyperparameters (``gamma``, ``mean_ratio``, ``value_coeff``, ``entropy_coeff``,
+``learning_rate``, PPO's ``gae_lambda``, ``clip_eps``, ``value_clip_eps``) are
+copied into a traced :class:`~sarnet_jax.algos.reinforce.train.HParams` pytree
+in the runner state, so they can be vmapped for sweeps and are saved with every
+checkpoint.
 """
 
 from __future__ import annotations
@@ -34,23 +37,30 @@ ENTROPY_MASKS = ("loss", "pre")
 #: divisor of the summed loss
 NORMALIZERS = ("steps", "alive")
 OPTIMIZERS = ("rmsprop", "adam")
-#: ``info`` keys the trainer reads from every step of the environment
-REQUIRED_INFO = ("alive", "is_completed", "success")
+#: the update rule: REINFORCE through the rollout, or PPO over stored rollouts
+UPDATES = ("reinforce", "ppo")
+#: the traffic junction's per-step ``info`` keys the trainer reads when present;
+#: an environment without them (the particle environments) has every slot alive,
+#: no slot completing, and no success metric (:func:`~.train.make_context`)
+JUNCTION_INFO = ("alive", "is_completed", "success")
 
 
 @dataclasses.dataclass(frozen=True)
 class ReinforceConfig(Config):
-    """REINFORCE with a learned value baseline (see :mod:`sarnet_jax.algos.reinforce`).
+    """REINFORCE with a learned value baseline, or PPO (``update="ppo"``), see
+    :mod:`sarnet_jax.algos.reinforce`.
 
     One *update* = ``episodes_per_update`` whole episodes from each of
     ``num_envs`` environments (``num_envs · episodes_per_update · max_steps``
-    env steps), then one optimiser step. One *epoch* = ``updates_per_epoch``
-    updates; the environment's add-rate curriculum advances by epoch. One
+    env steps), then one optimiser step (REINFORCE) or ``ppo_epochs ·
+    num_minibatches`` steps (PPO). One *epoch* = ``updates_per_epoch`` updates;
+    the environment's add-rate curriculum advances by epoch. One
     ``train_segment`` = ``epochs_per_segment`` epochs.
     """
 
     # ------------------------------------------------------------ environment
-    #: registered environment name; its step ``info`` must have alive / is_completed / success
+    #: registered environment name with a discrete action space and one team; the
+    #: traffic junction's step ``info`` (alive / is_completed / success) is used when present
     env: str = "tj6"
     #: keyword arguments of the environment factory (e.g. ``num_cars``, ``add_rate_min``)
     env_kwargs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
@@ -71,13 +81,23 @@ class ReinforceConfig(Config):
     #: evaluation actions: the argmax (True) or samples (False) of the policy
     eval_greedy: bool = True
 
+    # ----------------------------------------------------------------- update
+    #: ``"reinforce"``: one gradient step through the rollout per update;
+    #: ``"ppo"``: the clipped-surrogate PPO update over the stored rollout
+    update: str = "reinforce"
+    #: PPO: passes over each update's rollout
+    ppo_epochs: int = 4
+    #: PPO: minibatches per pass, split over the environments (must divide ``num_envs``)
+    num_minibatches: int = 1
+
     # ------------------------------------------------------------------- loss
     #: ``"post"``: the alive mask returned by the step (IC3Net's off-by-one);
     #: ``"pre"``: the mask the model saw (dead slots' actions are not trained)
     loss_mask: str = "pre"
     #: ``"steps"``: summed loss / env steps (IC3Net); ``"alive"``: / masked entries (a mean)
     normalizer: str = "alive"
-    #: standardise the advantages over each update's trained entries (mean 0, std 1)
+    #: standardise the advantages over the trained entries (mean 0, std 1): over
+    #: each update's (REINFORCE) or each minibatch's (PPO, its usual setting: True)
     normalize_advantages: bool = False
     #: ``"loss"``: the entropy bonus over the loss mask; ``"pre"``: over the cars the model saw
     entropy_mask: str = "loss"
@@ -98,6 +118,13 @@ class ReinforceConfig(Config):
     #: the entropy weight at the end of the anneal (``entropy_anneal_updates`` > 0)
     entropy_final: float = 0.0
     learning_rate: float = 1e-3
+    #: PPO's GAE λ (1: Monte-Carlo returns minus the value, as REINFORCE's advantage)
+    gae_lambda: float = 0.95
+    #: PPO's ratio clip ε: the surrogate uses ``clip(ratio, 1 − ε, 1 + ε)``
+    clip_eps: float = 0.2
+    #: PPO's value clip: the new value may move ``±value_clip_eps`` from the rollout's
+    #: before the clipped error counts (a large value switches the clipping off)
+    value_clip_eps: float = 0.2
 
     # ------------------------------------------------------- optimiser (static)
     optimizer: str = "adam"
@@ -114,7 +141,7 @@ class ReinforceConfig(Config):
     def validate(self) -> None:
         own = "ReinforceConfig"
         for name in ("num_envs", "episodes_per_update", "updates_per_epoch", "num_epochs",
-                     "epochs_per_segment", "detach_gap"):
+                     "epochs_per_segment", "detach_gap", "ppo_epochs", "num_minibatches"):
             check_int(getattr(self, name), name, owner=own)
         for name in ("eval_envs", "entropy_anneal_updates", "value_warmup_updates", "lr_warmup_updates"):
             check_int(getattr(self, name), name, minimum=0, owner=own)
@@ -122,6 +149,10 @@ class ReinforceConfig(Config):
         for name in ("eval_greedy", "normalize_advantages", "rms_bias_correction"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{own}.{name} must be a bool, got {getattr(self, name)!r}")
+        check_choice(self.update, "update", UPDATES, owner=own)
+        if self.update == "ppo":
+            # minibatches are sets of whole environments (their recurrent chunks stay together)
+            check_divides(self.num_minibatches, "num_minibatches", self.num_envs, "num_envs", owner=own)
         check_choice(self.entropy_mask, "entropy_mask", ENTROPY_MASKS, owner=own)
         check_choice(self.loss_mask, "loss_mask", LOSS_MASKS, owner=own)
         check_choice(self.normalizer, "normalizer", NORMALIZERS, owner=own)
@@ -132,6 +163,9 @@ class ReinforceConfig(Config):
         check_float(self.entropy_coeff, "entropy_coeff", low=0.0, owner=own)
         check_float(self.entropy_final, "entropy_final", low=0.0, owner=own)
         check_positive(self.learning_rate, "learning_rate", owner=own)
+        check_float(self.gae_lambda, "gae_lambda", low=0.0, high=1.0, owner=own)
+        check_positive(self.clip_eps, "clip_eps", owner=own)
+        check_positive(self.value_clip_eps, "value_clip_eps", owner=own)
         check_float(self.rms_decay, "rms_decay", low=0.0, high=1.0, high_inclusive=False, owner=own)
         check_positive(self.optimizer_eps, "optimizer_eps", owner=own)
         if self.max_grad_norm is not None:
@@ -155,14 +189,14 @@ class ReinforceConfig(Config):
             raise ConfigError(f"{own}.env_kwargs={dict(self.env_kwargs)} rejected by {self.env!r}: {err}") from err
         if len(env.teams) != 1:
             raise ConfigError(
-                f"{own}.env={self.env!r} has teams {list(env.teams)}; REINFORCE trains one team "
+                f"{own}.env={self.env!r} has teams {list(env.teams)}; the on-policy trainer trains one team "
                 "(the traffic junction's 'agents')"
             )
         space = env.action_space(env.teams[0])
         if not isinstance(space, Discrete):
             raise ConfigError(
-                f"{own}.env={self.env!r}: action space {space} is not Discrete; REINFORCE samples "
-                "categorical actions"
+                f"{own}.env={self.env!r}: action space {space} is not Discrete; the on-policy trainer "
+                "samples categorical actions"
             )
         spec = self.model
         if spec.name not in models.registered():
@@ -174,7 +208,7 @@ class ReinforceConfig(Config):
         cfg = model.config
         if getattr(cfg, "gate", None) == "learned" and getattr(cfg, "gate_mode", None) != "sample":
             raise ConfigError(
-                f"{own}.model: a learned {spec.name} gate must use gate_mode='sample' under REINFORCE "
+                f"{own}.model: a learned {spec.name} gate must use gate_mode='sample' under {self.update} "
                 f"(its log-probability joins the policy loss), got gate_mode={cfg.gate_mode!r}"
             )
 

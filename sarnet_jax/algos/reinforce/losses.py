@@ -1,4 +1,5 @@
-"""Returns, advantages and the REINFORCE-with-baseline loss for traffic junction.
+"""Returns, advantages and the losses of the on-policy trainer: REINFORCE with
+a baseline, and PPO's GAE advantages and clipped surrogate.
 
 All arrays are time-major: ``[T, B, N]`` = (step, environment, agent slot).
 
@@ -13,6 +14,10 @@ where ``em_t`` is 0 at the last step of an episode and ``mm_t = 1 − is_complet
 (0 at the step in which the slot's car exits). The slot's return at a dead step is
 the future reward of whichever car next occupies the slot (IC3Net's reading); the
 loss mask decides whether such steps are trained.
+
+PPO's GAE(λ) (:func:`gae_advantages`) follows the same two streams and masks,
+with the value head bootstrapping the λ-returns; at λ = 1 its targets are these
+returns.
 """
 
 from __future__ import annotations
@@ -149,4 +154,176 @@ def reinforce_loss(
         entropy=ent / jnp.maximum(jnp.sum(emask), 1.0),
         mean_advantage=jnp.sum(mask * adv) / count,
         mask_count=jnp.sum(mask),
+    )
+
+
+# ---------------------------------------------------------------------- PPO
+@struct.dataclass
+class _GAECarry:
+    coop: jax.Array  # [B, N] Gc_{t+1}, the cooperative λ-return
+    indiv: jax.Array  # [B, N] Gn_{t+1}, the individual λ-return
+    value: jax.Array  # [B, N] V_{t+1}
+    lam: jax.Array  # [B, N] λ'_{t+1}: gae_lambda where V_{t+1} is a trained estimate, else 1
+
+
+def gae_advantages(
+    rewards: jax.Array,
+    values: jax.Array,
+    episode_mask: jax.Array,
+    completed: jax.Array,
+    value_mask: jax.Array,
+    gamma: float | jax.Array,
+    gae_lambda: float | jax.Array,
+    mean_ratio: float | jax.Array,
+) -> tuple[jax.Array, jax.Array]:
+    """GAE(λ) advantages with the masks of :func:`discounted_returns`.
+
+    Written as λ-returns, backwards over the two streams of
+    :func:`discounted_returns`, each slot's own value ``V`` bootstrapping both:
+
+    - cooperative ``Gc_t = r̄_t + γ·em_t·[(1−λ'_{t+1})·V_{t+1} + λ'_{t+1}·Gc_{t+1}]``
+      with ``r̄_t`` the slot-mean reward;
+    - individual ``Gn_t = r_t + γ·em_t·mm_t·[(1−λ'_{t+1})·V_{t+1} + λ'_{t+1}·Gn_{t+1}]``;
+    - ``G_t = μ·Gc_t + (1−μ)·Gn_t`` (``μ = mean_ratio``), advantage ``A_t = G_t − V_t``;
+
+    ``λ'_t = gae_lambda`` where ``value_mask_t`` (the value is trained there),
+    else 1: an untrained value (an empty slot's) is never bootstrapped from,
+    the λ-return runs on through it as a Monte-Carlo return. At ``gae_lambda
+    = 1`` no value is bootstrapped, ``G = discounted_returns(...)`` and ``A =
+    R − V`` (REINFORCE's advantage); for one slot without masks this is the
+    usual GAE ``A_t = Σ_k (γλ)^k δ_{t+k}``.
+
+    Args:
+      rewards: ``float[T, B, N]`` per-slot rewards of each step.
+      values: ``float[T, B, N]`` the value head's estimates (the rollout's).
+      episode_mask: ``float|bool[T, B]``, 0 at the last step of an episode (nothing
+        is bootstrapped across it), else 1.
+      completed: ``float|bool[T, B, N]``, the slot's car exited in this step (cuts
+        the individual stream).
+      value_mask: ``float|bool[T, B, N]``, entries whose value is a trained
+        estimate (the loss mask).
+      gamma, gae_lambda, mean_ratio: discount, GAE λ, and μ of :func:`discounted_returns`.
+
+    Returns:
+      ``(advantages, targets)``, both ``float[T, B, N]``; ``targets = advantages
+      + values`` are the value head's regression targets.
+    """
+    rewards = jnp.asarray(rewards, jnp.float32)
+    values = jnp.asarray(values, jnp.float32)
+    em = jnp.asarray(episode_mask, jnp.float32)[..., None]  # [T, B, 1]
+    mm = 1.0 - jnp.asarray(completed, jnp.float32)  # [T, B, N]
+    gae_lambda = jnp.asarray(gae_lambda, jnp.float32)
+    lam = jnp.where(jnp.asarray(value_mask, bool), gae_lambda, 1.0)  # [T, B, N] λ'_t
+    team_reward = jnp.broadcast_to(jnp.mean(rewards, axis=-1, keepdims=True), rewards.shape)
+    zeros = jnp.zeros(rewards.shape[1:], jnp.float32)
+    # the carry past the last step is never used (em = 0 there): zeros, λ' = 1
+    start = _GAECarry(coop=zeros, indiv=zeros, value=zeros, lam=jnp.ones_like(zeros))
+    _, (coop, indiv) = jax.lax.scan(
+        functools.partial(_gae_step, jnp.asarray(gamma, jnp.float32)),
+        start,
+        (rewards, team_reward, values, em, mm, lam),
+        reverse=True,
+    )
+    mu = jnp.asarray(mean_ratio, jnp.float32)
+    targets = mu * coop + (1.0 - mu) * indiv
+    return targets - values, targets
+
+
+def _gae_step(gamma: jax.Array, carry: _GAECarry, xs):
+    r, team_r, value, em, mm, lam = xs
+    # the bootstrap of step t: V_{t+1} mixed with the λ-return of step t+1
+    coop_next = (1.0 - carry.lam) * carry.value + carry.lam * carry.coop
+    indiv_next = (1.0 - carry.lam) * carry.value + carry.lam * carry.indiv
+    coop = team_r + gamma * em * coop_next
+    indiv = r + gamma * em * mm * indiv_next
+    return _GAECarry(coop=coop, indiv=indiv, value=value, lam=lam), (coop, indiv)
+
+
+@struct.dataclass
+class PPOLossTerms:
+    """Scalar diagnostics of one PPO minibatch loss.
+
+    ``approx_kl`` is the mean of ``(ratio − 1) − log ratio`` (≥ 0, an estimate
+    of KL(π_old ‖ π_new)); ``clip_fraction`` / ``value_clip_fraction``: the
+    share of trained entries whose ratio / value left the clip range."""
+
+    loss: jax.Array
+    policy_loss: jax.Array
+    value_loss: jax.Array
+    entropy: jax.Array
+    mean_advantage: jax.Array
+    mask_count: jax.Array
+    approx_kl: jax.Array
+    clip_fraction: jax.Array
+    value_clip_fraction: jax.Array
+
+
+def ppo_loss(
+    log_prob: jax.Array,
+    old_log_prob: jax.Array,
+    value: jax.Array,
+    old_value: jax.Array,
+    advantages: jax.Array,
+    targets: jax.Array,
+    mask: jax.Array,
+    entropy: jax.Array,
+    clip_eps: float | jax.Array,
+    value_clip_eps: float | jax.Array,
+    value_coeff: float | jax.Array,
+    entropy_coeff: float | jax.Array,
+    normalizer: float | jax.Array,
+    *,
+    policy_coeff: float | jax.Array = 1.0,
+    entropy_mask: jax.Array | None = None,
+    normalize_advantages: bool = False,
+) -> PPOLossTerms:
+    """PPO's clipped surrogate, clipped value error and entropy bonus.
+
+    With ``ρ = exp(log π − log π_old)`` and ``V_c = V_old + clip(V − V_old, ±ε_v)``:
+    ``loss = [c_p·Σ mask·(−min(ρA, clip(ρ, 1±ε)A)) + c_v·Σ mask·max((V − G)², (V_c − G)²)
+    − c_e·Σ emask·H] / normalizer``. The squared errors are unhalved, as in
+    :func:`reinforce_loss`.
+
+    Args:
+      log_prob: ``[T, B, N]`` log π_new of the stored actions (summed over heads).
+      old_log_prob: ``[T, B, N]`` log π_old from the rollout (constant).
+      value, old_value: ``[T, B, N]`` the re-evaluated and the rollout's values.
+      advantages: ``[T, B, N]`` from :func:`gae_advantages` (constant).
+      targets: ``[T, B, N]`` value targets ``A + V_old`` (constant).
+      mask: ``[T, B, N]`` trained entries; entropy: ``[T, B, N]`` of π_new.
+      clip_eps, value_clip_eps: the ratio and value clip ranges.
+      value_coeff, entropy_coeff, normalizer, policy_coeff, entropy_mask: as in
+        :func:`reinforce_loss`.
+      normalize_advantages: standardise ``A`` over this minibatch's trained
+        entries first (:func:`normalized_advantages`).
+    """
+    mask = jnp.asarray(mask, jnp.float32)
+    emask = mask if entropy_mask is None else jnp.asarray(entropy_mask, jnp.float32)
+    adv = jax.lax.stop_gradient(advantages)
+    if normalize_advantages:
+        adv = normalized_advantages(adv, mask)
+    log_ratio = log_prob - jax.lax.stop_gradient(old_log_prob)
+    ratio = jnp.exp(log_ratio)
+    clipped_ratio = jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps)
+    policy = jnp.sum(mask * -jnp.minimum(ratio * adv, clipped_ratio * adv))
+    targets = jax.lax.stop_gradient(targets)
+    old_value = jax.lax.stop_gradient(old_value)
+    value_clipped = old_value + jnp.clip(value - old_value, -value_clip_eps, value_clip_eps)
+    value_l = jnp.sum(mask * jnp.maximum(jnp.square(value - targets), jnp.square(value_clipped - targets)))
+    ent = jnp.sum(emask * entropy)
+    loss = (policy_coeff * policy + value_coeff * value_l - entropy_coeff * ent) / normalizer
+    count = jnp.maximum(jnp.sum(mask), 1.0)
+    masked_mean = lambda x: jnp.sum(mask * x) / count
+    return PPOLossTerms(
+        loss=loss,
+        policy_loss=policy / normalizer,
+        value_loss=value_l / normalizer,
+        entropy=ent / jnp.maximum(jnp.sum(emask), 1.0),
+        mean_advantage=masked_mean(adv),
+        mask_count=jnp.sum(mask),
+        approx_kl=jax.lax.stop_gradient(masked_mean((ratio - 1.0) - log_ratio)),
+        clip_fraction=jax.lax.stop_gradient(masked_mean((jnp.abs(ratio - 1.0) > clip_eps).astype(jnp.float32))),
+        value_clip_fraction=jax.lax.stop_gradient(
+            masked_mean((jnp.abs(value - old_value) > value_clip_eps).astype(jnp.float32))
+        ),
     )

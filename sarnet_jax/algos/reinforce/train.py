@@ -1,6 +1,8 @@
-"""The REINFORCE training program: rollout, returns, loss and update in one jit.
+"""The on-policy training program: rollout, returns, loss and update in one jit.
 
-One update (:func:`update_step`, the scan body of ``train_segment``):
+One REINFORCE update (:func:`update_step`, the scan body of ``train_segment``;
+PPO's update, :func:`~.ppo.ppo_update_step`, shares the rollout, schedules and
+metrics):
 
 1. set the curriculum epoch ``updates // updates_per_epoch`` in the env params;
 2. inside ``jax.value_and_grad``, roll out ``episodes_per_update`` whole
@@ -20,8 +22,12 @@ the update skips a second forward pass (measured in
 ``experiments/bench_reinforce.py``). The log-probabilities trained are thus
 exactly those the actions were sampled with.
 
+Environments without the traffic junction's ``info`` keys (the particle
+environments) run too: every slot is alive, none completes, and the episode
+metrics are returns instead of successes (:func:`episode_stats`).
+
 Shapes: ``T`` episode length, ``K`` episodes per update, ``E`` environments,
-``N`` car slots, ``O`` observation width.
+``N`` car slots (agents), ``O`` observation width.
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ from flax import struct
 
 import envs
 from sarnet_jax import models
-from sarnet_jax.algos.reinforce.config import REQUIRED_INFO, ReinforceConfig
+from sarnet_jax.algos.reinforce.config import JUNCTION_INFO, ReinforceConfig
 from sarnet_jax.algos.reinforce.losses import LossTerms, discounted_returns, reinforce_loss
 from sarnet_jax.training.config import ConfigError
 from sarnet_jax.training.optim import make_optimizer, make_rmsprop, optimizer_step
@@ -47,7 +53,9 @@ Tree = Any
 # --------------------------------------------------------------------- state
 @struct.dataclass
 class HParams:
-    """Traced float hyperparameters (scalars; vmappable for sweeps)."""
+    """Traced float hyperparameters (scalars; vmappable for sweeps). The PPO
+    ones (``gae_lambda``, ``clip_eps``, ``value_clip_eps``) are carried but
+    unused under REINFORCE."""
 
     gamma: jax.Array
     mean_ratio: jax.Array
@@ -55,6 +63,9 @@ class HParams:
     entropy_coeff: jax.Array
     entropy_final: jax.Array
     learning_rate: jax.Array
+    gae_lambda: jax.Array
+    clip_eps: jax.Array
+    value_clip_eps: jax.Array
 
     @classmethod
     def from_config(cls, config: ReinforceConfig) -> HParams:
@@ -106,9 +117,17 @@ class StepRecord:
     - ``reward``: ``[E, N]``;
     - ``alive``: ``bool[E, N]`` before the step (what the model saw);
       ``next_alive``: after the step (moves and arrivals);
-      ``completed``: the slot's car exited in this step;
+      ``completed``: the slot's car exited in this step (for an environment
+      without the junction's ``info``: ``next_alive`` all True, ``completed``
+      all False);
     - ``success``: ``bool[E]`` no crash so far in the episode;
-      ``crashes``: ``int32[E]`` crashed cars in this step.
+      ``crashes``: ``int32[E]`` crashed cars in this step (both None for an
+      environment without ``info["success"]``);
+    - stored by a replayable rollout only (PPO re-evaluates from them), else
+      None: ``obs``: ``[E, N, O]`` what the model saw; ``act_key``: ``key[E]``
+      each environment's policy key of the step (its train-time noise, e.g.
+      SARNet's dropout masks, is redrawn from it); ``carry``: the model carry
+      the step started from, leaves ``[E, N, ...]``.
     """
 
     log_prob: jax.Array
@@ -120,8 +139,11 @@ class StepRecord:
     alive: jax.Array
     next_alive: jax.Array
     completed: jax.Array
-    success: jax.Array
-    crashes: jax.Array
+    success: jax.Array | None
+    crashes: jax.Array | None
+    obs: jax.Array | None = None
+    act_key: jax.Array | None = None
+    carry: Any = None
 
 
 # ------------------------------------------------------------ static context
@@ -139,6 +161,19 @@ class Context:
     num_actions: int
     episode_len: int
     optimizer: Any
+    #: which of the junction's ``info`` keys (:data:`~.config.JUNCTION_INFO`) the env's step returns
+    info_keys: tuple[str, ...] = JUNCTION_INFO
+
+    @property
+    def has_success(self) -> bool:
+        """The environment reports ``info["success"]`` (the traffic junction)."""
+        return "success" in self.info_keys
+
+    @property
+    def replays_gate(self) -> bool:
+        """The model's gate is a sampled action (a learned IC3Net gate), so a
+        re-evaluation must replay the stored gate (``apply(..., gate_action=)``)."""
+        return getattr(self.model.config, "gate", None) == "learned"
 
     @property
     def steps_per_update(self) -> int:
@@ -157,12 +192,9 @@ def make_context(config: ReinforceConfig) -> Context:
     obs_s, state_s = jax.eval_shape(lambda k: env.reset(k, env_params), jax.random.key(0))
     actions = {team: jnp.zeros((n,), jnp.int32)}
     step_s = jax.eval_shape(lambda k, s: env.step(k, s, actions, env_params), jax.random.key(0), state_s)
-    missing = [k for k in REQUIRED_INFO if k not in step_s[5]]
-    if missing:
-        raise ConfigError(
-            f"ReinforceConfig.env={config.env!r}: step info lacks {missing}; REINFORCE needs "
-            f"{list(REQUIRED_INFO)} (the traffic junction's per-slot alive/exit masks and success)"
-        )
+    # the junction's per-slot masks and success where the env has them; without
+    # them every slot is alive, none completes and there is no success metric
+    info_keys = tuple(k for k in JUNCTION_INFO if k in step_s[5])
     # model.init runs eagerly here (outside any trace): it is cheap, and the
     # shapes of its parameters feed the probe below
     params_s = jax.tree.map(
@@ -175,7 +207,7 @@ def make_context(config: ReinforceConfig) -> Context:
     if out_s.value is None:
         raise ConfigError(
             f"ReinforceConfig.model.name={config.model.name!r} has no value head (ModelOutput.value "
-            "is None); REINFORCE needs it as the baseline"
+            "is None); the on-policy trainer needs it as the baseline"
         )
     if config.optimizer == "rmsprop":
         optimizer = make_rmsprop(
@@ -194,6 +226,7 @@ def make_context(config: ReinforceConfig) -> Context:
         num_actions=num_actions,
         episode_len=int(env_params.max_steps),
         optimizer=optimizer,
+        info_keys=info_keys,
     )
 
 
@@ -224,26 +257,35 @@ def _head_terms(logits: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Ar
     return log_prob, entropy
 
 
-def act_policy(
-    ctx: Context, train: bool, greedy: bool, params: Tree, carry: Any, obs: jax.Array, alive: jax.Array, key: jax.Array
-):
-    """One policy step for ``obs: [E, N, O]``.
-
-    ``train=True``: the model's train-time noise (dropout, IC3Net's sampled
-    gate) is on and the gate's log-probability and entropy join the action's.
-    ``greedy``: argmax actions instead of samples."""
-    key_model, key_action = jax.random.split(key)
-    carry, out = ctx.model.apply(params, carry, obs, alive, key_model, train)
-    if greedy:
-        action = jnp.argmax(out.logits, axis=-1).astype(jnp.int32)
-    else:
-        action = jax.random.categorical(key_action, out.logits, axis=-1).astype(jnp.int32)
+def policy_terms(out: models.ModelOutput, action: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(log π(action), entropy)``, both ``[..., N]``, of the model output
+    ``out``: the action head's, plus the gate head's where the gate is a
+    sampled action (``out.gate_log_prob``: the log-probability of ``out.gate``)."""
     log_prob, entropy = _head_terms(out.logits, action)
     if out.gate_log_prob is not None:
         # IC3Net's gate is an action head of its own: the joint log-density sums the heads
         log_prob = log_prob + out.gate_log_prob
         gate_lp = jax.nn.log_softmax(out.gate_logits, axis=-1)
         entropy = entropy - jnp.sum(jnp.exp(gate_lp) * gate_lp, axis=-1)
+    return log_prob, entropy
+
+
+def act_policy(
+    ctx: Context, train: bool, greedy: bool, params: Tree, carry: Any, obs: jax.Array, alive: jax.Array, key: jax.Array
+):
+    """One policy step for ``obs: [E, N, O]`` (or one environment's ``[N, O]``).
+
+    ``train=True``: the model's train-time noise (dropout, IC3Net's sampled
+    gate) is on and the gate's log-probability and entropy join the action's.
+    ``greedy``: argmax actions instead of samples. The model's noise is drawn
+    from the first half of ``jax.random.split(key)``, the action from the second."""
+    key_model, key_action = jax.random.split(key)
+    carry, out = ctx.model.apply(params, carry, obs, alive, key_model, train)
+    if greedy:
+        action = jnp.argmax(out.logits, axis=-1).astype(jnp.int32)
+    else:
+        action = jax.random.categorical(key_action, out.logits, axis=-1).astype(jnp.int32)
+    log_prob, entropy = policy_terms(out, action)
     return carry, action, log_prob, out.value, entropy, out.gate
 
 
@@ -264,18 +306,38 @@ def _detach_every(carry: Any, t: jax.Array, gap: int) -> Any:
 
 
 def rollout_step(
-    ctx: Context, act: ActFn, params: Tree, env_params: Any, carry: StepCarry, key: jax.Array
+    ctx: Context,
+    act: ActFn,
+    params: Tree,
+    env_params: Any,
+    carry: StepCarry,
+    key: jax.Array,
+    replayable: bool = False,
 ) -> tuple[StepCarry, StepRecord]:
-    """One vectorised step of all ``E`` environments (scan body)."""
+    """One vectorised step of all ``E`` environments (scan body).
+
+    ``replayable`` (static): ``act`` gets one key per environment
+    (``key[E]``, split from the step's act key) instead of one for the batch,
+    and the record stores the inputs of the step (``obs``, ``act_key``,
+    ``carry``), so that a re-evaluation of any subset of the environments
+    redraws the same train-time noise (PPO)."""
     key_act, key_env = jax.random.split(key)
     alive = jax.vmap(ctx.env.alive)(carry.env_state)[ctx.team]
     model_carry = _detach_every(carry.model_carry, carry.t, ctx.config.detach_gap)
+    start_carry = model_carry
+    if replayable:
+        key_act = jax.random.split(key_act, alive.shape[0])
     model_carry, action, log_prob, value, entropy, gate = act(params, model_carry, carry.obs, alive, key_act)
 
     env_keys = jax.random.split(key_env, alive.shape[0])
     obs, env_state, rewards, _, _, info = jax.vmap(ctx.env.step, in_axes=(0, 0, 0, None))(
         env_keys, carry.env_state, {ctx.team: action}, env_params
     )
+    if ctx.has_success:
+        success = info["success"]
+        crashes = info["crashes"] if "crashes" in info else jnp.zeros(alive.shape[:1], jnp.int32)
+    else:
+        success = crashes = None
     record = StepRecord(
         log_prob=log_prob,
         value=value,
@@ -284,19 +346,23 @@ def rollout_step(
         gate=gate,
         reward=rewards[ctx.team],
         alive=alive,
-        next_alive=info["alive"],
-        completed=info["is_completed"],
-        success=info["success"],
-        crashes=info["crashes"] if "crashes" in info else jnp.zeros(alive.shape[:1], jnp.int32),
+        next_alive=info["alive"] if "alive" in ctx.info_keys else jnp.ones_like(alive),
+        completed=info["is_completed"] if "is_completed" in ctx.info_keys else jnp.zeros_like(alive),
+        success=success,
+        crashes=crashes,
+        obs=carry.obs if replayable else None,
+        act_key=key_act if replayable else None,
+        carry=start_carry if replayable else None,
     )
     return StepCarry(env_state=env_state, obs=obs[ctx.team], model_carry=model_carry, t=carry.t + 1), record
 
 
 def rollout_episode(
-    ctx: Context, act: ActFn, params: Tree, env_params: Any, key: jax.Array, num_envs: int
+    ctx: Context, act: ActFn, params: Tree, env_params: Any, key: jax.Array, num_envs: int, replayable: bool = False
 ) -> StepRecord:
     """One whole episode from ``num_envs`` freshly reset environments, the model
-    carry starting at zero; returns the records ``[T, E, ...]``."""
+    carry starting at zero; returns the records ``[T, E, ...]`` (``replayable``:
+    see :func:`rollout_step`)."""
     key_reset, key_steps = jax.random.split(key)
     obs, env_state = jax.vmap(ctx.env.reset, in_axes=(0, None))(jax.random.split(key_reset, num_envs), env_params)
     start = StepCarry(
@@ -305,18 +371,26 @@ def rollout_episode(
         model_carry=ctx.model.initial_carry((num_envs,), ctx.num_agents),
         t=jnp.int32(0),
     )
-    body = functools.partial(rollout_step, ctx, act, params, env_params)
+    body = functools.partial(rollout_step, ctx, act, params, env_params, replayable=replayable)
     _, records = jax.lax.scan(body, start, jax.random.split(key_steps, ctx.episode_len))
     return records
 
 
 def rollout_episodes(
-    ctx: Context, act: ActFn, params: Tree, env_params: Any, key: jax.Array, num_envs: int, num_episodes: int
+    ctx: Context,
+    act: ActFn,
+    params: Tree,
+    env_params: Any,
+    key: jax.Array,
+    num_envs: int,
+    num_episodes: int,
+    replayable: bool = False,
 ) -> StepRecord:
     """``num_episodes`` episodes per environment, one after the other,
     concatenated on the time axis: records ``[K·T, E, ...]``."""
     records = jax.lax.map(
-        lambda k: rollout_episode(ctx, act, params, env_params, k, num_envs), jax.random.split(key, num_episodes)
+        lambda k: rollout_episode(ctx, act, params, env_params, k, num_envs, replayable),
+        jax.random.split(key, num_episodes),
     )
     return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), records)
 
@@ -330,15 +404,27 @@ def episode_mask(episode_len: int, num_episodes: int, num_envs: int) -> jax.Arra
 def episode_stats(records: StepRecord, episode_len: int) -> dict[str, jax.Array]:
     """Per-episode statistics averaged over the episodes in ``records [K·T, E]``.
 
+    With the traffic junction's success (``records.success`` not None):
+
     - ``success``: fraction of crash-free episodes (IC3Net's success rate);
     - ``steps_before_first_crash``: mean over episodes of ``Σ_t success_t / T``,
       the number SARNet's training log calls "mean episode success" (the
       fraction of steps before the first crash, ≥ ``success``);
     - ``reward``: episode reward summed over slots; ``crashes``: crashed cars
       per episode (a crash of two cars counts 2);
-    - ``cars``: mean number of cars on the grid per step."""
-    steps, num_envs = records.success.shape
+    - ``cars``: mean number of cars on the grid per step.
+
+    Without it (the particle environments): ``reward``, the episode reward
+    summed over slots, and ``return``, the episode reward of one agent (the
+    mean over slots)."""
+    steps, num_envs = records.reward.shape[:2]
     per_episode = lambda x: x.reshape((steps // episode_len, episode_len, num_envs) + x.shape[2:])
+    if records.success is None:
+        episode_reward = jnp.sum(per_episode(records.reward), axis=1)  # [K, E, N]
+        return {
+            "reward": jnp.mean(jnp.sum(episode_reward, axis=-1)),
+            "return": jnp.mean(episode_reward),
+        }
     success = per_episode(records.success.astype(jnp.float32))
     return {
         "success": jnp.mean(success[:, -1]),
@@ -530,7 +616,7 @@ def summarize_segment(
 # ----------------------------------------------------------------- trainer
 @dataclass(frozen=True)
 class Trainer:
-    """The pure functions of one configured REINFORCE run (none is jitted here).
+    """The pure functions of one configured run, REINFORCE or PPO (none is jitted here).
 
     - ``init(key, hparams=None) -> RunnerState``
     - ``train_segment(runner) -> (runner, metrics)``: ``updates_per_segment``
@@ -560,16 +646,24 @@ class Trainer:
 
 
 def make_trainer(config: ReinforceConfig) -> Trainer:
-    """Build the pure training functions for ``config`` (validated already)."""
+    """Build the pure training functions for ``config`` (validated already);
+    ``config.update`` picks the update step (REINFORCE's :func:`update_step`
+    or PPO's :func:`~.ppo.ppo_update_step`)."""
     if not isinstance(config, ReinforceConfig):
         raise TypeError(f"make_trainer: config must be a ReinforceConfig, got {type(config).__name__}")
     ctx = make_context(config)
+    if config.update == "ppo":
+        from sarnet_jax.algos.reinforce.ppo import ppo_update_step  # ppo builds on this module
+
+        step_fn = ppo_update_step
+    else:
+        step_fn = update_step
 
     def init(key: jax.Array, hparams: HParams | None = None) -> RunnerState:
         return init_runner(ctx, key, hparams)
 
     def train_segment(runner: RunnerState) -> tuple[RunnerState, dict[str, jax.Array]]:
-        runner, updates = jax.lax.scan(functools.partial(update_step, ctx), runner, None, config.updates_per_segment)
+        runner, updates = jax.lax.scan(functools.partial(step_fn, ctx), runner, None, config.updates_per_segment)
         evaluation = None
         if config.eval_envs > 0:
             key, key_eval = jax.random.split(runner.key)
