@@ -100,9 +100,8 @@ def _records(value: float, log_prob: float) -> StepRecord:
 @pytest.mark.parametrize("loss_mask, normalizer", [("post", "steps"), ("pre", "alive")])
 def test_update_loss_from_hand_records(mean_ratio, want_returns, loss_mask, normalizer):
     cfg = sarnet_preset(loss_mask=loss_mask, normalizer=normalizer)
-    hp = HParams(gamma=jnp.float32(0.5), mean_ratio=jnp.float32(mean_ratio), value_coeff=jnp.float32(0.01),
-                 entropy_coeff=jnp.float32(0.0), entropy_final=jnp.float32(0.0), learning_rate=jnp.float32(1e-3),
-                 gae_lambda=jnp.float32(0.95), clip_eps=jnp.float32(0.2), value_clip_eps=jnp.float32(0.2))
+    hp = HParams.from_config(cfg).replace(gamma=jnp.float32(0.5), mean_ratio=jnp.float32(mean_ratio),
+                                          value_coeff=jnp.float32(0.01), entropy_coeff=jnp.float32(0.0))
     terms, returns, mask = records_loss(cfg, _records(value=-1.0, log_prob=-0.5), hp, episode_len=3)
     np.testing.assert_allclose(np.asarray(returns)[:, 0], want_returns, atol=1e-6)
     want_mask = POST if loss_mask == "post" else PRE

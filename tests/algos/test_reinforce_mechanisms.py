@@ -9,7 +9,13 @@ import pytest
 
 from sarnet_jax.algos.reinforce import sarnet_preset
 from sarnet_jax.algos.reinforce.losses import normalized_advantages, reinforce_loss
-from sarnet_jax.algos.reinforce.train import HParams, coefficients
+from sarnet_jax.algos.reinforce.train import (
+    ADAPTIVE_ENTROPY_RANGE,
+    HParams,
+    coefficients,
+    initial_log_entropy_coeff,
+    next_log_entropy_coeff,
+)
 from sarnet_jax.training.config import ConfigError
 from sarnet_jax.training.optim import make_rmsprop, optimizer_step
 
@@ -88,6 +94,32 @@ def test_bias_corrected_rmsprop_first_step_is_lr_sized():
     np.testing.assert_allclose(moves[True], 1e-3 * np.sign(g), rtol=1e-4)
 
 
+def test_adaptive_entropy_weight_moves_towards_the_target_and_is_bounded():
+    cfg = sarnet_preset(adaptive_entropy=True, entropy_coeff=0.05, entropy_target=0.2, entropy_coeff_lr=0.1)
+    hp = HParams.from_config(cfg)
+    log_c = initial_log_entropy_coeff(cfg, hp)
+    assert float(jnp.exp(log_c)) == pytest.approx(0.05, rel=1e-6)
+    # the schedule reads the adapted weight (0 during a value warm-up, as the fixed weight)
+    assert float(coefficients(cfg, hp, 5, log_c + 1.0).entropy) == pytest.approx(0.05 * np.e, rel=1e-5)
+    # entropy below the target: log c grows by η·(H* − H)/H*; above: it shrinks
+    up = next_log_entropy_coeff(cfg, hp, log_c, jnp.float32(0.05))
+    down = next_log_entropy_coeff(cfg, hp, log_c, jnp.float32(0.6))
+    assert float(up - log_c) == pytest.approx(0.1 * (0.2 - 0.05) / 0.2, rel=1e-5)
+    assert float(down - log_c) == pytest.approx(0.1 * (0.2 - 0.6) / 0.2, rel=1e-5)
+    # held inside its range however long the entropy stays away from the target
+    low, high = ADAPTIVE_ENTROPY_RANGE
+    c = log_c
+    for _ in range(2000):
+        c = next_log_entropy_coeff(cfg, hp, c, jnp.float32(0.0))
+    assert float(jnp.exp(c)) == pytest.approx(high, rel=1e-5)
+    for _ in range(4000):
+        c = next_log_entropy_coeff(cfg, hp, c, jnp.float32(5.0))
+    assert float(jnp.exp(c)) == pytest.approx(low, rel=1e-4)
+    # switched off: the weight never moves
+    off = sarnet_preset(entropy_coeff=0.05)
+    assert float(next_log_entropy_coeff(off, HParams.from_config(off), log_c, jnp.float32(0.0))) == float(log_c)
+
+
 @pytest.mark.parametrize(
     "changes, match",
     [
@@ -97,8 +129,30 @@ def test_bias_corrected_rmsprop_first_step_is_lr_sized():
         (dict(entropy_anneal_updates=2.0), r"ReinforceConfig\.entropy_anneal_updates must be an int"),
         (dict(entropy_final=-0.1), r"ReinforceConfig\.entropy_final must be in"),
         (dict(rms_bias_correction="yes"), r"ReinforceConfig\.rms_bias_correction must be a bool"),
+        (dict(adaptive_entropy=True, entropy_coeff=0.1, entropy_anneal_updates=5),
+         r"adaptive_entropy and ReinforceConfig\.entropy_anneal_updates=5 both set"),
+        (dict(adaptive_entropy=True, entropy_coeff=0.0), r"adaptive_entropy needs entropy_coeff > 0"),
+        (dict(entropy_target=0.0), r"ReinforceConfig\.entropy_target must be"),
     ],
 )
 def test_invalid_mechanism_settings_name_the_field(changes, match):
     with pytest.raises(ConfigError, match=match):
         sarnet_preset().replace(**changes)
+
+
+def test_adaptive_entropy_weight_is_carried_through_a_tiny_run():
+    import jax
+
+    from sarnet_jax.algos.reinforce import make_trainer
+    from sarnet_jax.algos.td3 import TeamModel
+
+    cfg = sarnet_preset(model=TeamModel("commnet", {"encoder_units": 8, "lstm_units": 8}), num_envs=4,
+                        updates_per_epoch=3, num_epochs=1, eval_envs=0, adaptive_entropy=True,
+                        entropy_coeff=0.01, entropy_target=2.0, entropy_coeff_lr=0.5, normalize_advantages=True)
+    trainer = make_trainer(cfg)
+    runner, metrics = jax.jit(trainer.train_segment)(trainer.init(jax.random.key(0)))
+    # the 2-action policy's entropy (≤ ln 2) is below the target: the weight grows every update
+    assert int(runner.train.updates) == 3
+    grown = float(runner.train.log_entropy_coeff) - np.log(0.01)
+    assert 3 * 0.5 * (2.0 - np.log(2)) / 2.0 - 1e-4 <= grown <= 3 * 0.5 * 2.0 / 2.0 + 1e-4
+    assert np.isfinite(float(metrics["loss/total"]))

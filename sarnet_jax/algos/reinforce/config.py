@@ -104,6 +104,9 @@ class ReinforceConfig(Config):
     #: anneal the entropy weight linearly from ``entropy_coeff`` to ``entropy_final``
     #: over this many updates, then hold it (0: a constant ``entropy_coeff``)
     entropy_anneal_updates: int = 0
+    #: adapt the entropy weight (from ``entropy_coeff``) so the policy's mean entropy
+    #: tracks ``entropy_target`` (see ``train.next_log_entropy_coeff``)
+    adaptive_entropy: bool = False
     #: the first updates train only the value head (policy and entropy terms off)
     value_warmup_updates: int = 0
     #: linear learning-rate warm-up from ``learning_rate / lr_warmup_updates`` (0: none)
@@ -117,6 +120,10 @@ class ReinforceConfig(Config):
     entropy_coeff: float = 0.0
     #: the entropy weight at the end of the anneal (``entropy_anneal_updates`` > 0)
     entropy_final: float = 0.0
+    #: the mean entropy (nats per car and step) the adaptive weight holds
+    entropy_target: float = 0.1
+    #: step size of the adaptive weight's log per update, per unit relative error
+    entropy_coeff_lr: float = 0.05
     learning_rate: float = 1e-3
     #: PPO's GAE λ (1: Monte-Carlo returns minus the value, as REINFORCE's advantage)
     gae_lambda: float = 0.95
@@ -146,7 +153,7 @@ class ReinforceConfig(Config):
         for name in ("eval_envs", "entropy_anneal_updates", "value_warmup_updates", "lr_warmup_updates"):
             check_int(getattr(self, name), name, minimum=0, owner=own)
         check_divides(self.epochs_per_segment, "epochs_per_segment", self.num_epochs, "num_epochs", owner=own)
-        for name in ("eval_greedy", "normalize_advantages", "rms_bias_correction"):
+        for name in ("eval_greedy", "normalize_advantages", "rms_bias_correction", "adaptive_entropy"):
             if not isinstance(getattr(self, name), bool):
                 raise ConfigError(f"{own}.{name} must be a bool, got {getattr(self, name)!r}")
         check_choice(self.update, "update", UPDATES, owner=own)
@@ -162,6 +169,16 @@ class ReinforceConfig(Config):
         check_float(self.value_coeff, "value_coeff", low=0.0, owner=own)
         check_float(self.entropy_coeff, "entropy_coeff", low=0.0, owner=own)
         check_float(self.entropy_final, "entropy_final", low=0.0, owner=own)
+        check_positive(self.entropy_target, "entropy_target", owner=own)
+        check_positive(self.entropy_coeff_lr, "entropy_coeff_lr", owner=own)
+        if self.adaptive_entropy and self.entropy_anneal_updates:
+            raise ConfigError(
+                f"{own}.adaptive_entropy and {own}.entropy_anneal_updates={self.entropy_anneal_updates} "
+                "both set the entropy weight; use one (entropy_anneal_updates=0 with the adaptive weight)"
+            )
+        if self.adaptive_entropy and not self.entropy_coeff > 0:
+            raise ConfigError(f"{own}.adaptive_entropy needs entropy_coeff > 0 (its starting weight), "
+                              f"got {self.entropy_coeff}")
         check_positive(self.learning_rate, "learning_rate", owner=own)
         check_float(self.gae_lambda, "gae_lambda", low=0.0, high=1.0, owner=own)
         check_positive(self.clip_eps, "clip_eps", owner=own)

@@ -52,12 +52,12 @@ from sarnet_jax.algos.reinforce.train import (
     HParams,
     RunnerState,
     StepRecord,
-    TrainState,
     act_policy,
     coefficients,
     curriculum_params,
     episode_mask,
     episode_stats,
+    next_train_state,
     policy_terms,
     rollout_episodes,
 )
@@ -357,7 +357,7 @@ def ppo_update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[R
     train = runner.train
     key, key_roll, key_epochs = jax.random.split(runner.key, 3)
     env_params = curriculum_params(ctx, train.updates)
-    coeffs = coefficients(cfg, runner.hparams, train.updates)
+    coeffs = coefficients(cfg, runner.hparams, train.updates, train.log_entropy_coeff)
     records = collect_rollout(ctx, train.params, env_params, key_roll)
     batch = prepare_batch(ctx, records, runner.hparams)
     start = OptCarry(params=train.params, opt_state=train.opt_state, key=key_epochs)
@@ -383,7 +383,7 @@ def ppo_update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[R
         alive = records.alive.astype(jnp.float32)
         metrics["comm_rate"] = jnp.sum(records.gate * alive) / jnp.maximum(jnp.sum(alive), 1.0)
     runner = runner.replace(
-        train=TrainState(params=done.params, opt_state=done.opt_state, updates=train.updates + 1),
+        train=next_train_state(ctx, runner, done.params, done.opt_state, terms.entropy),
         key=key,
         env_steps=runner.env_steps + ctx.steps_per_update,
     )

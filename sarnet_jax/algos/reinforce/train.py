@@ -62,6 +62,8 @@ class HParams:
     value_coeff: jax.Array
     entropy_coeff: jax.Array
     entropy_final: jax.Array
+    entropy_target: jax.Array
+    entropy_coeff_lr: jax.Array
     learning_rate: jax.Array
     gae_lambda: jax.Array
     clip_eps: jax.Array
@@ -74,11 +76,14 @@ class HParams:
 
 @struct.dataclass
 class TrainState:
-    """Policy parameters, optimiser state and the number of updates done (int32)."""
+    """Policy parameters, optimiser state, the number of updates done (int32)
+    and the log entropy weight of the adaptive entropy bonus (float32; kept
+    at ``log(entropy_coeff)`` and unused unless ``adaptive_entropy``)."""
 
     params: Tree
     opt_state: Tree
     updates: jax.Array
+    log_entropy_coeff: jax.Array
 
 
 @struct.dataclass
@@ -453,7 +458,37 @@ def _ramp(updates: jax.Array, length: int) -> jax.Array:
     return jnp.minimum(1.0, (jnp.asarray(updates, jnp.float32) + 1.0) / length)
 
 
-def coefficients(config: ReinforceConfig, hparams: HParams, updates: jax.Array | int) -> Coefficients:
+#: bounds of the adaptive entropy weight (its log is clipped to these)
+ADAPTIVE_ENTROPY_RANGE = (1e-4, 10.0)
+
+
+def initial_log_entropy_coeff(config: ReinforceConfig, hparams: HParams) -> jax.Array:
+    """``log(entropy_coeff)``, clipped to :data:`ADAPTIVE_ENTROPY_RANGE`."""
+    low, high = ADAPTIVE_ENTROPY_RANGE
+    return jnp.log(jnp.clip(hparams.entropy_coeff, low, high)).astype(jnp.float32)
+
+
+def next_log_entropy_coeff(
+    config: ReinforceConfig, hparams: HParams, log_coeff: jax.Array, entropy: jax.Array
+) -> jax.Array:
+    """One step of the adaptive entropy weight (``adaptive_entropy``):
+    ``log c ← log c + η·(H* − H)/H*`` with ``H`` the update's mean entropy over
+    the entropy mask, ``H*`` = ``entropy_target``, ``η`` = ``entropy_coeff_lr``;
+    clipped to :data:`ADAPTIVE_ENTROPY_RANGE`. Below the target the weight
+    grows, above it shrinks, so the policy's entropy is held near ``H*``
+    instead of the bistable fixed weight (collapse below a threshold weight,
+    a near-uniform policy above it). Unchanged when the switch is off."""
+    if not config.adaptive_entropy:
+        return log_coeff
+    low, high = ADAPTIVE_ENTROPY_RANGE
+    target = jnp.maximum(hparams.entropy_target, 1e-6)
+    step = hparams.entropy_coeff_lr * (target - jax.lax.stop_gradient(entropy)) / target
+    return jnp.clip(log_coeff + step, jnp.log(low), jnp.log(high)).astype(jnp.float32)
+
+
+def coefficients(
+    config: ReinforceConfig, hparams: HParams, updates: jax.Array | int, log_entropy_coeff: jax.Array | None = None
+) -> Coefficients:
     """The schedules at the update that follows ``updates`` done updates.
 
     - policy weight: 0 for the first ``value_warmup_updates`` updates (the
@@ -461,7 +496,8 @@ def coefficients(config: ReinforceConfig, hparams: HParams, updates: jax.Array |
     - entropy weight: ``entropy_coeff`` → ``entropy_final`` linearly over the
       ``entropy_anneal_updates`` updates after the warm-up, then held (a
       constant ``entropy_coeff`` when the anneal length is 0); 0 during the
-      warm-up;
+      warm-up; with ``adaptive_entropy``, ``exp(log_entropy_coeff)`` (the
+      weight :func:`next_log_entropy_coeff` adapts) instead;
     - learning rate: ``learning_rate · min(1, (u + 1) / lr_warmup_updates)``,
       ``u`` counting from the end of the value warm-up (the value-only updates
       run at the full rate)."""
@@ -469,7 +505,11 @@ def coefficients(config: ReinforceConfig, hparams: HParams, updates: jax.Array |
     warm = config.value_warmup_updates
     policy_on = (u >= warm).astype(jnp.float32)
     after = jnp.maximum(u - warm, 0)
-    if config.entropy_anneal_updates == 0:
+    if config.adaptive_entropy:
+        if log_entropy_coeff is None:
+            log_entropy_coeff = initial_log_entropy_coeff(config, hparams)
+        entropy = jnp.exp(log_entropy_coeff)
+    elif config.entropy_anneal_updates == 0:
         entropy = hparams.entropy_coeff
     else:
         frac = jnp.minimum(1.0, after.astype(jnp.float32) / config.entropy_anneal_updates)
@@ -534,7 +574,7 @@ def update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[Runne
     train = runner.train
     key, key_roll = jax.random.split(runner.key)
     env_params = curriculum_params(ctx, train.updates)
-    coeffs = coefficients(ctx.config, runner.hparams, train.updates)
+    coeffs = coefficients(ctx.config, runner.hparams, train.updates, train.log_entropy_coeff)
     (_, (terms, records)), grads = jax.value_and_grad(
         functools.partial(update_loss, ctx), has_aux=True
     )(train.params, runner.hparams, coeffs, env_params, key_roll)
@@ -556,11 +596,25 @@ def update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[Runne
         alive = records.alive.astype(jnp.float32)
         metrics["comm_rate"] = jnp.sum(records.gate * alive) / jnp.maximum(jnp.sum(alive), 1.0)
     runner = runner.replace(
-        train=TrainState(params=params, opt_state=opt_state, updates=train.updates + 1),
+        train=next_train_state(ctx, runner, params, opt_state, terms.entropy),
         key=key,
         env_steps=runner.env_steps + ctx.steps_per_update,
     )
     return runner, metrics
+
+
+def next_train_state(
+    ctx: Context, runner: RunnerState, params: Tree, opt_state: Tree, entropy: jax.Array
+) -> TrainState:
+    """The train state after one update (REINFORCE or PPO): new parameters
+    and optimiser state, one more update, the adapted entropy weight."""
+    train = runner.train
+    return TrainState(
+        params=params,
+        opt_state=opt_state,
+        updates=train.updates + 1,
+        log_entropy_coeff=next_log_entropy_coeff(ctx.config, runner.hparams, train.log_entropy_coeff, entropy),
+    )
 
 
 # -------------------------------------------------------------- evaluation
@@ -592,7 +646,10 @@ def init_runner(ctx: Context, key: jax.Array, hparams: HParams | None = None) ->
     hparams = HParams.from_config(ctx.config) if hparams is None else hparams
     key, key_model = jax.random.split(key)
     params = ctx.model.init(key_model, ctx.obs_dim, ctx.num_actions, ctx.num_agents)
-    train = TrainState(params=params, opt_state=ctx.optimizer.init(params), updates=jnp.int32(0))
+    train = TrainState(
+        params=params, opt_state=ctx.optimizer.init(params), updates=jnp.int32(0),
+        log_entropy_coeff=initial_log_entropy_coeff(ctx.config, hparams),
+    )
     return RunnerState(train=train, hparams=hparams, key=key, env_steps=jnp.int32(0))
 
 
