@@ -92,9 +92,11 @@ def measure_advantages(q: float, add_rate: float, num_envs: int, gamma: float, s
             )
             return state, seen + (rew["agents"], info["is_completed"])
 
-        return jax.lax.scan(body, state, jax.random.split(ks, steps))[1]
+        final, seen = jax.lax.scan(body, state, jax.random.split(ks, steps))
+        return seen, jnp.mean(1.0 - final.has_failed.astype(jnp.float32))
 
-    action, rid, pos, alive, rew, done = (np.asarray(x) for x in jax.jit(roll)(jax.random.key(seed)))
+    seen, success = jax.jit(roll)(jax.random.key(seed))
+    action, rid, pos, alive, rew, done = (np.asarray(x) for x in seen)
     ret = individual_returns(rew, done.astype(np.float32), gamma)
     classes = state_classes(rid, pos, alive)
     rows = []
@@ -111,7 +113,8 @@ def measure_advantages(q: float, add_rate: float, num_envs: int, gamma: float, s
         row(f"pos {p}, conflict", at & classes["conflict"])
         row(f"pos {p}, no conflict", at & ~classes["conflict"] & ~classes["merged"])
     row("merged (any pos)", classes["merged"])
-    return {"q": q, "add_rate": add_rate, "num_envs": num_envs, "gamma": gamma, "seed": seed, "rows": rows}
+    return {"q": q, "add_rate": add_rate, "num_envs": num_envs, "gamma": gamma, "seed": seed,
+            "success": float(success), "rows": rows}
 
 
 def measure_representation(model_name: str, add_rate: float, steps: int, num_envs: int, seed: int) -> dict[str, Any]:
@@ -221,7 +224,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="what", required=True)
     a = sub.add_parser("advantages")
-    a.add_argument("--q", type=float, nargs="+", default=[0.05, 0.15])
+    a.add_argument("--q", type=float, nargs="+", default=[0.0, 0.02, 0.05, 0.15])
     a.add_argument("--add-rate", type=float, nargs="+", default=[0.1, 0.3])
     a.add_argument("--envs", type=int, default=20_000)
     a.add_argument("--gamma", type=float, default=0.96)

@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# The traffic-junction sweeps (easy junction, 5 cars, CommNet, REINFORCE with
+# batch-normalised advantages), run with the project's sweep tool; results
+# land in experiments/results/sweeps/tj/. Usage: bash experiments/sweeps/tj.sh [NAME ...]
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+export JAX_PLATFORMS=cpu
+out=experiments/results/sweeps/tj
+run() {  # name, base config, extra args...
+  local name=$1 base=$2; shift 2
+  echo "== $name: $*"
+  /usr/bin/time -f "$name wall %e s" python -m sarnet_jax sweep --algo reinforce --config "$base" --seeds 1 \
+    --metric train/success --last 3 --out "$out/$name" "$@"
+}
+names=("$@"); [ ${#names[@]} -eq 0 ] && names=(entropy_const gamma easy01_anneal)
+for n in "${names[@]}"; do
+  case $n in
+    entropy_const) run entropy_const experiments/sweeps/tj/easy_commnet.json --grid entropy_coeff=0.08,0.12,0.16,0.24 ;;
+    gamma) run gamma experiments/sweeps/tj/easy_commnet.json --set entropy_coeff=0.1 --grid gamma=0.5,0.75,0.9 ;;
+    easy01_anneal) run easy01_anneal experiments/sweeps/tj/easy01_anneal.json \
+                     --grid entropy_coeff=0.2,0.3 --grid mean_ratio=0.0,1.0 ;;
+    *) echo "unknown sweep $n"; exit 2 ;;
+  esac
+done
