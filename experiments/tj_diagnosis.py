@@ -90,10 +90,11 @@ def measure_advantages(q: float, add_rate: float, num_envs: int, gamma: float, s
             _, state, rew, _, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
                 jax.random.split(ke, num_envs), state, {"agents": action}, params
             )
-            return state, seen + (rew["agents"], info["is_completed"])
+            return state, seen + (rew["agents"], info["is_completed"], info["success"])
 
-        final, seen = jax.lax.scan(body, state, jax.random.split(ks, steps))
-        return seen, jnp.mean(1.0 - final.has_failed.astype(jnp.float32))
+        _, seen = jax.lax.scan(body, state, jax.random.split(ks, steps))
+        # the step auto-resets after the last one: the episode's success is the last step's info
+        return seen[:-1], jnp.mean(seen[-1][-1].astype(jnp.float32))
 
     seen, success = jax.jit(roll)(jax.random.key(seed))
     action, rid, pos, alive, rew, done = (np.asarray(x) for x in seen)
