@@ -156,3 +156,57 @@ def test_adaptive_entropy_weight_is_carried_through_a_tiny_run():
     grown = float(runner.train.log_entropy_coeff) - np.log(0.01)
     assert 3 * 0.5 * (2.0 - np.log(2)) / 2.0 - 1e-4 <= grown <= 3 * 0.5 * 2.0 / 2.0 + 1e-4
     assert np.isfinite(float(metrics["loss/total"]))
+
+
+def test_mc_control_behaviour_policy_is_eps_soft_boltzmann():
+    from sarnet_jax.algos.reinforce.train import behaviour_logits
+
+    q = np.array([[-2.0, -12.0], [0.0, 0.5], [3.0, 3.0]], np.float32)
+    got = np.exp(np.asarray(behaviour_logits(jnp.asarray(q), jnp.float32(2.0), jnp.float32(0.1))))
+    boltz = np.exp(q / 2.0) / np.exp(q / 2.0).sum(-1, keepdims=True)
+    np.testing.assert_allclose(got, 0.9 * boltz + 0.05, rtol=1e-5)
+    assert got.min() >= 0.05 - 1e-7
+    np.testing.assert_allclose(got.sum(-1), 1.0, rtol=1e-6)
+
+
+def test_mc_control_regresses_q_of_the_taken_action_only():
+    import functools
+
+    import jax
+
+    from sarnet_jax.algos.reinforce import make_trainer
+    from sarnet_jax.algos.reinforce.train import act_mc_control, rollout_episodes
+    from sarnet_jax.algos.td3 import TeamModel
+
+    cfg = sarnet_preset(model=TeamModel("commnet", {"encoder_units": 8, "lstm_units": 8}), num_envs=3,
+                        updates_per_epoch=2, num_epochs=1, eval_envs=0, update="mc_control", explore_eps=0.2)
+    hp = HParams.from_config(cfg)
+    c = coefficients(cfg, hp, 7)
+    assert (float(c.policy), float(c.entropy)) == (0.0, 0.0)  # no policy-gradient or entropy term
+    trainer = make_trainer(cfg)
+    ctx = trainer.context
+    runner = trainer.init(jax.random.key(1))
+    act = functools.partial(act_mc_control, ctx, hp)
+    records = rollout_episodes(ctx, act, runner.train.params, ctx.env_params, jax.random.key(2), 3, 1)
+    # the recorded "value" is Q(s, a) of the action drawn, read from the model's logits
+    key = jax.random.key(3)
+    carry = ctx.model.initial_carry((3,), ctx.num_agents)
+    obs = jnp.zeros((3, ctx.num_agents, ctx.obs_dim))
+    alive = jnp.ones((3, ctx.num_agents), bool)
+    _, action, _, q_taken, _, _ = act(runner.train.params, carry, obs, alive, key)
+    _, out = ctx.model.apply(runner.train.params, carry, obs, alive, jax.random.split(key)[0], True)
+    np.testing.assert_allclose(np.asarray(q_taken), np.take_along_axis(np.asarray(out.logits), np.asarray(action)[..., None], -1)[..., 0])
+    assert records.value.shape == records.reward.shape
+    runner, metrics = jax.jit(trainer.train_segment)(runner)
+    # the loss is the regression alone (the policy term, still reported, has weight 0)
+    assert np.isfinite(float(metrics["loss/value"]))
+    assert float(metrics["loss/total"]) == pytest.approx(cfg.value_coeff * float(metrics["loss/value"]), rel=1e-5)
+
+
+def test_mc_control_rejects_a_learned_gate():
+    from sarnet_jax.algos.td3 import TeamModel
+
+    with pytest.raises(ConfigError, match="Monte-Carlo control has no action value for ic3net's learned gate"):
+        sarnet_preset(model=TeamModel("ic3net", {"gate": "learned", "gate_mode": "sample"}), update="mc_control")
+    with pytest.raises(ConfigError, match=r"ReinforceConfig\.explore_eps must be in"):
+        sarnet_preset(update="mc_control", explore_eps=1.5)

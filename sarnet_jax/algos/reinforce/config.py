@@ -38,7 +38,7 @@ ENTROPY_MASKS = ("loss", "pre")
 NORMALIZERS = ("steps", "alive")
 OPTIMIZERS = ("rmsprop", "adam")
 #: the update rule: REINFORCE through the rollout, or PPO over stored rollouts
-UPDATES = ("reinforce", "ppo")
+UPDATES = ("reinforce", "ppo", "mc_control")
 #: the traffic junction's per-step ``info`` keys the trainer reads when present;
 #: an environment without them (the particle environments) has every slot alive,
 #: no slot completing, and no success metric (:func:`~.train.make_context`)
@@ -83,7 +83,10 @@ class ReinforceConfig(Config):
 
     # ----------------------------------------------------------------- update
     #: ``"reinforce"``: one gradient step through the rollout per update;
-    #: ``"ppo"``: the clipped-surrogate PPO update over the stored rollout
+    #: ``"ppo"``: the clipped-surrogate PPO update over the stored rollout;
+    #: ``"mc_control"``: on-policy Monte-Carlo control — the action logits are
+    #: action values Q(s, ·) regressed on the returns of the taken actions, and
+    #: the cars act ε-soft Boltzmann on them (``q_temperature``, ``explore_eps``)
     update: str = "reinforce"
     #: PPO: passes over each update's rollout
     ppo_epochs: int = 4
@@ -132,6 +135,10 @@ class ReinforceConfig(Config):
     #: PPO's value clip: the new value may move ``±value_clip_eps`` from the rollout's
     #: before the clipped error counts (a large value switches the clipping off)
     value_clip_eps: float = 0.2
+    #: Monte-Carlo control: Boltzmann temperature of the behaviour policy on Q (reward units)
+    q_temperature: float = 1.0
+    #: Monte-Carlo control: the uniform share of the behaviour policy (every action ≥ ε/A)
+    explore_eps: float = 0.05
 
     # ------------------------------------------------------- optimiser (static)
     optimizer: str = "adam"
@@ -171,6 +178,8 @@ class ReinforceConfig(Config):
         check_float(self.entropy_final, "entropy_final", low=0.0, owner=own)
         check_positive(self.entropy_target, "entropy_target", owner=own)
         check_positive(self.entropy_coeff_lr, "entropy_coeff_lr", owner=own)
+        check_positive(self.q_temperature, "q_temperature", owner=own)
+        check_float(self.explore_eps, "explore_eps", low=0.0, high=1.0, owner=own)
         if self.adaptive_entropy and self.entropy_anneal_updates:
             raise ConfigError(
                 f"{own}.adaptive_entropy and {own}.entropy_anneal_updates={self.entropy_anneal_updates} "
@@ -223,6 +232,11 @@ class ReinforceConfig(Config):
         except (TypeError, ValueError) as err:
             raise ConfigError(f"{own}.model.kwargs={dict(spec.kwargs)} rejected by model {spec.name!r}: {err}") from err
         cfg = model.config
+        if self.update == "mc_control" and getattr(cfg, "gate", None) == "learned":
+            raise ConfigError(
+                f"{own}.model: Monte-Carlo control has no action value for {spec.name}'s learned gate; use "
+                "TeamModel('ic3net', {'gate': 'always'}) (IC3Net's traffic-junction setting) or another update"
+            )
         if getattr(cfg, "gate", None) == "learned" and getattr(cfg, "gate_mode", None) != "sample":
             raise ConfigError(
                 f"{own}.model: a learned {spec.name} gate must use gate_mode='sample' under {self.update} "

@@ -68,6 +68,8 @@ class HParams:
     gae_lambda: jax.Array
     clip_eps: jax.Array
     value_clip_eps: jax.Array
+    q_temperature: jax.Array
+    explore_eps: jax.Array
 
     @classmethod
     def from_config(cls, config: ReinforceConfig) -> HParams:
@@ -294,6 +296,32 @@ def act_policy(
     return carry, action, log_prob, out.value, entropy, out.gate
 
 
+def behaviour_logits(q: jax.Array, temperature: jax.Array, eps: jax.Array) -> jax.Array:
+    """``log((1 − ε)·softmax(Q/τ) + ε/A)``: the ε-soft Boltzmann policy on the
+    action values ``q: [..., A]`` (Monte-Carlo control's behaviour policy)."""
+    probs = (1.0 - eps) * jax.nn.softmax(q / temperature, axis=-1) + eps / q.shape[-1]
+    return jnp.log(probs)
+
+
+def act_mc_control(
+    ctx: Context, hparams: HParams, params: Tree, carry: Any, obs: jax.Array, alive: jax.Array, key: jax.Array
+):
+    """One training step of Monte-Carlo control: the model's logits are the
+    action values ``Q(s, ·)``; the action is drawn from
+    :func:`behaviour_logits`; the returned "value" is ``Q(s, a)`` of the drawn
+    action (differentiable), which the value term of the loss regresses on the
+    return — a regression whose gradient does not shrink with the action's
+    probability, unlike a policy gradient's. Log-probability and entropy are
+    the behaviour policy's (diagnostics; the policy term is off)."""
+    key_model, key_action = jax.random.split(key)
+    carry, out = ctx.model.apply(params, carry, obs, alive, key_model, True)
+    logits = behaviour_logits(out.logits, hparams.q_temperature, hparams.explore_eps)
+    action = jax.random.categorical(key_action, logits, axis=-1).astype(jnp.int32)
+    q_taken = jnp.take_along_axis(out.logits, action[..., None], axis=-1)[..., 0]
+    log_prob, entropy = _head_terms(logits, action)
+    return carry, action, jax.lax.stop_gradient(log_prob), q_taken, jax.lax.stop_gradient(entropy), out.gate
+
+
 def act_fixed(ctx: Context, action: int, params: Tree, carry: Any, obs: jax.Array, alive: jax.Array, key: jax.Array):
     """A constant action for every slot (e.g. the always-GAS baseline); no model."""
     del params, alive, key
@@ -503,7 +531,8 @@ def coefficients(
       run at the full rate)."""
     u = jnp.asarray(updates, jnp.int32)
     warm = config.value_warmup_updates
-    policy_on = (u >= warm).astype(jnp.float32)
+    # Monte-Carlo control trains only the regression of Q(s, a) (the value term)
+    policy_on = (u >= warm).astype(jnp.float32) * (0.0 if config.update == "mc_control" else 1.0)
     after = jnp.maximum(u - warm, 0)
     if config.adaptive_entropy:
         if log_entropy_coeff is None:
@@ -563,7 +592,10 @@ def update_loss(
     """Roll out one update's episodes with ``params`` and return the REINFORCE
     loss (differentiable in ``params``) with its terms and the records."""
     cfg = ctx.config
-    act = functools.partial(act_policy, ctx, True, False)
+    if cfg.update == "mc_control":
+        act = functools.partial(act_mc_control, ctx, hparams)
+    else:
+        act = functools.partial(act_policy, ctx, True, False)
     records = rollout_episodes(ctx, act, params, env_params, key, cfg.num_envs, cfg.episodes_per_update)
     terms, _, _ = records_loss(cfg, records, hparams, ctx.episode_len, coeffs)
     return terms.loss, (terms, records)
