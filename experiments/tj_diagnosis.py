@@ -212,6 +212,9 @@ def measure_training(config_path: str, overrides: dict[str, Any], seed: int, dia
         rows.append({
             "segment": s, "env_steps": int(metrics["env_steps"]), "wall_s": round(time.time() - start, 1),
             "train_success": float(metrics["train/success"]), "entropy": float(metrics["entropy"]),
+            "eval_success": float(metrics["eval/success"]) if "eval/success" in metrics else None,
+            "eval_steps_before_first_crash": (float(metrics["eval/steps_before_first_crash"])
+                                              if "eval/steps_before_first_crash" in metrics else None),
             "p_brake_conflict_pos2": mean(near & cls["conflict"]),
             "p_brake_no_conflict_pos2": mean(near & ~cls["conflict"] & ~cls["merged"]),
             "p_brake_merged": mean(cls["merged"]), "p_brake_lone": mean(alive & ~cls["merged"]),

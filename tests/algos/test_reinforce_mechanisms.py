@@ -186,7 +186,7 @@ def test_mc_control_regresses_q_of_the_taken_action_only():
     trainer = make_trainer(cfg)
     ctx = trainer.context
     runner = trainer.init(jax.random.key(1))
-    act = functools.partial(act_mc_control, ctx, hp)
+    act = functools.partial(act_mc_control, ctx, hp.q_temperature, hp.explore_eps)
     records = rollout_episodes(ctx, act, runner.train.params, ctx.env_params, jax.random.key(2), 3, 1)
     # the recorded "value" is Q(s, a) of the action drawn, read from the model's logits
     key = jax.random.key(3)
@@ -201,6 +201,13 @@ def test_mc_control_regresses_q_of_the_taken_action_only():
     # the loss is the regression alone (the policy term, still reported, has weight 0)
     assert np.isfinite(float(metrics["loss/value"]))
     assert float(metrics["loss/total"]) == pytest.approx(cfg.value_coeff * float(metrics["loss/value"]), rel=1e-5)
+
+
+def test_mc_control_exploration_anneal():
+    cfg = sarnet_preset(update="mc_control", explore_eps=0.2, explore_eps_final=0.02, explore_anneal_updates=10)
+    hp = HParams.from_config(cfg)
+    eps = [float(coefficients(cfg, hp, u).explore_eps) for u in (0, 5, 10, 50)]
+    np.testing.assert_allclose(eps, [0.2, 0.11, 0.02, 0.02], rtol=1e-5)
 
 
 def test_mc_control_rejects_a_learned_gate():

@@ -112,6 +112,8 @@ class ReinforceConfig(Config):
     adaptive_entropy: bool = False
     #: the first updates train only the value head (policy and entropy terms off)
     value_warmup_updates: int = 0
+    #: Monte-Carlo control: anneal ε linearly to ``explore_eps_final`` over this many updates (0: constant)
+    explore_anneal_updates: int = 0
     #: linear learning-rate warm-up from ``learning_rate / lr_warmup_updates`` (0: none)
     lr_warmup_updates: int = 0
 
@@ -139,6 +141,8 @@ class ReinforceConfig(Config):
     q_temperature: float = 1.0
     #: Monte-Carlo control: the uniform share of the behaviour policy (every action ≥ ε/A)
     explore_eps: float = 0.05
+    #: Monte-Carlo control: ε at the end of its anneal (``explore_anneal_updates`` > 0)
+    explore_eps_final: float = 0.0
 
     # ------------------------------------------------------- optimiser (static)
     optimizer: str = "adam"
@@ -157,7 +161,8 @@ class ReinforceConfig(Config):
         for name in ("num_envs", "episodes_per_update", "updates_per_epoch", "num_epochs",
                      "epochs_per_segment", "detach_gap", "ppo_epochs", "num_minibatches"):
             check_int(getattr(self, name), name, owner=own)
-        for name in ("eval_envs", "entropy_anneal_updates", "value_warmup_updates", "lr_warmup_updates"):
+        for name in ("eval_envs", "entropy_anneal_updates", "value_warmup_updates", "lr_warmup_updates",
+                     "explore_anneal_updates"):
             check_int(getattr(self, name), name, minimum=0, owner=own)
         check_divides(self.epochs_per_segment, "epochs_per_segment", self.num_epochs, "num_epochs", owner=own)
         for name in ("eval_greedy", "normalize_advantages", "rms_bias_correction", "adaptive_entropy"):
@@ -180,6 +185,7 @@ class ReinforceConfig(Config):
         check_positive(self.entropy_coeff_lr, "entropy_coeff_lr", owner=own)
         check_positive(self.q_temperature, "q_temperature", owner=own)
         check_float(self.explore_eps, "explore_eps", low=0.0, high=1.0, owner=own)
+        check_float(self.explore_eps_final, "explore_eps_final", low=0.0, high=1.0, owner=own)
         if self.adaptive_entropy and self.entropy_anneal_updates:
             raise ConfigError(
                 f"{own}.adaptive_entropy and {own}.entropy_anneal_updates={self.entropy_anneal_updates} "

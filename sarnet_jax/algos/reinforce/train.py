@@ -70,6 +70,7 @@ class HParams:
     value_clip_eps: jax.Array
     q_temperature: jax.Array
     explore_eps: jax.Array
+    explore_eps_final: jax.Array
 
     @classmethod
     def from_config(cls, config: ReinforceConfig) -> HParams:
@@ -304,7 +305,14 @@ def behaviour_logits(q: jax.Array, temperature: jax.Array, eps: jax.Array) -> ja
 
 
 def act_mc_control(
-    ctx: Context, hparams: HParams, params: Tree, carry: Any, obs: jax.Array, alive: jax.Array, key: jax.Array
+    ctx: Context,
+    temperature: jax.Array,
+    eps: jax.Array,
+    params: Tree,
+    carry: Any,
+    obs: jax.Array,
+    alive: jax.Array,
+    key: jax.Array,
 ):
     """One training step of Monte-Carlo control: the model's logits are the
     action values ``Q(s, ·)``; the action is drawn from
@@ -315,7 +323,7 @@ def act_mc_control(
     the behaviour policy's (diagnostics; the policy term is off)."""
     key_model, key_action = jax.random.split(key)
     carry, out = ctx.model.apply(params, carry, obs, alive, key_model, True)
-    logits = behaviour_logits(out.logits, hparams.q_temperature, hparams.explore_eps)
+    logits = behaviour_logits(out.logits, temperature, eps)
     action = jax.random.categorical(key_action, logits, axis=-1).astype(jnp.int32)
     q_taken = jnp.take_along_axis(out.logits, action[..., None], axis=-1)[..., 0]
     log_prob, entropy = _head_terms(logits, action)
@@ -476,6 +484,8 @@ class Coefficients:
     policy: jax.Array
     entropy: jax.Array
     learning_rate: jax.Array
+    #: Monte-Carlo control's uniform share of the behaviour policy
+    explore_eps: jax.Array
 
 
 def _ramp(updates: jax.Array, length: int) -> jax.Array:
@@ -528,7 +538,9 @@ def coefficients(
       weight :func:`next_log_entropy_coeff` adapts) instead;
     - learning rate: ``learning_rate · min(1, (u + 1) / lr_warmup_updates)``,
       ``u`` counting from the end of the value warm-up (the value-only updates
-      run at the full rate)."""
+      run at the full rate);
+    - Monte-Carlo control's ε: ``explore_eps`` → ``explore_eps_final``
+      linearly over the first ``explore_anneal_updates`` updates, then held."""
     u = jnp.asarray(updates, jnp.int32)
     warm = config.value_warmup_updates
     # Monte-Carlo control trains only the regression of Q(s, a) (the value term)
@@ -544,8 +556,14 @@ def coefficients(
         frac = jnp.minimum(1.0, after.astype(jnp.float32) / config.entropy_anneal_updates)
         entropy = hparams.entropy_coeff + frac * (hparams.entropy_final - hparams.entropy_coeff)
     lr_scale = jnp.where(policy_on > 0, _ramp(after, config.lr_warmup_updates), 1.0)
+    if config.explore_anneal_updates == 0:
+        eps = hparams.explore_eps
+    else:
+        frac = jnp.minimum(1.0, u.astype(jnp.float32) / config.explore_anneal_updates)
+        eps = hparams.explore_eps + frac * (hparams.explore_eps_final - hparams.explore_eps)
     return Coefficients(
-        policy=policy_on, entropy=policy_on * entropy, learning_rate=hparams.learning_rate * lr_scale
+        policy=policy_on, entropy=policy_on * entropy, learning_rate=hparams.learning_rate * lr_scale,
+        explore_eps=eps,
     )
 
 
@@ -593,7 +611,7 @@ def update_loss(
     loss (differentiable in ``params``) with its terms and the records."""
     cfg = ctx.config
     if cfg.update == "mc_control":
-        act = functools.partial(act_mc_control, ctx, hparams)
+        act = functools.partial(act_mc_control, ctx, hparams.q_temperature, coeffs.explore_eps)
     else:
         act = functools.partial(act_policy, ctx, True, False)
     records = rollout_episodes(ctx, act, params, env_params, key, cfg.num_envs, cfg.episodes_per_update)
@@ -622,6 +640,7 @@ def update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[Runne
         "grad_norm": grad_norm,
         "coeff/entropy": coeffs.entropy,
         "coeff/learning_rate": coeffs.learning_rate,
+        "coeff/explore_eps": coeffs.explore_eps,
         "add_rate": env_params.add_rate() if hasattr(env_params, "add_rate") else jnp.float32(jnp.nan),
     }
     if records.gate is not None:
