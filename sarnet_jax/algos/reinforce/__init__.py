@@ -1,6 +1,7 @@
 """The on-policy trainer: REINFORCE with a learned value baseline for the
-traffic junction, or PPO (``ReinforceConfig.update``), on the traffic junction
-and on single-team particle environments with discrete actions.
+traffic junction, PPO, or on-policy Monte-Carlo control
+(``ReinforceConfig.update``), on the traffic junction and on single-team
+particle environments with discrete actions.
 
 REINFORCE (``update="reinforce"``, ``traffic_junction.md`` §2.4,
 ``sarnet_original.md`` §4.4):
@@ -49,6 +50,28 @@ loop, checkpoints and sweeps:
 - traced hyperparameters ``gae_lambda``, ``clip_eps``, ``value_clip_eps`` in
   :class:`HParams`; IC3Net's learned gate is replayed as a stored action, so
   its log-probability joins the action's as in REINFORCE.
+
+Monte-Carlo control (``update="mc_control"``, a deviation from the paper's
+REINFORCE, documented in ``experiments/results/tj_diagnosis/README.md``): the
+model's action logits are read as action values ``Q(s, ·)``; the cars act
+ε-soft Boltzmann on them (:func:`~.train.behaviour_logits`: temperature
+``q_temperature``, uniform share ``explore_eps`` annealed to
+``explore_eps_final`` over ``explore_anneal_updates``); the loss is the value
+term alone, ``Σ mask·(Q(s, a) − R)²`` on the action taken, through the same
+rollout, returns and masks as REINFORCE; evaluation is greedy in Q. Why: a
+policy gradient moves an action's logit by ``π(1 − π)·A`` in expectation, so
+on the junction, where an unneeded brake is heavily punished, every brake logit
+collapses before the few states where braking pays (a rear-end merge, a
+conflict at the junction) separate; a regression on the taken action's return
+keeps a constant-size step for rare actions.
+
+Switchable pieces against the collapse, each tested by itself (all off in the
+presets): ``normalize_advantages`` (per batch over trained entries),
+``entropy_mask="pre"`` (the bonus over the cars the model saw),
+``entropy_anneal_updates``/``entropy_final`` (a linear anneal),
+``adaptive_entropy`` (the weight adapts to hold ``entropy_target``),
+``value_warmup_updates`` (value-only first updates), ``lr_warmup_updates``,
+``rms_bias_correction`` (RMSprop without PyTorch's 5.8× first steps).
 
 Environments without the junction's ``info`` keys (alive / is_completed /
 success; e.g. ``simple_spread`` with discrete actions, or ``jaxmarl`` with
