@@ -233,7 +233,7 @@ def test_one_epoch_one_minibatch_gradient_is_the_unclipped_surrogate_gradient():
 @pytest.mark.parametrize(
     "changes, match",
     [
-        (dict(update="a2c"), r"ReinforceConfig\.update must be one of \['reinforce', 'ppo'\]"),
+        (dict(update="a2c"), r"ReinforceConfig\.update must be one of \['reinforce', 'ppo', 'mc_control'\]"),
         (dict(update="ppo", num_minibatches=3), r"ReinforceConfig\.num_minibatches=3 must divide ReinforceConfig\.num_envs=50"),
         (dict(update="ppo", ppo_epochs=0), r"ReinforceConfig\.ppo_epochs must be >= 1"),
         (dict(update="ppo", num_minibatches=2.0), r"ReinforceConfig\.num_minibatches must be an int"),

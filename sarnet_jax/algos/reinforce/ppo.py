@@ -56,8 +56,8 @@ from sarnet_jax.algos.reinforce.train import (
     coefficients,
     curriculum_params,
     episode_mask,
-    episode_stats,
     next_train_state,
+    update_metrics,
     policy_terms,
     rollout_episodes,
 )
@@ -365,23 +365,11 @@ def ppo_update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[R
     done, per_minibatch = jax.lax.scan(body, start, None, cfg.ppo_epochs)
     terms = jax.tree.map(jnp.mean, per_minibatch.terms)
     metrics = {
-        **{f"train/{k}": v for k, v in episode_stats(records, ctx.episode_len).items()},
-        "loss/total": terms.loss,
-        "loss/policy": terms.policy_loss,
-        "loss/value": terms.value_loss,
-        "entropy": terms.entropy,
-        "advantage": terms.mean_advantage,
-        "grad_norm": jnp.mean(per_minibatch.grad_norm),
-        "coeff/entropy": coeffs.entropy,
-        "coeff/learning_rate": coeffs.learning_rate,
-        "add_rate": env_params.add_rate() if hasattr(env_params, "add_rate") else jnp.float32(jnp.nan),
+        **update_metrics(ctx, records, terms, jnp.mean(per_minibatch.grad_norm), coeffs, env_params),
         "ppo/approx_kl": terms.approx_kl,
         "ppo/clip_fraction": terms.clip_fraction,
         "ppo/value_clip_fraction": terms.value_clip_fraction,
     }
-    if records.gate is not None:
-        alive = records.alive.astype(jnp.float32)
-        metrics["comm_rate"] = jnp.sum(records.gate * alive) / jnp.maximum(jnp.sum(alive), 1.0)
     runner = runner.replace(
         train=next_train_state(ctx, runner, done.params, done.opt_state, terms.entropy),
         key=key,

@@ -630,6 +630,21 @@ def update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[Runne
     )(train.params, runner.hparams, coeffs, env_params, key_roll)
     params, opt_state = optimizer_step(ctx.optimizer, train.params, grads, train.opt_state, coeffs.learning_rate)
     grad_norm = jnp.sqrt(sum(jnp.sum(jnp.square(g)) for g in jax.tree.leaves(grads)))
+    metrics = update_metrics(ctx, records, terms, grad_norm, coeffs, env_params)
+    runner = runner.replace(
+        train=next_train_state(ctx, runner, params, opt_state, terms.entropy),
+        key=key,
+        env_steps=runner.env_steps + ctx.steps_per_update,
+    )
+    return runner, metrics
+
+
+def update_metrics(
+    ctx: Context, records: StepRecord, terms: Any, grad_norm: jax.Array, coeffs: Coefficients, env_params: Any
+) -> dict[str, jax.Array]:
+    """The scalars every update reports (REINFORCE, PPO, Monte-Carlo control):
+    the training episodes' statistics, the loss terms, the gradient norm, the
+    scheduled coefficients, the add rate and IC3Net's talk rate."""
     metrics = {
         **{f"train/{k}": v for k, v in episode_stats(records, ctx.episode_len).items()},
         "loss/total": terms.loss,
@@ -646,12 +661,7 @@ def update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[Runne
     if records.gate is not None:
         alive = records.alive.astype(jnp.float32)
         metrics["comm_rate"] = jnp.sum(records.gate * alive) / jnp.maximum(jnp.sum(alive), 1.0)
-    runner = runner.replace(
-        train=next_train_state(ctx, runner, params, opt_state, terms.entropy),
-        key=key,
-        env_steps=runner.env_steps + ctx.steps_per_update,
-    )
-    return runner, metrics
+    return metrics
 
 
 def next_train_state(
