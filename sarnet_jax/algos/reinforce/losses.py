@@ -101,6 +101,17 @@ def normalized_advantages(adv: jax.Array, mask: jax.Array, eps: float = 1e-8) ->
     return (adv - mean) / (jnp.sqrt(var) + eps)
 
 
+def _trained_entries(
+    mask: jax.Array, entropy_mask: jax.Array | None, adv: jax.Array, normalize: bool
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """``(mask, entropy mask, advantages)`` as float32 arrays: the entropy mask
+    defaults to the loss mask; the advantages are standardised over the
+    trained entries when ``normalize``."""
+    mask = jnp.asarray(mask, jnp.float32)
+    emask = mask if entropy_mask is None else jnp.asarray(entropy_mask, jnp.float32)
+    return mask, emask, normalized_advantages(adv, mask) if normalize else adv
+
+
 def reinforce_loss(
     log_prob: jax.Array,
     value: jax.Array,
@@ -137,11 +148,8 @@ def reinforce_loss(
         the model saw even when the loss uses the post-step mask.
       normalize_advantages: standardise ``A`` over the trained entries first.
     """
-    mask = jnp.asarray(mask, jnp.float32)
-    emask = mask if entropy_mask is None else jnp.asarray(entropy_mask, jnp.float32)
-    adv = returns - jax.lax.stop_gradient(value)
-    if normalize_advantages:
-        adv = normalized_advantages(adv, mask)
+    mask, emask, adv = _trained_entries(mask, entropy_mask, returns - jax.lax.stop_gradient(value),
+                                        normalize_advantages)
     policy = jnp.sum(mask * (-adv * log_prob))
     value_l = jnp.sum(mask * jnp.square(value - returns))
     ent = jnp.sum(emask * entropy)
@@ -297,11 +305,7 @@ def ppo_loss(
       normalize_advantages: standardise ``A`` over this minibatch's trained
         entries first (:func:`normalized_advantages`).
     """
-    mask = jnp.asarray(mask, jnp.float32)
-    emask = mask if entropy_mask is None else jnp.asarray(entropy_mask, jnp.float32)
-    adv = jax.lax.stop_gradient(advantages)
-    if normalize_advantages:
-        adv = normalized_advantages(adv, mask)
+    mask, emask, adv = _trained_entries(mask, entropy_mask, jax.lax.stop_gradient(advantages), normalize_advantages)
     log_ratio = log_prob - jax.lax.stop_gradient(old_log_prob)
     ratio = jnp.exp(log_ratio)
     clipped_ratio = jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps)
