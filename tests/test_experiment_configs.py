@@ -10,7 +10,8 @@ from experiments.tables import markdown
 from sarnet_jax.algos.reinforce import ReinforceConfig
 from sarnet_jax.algos.td3 import TD3Config
 
-EXPECTED_CELLS = {"table1": 10, "table2": 25, "deception": 5, "memory": 2, "attention": 1}
+EXPECTED_CELLS = {"table1": 10, "table2": 28, "deception": 5, "memory": 2, "attention": 1}
+# table2: 10 predator-prey cells, 15 junction cells and IC3Net's learned-gate row for each junction size
 
 
 @pytest.mark.parametrize("table", configs.TABLES)
@@ -44,7 +45,12 @@ def test_table2_teams_and_tj_budget():
     pp = cells["pp12v4/tarmac"].config
     assert pp.model_for("predators").name == "tarmac" and pp.model_for("prey").name == "commnet"
     tj = cells["tj10/ic3net"].config
-    assert tj.env == "tj10" and tj.model.kwargs["gate_mode"] == "sample"
+    # IC3Net's junction runs force the gate on; the learned gate is its own, labelled row
+    assert tj.env == "tj10" and dict(tj.model.kwargs) == {"gate": "always"}
+    learned = cells["tj10/ic3net-learned-gate"]
+    assert dict(learned.config.model.kwargs) == {"gate": "learned", "gate_mode": "sample"}
+    assert "learned gate" in learned.label and learned.paper == {k: None for k in learned.paper}
+    assert cells["tj6/ic3net"].paper[next(iter(cells["tj6/ic3net"].paper))] is not None
     # 200k steps / (50 envs x 40 steps x 10 updates) = 10 epochs
     assert tj.num_epochs == 10
 

@@ -171,14 +171,22 @@ def td3_config(
     )
 
 
-def reinforce_config(env: str, model: str, *, budget: int, quick: bool = False, paper_scale: bool = False) -> Config:
+def reinforce_config(
+    env: str, model: str, *, budget: int, quick: bool = False, paper_scale: bool = False, gate: str = "always"
+) -> Config:
     """SARNet's REINFORCE setting (:func:`~sarnet_jax.algos.reinforce.sarnet_preset`)
-    for ``budget`` environment steps; IC3Net's learned gate is sampled."""
+    for ``budget`` environment steps. IC3Net's gate: ``"always"`` (forced on,
+    IC3Net's ``comm_action_one`` for the traffic junction, as the paper's
+    numbers were made) or ``"learned"`` (a sampled gate action)."""
     import envs
     from sarnet_jax.algos.reinforce import sarnet_preset
     from sarnet_jax.algos.td3 import TeamModel
 
-    kwargs = {"gate": "learned", "gate_mode": "sample"} if model == "ic3net" else {}
+    if gate not in ("always", "learned"):
+        raise ValueError(f"reinforce_config: gate must be 'always' or 'learned', got {gate!r}")
+    kwargs = {}
+    if model == "ic3net":
+        kwargs = {"gate": "always"} if gate == "always" else {"gate": "learned", "gate_mode": "sample"}
     spec = TeamModel(model, kwargs)
     if quick:
         return sarnet_preset(env=env, model=spec, num_envs=4, updates_per_epoch=2, num_epochs=2, eval_envs=4)
@@ -266,12 +274,20 @@ def cells(
                 add(f"pp{p}v{q}/{m}", f"PP {p}v{q} {MODELS[m]}", "td3",
                     td3("predator_prey", {"num_predators": p, "num_prey": q}, m, team_models={"prey": prey}),
                     MPE_EVAL, PP_COLUMNS, PAPER_BUDGET, "prey: CommNet, trained alongside")
+        tj_note = "categorical actions at evaluation (as the original); the paper's TJ10/TJ20 budgets are unknown"
         for n in (6, 10, 20):
             for m in chosen:
+                # IC3Net's traffic-junction runs force the gate on (its ``comm_action_one``)
                 add(f"tj{n}/{m}", f"TJ N={n} {MODELS[m]}", "reinforce",
                     reinforce_config(f"tj{n}", m, budget=budget, quick=quick, paper_scale=paper_scale),
                     TJ_EVAL, TJ_COLUMNS, PAPER_TJ_BUDGET if n == 6 else None,
-                    "categorical actions at evaluation (as the original); the paper's TJ10/TJ20 budgets are unknown")
+                    tj_note + ("; IC3Net's gate forced on, as IC3Net's own junction runs" if m == "ic3net" else ""))
+                if m == "ic3net":
+                    add(f"tj{n}/ic3net-learned-gate", f"TJ N={n} IC3Net (learned gate)", "reinforce",
+                        reinforce_config(f"tj{n}", m, budget=budget, quick=quick, paper_scale=paper_scale,
+                                         gate="learned"),
+                        TJ_EVAL, TJ_COLUMNS, PAPER_TJ_BUDGET if n == 6 else None,
+                        tj_note + "; the gate sampled as an action (not how the paper's numbers were made)")
     elif table == "deception":
         for m in chosen:
             add(f"pd4v2/{m}", f"PD 4v2 {MODELS[m]}", "td3",
