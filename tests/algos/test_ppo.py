@@ -280,7 +280,13 @@ def compiled_train():
     return get
 
 
-@pytest.mark.parametrize("name", list(RUNS))
+#: the runs kept out of the default suite for its time budget (``pytest -m slow`` runs them)
+SLOW_RUNS = ("tj_ppo_ic3net_gate", "cn_reinforce", "jaxmarl_ppo")
+
+
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_RUNS else n for n in RUNS]
+)
 def test_tiny_runs_are_finite_and_deterministic(name, compiled_train):
     if name.startswith("jaxmarl"):
         pytest.importorskip("jaxmarl")
