@@ -97,7 +97,7 @@ def test_bias_corrected_rmsprop_first_step_is_lr_sized():
 def test_adaptive_entropy_weight_moves_towards_the_target_and_is_bounded():
     cfg = sarnet_preset(adaptive_entropy=True, entropy_coeff=0.05, entropy_target=0.2, entropy_coeff_lr=0.1)
     hp = HParams.from_config(cfg)
-    log_c = initial_log_entropy_coeff(cfg, hp)
+    log_c = initial_log_entropy_coeff(hp)
     assert float(jnp.exp(log_c)) == pytest.approx(0.05, rel=1e-6)
     # the schedule reads the adapted weight (0 during a value warm-up, as the fixed weight)
     assert float(coefficients(cfg, hp, 5, log_c + 1.0).entropy) == pytest.approx(0.05 * np.e, rel=1e-5)
@@ -208,6 +208,10 @@ def test_mc_control_exploration_anneal():
     hp = HParams.from_config(cfg)
     eps = [float(coefficients(cfg, hp, u).explore_eps) for u in (0, 5, 10, 50)]
     np.testing.assert_allclose(eps, [0.2, 0.11, 0.02, 0.02], rtol=1e-5)
+    # the learning-rate warm-up follows the value warm-up, also when the policy weight is 0
+    warm = sarnet_preset(update="mc_control", value_warmup_updates=2, lr_warmup_updates=4, learning_rate=1e-3)
+    lr = [float(coefficients(warm, HParams.from_config(warm), u).learning_rate) for u in range(7)]
+    np.testing.assert_allclose(lr, [1e-3, 1e-3, 2.5e-4, 5e-4, 7.5e-4, 1e-3, 1e-3], rtol=1e-6)
 
 
 def test_mc_control_rejects_a_learned_gate():

@@ -43,6 +43,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import optax
 from flax import struct
 
 from sarnet_jax.algos.reinforce.losses import PPOLossTerms, gae_advantages, ppo_loss
@@ -56,10 +57,12 @@ from sarnet_jax.algos.reinforce.train import (
     coefficients,
     curriculum_params,
     episode_mask,
+    loss_masks,
+    loss_normalizer,
     next_train_state,
-    update_metrics,
     policy_terms,
     rollout_episodes,
+    update_metrics,
 )
 from sarnet_jax.training.optim import optimizer_step
 
@@ -167,8 +170,7 @@ def prepare_batch(ctx: Context, records: StepRecord, hparams: HParams) -> PPOBat
     gap, episode_len = cfg.detach_gap, ctx.episode_len
     steps, num_envs = records.reward.shape[:2]
     em = episode_mask(episode_len, steps // episode_len, num_envs)
-    mask = (records.next_alive if cfg.loss_mask == "post" else records.alive).astype(jnp.float32)
-    entropy_mask = records.alive.astype(jnp.float32) if cfg.entropy_mask == "pre" else mask
+    mask, entropy_mask = loss_masks(cfg, records)
     advantage, target = gae_advantages(
         records.reward, records.value, em, records.completed, mask,
         hparams.gamma, hparams.gae_lambda, hparams.mean_ratio,
@@ -283,11 +285,8 @@ def minibatch_loss(
     trained entries (``"alive"``)."""
     cfg = ctx.config
     new = reevaluate(ctx, params, batch)
-    if cfg.normalizer == "steps":
-        num_envs = batch.action.shape[2]
-        normalizer = jnp.float32(cfg.episodes_per_update * ctx.episode_len * num_envs)
-    else:
-        normalizer = jnp.maximum(jnp.sum(batch.mask), 1.0)
+    # the minibatch's env steps: K·T per environment (the chunks' padding excluded)
+    normalizer = loss_normalizer(cfg, batch.mask, cfg.episodes_per_update * ctx.episode_len * batch.action.shape[2])
     terms = ppo_loss(
         new.log_prob, batch.log_prob, new.value, batch.value, batch.advantage, batch.target,
         batch.mask, new.entropy, hparams.clip_eps, hparams.value_clip_eps,
@@ -329,7 +328,7 @@ def minibatch_step(
     loss_fn = functools.partial(minibatch_loss, ctx, hparams=hparams, coeffs=coeffs, batch=select_envs(batch, envs))
     (_, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(carry.params)
     params, opt_state = optimizer_step(ctx.optimizer, carry.params, grads, carry.opt_state, coeffs.learning_rate)
-    grad_norm = jnp.sqrt(sum(jnp.sum(jnp.square(g)) for g in jax.tree.leaves(grads)))
+    grad_norm = optax.global_norm(grads)
     return carry.replace(params=params, opt_state=opt_state), MinibatchMetrics(terms=terms, grad_norm=grad_norm)
 
 

@@ -38,6 +38,7 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import optax
 from flax import struct
 
 import envs
@@ -488,6 +489,15 @@ class Coefficients:
     explore_eps: jax.Array
 
 
+def _anneal(start: jax.Array, end: jax.Array, done: jax.Array, length: int) -> jax.Array:
+    """``start → end`` linearly over ``length`` steps, ``done`` steps in, then
+    held at ``end`` (``start`` when ``length`` is 0)."""
+    if length == 0:
+        return start
+    frac = jnp.minimum(1.0, jnp.asarray(done, jnp.float32) / length)
+    return start + frac * (end - start)
+
+
 def _ramp(updates: jax.Array, length: int) -> jax.Array:
     """``min(1, (updates + 1) / length)``: 1/length at the first update, 1 from
     update ``length − 1`` on (1 when ``length`` is 0)."""
@@ -500,7 +510,7 @@ def _ramp(updates: jax.Array, length: int) -> jax.Array:
 ADAPTIVE_ENTROPY_RANGE = (1e-4, 10.0)
 
 
-def initial_log_entropy_coeff(config: ReinforceConfig, hparams: HParams) -> jax.Array:
+def initial_log_entropy_coeff(hparams: HParams) -> jax.Array:
     """``log(entropy_coeff)``, clipped to :data:`ADAPTIVE_ENTROPY_RANGE`."""
     low, high = ADAPTIVE_ENTROPY_RANGE
     return jnp.log(jnp.clip(hparams.entropy_coeff, low, high)).astype(jnp.float32)
@@ -543,24 +553,18 @@ def coefficients(
       linearly over the first ``explore_anneal_updates`` updates, then held."""
     u = jnp.asarray(updates, jnp.int32)
     warm = config.value_warmup_updates
+    warmed = (u >= warm).astype(jnp.float32)
     # Monte-Carlo control trains only the regression of Q(s, a) (the value term)
-    policy_on = (u >= warm).astype(jnp.float32) * (0.0 if config.update == "mc_control" else 1.0)
+    policy_on = warmed * (0.0 if config.update == "mc_control" else 1.0)
     after = jnp.maximum(u - warm, 0)
     if config.adaptive_entropy:
         if log_entropy_coeff is None:
-            log_entropy_coeff = initial_log_entropy_coeff(config, hparams)
+            log_entropy_coeff = initial_log_entropy_coeff(hparams)
         entropy = jnp.exp(log_entropy_coeff)
-    elif config.entropy_anneal_updates == 0:
-        entropy = hparams.entropy_coeff
     else:
-        frac = jnp.minimum(1.0, after.astype(jnp.float32) / config.entropy_anneal_updates)
-        entropy = hparams.entropy_coeff + frac * (hparams.entropy_final - hparams.entropy_coeff)
-    lr_scale = jnp.where(policy_on > 0, _ramp(after, config.lr_warmup_updates), 1.0)
-    if config.explore_anneal_updates == 0:
-        eps = hparams.explore_eps
-    else:
-        frac = jnp.minimum(1.0, u.astype(jnp.float32) / config.explore_anneal_updates)
-        eps = hparams.explore_eps + frac * (hparams.explore_eps_final - hparams.explore_eps)
+        entropy = _anneal(hparams.entropy_coeff, hparams.entropy_final, after, config.entropy_anneal_updates)
+    lr_scale = jnp.where(warmed > 0, _ramp(after, config.lr_warmup_updates), 1.0)
+    eps = _anneal(hparams.explore_eps, hparams.explore_eps_final, u, config.explore_anneal_updates)
     return Coefficients(
         policy=policy_on, entropy=policy_on * entropy, learning_rate=hparams.learning_rate * lr_scale,
         explore_eps=eps,
@@ -568,6 +572,25 @@ def coefficients(
 
 
 # -------------------------------------------------------------------- update
+def loss_masks(config: ReinforceConfig, records: StepRecord) -> tuple[jax.Array, jax.Array]:
+    """``(mask, entropy_mask)``, float ``[K·T, E, N]``: the trained entries —
+    the post-step (``loss_mask="post"``) or pre-step (``"pre"``) alive mask —
+    and the entries whose entropy earns the bonus (``entropy_mask="pre"``: the
+    pre-step alive mask; ``"loss"``: the loss mask). REINFORCE and PPO."""
+    mask = (records.next_alive if config.loss_mask == "post" else records.alive).astype(jnp.float32)
+    entropy_mask = records.alive.astype(jnp.float32) if config.entropy_mask == "pre" else mask
+    return mask, entropy_mask
+
+
+def loss_normalizer(config: ReinforceConfig, mask: jax.Array, env_steps: int) -> jax.Array:
+    """The divisor of a summed loss: the ``env_steps`` the loss covers
+    (``normalizer="steps"``, IC3Net) or the number of trained entries
+    (``"alive"``, a mean; at least 1). REINFORCE and PPO."""
+    if config.normalizer == "steps":
+        return jnp.float32(env_steps)
+    return jnp.maximum(jnp.sum(mask), 1.0)
+
+
 def records_loss(
     config: ReinforceConfig,
     records: StepRecord,
@@ -589,12 +612,8 @@ def records_loss(
     steps, num_envs = records.reward.shape[:2]
     em = episode_mask(episode_len, steps // episode_len, num_envs)
     returns = discounted_returns(records.reward, em, records.completed, hparams.gamma, hparams.mean_ratio)
-    mask = (records.next_alive if config.loss_mask == "post" else records.alive).astype(jnp.float32)
-    if config.normalizer == "steps":
-        normalizer = jnp.float32(steps * num_envs)
-    else:
-        normalizer = jnp.maximum(jnp.sum(mask), 1.0)
-    entropy_mask = records.alive.astype(jnp.float32) if config.entropy_mask == "pre" else mask
+    mask, entropy_mask = loss_masks(config, records)
+    normalizer = loss_normalizer(config, mask, steps * num_envs)
     terms = reinforce_loss(
         records.log_prob, records.value, returns, mask, records.entropy,
         hparams.value_coeff, coeffs.entropy, normalizer,
@@ -629,7 +648,7 @@ def update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[Runne
         functools.partial(update_loss, ctx), has_aux=True
     )(train.params, runner.hparams, coeffs, env_params, key_roll)
     params, opt_state = optimizer_step(ctx.optimizer, train.params, grads, train.opt_state, coeffs.learning_rate)
-    grad_norm = jnp.sqrt(sum(jnp.sum(jnp.square(g)) for g in jax.tree.leaves(grads)))
+    grad_norm = optax.global_norm(grads)
     metrics = update_metrics(ctx, records, terms, grad_norm, coeffs, env_params)
     runner = runner.replace(
         train=next_train_state(ctx, runner, params, opt_state, terms.entropy),
@@ -709,7 +728,7 @@ def init_runner(ctx: Context, key: jax.Array, hparams: HParams | None = None) ->
     params = ctx.model.init(key_model, ctx.obs_dim, ctx.num_actions, ctx.num_agents)
     train = TrainState(
         params=params, opt_state=ctx.optimizer.init(params), updates=jnp.int32(0),
-        log_entropy_coeff=initial_log_entropy_coeff(ctx.config, hparams),
+        log_entropy_coeff=initial_log_entropy_coeff(hparams),
     )
     return RunnerState(train=train, hparams=hparams, key=key, env_steps=jnp.int32(0))
 
