@@ -19,6 +19,8 @@ reading in which the "good" slots hold only agents of the other kind.
 
 from __future__ import annotations
 
+import numbers
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -38,10 +40,16 @@ class CooperativeNavigationParams(MPEParams):
       Publication time (``occupancy="paper"``): ``r_agent + r_landmark``; the
       repository's later HEAD (``occupancy="head"``): ``r_agent - r_landmark``.
     - ``benchmark_occupied_dist``: the benchmark's hard-coded 0.1 for ``occupied``.
+    - ``occupancy_penalty``: the weight of the off-landmark term (1 in the
+      original). On a landmark it exactly offsets one collision, so two agents
+      crowding one landmark score the same as an agent alone just off it; 0 trains
+      on the benchmark reward ``-m_i - c_i`` itself (a deviation, see
+      :func:`make_cooperative_navigation`).
     """
 
     occupancy_dist: float = 0.2
     benchmark_occupied_dist: float = 0.1
+    occupancy_penalty: float = 1.0
 
 
 #: num_agents -> (landmarks observed, other agents observed), from the original scenarios
@@ -63,7 +71,8 @@ class CooperativeNavigation(MPEEnv):
     ``[v_i (2), p_i (2), p_l - p_i for the k_l nearest landmarks (index order),
     p_j - p_i for the k_a nearest other agents (index order)]``.
 
-    Reward of agent ``i``: ``-m_i - 1[m_i >= occupancy_dist] - c_i`` with
+    Reward of agent ``i``: ``-m_i - w·1[m_i >= occupancy_dist] - c_i`` (``w`` =
+    ``occupancy_penalty``, 1 in the original) with
     ``m_i = min_l |p_i - p_l|`` and ``c_i = #{j != i : |p_i - p_j| < r_i + r_j}``.
 
     ``info["benchmark"]["agents"]`` (each ``float32[N]``, this step):
@@ -83,6 +92,7 @@ class CooperativeNavigation(MPEEnv):
         *,
         num_landmarks_observed: int | None = None,
         num_agents_observed: int | None = None,
+        discrete_actions: bool = False,
     ) -> None:
         if not isinstance(num_agents, int) or num_agents < 2:
             raise ValueError(f"{self.name}: num_agents must be an int >= 2, got {num_agents!r}")
@@ -113,12 +123,14 @@ class CooperativeNavigation(MPEEnv):
             landmark_collide=np.zeros(num_agents, bool),
             integration="openai",
             action_sign="openai",
-            discrete=False,
+            discrete=bool(discrete_actions),
             has_goal=False,
         )
         self._self = np.eye(num_agents, dtype=bool)
 
-    def make_params(self, occupancy: str = "paper", max_steps: int = 100) -> CooperativeNavigationParams:
+    def make_params(
+        self, occupancy: str = "paper", max_steps: int = 100, occupancy_penalty: float = 1.0
+    ) -> CooperativeNavigationParams:
         """Default params; ``occupancy`` is ``"paper"`` (``r_a + r_l``) or ``"head"`` (``r_a - r_l``)."""
         core.check_choice(self.name, "occupancy", occupancy, ("paper", "head"))
         n = self.n_agents
@@ -127,6 +139,7 @@ class CooperativeNavigation(MPEEnv):
         return CooperativeNavigationParams(
             max_steps=max_steps,
             occupancy_dist=occ,
+            occupancy_penalty=occupancy_penalty,
             **core.physics_arrays(
                 np.full(n, r_a), np.full(n, r_l), np.full(n, 5.0), np.full(n, np.inf)
             ),
@@ -157,7 +170,7 @@ class CooperativeNavigation(MPEEnv):
         touching = (d_a < r[:, None] + r[None, :]) & ~self._self
         collisions = jnp.sum(touching, axis=-1).astype(jnp.float32)
         not_on = (min_dist >= params.occupancy_dist).astype(jnp.float32)
-        reward = -min_dist - not_on - collisions
+        reward = -min_dist - params.occupancy_penalty * not_on - collisions
         bench = {
             "reward": -min_dist - collisions,
             "collisions": collisions,
@@ -173,13 +186,35 @@ def make_cooperative_navigation(
     max_steps: int = 100,
     num_landmarks_observed: int | None = None,
     num_agents_observed: int | None = None,
+    discrete_actions: bool = False,
+    occupancy_penalty: float = 1.0,
 ) -> tuple[CooperativeNavigation, CooperativeNavigationParams]:
+    """Cooperative navigation and its params. ``discrete_actions=True`` gives the
+    same world with ``Discrete(5)`` actions for on-policy trainers: index ``k``
+    is the original MPE's discrete input (0 no-op, 1 −x, 2 +x, 3 −y, 4 +y, see
+    :func:`envs.mpe.core.decode_actions`), i.e. the same force as a one-hot soft
+    vector with the direction pairs swapped; observations, rewards and the
+    benchmark are unchanged.
+
+    ``occupancy_penalty`` (1: the original) weights the training reward's
+    off-landmark term; 0 trains on the benchmark reward, where crowding a
+    landmark costs its collisions (with weight 1 the occupancy bonus pays for
+    them). The benchmark, and so every evaluation metric, is unchanged."""
+    if not isinstance(discrete_actions, bool):
+        raise ValueError(f"cooperative_navigation: discrete_actions must be a bool, got {discrete_actions!r}")
+    if isinstance(occupancy_penalty, bool) or not isinstance(occupancy_penalty, numbers.Real) or not (
+        0.0 <= float(occupancy_penalty) < float("inf")
+    ):
+        raise ValueError(
+            f"cooperative_navigation: occupancy_penalty must be a finite number >= 0, got {occupancy_penalty!r}"
+        )
     env = CooperativeNavigation(
         num_agents,
         num_landmarks_observed=num_landmarks_observed,
         num_agents_observed=num_agents_observed,
+        discrete_actions=discrete_actions,
     )
-    return env, env.make_params(occupancy=occupancy, max_steps=max_steps)
+    return env, env.make_params(occupancy=occupancy, max_steps=max_steps, occupancy_penalty=float(occupancy_penalty))
 
 
 # ================================================================ predator-prey

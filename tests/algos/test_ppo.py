@@ -321,3 +321,25 @@ def test_vmap_over_two_seeds_matches_single_runs(compiled_train):
         for name in ("loss/total", "train/reward", "eval/success", "grad_norm", "ppo/approx_kl"):
             np.testing.assert_allclose(stacked[name][i], single[name], rtol=2e-4, atol=1e-5)
     assert not np.allclose(stacked["loss/total"][0], stacked["loss/total"][1])
+
+
+def test_reward_scale_scales_the_gae_targets_and_the_reinforce_returns():
+    """``reward_scale`` multiplies the rewards before GAE / the returns: with the
+    value at 0 everywhere both scale exactly; the logged episode return does not."""
+    from sarnet_jax.algos.reinforce.train import records_loss
+
+    trainer, ctx, runner, records, batch = _rollout_batch(CN_PPO)
+    records = records.replace(value=jnp.zeros_like(records.value))
+    h1 = runner.hparams
+    h3 = h1.replace(reward_scale=jnp.float32(3.0))
+    b1, b3 = ppo.prepare_batch(ctx, records, h1), ppo.prepare_batch(ctx, records, h3)
+    np.testing.assert_allclose(b3.target, 3.0 * np.asarray(b1.target), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(b3.advantage, 3.0 * np.asarray(b1.advantage), rtol=1e-5, atol=1e-5)
+    # REINFORCE: the value term of the loss is Σ mask·(0 − R)², so it scales by 9
+    cfg = ctx.config.replace(update="reinforce")
+    t1 = records_loss(cfg, records, h1, ctx.episode_len)[0]
+    t3 = records_loss(cfg, records, h3, ctx.episode_len)[0]
+    assert float(t1.value_loss) > 0
+    np.testing.assert_allclose(float(t3.value_loss), 9.0 * float(t1.value_loss), rtol=1e-4)
+    with pytest.raises(ConfigError, match="reward_scale"):
+        CN_PPO.replace(reward_scale=0.0).validate()

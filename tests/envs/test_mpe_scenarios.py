@@ -219,3 +219,45 @@ def test_unsupported_sizes_and_options_are_rejected_clearly():
     assert env.observation_space("agents").shape == (26,) and env.observation_space("adversaries").shape == (42,)
     with pytest.raises(ValueError, match="unknown team 'prey'"):
         env.num_agents("prey")
+
+
+def test_cooperative_navigation_discrete_actions_are_the_original_discrete_input():
+    """``discrete_actions=True``: the same world, index k moves as the original
+    MPE's discrete input (1 −x, 2 +x, 3 −y, 4 +y), i.e. as the soft one-hot with
+    the openai sign and the direction pairs swapped; obs/rewards/benchmark equal."""
+    env_c, p = envs.make("cooperative_navigation", num_agents=3)
+    env_d, p_d = envs.make("cooperative_navigation", num_agents=3, discrete_actions=True)
+    assert env_d.action_space("agents").n == 5 and env_d.observation_space("agents") == env_c.observation_space("agents")
+    obs_c, s_c = env_c.reset(jax.random.key(3), p)
+    obs_d, s_d = env_d.reset(jax.random.key(3), p_d)
+    np.testing.assert_array_equal(obs_c["agents"], obs_d["agents"])
+    swap = jnp.array([0, 2, 1, 4, 3])  # index k -> the soft vector that pushes the same way
+    step_c, step_d = jax.jit(env_c.step), jax.jit(env_d.step)
+    for t, k in enumerate(jax.random.split(jax.random.key(4), 12)):
+        idx = jax.random.randint(k, (3,), 0, 5)
+        out_c = step_c(k, s_c, {"agents": jax.nn.one_hot(swap[idx], 5)}, p)
+        out_d = step_d(k, s_d, {"agents": idx}, p_d)
+        jax.tree.map(np.testing.assert_array_equal, out_c[:3], out_d[:3])
+        jax.tree.map(np.testing.assert_array_equal, out_c[5]["benchmark"], out_d[5]["benchmark"])
+        s_c, s_d = out_c[1], out_d[1]
+    with pytest.raises(ValueError, match="discrete_actions must be a bool"):
+        envs.make("cooperative_navigation", num_agents=3, discrete_actions=1)
+
+
+def test_cooperative_navigation_occupancy_penalty_weights_only_the_training_reward():
+    env, p1 = envs.make("cooperative_navigation", num_agents=3)
+    _, p0 = envs.make("cooperative_navigation", num_agents=3, occupancy_penalty=0.0)
+    _, ph = envs.make("cooperative_navigation", num_agents=3, occupancy_penalty=np.float32(0.5))
+    assert p1.occupancy_penalty == 1.0 and ph.occupancy_penalty == 0.5
+    # agent 0 on a landmark and touching agent 1 (off its landmark); agent 2 alone, off
+    pos = [[0.0, 0.0], [0.25, 0.0], [-0.9, -0.9], [0.0, 0.15], [0.9, 0.9], [-0.9, -0.6]]
+    m = np.array([0.15, np.hypot(0.25, 0.15), 0.3])
+    c = np.array([1.0, 1.0, 0.0])
+    off = (m >= 0.2).astype(float)
+    for params, w in ((p1, 1.0), (p0, 0.0), (ph, 0.5)):
+        rew, bench = jax.jit(env.rewards_and_benchmark)(_state(pos), params)
+        np.testing.assert_allclose(rew["agents"], -m - w * off - c, atol=1e-6)
+        np.testing.assert_allclose(bench["agents"]["reward"], -m - c, atol=1e-6)  # the benchmark never changes
+    for bad in (-1.0, float("nan"), float("inf"), True, "1"):
+        with pytest.raises(ValueError, match="occupancy_penalty must be a finite number >= 0"):
+            envs.make("cooperative_navigation", num_agents=3, occupancy_penalty=bad)

@@ -5,7 +5,7 @@ Two presets (:func:`ic3net_preset`, :func:`sarnet_preset`) give the original
 settings; every field can be overridden. Static sizes (``num_envs``,
 ``episodes_per_update``, ``detach_gap``, ``ppo_epochs``, ``num_minibatches``,
 ...) are Python ints baked into the compiled program; the float
-hyperparameters (``gamma``, ``mean_ratio``, ``value_coeff``, ``entropy_coeff``,
+hyperparameters (``gamma``, ``reward_scale``, ``mean_ratio``, ``value_coeff``, ``entropy_coeff``,
 ``learning_rate``, PPO's ``gae_lambda``, ``clip_eps``, ``value_clip_eps``) are
 copied into a traced :class:`~sarnet_jax.algos.reinforce.train.HParams` pytree
 in the runner state, so they can be vmapped for sweeps and are saved with every
@@ -119,6 +119,10 @@ class ReinforceConfig(Config):
 
     # ------------------------------------------------- traced hyperparameters
     gamma: float = 0.96
+    #: rewards are multiplied by this before the returns (and GAE) are formed: the
+    #: value targets and the value loss scale with it (1: the originals); the logged
+    #: returns and rewards stay unscaled
+    reward_scale: float = 1.0
     #: λ: 1 = every slot gets the slot-mean return (CommNet), 0 = individual returns (IC3Net)
     mean_ratio: float = 0.0
     value_coeff: float = 1.0
@@ -177,6 +181,7 @@ class ReinforceConfig(Config):
         check_choice(self.normalizer, "normalizer", NORMALIZERS, owner=own)
         check_choice(self.optimizer, "optimizer", OPTIMIZERS, owner=own)
         check_float(self.gamma, "gamma", low=0.0, high=1.0, owner=own)
+        check_positive(self.reward_scale, "reward_scale", owner=own)
         check_float(self.mean_ratio, "mean_ratio", low=0.0, high=1.0, owner=own)
         check_float(self.value_coeff, "value_coeff", low=0.0, owner=own)
         check_float(self.entropy_coeff, "entropy_coeff", low=0.0, owner=own)

@@ -172,7 +172,7 @@ def prepare_batch(ctx: Context, records: StepRecord, hparams: HParams) -> PPOBat
     em = episode_mask(episode_len, steps // episode_len, num_envs)
     mask, entropy_mask = loss_masks(cfg, records)
     advantage, target = gae_advantages(
-        records.reward, records.value, em, records.completed, mask,
+        hparams.reward_scale * records.reward, records.value, em, records.completed, mask,
         hparams.gamma, hparams.gae_lambda, hparams.mean_ratio,
     )
     chunks = functools.partial(to_chunks, episode_len=episode_len, gap=gap)

@@ -59,6 +59,7 @@ class HParams:
     unused under REINFORCE."""
 
     gamma: jax.Array
+    reward_scale: jax.Array
     mean_ratio: jax.Array
     value_coeff: jax.Array
     entropy_coeff: jax.Array
@@ -611,7 +612,9 @@ def records_loss(
     coeffs = coefficients(config, hparams, 0) if coeffs is None else coeffs
     steps, num_envs = records.reward.shape[:2]
     em = episode_mask(episode_len, steps // episode_len, num_envs)
-    returns = discounted_returns(records.reward, em, records.completed, hparams.gamma, hparams.mean_ratio)
+    returns = discounted_returns(
+        hparams.reward_scale * records.reward, em, records.completed, hparams.gamma, hparams.mean_ratio
+    )
     mask, entropy_mask = loss_masks(config, records)
     normalizer = loss_normalizer(config, mask, steps * num_envs)
     terms = reinforce_loss(
