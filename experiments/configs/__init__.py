@@ -316,6 +316,8 @@ def _prey_model() -> Any:
 
 #: actor of the quickstart preset: SARNet at half the paper's widths (64 instead of 128)
 QUICKSTART_MODEL = {"encoder_units": 64, "lstm_units": 64, "action_units": 64}
+#: the quickstart's environment: CN N = 3 trained on the benchmark reward (see :func:`quickstart_config`)
+QUICKSTART_ENV = {"num_agents": 3, "occupancy_penalty": 0.0}
 #: environment steps of ``sarnet-jax train`` with no arguments (about 5 minutes on 2 cores)
 QUICKSTART_BUDGET = 160_000
 
@@ -339,7 +341,14 @@ def quickstart_config(budget: int = QUICKSTART_BUDGET) -> Config:
       of 256: 10 sampled transitions per environment step per agent, as the
       paper's 2.56 × 4 — more updates per environment step, smaller ones;
     - learning starts after 320 chunks (one chunk round of 32 environments)
-      instead of 1e4; replay capacity 10,000 chunks (the whole run) instead of 1e5.
+      instead of 1e4; replay capacity 10,000 chunks (the whole run) instead of 1e5;
+    - the training reward is the benchmark reward ``−d − collisions``
+      (``occupancy_penalty=0``): the original's extra −1 per step off a landmark
+      exactly pays for one collision on it, so agents sharing a landmark score
+      as well as an agent alone just off it, and TD3 learns to crowd the nearest
+      landmark (30.7 collisions per agent and episode at this budget with the
+      penalty, 6.2 without, 3 seeds each: ``experiments/results/quickstart``).
+      The evaluation (the benchmark) is unchanged.
     """
     from sarnet_jax.algos.td3 import TD3Config, TeamModel
 
@@ -348,7 +357,7 @@ def quickstart_config(budget: int = QUICKSTART_BUDGET) -> Config:
     rounds = budget // (num_envs * chunk)
     warm = math.ceil(learning_starts / num_envs)
     return TD3Config(
-        env="cooperative_navigation", env_kwargs={"num_agents": 3}, model=TeamModel("sarnet", dict(QUICKSTART_MODEL)),
+        env="cooperative_navigation", env_kwargs=dict(QUICKSTART_ENV), model=TeamModel("sarnet", dict(QUICKSTART_MODEL)),
         num_envs=num_envs, chunk_len=chunk, buffer_capacity=max(learning_starts, min(100_000, budget // chunk)),
         learning_starts=learning_starts, batch_size=32, update_every=1, critic_units=64,
         segment_chunks=max(1, (rounds - warm) // 20), total_env_steps=budget, eval_envs=num_envs,
