@@ -20,7 +20,11 @@ Tables (:data:`TABLES`, :func:`cells`):
 - ``memory``: the memory-unit ablation on cooperative navigation N = 6: SARNet
   against SARNet with the memory read from ``m = 0`` (``memory=False``);
 - ``attention``: SARNet on cooperative navigation N = 6, whose trained policy
-  the attention analysis (Fig. 3 top) records.
+  the attention analysis (Fig. 3 top) records;
+- ``fast``: Table 1's cells and Table 2's predator-prey cells with the fast
+  TD3 preset (:func:`fast_td3_config`, the quickstart's sizes; cooperative
+  navigation trained on the benchmark reward), next to the paper's numbers
+  for the same cell (``fast/cn6/sarnet``, ...).
 
 Budgets. The paper trains every particle run for 5e6 environment steps
 (200 environments; :data:`PAPER_BUDGET`) and TJ6 for 500k episodes (1e7
@@ -73,7 +77,10 @@ PAPER_BUDGET = 5_000_000
 PAPER_TJ_BUDGET = 10_000_000
 
 #: default per-run budgets (environment steps) of each table at 5 seeds on 2 CPU cores
-DEFAULT_BUDGETS = {"table1": 50_000, "table2": 50_000, "deception": 100_000, "memory": 100_000, "attention": 200_000}
+DEFAULT_BUDGETS = {
+    "table1": 50_000, "table2": 50_000, "deception": 100_000, "memory": 100_000, "attention": 200_000,
+    "fast": 160_000,
+}
 
 #: the paper's numbers per (table, cell name, column), from
 #: ``shared/reference/paper_results.md`` (the paper's Tables 1 and 2, means; the
@@ -213,11 +220,19 @@ def env_steps_of(config: Config) -> int:
 
 
 # ------------------------------------------------------------------ tables
-TABLES = ("table1", "table2", "deception", "memory", "attention")
+TABLES = ("table1", "table2", "deception", "memory", "attention", "fast")
+#: which paper table a ``fast`` cell's numbers come from
+_FAST_PAPER = {"cn": "table1", "pp": "table2"}
 
 
 def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[str, float | None]:
+    if table == "fast":  # a fast preset stands next to the paper's number for its cell
+        table = _FAST_PAPER[name[:2]]
     return {label: PAPER_NUMBERS.get((table, name, label)) for label, _ in columns}
+
+
+#: what every ``fast`` cell's note says
+FAST_NOTE = "fast TD3 preset (fast_td3_config: 32 envs, update every step, batch 32, widths 64, critic 64)"
 
 
 #: the particle-environment protocol: 800 episodes, also the publication-time
@@ -302,6 +317,18 @@ def cells(
                 # cn6/sarnet exactly and ``experiments.tables.merge`` can reuse a run of either
                 td3("cooperative_navigation", {"num_agents": 6}, "sarnet", model_kwargs={} if memory else {"memory": False}),
                 MPE_EVAL, CN_COLUMNS, PAPER_BUDGET)
+    elif table == "fast":  # the fast presets of Table 1 and of Table 2's predator-prey
+        fast = lambda env, kw, m, **more: fast_td3_config(env, kw, m, budget=budget, quick=quick, **more)
+        for n in (6, 10):
+            for m in chosen:
+                add(f"cn{n}/{m}", f"CN N={n} {MODELS[m]} (fast)", "td3", fast("cooperative_navigation", {"num_agents": n}, m),
+                    MPE_EVAL, CN_COLUMNS, PAPER_BUDGET, FAST_NOTE + "; trained on the benchmark reward")
+        prey = _prey_model()
+        for p, q in ((6, 2), (12, 4)):
+            for m in chosen:
+                add(f"pp{p}v{q}/{m}", f"PP {p}v{q} {MODELS[m]} (fast)", "td3",
+                    fast("predator_prey", {"num_predators": p, "num_prey": q}, m, team_models={"prey": prey}),
+                    MPE_EVAL, PP_COLUMNS, PAPER_BUDGET, FAST_NOTE + "; prey: CommNet, trained alongside")
     else:  # attention
         add("cn6/sarnet", "CN N=6 SARNet", "td3", td3("cooperative_navigation", {"num_agents": 6}, "sarnet"),
             MPE_EVAL, CN_COLUMNS, PAPER_BUDGET)
@@ -315,53 +342,80 @@ def _prey_model() -> Any:
 
 
 #: actor of the quickstart preset: SARNet at half the paper's widths (64 instead of 128)
-QUICKSTART_MODEL = {"encoder_units": 64, "lstm_units": 64, "action_units": 64}
+#: the fast presets' actor widths (``action_units`` for SARNet only)
+FAST_MODEL = {"encoder_units": 64, "lstm_units": 64, "action_units": 64}
+#: the quickstart's actor (SARNet at the fast widths)
+QUICKSTART_MODEL = dict(FAST_MODEL)
 #: the quickstart's environment: CN N = 3 trained on the benchmark reward (see :func:`quickstart_config`)
 QUICKSTART_ENV = {"num_agents": 3, "occupancy_penalty": 0.0}
 #: environment steps of ``sarnet-jax train`` with no arguments (about 5 minutes on 2 cores)
 QUICKSTART_BUDGET = 160_000
 
 
-def quickstart_config(budget: int = QUICKSTART_BUDGET) -> Config:
-    """The README's default run: SARNet on cooperative navigation N = 3 (the
-    paper's 100-step episodes and rewards) with TD3 for ``budget`` environment
-    steps, sized to finish within about five minutes on two CPU cores,
-    compilation and evaluation included.
+def fast_td3_config(
+    env: str,
+    env_kwargs: Mapping[str, Any],
+    model: str,
+    *,
+    budget: int,
+    team_models: Mapping[str, Any] | None = None,
+    quick: bool = False,
+) -> Config:
+    """The fast TD3 preset: the paper's algorithm sized for a 2-core CPU (the
+    quickstart is its cooperative-navigation N = 3 instance, see
+    :func:`quickstart_config`).
 
     Deviations from the paper's configuration (``TD3Config`` defaults), each
     for wall-clock speed on a CPU; the algorithm (per-agent actor steps,
     twin critics, delay 2, γ, τ, learning rates, Gumbel exploration) is the
     paper's:
 
-    - actor SARNet at widths 64 (encoder, LSTM, action layer; q/k/v stay 32),
-      critics GRU-64 instead of 256 (3 agents' observations and actions are a
-      69-wide input);
+    - every actor at widths 64 (encoder, LSTM; SARNet's action layer too;
+      SARNet's and TarMAC's q/k/v widths stay the paper's), critics GRU-64
+      instead of 256;
     - 32 environments instead of 200; one update round every vectorised step
       (``update_every=1``) instead of every 5, with 32 chunks per agent instead
-      of 256: 10 sampled transitions per environment step per agent, as the
-      paper's 2.56 × 4 — more updates per environment step, smaller ones;
+      of 256: 10 sampled transitions per environment step per agent, against the
+      paper's 2.56 — more updates per environment step, smaller ones;
     - learning starts after 320 chunks (one chunk round of 32 environments)
-      instead of 1e4; replay capacity 10,000 chunks (the whole run) instead of 1e5;
-    - the training reward is the benchmark reward ``−d − collisions``
+      instead of 1e4; replay capacity ``budget / 10`` chunks (the whole run, at
+      most 1e5) instead of 1e5;
+    - cooperative navigation trains on the benchmark reward ``−d − collisions``
       (``occupancy_penalty=0``): the original's extra −1 per step off a landmark
       exactly pays for one collision on it, so agents sharing a landmark score
-      as well as an agent alone just off it, and TD3 learns to crowd the nearest
-      landmark (30.7 collisions per agent and episode at this budget with the
-      penalty, 6.2 without, 3 seeds each: ``experiments/results/quickstart``).
+      as well as an agent alone just off it, and TD3 learns to crowd the
+      nearest landmark (measured on the quickstart: ``experiments/results/quickstart``).
       The evaluation (the benchmark) is unchanged.
     """
     from sarnet_jax.algos.td3 import TD3Config, TeamModel
 
+    env_kwargs = dict(env_kwargs)
+    if env == "cooperative_navigation":
+        env_kwargs.setdefault("occupancy_penalty", 0.0)
+    widths = dict(FAST_MODEL) if model == "sarnet" else {k: v for k, v in FAST_MODEL.items() if k != "action_units"}
+    spec = TeamModel(model, widths)
+    if quick:
+        return td3_config(env, env_kwargs, model, model_kwargs=widths, team_models=team_models, budget=1, quick=True)
     num_envs, chunk = 32, 10
     learning_starts = num_envs * chunk
     rounds = budget // (num_envs * chunk)
     warm = math.ceil(learning_starts / num_envs)
     return TD3Config(
-        env="cooperative_navigation", env_kwargs=dict(QUICKSTART_ENV), model=TeamModel("sarnet", dict(QUICKSTART_MODEL)),
+        env=env, env_kwargs=env_kwargs, model=spec, team_models=dict(team_models or {}),
         num_envs=num_envs, chunk_len=chunk, buffer_capacity=max(learning_starts, min(100_000, budget // chunk)),
         learning_starts=learning_starts, batch_size=32, update_every=1, critic_units=64,
         segment_chunks=max(1, (rounds - warm) // 20), total_env_steps=budget, eval_envs=num_envs,
     )
+
+
+def quickstart_config(budget: int = QUICKSTART_BUDGET) -> Config:
+    """The README's default run: SARNet on cooperative navigation N = 3 (the
+    paper's 100-step episodes and benchmark) with TD3 for ``budget`` environment
+    steps, sized to finish within about five minutes on two CPU cores,
+    compilation and evaluation included: :func:`fast_td3_config` (whose
+    docstring lists every deviation from the paper's configuration, the
+    training reward among them) with :data:`QUICKSTART_ENV`."""
+    return fast_td3_config("cooperative_navigation", QUICKSTART_ENV, "sarnet", budget=budget)
 
 
 __all__ = [
