@@ -10,7 +10,7 @@ from experiments.tables import markdown
 from sarnet_jax.algos.reinforce import ReinforceConfig
 from sarnet_jax.algos.td3 import TD3Config
 
-EXPECTED_CELLS = {"table1": 10, "table2": 28, "deception": 5, "memory": 2, "attention": 1}
+EXPECTED_CELLS = {"table1": 10, "table2": 28, "deception": 5, "memory": 2, "attention": 1, "fast": 20}
 # table2: 10 predator-prey cells, 15 junction cells and IC3Net's learned-gate row for each junction size
 
 
@@ -38,6 +38,24 @@ def test_table1_cells_cover_the_paper_grid():
     # the paper's update-to-data ratio: batch x chunk per (update_every x envs) env steps = 2.56
     c = cells[0].config
     assert c.batch_size * c.chunk_len / (c.update_every * c.num_envs) == pytest.approx(2.56)
+
+
+def test_fast_cells_stand_next_to_the_paper_and_the_quickstart_is_one():
+    fast = {c.name: c for c in configs.cells("fast")}
+    assert set(fast) == {f"{g}/{m}" for g in ("cn6", "cn10", "pp6v2", "pp12v4") for m in configs.MODELS}
+    table1 = {c.name: c for c in configs.cells("table1")}
+    assert fast["cn6/sarnet"].paper == table1["cn6/sarnet"].paper and fast["cn6/sarnet"].paper["Reward"] == -12.39
+    assert fast["pp12v4/tarmac"].paper["# captures"] == 23.33
+    cn = fast["cn10/commnet"].config
+    assert cn.env_kwargs == {"num_agents": 10, "occupancy_penalty": 0.0}  # trained on the benchmark reward
+    assert dict(cn.model.kwargs) == {"encoder_units": 64, "lstm_units": 64}  # action_units: SARNet only
+    pp = fast["pp6v2/sarnet"].config
+    assert "occupancy_penalty" not in pp.env_kwargs and pp.model_for("prey").name == "commnet"
+    assert (pp.num_envs, pp.update_every, pp.batch_size, pp.critic_units) == (32, 1, 32, 64)
+    # the quickstart is the fast preset's CN N = 3 SARNet instance
+    q = configs.quickstart_config()
+    assert q == configs.fast_td3_config("cooperative_navigation", {"num_agents": 3}, "sarnet", budget=q.total_env_steps)
+    assert all(c.config.num_envs == 4 for c in configs.cells("fast", quick=True, models=("sarnet",)))
 
 
 def test_table2_teams_and_tj_budget():
