@@ -84,3 +84,28 @@ def test_quickstart_preset_clears_a_measured_reward_threshold():
     metrics = evaluate(algo.actor_params(cfg, runner), jax.random.key(10_000))
     reward = float(metrics["agents/reward"])
     assert reward > -85.0, reward
+
+
+@pytest.mark.slow  # ~3.5 min on 2 cores: the quickstart preset's whole budget
+def test_quickstart_preset_spreads_the_agents_within_its_budget():
+    """The main job (``sarnet-jax train``'s preset, one seed, its own budget)
+    against thresholds measured in ``experiments/results/quickstart``: its three
+    seeds reached benchmark reward −44.5 / −42.6 / −39.7 and 8.8 / 5.5 / 4.2
+    collisions per agent and episode; random actions give −107, and the
+    preset trained on the original reward crowded (−58, 31 collisions)."""
+    from experiments.configs import quickstart_config
+    from sarnet_jax import runs
+    from sarnet_jax.evaluate import EvalConfig, make_evaluate
+
+    import envs
+
+    config = quickstart_config()
+    algo = runs.algo_of(config)
+    trainer = make_trainer(config)
+    runner, _ = jax.jit(trainer.train)(jax.random.key(0))
+    env, env_params = envs.make(config.env, **dict(config.env_kwargs))
+    evaluate = make_evaluate(env, env_params, algo.policy(config), EvalConfig(num_envs=200, num_rounds=1))
+    metrics = evaluate(algo.actor_params(config, runner), jax.random.key(11))
+    reward, collisions = float(metrics["agents/reward"]), float(metrics["agents/collisions"])
+    assert reward > -55.0, metrics
+    assert collisions < 16.0, metrics
