@@ -196,6 +196,8 @@ def markdown(results: dict[str, Any], table_cells: Sequence[configs.Cell]) -> st
         by_columns.setdefault(cell.columns, []).append(cell)
     for columns, group in by_columns.items():
         shown = [c for c in group if c.name in results["cells"]]
+        if not shown:  # a column group none of whose cells ran (e.g. a partial table): no empty table
+            continue
         # int-truncated sums (the paper's numbers) first where the cells have them
         has_int = {key: any(f"{key}@int" in results["cells"][c.name]["aggregate"] for c in shown) for _, key in columns}
         header = ["cell", "budget (env steps; paper)"]
@@ -225,7 +227,7 @@ def markdown(results: dict[str, Any], table_cells: Sequence[configs.Cell]) -> st
         "ambiguous, so its number stands next to both.",
         "- Budgets are far below the paper's (see the budget column) unless the budget column says otherwise.",
     ]
-    notes = sorted({c.note for c in table_cells if c.note})
+    notes = sorted({c.note for c in table_cells if c.note and c.name in results["cells"]})
     lines += [f"- {n}." for n in notes]
     walls = [r["train_wall_time_s"] for r in results["cells"].values()]
     if walls:

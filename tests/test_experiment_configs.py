@@ -213,3 +213,13 @@ def test_merge_combines_parts_keeps_provenance_and_reuses_shared_cells(tmp_path)
     q = _fake_run(tmp_path / "q", "table1", ["cn6/tarmac"], budget=20_000, command="q", quick=True)
     with pytest.raises(ValueError, match="quick"):
         merge(tmp_path / "bad", [a, q])
+
+
+def test_markdown_of_a_partial_table_has_no_empty_group_and_only_its_cells_notes():
+    cells = configs.cells("fast")
+    agg = {key: {"mean": -2.0, "std": 0.1, "ci95": 0.2, "n": 2} for _, key in cells[0].columns}
+    results = {"table": "fast", "command": "c", "git_commit": "abc", "date": "d", "seeds": [0, 1],
+               "quick": False, "cells": {"cn6/sarnet": {"aggregate": agg, "train_wall_time_s": 1.0}}}
+    text = markdown(results, cells)
+    assert "| CN N=6 SARNet (fast) |" in text and "# captures" not in text  # no predator-prey table
+    assert "trained on the benchmark reward" in text and "prey: CommNet" not in text
