@@ -111,7 +111,7 @@ def test_env_kwargs_are_merged_into_the_preset_config():
         ["train", "--preset", "table1/cn6/sarnet", "--env-kwargs", '{"num_agents": 10}']))
     assert name == "table1_cn6_sarnet" and dict(config.env_kwargs) == {"num_agents": 10}
     config, _ = build_config(parser.parse_args(["train", "--env-kwargs", '{"num_agents": 6}']))
-    assert dict(config.env_kwargs) == {"num_agents": 6}  # the quickstart default
+    assert dict(config.env_kwargs) == {"num_agents": 6, "occupancy_penalty": 0.0}  # merged into the quickstart's
     config, _ = build_config(parser.parse_args(["train", "--preset", "table2/tj6/sarnet",
                                                 "--env-kwargs", '{"max_steps": 30}']))
     assert dict(config.env_kwargs) == {"max_steps": 30}
