@@ -8,7 +8,7 @@ e.g. ``python experiments/ppo_cn_probe.py sarnet 64 '{"value_clip_eps": 1e6, "re
 "learning_rate": 3e-4}' 3.5 '{"occupancy_penalty": 0.0}'``. One seed (key 0); a probe, not a preset:
 see ``experiments/results/ppo_cn_probe/README.md``."""
 import sys, time, json
-import jax, jax.numpy as jnp
+import jax
 import envs
 from sarnet_jax.algos.reinforce.config import sarnet_preset
 from sarnet_jax.algos.reinforce.train import make_trainer
@@ -32,7 +32,7 @@ def main() -> None:
     seg = jax.jit(tr.train_segment)
     env, params = envs.make(config.env, **config.env_kwargs)
     pol = reinforce_policy(config, sample=True)
-    evalf = jax.jit(ev.make_evaluate(env, params, pol, ev.EvalConfig(num_envs=200, num_rounds=1, truncate=True)))
+    evalf = ev.make_evaluate(env, params, pol, ev.EvalConfig(num_envs=200, num_rounds=1, truncate=True))  # jitted
     r = tr.init(jax.random.key(0))
     t0 = time.time()
     r, m = seg(r); jax.block_until_ready(m)

@@ -341,8 +341,7 @@ def _prey_model() -> Any:
     return TeamModel("commnet")
 
 
-#: actor of the quickstart preset: SARNet at half the paper's widths (64 instead of 128)
-#: the fast presets' actor widths (``action_units`` for SARNet only)
+#: the fast presets' actor widths (half the paper's 128) (``action_units`` for SARNet only)
 FAST_MODEL = {"encoder_units": 64, "lstm_units": 64, "action_units": 64}
 #: the quickstart's actor (SARNet at the fast widths)
 QUICKSTART_MODEL = dict(FAST_MODEL)

@@ -61,43 +61,19 @@ def test_sarnet_td3_learns_cooperative_navigation():
     assert margin > 0.15 * abs(result["before"]), result
 
 
-@pytest.mark.slow
-def test_quickstart_preset_clears_a_measured_reward_threshold():
-    """The fast CN N=3 preset (``sarnet-jax train``'s default) within its own
-    budget: the paper's protocol reward per agent and episode, seed 0, over
-    200 episodes. Measured (``experiments/results/quickstart``, 800 episodes
-    per seed): seeds 0/1/2 trained vmapped reach −55.2 / −69.1 / −50.1 against
-    −107.4 for a uniformly random policy, and seed 0 trained alone (``sarnet-jax
-    train``) −69.3: runs are chaotic, so the threshold −85 sits below every
-    measured run and far above random. About 4 minutes on an idle 2-core CPU."""
-    import envs
-    from experiments import configs
-    from sarnet_jax import runs
-    from sarnet_jax.evaluate import EvalConfig, make_evaluate
-
-    cfg = configs.quickstart_config()
-    trainer = make_trainer(cfg)
-    runner, _ = jax.jit(trainer.train)(jax.random.key(0))
-    algo = runs.algo_of(cfg)
-    env, env_params = envs.make(cfg.env, **dict(cfg.env_kwargs))
-    evaluate = make_evaluate(env, env_params, algo.policy(cfg), EvalConfig(num_envs=200, num_rounds=1))
-    metrics = evaluate(algo.actor_params(cfg, runner), jax.random.key(10_000))
-    reward = float(metrics["agents/reward"])
-    assert reward > -85.0, reward
-
-
-@pytest.mark.slow  # ~3.5 min on 2 cores: the quickstart preset's whole budget
+@pytest.mark.slow  # ~3.5 min on an idle 2-core CPU: the quickstart preset's whole budget
 def test_quickstart_preset_spreads_the_agents_within_its_budget():
-    """The main job (``sarnet-jax train``'s preset, one seed, its own budget)
-    against thresholds measured in ``experiments/results/quickstart``: its three
-    seeds reached benchmark reward −44.5 / −42.6 / −39.7 and 8.8 / 5.5 / 4.2
-    collisions per agent and episode; random actions give −107, and the
-    preset trained on the original reward crowded (−58, 31 collisions)."""
+    """The main job (``sarnet-jax train``'s preset, seed 0, its own budget),
+    the paper's protocol over 200 episodes, against thresholds measured in
+    ``experiments/results/quickstart`` (800 episodes per seed): seeds 0/1/2
+    trained vmapped reach benchmark reward −44.5 / −42.6 / −39.7 and 8.8 / 5.5 /
+    4.2 collisions per agent and episode, seed 0 trained alone (``sarnet-jax
+    train``) −45.3 and 10.8; random actions give −107, and the preset trained on
+    the original reward crowded (−58, 31 collisions)."""
+    import envs
     from experiments.configs import quickstart_config
     from sarnet_jax import runs
     from sarnet_jax.evaluate import EvalConfig, make_evaluate
-
-    import envs
 
     config = quickstart_config()
     algo = runs.algo_of(config)
