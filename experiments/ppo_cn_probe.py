@@ -1,6 +1,6 @@
 """Probe: PPO (the on-policy trainer's ``update="ppo"``) on cooperative navigation N = 3 with
 discrete actions; prints the training return per segment and, every 5 segments, the paper-protocol
-evaluation (200 episodes, categorical actions, int-truncated sums too) against wall-clock seconds.
+evaluation (200 episodes, sampled and greedy actions, int-truncated sums too) against wall-clock seconds.
 
     python experiments/ppo_cn_probe.py MODEL UNITS 'CONFIG_JSON' MINUTES ['ENV_KWARGS_JSON']
 
@@ -31,8 +31,9 @@ def main() -> None:
     tr = make_trainer(config)
     seg = jax.jit(tr.train_segment)
     env, params = envs.make(config.env, **config.env_kwargs)
-    pol = reinforce_policy(config, sample=True)
-    evalf = ev.make_evaluate(env, params, pol, ev.EvalConfig(num_envs=200, num_rounds=1, truncate=True))  # jitted
+    protocol = ev.EvalConfig(num_envs=200, num_rounds=1, truncate=True)
+    evals = {mode: ev.make_evaluate(env, params, reinforce_policy(config, sample=mode == "sampled"), protocol)
+             for mode in ("sampled", "greedy")}  # jitted
     r = tr.init(jax.random.key(0))
     t0 = time.time()
     r, m = seg(r); jax.block_until_ready(m)
@@ -42,8 +43,9 @@ def main() -> None:
         r, m = seg(r); m = jax.device_get(m); i += 1
         line = f"{time.time()-t0:7.1f}s steps {int(m['env_steps']):>9d} ret={float(m['train/return']):.2f}"
         if i % 5 == 0:
-            e = jax.device_get(evalf({"agents": r.train.params}, jax.random.key(i)))
-            line += " | eval " + " ".join(f"{k.split('/')[-1]}={float(e[k]):.2f}" for k in ("agents/reward", "agents/collisions", "agents/min_dist", "agents/occupied", "agents/reward@int") if k in e)
+            for mode, evalf in evals.items():
+                e = jax.device_get(evalf({"agents": r.train.params}, jax.random.key(i)))
+                line += f" | {mode} " + " ".join(f"{k.split('/')[-1]}={float(e[k]):.2f}" for k in ("agents/reward", "agents/collisions", "agents/min_dist", "agents/occupied", "agents/reward@int") if k in e)
         print(line, flush=True)
 
 

@@ -1,10 +1,12 @@
 """The evidence behind ``sarnet-jax train`` (the quickstart preset).
 
-Trains the quickstart preset (:func:`experiments.configs.quickstart_config`)
-at its own budget and at a long reference budget, ``--seeds`` seeds vmapped in
-one run each, evaluates both with the paper's protocol (800 episodes per seed,
-int-truncated sums too) next to a uniformly random policy, and writes
-``experiments/results/quickstart/``:
+Trains the quickstart preset (:func:`experiments.configs.quickstart_config`,
+PPO; with ``--algo td3`` the TD3 quickstart,
+:func:`experiments.configs.quickstart_td3_config`) at its own budget and at a
+long reference budget, ``--seeds`` seeds vmapped in one run each, evaluates
+both with the paper's protocol (800 episodes per seed, int-truncated sums too)
+next to a uniformly random policy, and writes ``experiments/results/quickstart/``
+(``quickstart/td3/`` with ``--algo td3``):
 
 - ``results.json``: per-seed and aggregate metrics of ``quickstart``,
   ``reference`` and ``random``, budgets, wall times, command, commit, date;
@@ -12,9 +14,10 @@ int-truncated sums too) next to a uniformly random policy, and writes
   (against environment steps); ``runs/*/``: their logs and configs.
 
 ``sarnet-jax train`` prints its own evaluation next to the ``random`` and
-``reference`` entries of this file.
+``reference`` entries of this file (``--preset quickstart_td3``: of the TD3 one).
 
-    python -m experiments.quickstart --seeds 3 --reference-budget 400000
+    python -m experiments.quickstart --seeds 3 --reference-budget 3200000
+    python -m experiments.quickstart --algo td3 --seeds 3 --reference-budget 320000
 """
 
 from __future__ import annotations
@@ -35,13 +38,25 @@ from sarnet_jax import runs
 from sarnet_jax.evaluate import EvalConfig, Policy, aggregate_metrics, format_ci
 
 OUT = RESULTS / "quickstart"
+#: where each algorithm's quickstart evidence lives
+OUTS = {"ppo": OUT, "td3": OUT / "td3"}
+#: the algorithm of each quickstart preset name
+PRESETS = {"quickstart": "ppo", "quickstart_td3": "td3"}
 #: the metrics the CLI and the README compare (per agent, per episode)
 COMPARED = ("agents/reward", "agents/collisions", "agents/min_dist", "agents/occupied")
 PROTOCOL = EvalConfig(truncate=True)
 
 
-def reference_path() -> Path:
-    return OUT / "results.json"
+def reference_path(algo: str = "ppo") -> Path:
+    """The committed evidence of the ``algo`` quickstart (``"ppo"`` or ``"td3"``)."""
+    return OUTS[algo] / "results.json"
+
+
+def preset_config(algo: str, budget: int | None = None) -> Any:
+    """The quickstart config of ``algo`` at its own budget or ``budget``."""
+    if algo == "ppo":
+        return configs.quickstart_config() if budget is None else configs.quickstart_config(budget)
+    return configs.quickstart_td3_config() if budget is None else configs.quickstart_td3_config(budget)
 
 
 def _evaluate(config: Any, policy: Policy, params: Any, seeds: Sequence[int], protocol: EvalConfig) -> dict[str, Any]:
@@ -54,7 +69,7 @@ def train_and_evaluate(name: str, config: Any, seeds: Sequence[int], out: Path, 
     run_dir = out / "runs" / name
     if run_dir.exists():
         shutil.rmtree(run_dir)
-    print(f"[quickstart] {name}: {config.total_env_steps} env steps x {len(seeds)} seeds")
+    print(f"[quickstart] {name}: {configs.env_steps_of(config)} env steps x {len(seeds)} seeds")
     t0 = time.time()
     outcome = runs.train(config, run_dir, seeds=tuple(seeds), progress=False,
                          checkpoint_every=max(1, config.num_segments))
@@ -65,7 +80,7 @@ def train_and_evaluate(name: str, config: Any, seeds: Sequence[int], out: Path, 
     from sarnet_jax.render import plot_curves
 
     plot_curves(runs.read_metrics(run_dir), algo.curve_keys(config), out / "curves" / f"{name}.png",
-                title=f"quickstart preset, {config.total_env_steps} env steps")
+                title=f"quickstart preset, {configs.env_steps_of(config)} env steps")
     for f in run_dir.iterdir():  # keep logs and configs, not checkpoints
         if f.is_dir():
             shutil.rmtree(f)
@@ -79,7 +94,10 @@ def train_and_evaluate(name: str, config: Any, seeds: Sequence[int], out: Path, 
 
 
 def random_baseline(config: Any, seeds: Sequence[int], protocol: EvalConfig = PROTOCOL) -> dict[str, Any]:
-    """A uniformly random one-hot action each step (the network is ignored)."""
+    """A uniformly random one-hot action each step (the network is ignored).
+    ``config`` must have the particle environments' Box actions (a TD3
+    config); a uniformly random one of the five discrete actions moves the
+    agents with the same forces."""
     algo = runs.algo_of(config)
     trained_policy = algo.policy(config)
     policy = Policy(trained_policy.models, {t: "uniform" for t in trained_policy.teams})
@@ -89,17 +107,26 @@ def random_baseline(config: Any, seeds: Sequence[int], protocol: EvalConfig = PR
     return _evaluate(config, policy, params, [seeds[0]], protocol)
 
 
+#: how each quickstart is named and acts in its README
+DESCRIPTION = {
+    "ppo": ("`sarnet-jax train`", "PPO (`fast_ppo_config`), discrete actions", "greedy (argmax) actions"),
+    "td3": ("`sarnet-jax train --preset quickstart_td3`", "TD3 (`fast_td3_config`)",
+            "softmax actions without Gumbel noise"),
+}
+
+
 def markdown(results: dict[str, Any]) -> str:
     q, r, rnd = results["quickstart"], results["reference"], results["random"]
+    command, trainer, acting = DESCRIPTION[results.get("algo", "td3")]
     lines = [
-        "# The quickstart preset (`sarnet-jax train`)",
+        f"# The quickstart preset ({command})",
         "",
         f"Command: `{results['command']}`  ",
         f"Commit: `{results['git_commit']}`, date {results['date']}, seeds {results['seeds']}, "
         f"machine: {results['machine']}.",
         "",
-        "Cooperative navigation N = 3 (100-step episodes), SARNet, TD3; the paper's evaluation protocol "
-        "(800 episodes per seed, softmax actions, per agent and episode sums). Entries: mean ± 95 % CI over "
+        f"Cooperative navigation N = 3 (100-step episodes), SARNet, {trainer}; the paper's evaluation protocol "
+        f"(800 episodes per seed, {acting}, per agent and episode sums). Entries: mean ± 95 % CI over "
         "seeds (Student t); the random policy is one evaluation of uniformly random one-hot actions.",
         "",
         "| metric | random policy | quickstart "
@@ -127,23 +154,27 @@ def markdown(results: dict[str, Any]) -> str:
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(prog="python -m experiments.quickstart", description=__doc__.split("\n\n")[0])
+    p.add_argument("--algo", choices=sorted(OUTS), default="ppo", help="which quickstart (default: ppo, the CLI's)")
     p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--reference-budget", type=int, default=400_000, help="env steps of the long reference run")
-    p.add_argument("--out", type=Path, default=OUT)
+    p.add_argument("--reference-budget", type=int, default=None,
+                   help="env steps of the long reference run (default: twice the preset's)")
+    p.add_argument("--out", type=Path, default=None, help="output directory (default: the algorithm's)")
     p.add_argument("--machine", default="2-core development CPU")
     p.add_argument("--quick", action="store_true", help="smoke mode: tiny sizes and budgets, numbers meaningless")
     args = p.parse_args(argv)
     seeds = list(range(args.seeds))
-    out = args.out
+    out = OUTS[args.algo] if args.out is None else args.out
     out.mkdir(parents=True, exist_ok=True)
     protocol = PROTOCOL
     if args.quick:
         tiny = configs.td3_config("cooperative_navigation", {"num_agents": 3}, "sarnet", budget=1, quick=True)
-        quick, reference = tiny, tiny
+        quick, reference, box = tiny, tiny, tiny
         protocol = PROTOCOL.replace(num_envs=4, num_rounds=1)
     else:
-        quick = configs.quickstart_config()
-        reference = configs.quickstart_config(budget=args.reference_budget)
+        quick = preset_config(args.algo)
+        budget = 2 * configs.env_steps_of(quick) if args.reference_budget is None else args.reference_budget
+        reference = preset_config(args.algo, budget)
+        box = configs.quickstart_td3_config()
     results: dict[str, Any] = {
         "command": " ".join(["python -m experiments.quickstart", *(argv if argv is not None else sys.argv[1:])]),
         "git_commit": runs.git_commit(),
@@ -152,8 +183,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "machine": args.machine,
         "protocol": protocol.to_dict(),
         "quick": bool(args.quick),
+        "algo": args.algo,
     }
-    results["random"] = random_baseline(quick, seeds, protocol)
+    results["random"] = random_baseline(box, seeds, protocol)
     results["quickstart"] = train_and_evaluate("quickstart", quick, seeds, out, protocol)
     runs.write_json(out / "results.json", results | {"reference": None})
     results["reference"] = train_and_evaluate("reference", reference, seeds, out, protocol)

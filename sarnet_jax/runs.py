@@ -100,16 +100,32 @@ def _td3() -> Algo:
     )
 
 
-def reinforce_policy(config: Any, sample: bool = True) -> Policy:
+def reinforce_policy(config: Any, sample: bool | None = None) -> Policy:
     """The acting policy of a :class:`~sarnet_jax.algos.reinforce.ReinforceConfig`
-    run: the model without dropout, actions sampled from ``softmax(ℓ)`` (the
-    original benchmark) or, with ``sample=False``, the argmax."""
+    run: the model without dropout, actions sampled from ``softmax(ℓ)``
+    (``sample=True``) or the argmax (``sample=False``).
+
+    By default (``None``) the traffic junction samples (the original
+    benchmark does), and the particle environments follow the config's
+    ``eval_greedy``: the argmax is the deterministic policy, as the TD3
+    protocol's softmax without Gumbel noise is."""
     from sarnet_jax import models
 
     env, _ = envs.make(config.env, **dict(config.env_kwargs))
+    if sample is None:
+        from envs.traffic_junction import TrafficJunction
+
+        sample = isinstance(env, TrafficJunction) or not config.eval_greedy
     model = models.make(config.model.name, **dict(config.model.kwargs))
     mode = "categorical" if sample else "greedy"
     return Policy({t: model for t in env.teams}, {t: mode for t in env.teams})
+
+
+def _is_traffic_junction(config: Any) -> bool:
+    from envs.traffic_junction import TrafficJunction
+
+    env, _ = envs.make(config.env, **dict(config.env_kwargs))
+    return isinstance(env, TrafficJunction)
 
 
 def _reinforce() -> Algo:
@@ -118,15 +134,22 @@ def _reinforce() -> Algo:
     def params(config: Any, runner: Any) -> dict[str, Tree]:
         return {t: runner.train.params for t in _env_teams(config)}
 
+    def keys(config: Any) -> tuple[str, ...]:
+        # the traffic junction logs its success rate; the particle environments
+        # (discrete actions) an agent's episode return
+        name = "success" if _is_traffic_junction(config) else "return"
+        return (f"train/{name}", f"eval/{name}", "loss/total")
+
     return Algo(
         name="reinforce",
         config_cls=ReinforceConfig,
         make_trainer=make_trainer,
         policy=reinforce_policy,
         actor_params=params,
-        eval_config=lambda c: TJ_EVAL,
-        postfix_keys=lambda c: ("train/success", "eval/success", "loss/total"),
-        curve_keys=lambda c: ("train/success", "eval/success", "loss/total"),
+        # the traffic junction's protocol, or the paper's particle protocol (800 episodes)
+        eval_config=lambda c: TJ_EVAL if _is_traffic_junction(c) else EvalConfig(),
+        postfix_keys=keys,
+        curve_keys=keys,
     )
 
 

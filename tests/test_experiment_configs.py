@@ -52,8 +52,8 @@ def test_fast_cells_stand_next_to_the_paper_and_the_quickstart_is_one():
     pp = fast["pp6v2/sarnet"].config
     assert "occupancy_penalty" not in pp.env_kwargs and pp.model_for("prey").name == "commnet"
     assert (pp.num_envs, pp.update_every, pp.batch_size, pp.critic_units) == (32, 1, 32, 64)
-    # the quickstart is the fast preset's CN N = 3 SARNet instance
-    q = configs.quickstart_config()
+    # the TD3 quickstart is the fast preset's CN N = 3 SARNet instance
+    q = configs.quickstart_td3_config()
     assert q == configs.fast_td3_config("cooperative_navigation", {"num_agents": 3}, "sarnet", budget=q.total_env_steps)
     assert all(c.config.num_envs == 4 for c in configs.cells("fast", quick=True, models=("sarnet",)))
 
@@ -223,3 +223,22 @@ def test_markdown_of_a_partial_table_has_no_empty_group_and_only_its_cells_notes
     text = markdown(results, cells)
     assert "| CN N=6 SARNet (fast) |" in text and "# captures" not in text  # no predator-prey table
     assert "trained on the benchmark reward" in text and "prey: CommNet" not in text
+
+
+def test_quickstart_is_the_fast_ppo_preset_on_discrete_cn3():
+    q = configs.quickstart_config()
+    assert q.update == "ppo" and q.env == "cooperative_navigation"
+    assert dict(q.env_kwargs) == {"discrete_actions": True, "occupancy_penalty": 0.0, "num_agents": 3}
+    assert dict(q.model.kwargs) == configs.FAST_MODEL and q.model.name == "sarnet"
+    assert (q.reward_scale, q.gamma, q.learning_rate, q.value_clip_eps) == (0.05, 0.95, 1e-3, 1e6)
+    # whole epochs of 10 updates x 64 environments x one 100-step episode
+    assert configs.env_steps_of(q) == configs.QUICKSTART_BUDGET == 1_600_000
+    assert configs.env_steps_of(configs.quickstart_config(100)) == 64_000  # at least one epoch
+    assert configs.quickstart_config(128_000).num_epochs == 2
+    assert runs_algo(q) == "reinforce"
+
+
+def runs_algo(config):
+    from sarnet_jax import runs
+
+    return runs.algo_of(config).name

@@ -347,8 +347,10 @@ FAST_MODEL = {"encoder_units": 64, "lstm_units": 64, "action_units": 64}
 QUICKSTART_MODEL = dict(FAST_MODEL)
 #: the quickstart's environment: CN N = 3 trained on the benchmark reward (see :func:`quickstart_config`)
 QUICKSTART_ENV = {"num_agents": 3, "occupancy_penalty": 0.0}
-#: environment steps of ``sarnet-jax train`` with no arguments (about 5 minutes on 2 cores)
-QUICKSTART_BUDGET = 160_000
+#: environment steps of ``sarnet-jax train`` with no arguments (PPO, about 4 minutes of training on 2 cores)
+QUICKSTART_BUDGET = 1_600_000
+#: environment steps of the TD3 quickstart (``--preset quickstart_td3``, about 5 minutes on 2 cores)
+QUICKSTART_TD3_BUDGET = 160_000
 
 
 def fast_td3_config(
@@ -407,13 +409,73 @@ def fast_td3_config(
     )
 
 
+#: the fast PPO preset's update (found with the project's sweep tool:
+#: ``experiments/results/sweeps/ppo_cn3``)
+FAST_PPO = {
+    "update": "ppo", "num_envs": 64, "episodes_per_update": 1, "updates_per_epoch": 10, "detach_gap": 20,
+    "ppo_epochs": 4, "num_minibatches": 4, "normalize_advantages": True, "entropy_coeff": 0.01,
+    "value_coeff": 0.5, "gamma": 0.95, "gae_lambda": 0.95, "learning_rate": 1e-3, "max_grad_norm": 0.5,
+    "mean_ratio": 0.0, "reward_scale": 0.05, "value_clip_eps": 1e6, "optimizer": "adam",
+}
+
+
+def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, budget: int) -> Config:
+    """The fast on-policy preset for cooperative navigation: PPO (the on-policy
+    trainer's ``update="ppo"``) with :data:`FAST_PPO`, the actor at the fast
+    widths (:data:`FAST_MODEL`), for about ``budget`` environment steps
+    (whole epochs of 10 updates, at least one).
+
+    Not the paper's algorithm for the particle environments (TD3); the paper's
+    claim that SARNet works on- and off-policy is what it exercises. Its
+    choices, each measured (``experiments/results/sweeps/ppo_cn3``,
+    ``experiments/results/ppo_cn_probe``):
+
+    - discrete actions (``discrete_actions=True``: ``Discrete(5)``, the
+      original MPE's discrete input) for a categorical policy;
+    - the benchmark reward ``−d − collisions`` (``occupancy_penalty=0``, as
+      the fast TD3 preset) — the evaluation is the paper's benchmark either way;
+    - rewards scaled by 0.05 before GAE and no value clipping: unscaled
+      returns of −100 and below make the value loss dominate the gradient clip
+      and PPO stalls;
+    - γ = 0.95 (the sweep's best of 0.9 / 0.95 / 0.99 at lr 1e-3);
+    - 64 environments × one 100-step episode per update, 4 epochs × 4
+      minibatches, ε = 0.2, GAE λ = 0.95, entropy 0.01, global-norm clip 0.5.
+    """
+    from sarnet_jax.algos.reinforce import ReinforceConfig
+    from sarnet_jax.algos.td3 import TeamModel
+
+    import envs
+
+    env_kwargs = {"discrete_actions": True, "occupancy_penalty": 0.0, **dict(env_kwargs)}
+    widths = dict(FAST_MODEL) if model == "sarnet" else {k: v for k, v in FAST_MODEL.items() if k != "action_units"}
+    _, params = envs.make("cooperative_navigation", **env_kwargs)
+    per_epoch = FAST_PPO["num_envs"] * FAST_PPO["episodes_per_update"] * int(params.max_steps) * FAST_PPO["updates_per_epoch"]
+    epochs = max(1, budget // per_epoch)
+    return ReinforceConfig(
+        env="cooperative_navigation", env_kwargs=env_kwargs, model=TeamModel(model, widths),
+        num_epochs=epochs, epochs_per_segment=max(1, epochs // 20), eval_envs=FAST_PPO["num_envs"], **FAST_PPO,
+    )
+
+
 def quickstart_config(budget: int = QUICKSTART_BUDGET) -> Config:
     """The README's default run: SARNet on cooperative navigation N = 3 (the
-    paper's 100-step episodes and benchmark) with TD3 for ``budget`` environment
-    steps, sized to finish within about five minutes on two CPU cores,
-    compilation and evaluation included: :func:`fast_td3_config` (whose
-    docstring lists every deviation from the paper's configuration, the
-    training reward among them) with :data:`QUICKSTART_ENV`."""
+    paper's 100-step episodes and benchmark) for ``budget`` environment steps
+    with the fast PPO preset (:func:`fast_ppo_config`, whose docstring lists
+    its choices), sized to finish within five minutes on two CPU cores,
+    compilation, evaluation and rendering included.
+
+    PPO, not the paper's TD3: at equal CPU time it learns the task far
+    further (``experiments/results/quickstart``: benchmark reward about −21
+    after four minutes against TD3's −42 after five). The TD3 quickstart is
+    :func:`quickstart_td3_config` (``--preset quickstart_td3``)."""
+    return fast_ppo_config(QUICKSTART_ENV, "sarnet", budget=budget)
+
+
+def quickstart_td3_config(budget: int = QUICKSTART_TD3_BUDGET) -> Config:
+    """The TD3 quickstart (the paper's algorithm): :func:`fast_td3_config`
+    (whose docstring lists every deviation from the paper's configuration, the
+    training reward among them) with :data:`QUICKSTART_ENV`, about five
+    minutes on two CPU cores."""
     return fast_td3_config("cooperative_navigation", QUICKSTART_ENV, "sarnet", budget=budget)
 
 
@@ -427,6 +489,8 @@ __all__ = [
     "PAPER_NUMBERS",
     "PAPER_TJ_BUDGET",
     "QUICKSTART_BUDGET",
+    "QUICKSTART_TD3_BUDGET",
+    "FAST_PPO",
     "QUICKSTART_MODEL",
     "PD_COLUMNS",
     "PP_COLUMNS",
@@ -434,7 +498,10 @@ __all__ = [
     "TJ_COLUMNS",
     "cells",
     "env_steps_of",
+    "fast_ppo_config",
+    "fast_td3_config",
     "quickstart_config",
+    "quickstart_td3_config",
     "reinforce_config",
     "td3_config",
 ]
