@@ -21,6 +21,7 @@ def main() -> None:
     model = sys.argv[1]; units = int(sys.argv[2]); extra = json.loads(sys.argv[3]); minutes = float(sys.argv[4])
     mk = {"encoder_units": units, "lstm_units": units}
     if model == "sarnet": mk["action_units"] = units
+    mk.update(extra.pop("model_kwargs", {}))  # e.g. {"memory_keep": 1.0, "read_keep": 1.0}
     cfg = dict(env="cooperative_navigation", env_kwargs={"num_agents": 3, "discrete_actions": True, **json.loads(sys.argv[5] if len(sys.argv) > 5 else "{}")},
                num_envs=64, episodes_per_update=1, updates_per_epoch=10, num_epochs=10000, detach_gap=20,
                eval_envs=0, update="ppo", ppo_epochs=4, num_minibatches=4, normalize_advantages=True,

@@ -3,7 +3,8 @@
 Subcommands (``sarnet-jax <command> --help`` for the options of each):
 
 - ``train``: train a preset (default ``quickstart``: SARNet on cooperative
-  navigation N = 3, a few minutes on a CPU) or any environment × model, with a
+  navigation N = 3 with PPO, under five minutes on a CPU; ``quickstart_td3``:
+  the same with the paper's TD3) or any environment × model, with a
   progress bar of live metrics, ``metrics.csv``, checkpoints (a killed run
   resumes from its run directory), then evaluate with the paper's protocol and
   write ``eval.json``, ``curves.png`` and ``episode.gif``. Any trainer config
@@ -146,10 +147,14 @@ def _configs():
     return configs
 
 
+#: the quickstart presets: ``sarnet-jax train``'s default (PPO) and the TD3 one
+QUICKSTARTS = ("quickstart", "quickstart_td3")
+
+
 def preset_names() -> list[str]:
-    """``quickstart`` plus ``<table>/<cell>`` for every cell of every table."""
+    """The quickstarts plus ``<table>/<cell>`` for every cell of every table."""
     configs = _configs()
-    names = ["quickstart"]
+    names = list(QUICKSTARTS)
     for table in configs.TABLES:
         names += [f"{table}/{c.name}" for c in configs.cells(table, quick=True)]
     return names
@@ -237,7 +242,11 @@ def _build_config(args: argparse.Namespace) -> tuple[Any, str]:
             name = f"{env}_{model}"
         elif preset == "quickstart":
             config = configs.quickstart_config(configs.QUICKSTART_BUDGET if args.budget is None else args.budget)
-            name = "quickstart"
+            name = preset
+        elif preset == "quickstart_td3":
+            budget = configs.QUICKSTART_TD3_BUDGET if args.budget is None else args.budget
+            config = configs.quickstart_td3_config(budget)
+            name = preset
         else:
             table, _, cell_name = preset.partition("/")
             matches = [c for c in configs.cells(table, budget=args.budget) if c.name == cell_name] \
@@ -409,24 +418,25 @@ def cmd_train(args: argparse.Namespace) -> int:
     if not args.no_eval:
         report = evaluate_run(run_dir, num_envs=args.eval_envs, num_rounds=args.eval_rounds, truncate=False)
         _print_report(report)
-        if name == "quickstart":
-            print_reference_comparison(report)
+        if name in QUICKSTARTS:
+            print_reference_comparison(report, name)
     if not args.no_render:
         for p in render_run(run_dir):
             print(f"wrote {p}")
     return 0
 
 
-def print_reference_comparison(report: Mapping[str, Any]) -> None:
+def print_reference_comparison(report: Mapping[str, Any], preset: str = "quickstart") -> None:
     """This run's numbers next to a random policy's and the committed long-run
-    reference of the quickstart preset (``experiments/results/quickstart``)."""
+    reference of the quickstart ``preset`` (``experiments/results/quickstart``,
+    ``quickstart/td3`` for ``quickstart_td3``)."""
     import numpy as np
 
     try:
-        from experiments.quickstart import COMPARED, reference_path
+        from experiments.quickstart import COMPARED, PRESETS, reference_path
     except ImportError:  # pragma: no cover - only without the repository layout
         return
-    path = reference_path()
+    path = reference_path(PRESETS[preset])
     try:
         ref = json.loads(path.read_text())
         random, reference = ref["random"]["aggregate"], ref["reference"]["aggregate"]
@@ -513,7 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     t = sub.add_parser("train", help="train a preset or environment x model, then evaluate and render",
                        description="Train, then evaluate (paper protocol) and write curves.png / episode.gif.")
-    t.add_argument("--preset", default=None, help="quickstart (default) or <table>/<cell>; see --list-presets")
+    t.add_argument("--preset", default=None, help="quickstart (default; PPO), quickstart_td3 or <table>/<cell>; see --list-presets")
     t.add_argument("--list-presets", action="store_true", help="print the preset names and exit")
     t.add_argument("--env", default=None, help="registered environment (instead of a preset)")
     t.add_argument("--env-kwargs", type=json_object_arg, default=None,

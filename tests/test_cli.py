@@ -108,7 +108,7 @@ def test_help_presets_and_dispatch_errors(capsys):
     assert exc.value.code == 0
     assert "--preset" in capsys.readouterr().out
     names = preset_names()
-    assert names[0] == "quickstart" and "table1/cn6/sarnet" in names and "table2/tj20/ic3net" in names
+    assert names[:2] == ["quickstart", "quickstart_td3"] and "table1/cn6/sarnet" in names and "table2/tj20/ic3net" in names
     assert main(["train", "--list-presets"]) == 0
     assert "table2/pp12v4/sarnet" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="unknown table"):

@@ -111,11 +111,13 @@ def test_env_kwargs_are_merged_into_the_preset_config():
         ["train", "--preset", "table1/cn6/sarnet", "--env-kwargs", '{"num_agents": 10}']))
     assert name == "table1_cn6_sarnet" and dict(config.env_kwargs) == {"num_agents": 10}
     config, _ = build_config(parser.parse_args(["train", "--env-kwargs", '{"num_agents": 6}']))
-    assert dict(config.env_kwargs) == {"num_agents": 6, "occupancy_penalty": 0.0}  # merged into the quickstart's
+    # merged into the quickstart's
+    assert dict(config.env_kwargs) == {"num_agents": 6, "occupancy_penalty": 0.0, "discrete_actions": True,
+                                       "coverage_weight": 1.0}
     config, _ = build_config(parser.parse_args(["train", "--preset", "table2/tj6/sarnet",
                                                 "--env-kwargs", '{"max_steps": 30}']))
     assert dict(config.env_kwargs) == {"max_steps": 30}
-    config, _ = build_config(parser.parse_args(["train", "--env-kwargs", '{"num_agents": 6}',
+    config, _ = build_config(parser.parse_args(["train", "--preset", "quickstart_td3", "--env-kwargs", '{"num_agents": 6}',
                                                 "--set", 'env_kwargs={"num_agents": 10}']))
     assert dict(config.env_kwargs) == {"num_agents": 10}  # --set applies last
 
@@ -302,7 +304,7 @@ def test_runs_train_checks_before_writing(tmp_path):
 @pytest.mark.parametrize("args, fragment", [
     (["--budget", str(2**31)], "--budget"),
     (["--set", f"num_envs={2**31}"], "num_envs must be <= 2147483647"),
-    (["--set", f"total_env_steps={3 * 10**9}"], "total_env_steps must be <= 2147483647"),
+    (["--preset", "quickstart_td3", "--set", f"total_env_steps={3 * 10**9}"], "total_env_steps must be <= 2147483647"),
     (["--seed", str(2**31 - 1), "--seeds", "2"], "--seed"),
 ])
 def test_sizes_beyond_int32_are_rejected(cwd, args, fragment):

@@ -228,7 +228,8 @@ def test_markdown_of_a_partial_table_has_no_empty_group_and_only_its_cells_notes
 def test_quickstart_is_the_fast_ppo_preset_on_discrete_cn3():
     q = configs.quickstart_config()
     assert q.update == "ppo" and q.env == "cooperative_navigation"
-    assert dict(q.env_kwargs) == {"discrete_actions": True, "occupancy_penalty": 0.0, "num_agents": 3}
+    assert dict(q.env_kwargs) == {"discrete_actions": True, "occupancy_penalty": 0.0, "coverage_weight": 1.0,
+                                  "num_agents": 3}
     assert dict(q.model.kwargs) == configs.FAST_MODEL and q.model.name == "sarnet"
     assert (q.reward_scale, q.gamma, q.learning_rate, q.value_clip_eps) == (0.05, 0.95, 1e-3, 1e6)
     # whole epochs of 10 updates x 64 environments x one 100-step episode

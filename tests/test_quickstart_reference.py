@@ -27,9 +27,9 @@ def test_quickstart_script_writes_results_and_the_cli_compares_with_them(tmp_pat
     text = (out / "README.md").read_text()
     assert "| agents/reward |" in text and "random policy" in text
 
-    monkeypatch.setattr(quickstart, "reference_path", lambda: out / "results.json")
+    monkeypatch.setattr(quickstart, "reference_path", lambda algo="ppo": out / "results.json")
     report = {"per_seed": {k: [1.0, 3.0] for k in quickstart.COMPARED}}
-    cli.print_reference_comparison(report)
+    cli.print_reference_comparison(report, "quickstart_td3")
     printed = capsys.readouterr().out
     line = next(ln for ln in printed.splitlines() if ln.strip().startswith("agents/reward"))
     assert "2.00" in line  # this run's mean over seeds
@@ -41,22 +41,23 @@ def test_cli_comparison_reads_the_committed_layout(tmp_path, capsys, monkeypatch
     agg = lambda m: {k: {"mean": m, "std": 0.0, "ci95": 0.0, "n": 3} for k in quickstart.COMPARED}  # noqa: E731
     (tmp_path / "results.json").write_text(json.dumps(
         {"random": {"aggregate": agg(-300.0)}, "reference": {"aggregate": agg(-20.0), "env_steps_per_seed": 400_000}}))
-    monkeypatch.setattr(quickstart, "reference_path", lambda: tmp_path / "results.json")
+    monkeypatch.setattr(quickstart, "reference_path", lambda algo="ppo": tmp_path / "results.json")
     cli.print_reference_comparison({"per_seed": {k: [-40.0, -50.0] for k in quickstart.COMPARED}})
     line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.strip().startswith("agents/reward"))
     assert line.split()[1:] == ["-45.00", "-300.00", "-20.00"]
 
 
-def test_committed_reference_is_readable():
-    """The committed results hold every compared metric for the CLI."""
-    saved = json.loads(quickstart.reference_path().read_text())
+@pytest.mark.parametrize("algo", sorted(quickstart.OUTS))
+def test_committed_reference_is_readable(algo):
+    """The committed results of both quickstarts hold every compared metric for the CLI."""
+    saved = json.loads(quickstart.reference_path(algo).read_text())
     assert saved["quick"] is False
     for part in ("random", "quickstart", "reference"):
         assert set(quickstart.COMPARED) <= set(saved[part]["aggregate"]), part
 
 
 def test_missing_reference_is_one_line(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(quickstart, "reference_path", lambda: tmp_path / "none.json")
+    monkeypatch.setattr(quickstart, "reference_path", lambda algo="ppo": tmp_path / "none.json")
     cli.print_reference_comparison({"per_seed": {}})
     assert "no committed reference" in capsys.readouterr().out
 

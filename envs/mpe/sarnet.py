@@ -45,11 +45,17 @@ class CooperativeNavigationParams(MPEParams):
       crowding one landmark score the same as an agent alone just off it; 0 trains
       on the benchmark reward ``-m_i - c_i`` itself (a deviation, see
       :func:`make_cooperative_navigation`).
+    - ``coverage_weight``: the weight of a shared coverage term (0 in the
+      original): every agent's training reward also has
+      ``-w · mean_l min_j d(j, l)``, the mean over landmarks of the distance of
+      the nearest agent (the mpe2 ``simple_spread`` reward, averaged). With it,
+      three agents around two landmarks pay for the third one left empty.
     """
 
     occupancy_dist: float = 0.2
     benchmark_occupied_dist: float = 0.1
     occupancy_penalty: float = 1.0
+    coverage_weight: float = 0.0
 
 
 #: num_agents -> (landmarks observed, other agents observed), from the original scenarios
@@ -129,7 +135,8 @@ class CooperativeNavigation(MPEEnv):
         self._self = np.eye(num_agents, dtype=bool)
 
     def make_params(
-        self, occupancy: str = "paper", max_steps: int = 100, occupancy_penalty: float = 1.0
+        self, occupancy: str = "paper", max_steps: int = 100, occupancy_penalty: float = 1.0,
+        coverage_weight: float = 0.0,
     ) -> CooperativeNavigationParams:
         """Default params; ``occupancy`` is ``"paper"`` (``r_a + r_l``) or ``"head"`` (``r_a - r_l``)."""
         core.check_choice(self.name, "occupancy", occupancy, ("paper", "head"))
@@ -140,6 +147,7 @@ class CooperativeNavigation(MPEEnv):
             max_steps=max_steps,
             occupancy_dist=occ,
             occupancy_penalty=occupancy_penalty,
+            coverage_weight=coverage_weight,
             **core.physics_arrays(
                 np.full(n, r_a), np.full(n, r_l), np.full(n, 5.0), np.full(n, np.inf)
             ),
@@ -170,7 +178,8 @@ class CooperativeNavigation(MPEEnv):
         touching = (d_a < r[:, None] + r[None, :]) & ~self._self
         collisions = jnp.sum(touching, axis=-1).astype(jnp.float32)
         not_on = (min_dist >= params.occupancy_dist).astype(jnp.float32)
-        reward = -min_dist - params.occupancy_penalty * not_on - collisions
+        coverage = jnp.mean(jnp.min(d_l, axis=0))  # mean over landmarks of the nearest agent's distance
+        reward = -min_dist - params.occupancy_penalty * not_on - collisions - params.coverage_weight * coverage
         bench = {
             "reward": -min_dist - collisions,
             "collisions": collisions,
@@ -188,6 +197,7 @@ def make_cooperative_navigation(
     num_agents_observed: int | None = None,
     discrete_actions: bool = False,
     occupancy_penalty: float = 1.0,
+    coverage_weight: float = 0.0,
 ) -> tuple[CooperativeNavigation, CooperativeNavigationParams]:
     """Cooperative navigation and its params. ``discrete_actions=True`` gives the
     same world with ``Discrete(5)`` actions for on-policy trainers: index ``k``
@@ -199,22 +209,27 @@ def make_cooperative_navigation(
     ``occupancy_penalty`` (1: the original) weights the training reward's
     off-landmark term; 0 trains on the benchmark reward, where crowding a
     landmark costs its collisions (with weight 1 the occupancy bonus pays for
-    them). The benchmark, and so every evaluation metric, is unchanged."""
+    them). ``coverage_weight`` (0: the original) adds the shared coverage term
+    ``-w · mean_l min_j d(j, l)`` to every agent's training reward: the
+    individual reward asks each agent only to be near *some* landmark, so
+    agents settle around the landmarks nearest to them and leave a far one
+    uncovered (with the partial view, once none of them sees it). The
+    benchmark, and so every evaluation metric, is unchanged."""
     if not isinstance(discrete_actions, bool):
         raise ValueError(f"cooperative_navigation: discrete_actions must be a bool, got {discrete_actions!r}")
-    if isinstance(occupancy_penalty, bool) or not isinstance(occupancy_penalty, numbers.Real) or not (
-        0.0 <= float(occupancy_penalty) < float("inf")
-    ):
-        raise ValueError(
-            f"cooperative_navigation: occupancy_penalty must be a finite number >= 0, got {occupancy_penalty!r}"
-        )
+    for name, value in (("occupancy_penalty", occupancy_penalty), ("coverage_weight", coverage_weight)):
+        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0.0 <= float(value) < float("inf"):
+            raise ValueError(f"cooperative_navigation: {name} must be a finite number >= 0, got {value!r}")
     env = CooperativeNavigation(
         num_agents,
         num_landmarks_observed=num_landmarks_observed,
         num_agents_observed=num_agents_observed,
         discrete_actions=discrete_actions,
     )
-    return env, env.make_params(occupancy=occupancy, max_steps=max_steps, occupancy_penalty=float(occupancy_penalty))
+    return env, env.make_params(
+        occupancy=occupancy, max_steps=max_steps, occupancy_penalty=float(occupancy_penalty),
+        coverage_weight=float(coverage_weight),
+    )
 
 
 # ================================================================ predator-prey

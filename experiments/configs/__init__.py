@@ -385,7 +385,7 @@ def fast_td3_config(
       (``occupancy_penalty=0``): the original's extra −1 per step off a landmark
       exactly pays for one collision on it, so agents sharing a landmark score
       as well as an agent alone just off it, and TD3 learns to crowd the
-      nearest landmark (measured on the quickstart: ``experiments/results/quickstart``).
+      nearest landmark (measured on the TD3 quickstart: ``experiments/results/quickstart/td3``).
       The evaluation (the benchmark) is unchanged.
     """
     from sarnet_jax.algos.td3 import TD3Config, TeamModel
@@ -432,8 +432,13 @@ def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, bud
 
     - discrete actions (``discrete_actions=True``: ``Discrete(5)``, the
       original MPE's discrete input) for a categorical policy;
-    - the benchmark reward ``−d − collisions`` (``occupancy_penalty=0``, as
-      the fast TD3 preset) — the evaluation is the paper's benchmark either way;
+    - the training reward is the benchmark reward ``−d − collisions``
+      (``occupancy_penalty=0``, as the fast TD3 preset) plus the shared
+      coverage term ``−mean_l min_j d(j, l)`` (``coverage_weight=1``): on the
+      benchmark reward alone the agents settle around the landmarks nearest to
+      them and leave a far one empty (the episode GIF of
+      ``experiments/results/quickstart/benchmark_reward``); the evaluation is
+      the paper's benchmark either way;
     - rewards scaled by 0.05 before GAE and no value clipping: unscaled
       returns of −100 and below make the value loss dominate the gradient clip
       and PPO stalls;
@@ -446,7 +451,7 @@ def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, bud
 
     import envs
 
-    env_kwargs = {"discrete_actions": True, "occupancy_penalty": 0.0, **dict(env_kwargs)}
+    env_kwargs = {"discrete_actions": True, "occupancy_penalty": 0.0, "coverage_weight": 1.0, **dict(env_kwargs)}
     widths = dict(FAST_MODEL) if model == "sarnet" else {k: v for k, v in FAST_MODEL.items() if k != "action_units"}
     _, params = envs.make("cooperative_navigation", **env_kwargs)
     per_epoch = FAST_PPO["num_envs"] * FAST_PPO["episodes_per_update"] * int(params.max_steps) * FAST_PPO["updates_per_epoch"]

@@ -343,3 +343,28 @@ def test_reward_scale_scales_the_gae_targets_and_the_reinforce_returns():
     np.testing.assert_allclose(float(t3.value_loss), 9.0 * float(t1.value_loss), rtol=1e-4)
     with pytest.raises(ConfigError, match="reward_scale"):
         CN_PPO.replace(reward_scale=0.0).validate()
+
+
+@pytest.mark.slow  # ~4 min on an idle 2-core CPU: the quickstart preset's whole budget
+def test_quickstart_ppo_preset_solves_most_of_cn3_within_its_budget():
+    """The main job (``sarnet-jax train``'s preset: PPO, SARNet, discrete CN
+    N = 3; seed 0, its own 1.6M-step budget), the paper's protocol over 200
+    episodes with greedy actions, against thresholds from
+    ``experiments/results/quickstart`` (800 episodes per seed): seeds 0/1/2
+    trained vmapped reach benchmark reward −23.2 / −23.9 / −22.3, 1.1
+    collisions and distance 22 per agent and episode; random actions give
+    −107 and distance 106, the TD3 quickstart −42 in about the same time."""
+    import envs
+    from experiments.configs import quickstart_config
+    from sarnet_jax import runs
+    from sarnet_jax.evaluate import EvalConfig, make_evaluate
+
+    config = quickstart_config()
+    algo = runs.algo_of(config)
+    runner, _ = jax.jit(make_trainer(config).train)(jax.random.key(0))
+    env, env_params = envs.make(config.env, **dict(config.env_kwargs))
+    evaluate = make_evaluate(env, env_params, algo.policy(config), EvalConfig(num_envs=200, num_rounds=1))
+    metrics = evaluate(algo.actor_params(config, runner), jax.random.key(11))
+    assert float(metrics["agents/reward"]) > -30.0, metrics
+    assert float(metrics["agents/collisions"]) < 4.0, metrics
+    assert float(metrics["agents/min_dist"]) < 28.0, metrics

@@ -62,20 +62,20 @@ def test_sarnet_td3_learns_cooperative_navigation():
 
 
 @pytest.mark.slow  # ~3.5 min on an idle 2-core CPU: the quickstart preset's whole budget
-def test_quickstart_preset_spreads_the_agents_within_its_budget():
-    """The main job (``sarnet-jax train``'s preset, seed 0, its own budget),
-    the paper's protocol over 200 episodes, against thresholds measured in
-    ``experiments/results/quickstart`` (800 episodes per seed): seeds 0/1/2
+def test_td3_quickstart_preset_spreads_the_agents_within_its_budget():
+    """The TD3 quickstart (``sarnet-jax train --preset quickstart_td3``, seed 0,
+    its own budget), the paper's protocol over 200 episodes, against thresholds
+    measured in ``experiments/results/quickstart/td3`` (800 episodes per seed): seeds 0/1/2
     trained vmapped reach benchmark reward −44.5 / −42.6 / −39.7 and 8.8 / 5.5 /
     4.2 collisions per agent and episode, seed 0 trained alone (``sarnet-jax
     train``) −45.3 and 10.8; random actions give −107, and the preset trained on
     the original reward crowded (−58, 31 collisions)."""
     import envs
-    from experiments.configs import quickstart_config
+    from experiments.configs import quickstart_td3_config
     from sarnet_jax import runs
     from sarnet_jax.evaluate import EvalConfig, make_evaluate
 
-    config = quickstart_config()
+    config = quickstart_td3_config()
     algo = runs.algo_of(config)
     trainer = make_trainer(config)
     runner, _ = jax.jit(trainer.train)(jax.random.key(0))

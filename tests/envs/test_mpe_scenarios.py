@@ -261,3 +261,21 @@ def test_cooperative_navigation_occupancy_penalty_weights_only_the_training_rewa
     for bad in (-1.0, float("nan"), float("inf"), True, "1"):
         with pytest.raises(ValueError, match="occupancy_penalty must be a finite number >= 0"):
             envs.make("cooperative_navigation", num_agents=3, occupancy_penalty=bad)
+
+
+def test_cooperative_navigation_coverage_weight_adds_the_shared_coverage_term():
+    env, p0 = envs.make("cooperative_navigation", num_agents=3, occupancy_penalty=0.0)
+    _, pc = envs.make("cooperative_navigation", num_agents=3, occupancy_penalty=0.0, coverage_weight=np.float64(2.0))
+    assert p0.coverage_weight == 0.0 and pc.coverage_weight == 2.0
+    # agents 0 and 1 around landmark 0, landmark 1 far from everyone, agent 2 near landmark 2
+    pos = np.array([[0.0, 0.0], [0.25, 0.0], [-0.9, -0.9], [0.0, 0.15], [0.9, 0.9], [-0.9, -0.6]])
+    d = np.linalg.norm(pos[:3, None] - pos[None, 3:], axis=-1)  # [agent, landmark]
+    coverage = d.min(axis=0).mean()  # (0.15 + |(0.65, 0.9)| + 0.3) / 3
+    assert np.isclose(coverage, (0.15 + np.hypot(0.65, 0.9) + 0.3) / 3)
+    rew0, bench0 = jax.jit(env.rewards_and_benchmark)(_state(pos.tolist()), p0)
+    rewc, benchc = jax.jit(env.rewards_and_benchmark)(_state(pos.tolist()), pc)
+    np.testing.assert_allclose(rewc["agents"], rew0["agents"] - 2.0 * coverage, atol=1e-6)  # the same for every agent
+    jax.tree.map(np.testing.assert_array_equal, benchc, bench0)  # the benchmark never changes
+    for bad in (-0.5, float("nan"), float("inf"), False, None):
+        with pytest.raises(ValueError, match="coverage_weight must be a finite number >= 0"):
+            envs.make("cooperative_navigation", num_agents=3, coverage_weight=bad)
