@@ -464,6 +464,9 @@ def _print_report(report: Mapping[str, Any]) -> None:
         print_metrics({k: v[0] for k, v in report["per_seed"].items()}, title)
     else:
         print_metrics({k: v for k, v in report["aggregate"].items() if not k.endswith("_std")}, title)
+    if any(k.startswith("return/") for k in report["per_seed"]):
+        print("  return/<team> is the training reward summed over the team and the episode (with any shaping "
+              "term); the other metrics are the paper's benchmark, per agent and episode")
 
 
 def _check_key(key: int, num_seeds: int, option: str) -> None:

@@ -470,8 +470,9 @@ def quickstart_config(budget: int = QUICKSTART_BUDGET) -> Config:
     compilation, evaluation and rendering included.
 
     PPO, not the paper's TD3: at equal CPU time it learns the task far
-    further (``experiments/results/quickstart``: benchmark reward about −21
-    after four minutes against TD3's −42 after five). The TD3 quickstart is
+    further (``experiments/results/quickstart``, 3 seeds: benchmark reward
+    −22.1 after about four minutes of training, against the TD3 quickstart's
+    −42.3 after about five). The TD3 quickstart is
     :func:`quickstart_td3_config` (``--preset quickstart_td3``)."""
     return fast_ppo_config(QUICKSTART_ENV, "sarnet", budget=budget)
 

@@ -351,9 +351,10 @@ def test_quickstart_ppo_preset_solves_most_of_cn3_within_its_budget():
     N = 3; seed 0, its own 1.6M-step budget), the paper's protocol over 200
     episodes with greedy actions, against thresholds from
     ``experiments/results/quickstart`` (800 episodes per seed): seeds 0/1/2
-    trained vmapped reach benchmark reward −23.2 / −23.9 / −22.3, 1.1
-    collisions and distance 22 per agent and episode; random actions give
-    −107 and distance 106, the TD3 quickstart −42 in about the same time."""
+    trained vmapped reach benchmark reward −20.2 / −23.3 / −22.9, 1.3
+    collisions and distance 21 per agent and episode, seed 0 trained alone
+    (``sarnet-jax train``) −20.1, 1.0 and 19.0; random actions give −107 and
+    distance 106, the TD3 quickstart −42 in about the same time."""
     import envs
     from experiments.configs import quickstart_config
     from sarnet_jax import runs
