@@ -40,8 +40,10 @@ from sarnet_jax.evaluate import EvalConfig, Policy, aggregate_metrics, format_ci
 OUT = RESULTS / "quickstart"
 #: where each algorithm's quickstart evidence lives
 OUTS = {"ppo": OUT, "td3": OUT / "td3"}
+#: the quickstart preset name (``configs.QUICKSTARTS``) of each algorithm
+PRESET_OF = {"ppo": "quickstart", "td3": "quickstart_td3"}
 #: the algorithm of each quickstart preset name
-PRESETS = {"quickstart": "ppo", "quickstart_td3": "td3"}
+PRESETS = {name: algo for algo, name in PRESET_OF.items()}
 #: the metrics the CLI and the README compare (per agent, per episode)
 COMPARED = ("agents/reward", "agents/collisions", "agents/min_dist", "agents/occupied")
 PROTOCOL = EvalConfig(truncate=True)
@@ -54,9 +56,8 @@ def reference_path(algo: str = "ppo") -> Path:
 
 def preset_config(algo: str, budget: int | None = None) -> Any:
     """The quickstart config of ``algo`` at its own budget or ``budget``."""
-    if algo == "ppo":
-        return configs.quickstart_config() if budget is None else configs.quickstart_config(budget)
-    return configs.quickstart_td3_config() if budget is None else configs.quickstart_td3_config(budget)
+    make = configs.QUICKSTARTS[PRESET_OF[algo]]
+    return make() if budget is None else make(budget)
 
 
 def _evaluate(config: Any, policy: Policy, params: Any, seeds: Sequence[int], protocol: EvalConfig) -> dict[str, Any]:

@@ -147,14 +147,10 @@ def _configs():
     return configs
 
 
-#: the quickstart presets: ``sarnet-jax train``'s default (PPO) and the TD3 one
-QUICKSTARTS = ("quickstart", "quickstart_td3")
-
-
 def preset_names() -> list[str]:
     """The quickstarts plus ``<table>/<cell>`` for every cell of every table."""
     configs = _configs()
-    names = list(QUICKSTARTS)
+    names = list(configs.QUICKSTARTS)
     for table in configs.TABLES:
         names += [f"{table}/{c.name}" for c in configs.cells(table, quick=True)]
     return names
@@ -240,12 +236,9 @@ def _build_config(args: argparse.Namespace) -> tuple[Any, str]:
                 config = configs.td3_config(env, env_kwargs, model, budget=budget)
                 env_kwargs = {}
             name = f"{env}_{model}"
-        elif preset == "quickstart":
-            config = configs.quickstart_config(configs.QUICKSTART_BUDGET if args.budget is None else args.budget)
-            name = preset
-        elif preset == "quickstart_td3":
-            budget = configs.QUICKSTART_TD3_BUDGET if args.budget is None else args.budget
-            config = configs.quickstart_td3_config(budget)
+        elif preset in configs.QUICKSTARTS:  # each with its own default budget
+            make = configs.QUICKSTARTS[preset]
+            config = make() if args.budget is None else make(args.budget)
             name = preset
         else:
             table, _, cell_name = preset.partition("/")
@@ -418,7 +411,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     if not args.no_eval:
         report = evaluate_run(run_dir, num_envs=args.eval_envs, num_rounds=args.eval_rounds, truncate=False)
         _print_report(report)
-        if name in QUICKSTARTS:
+        if name in _configs().QUICKSTARTS:
             print_reference_comparison(report, name)
     if not args.no_render:
         for p in render_run(run_dir):

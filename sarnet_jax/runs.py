@@ -113,19 +113,20 @@ def reinforce_policy(config: Any, sample: bool | None = None) -> Policy:
 
     env, _ = envs.make(config.env, **dict(config.env_kwargs))
     if sample is None:
-        from envs.traffic_junction import TrafficJunction
-
-        sample = isinstance(env, TrafficJunction) or not config.eval_greedy
+        sample = _is_traffic_junction(env) or not config.eval_greedy
     model = models.make(config.model.name, **dict(config.model.kwargs))
     mode = "categorical" if sample else "greedy"
     return Policy({t: model for t in env.teams}, {t: mode for t in env.teams})
 
 
-def _is_traffic_junction(config: Any) -> bool:
+def _is_traffic_junction(env: Any) -> bool:
     from envs.traffic_junction import TrafficJunction
 
-    env, _ = envs.make(config.env, **dict(config.env_kwargs))
     return isinstance(env, TrafficJunction)
+
+
+def _config_is_traffic_junction(config: Any) -> bool:
+    return _is_traffic_junction(envs.make(config.env, **dict(config.env_kwargs))[0])
 
 
 def _reinforce() -> Algo:
@@ -137,7 +138,7 @@ def _reinforce() -> Algo:
     def keys(config: Any) -> tuple[str, ...]:
         # the traffic junction logs its success rate; the particle environments
         # (discrete actions) an agent's episode return
-        name = "success" if _is_traffic_junction(config) else "return"
+        name = "success" if _config_is_traffic_junction(config) else "return"
         return (f"train/{name}", f"eval/{name}", "loss/total")
 
     return Algo(
@@ -147,7 +148,7 @@ def _reinforce() -> Algo:
         policy=reinforce_policy,
         actor_params=params,
         # the traffic junction's protocol, or the paper's particle protocol (800 episodes)
-        eval_config=lambda c: TJ_EVAL if _is_traffic_junction(c) else EvalConfig(),
+        eval_config=lambda c: TJ_EVAL if _config_is_traffic_junction(c) else EvalConfig(),
         postfix_keys=keys,
         curve_keys=keys,
     )

@@ -185,7 +185,6 @@ def reinforce_config(
     for ``budget`` environment steps. IC3Net's gate: ``"always"`` (forced on,
     IC3Net's ``comm_action_one`` for the traffic junction, as the paper's
     numbers were made) or ``"learned"`` (a sampled gate action)."""
-    import envs
     from sarnet_jax.algos.reinforce import sarnet_preset
     from sarnet_jax.algos.td3 import TeamModel
 
@@ -197,26 +196,33 @@ def reinforce_config(
     spec = TeamModel(model, kwargs)
     if quick:
         return sarnet_preset(env=env, model=spec, num_envs=4, updates_per_epoch=2, num_epochs=2, eval_envs=4)
-    _, params = envs.make(env)
     base = sarnet_preset(env=env, model=spec)
-    per_epoch = base.num_envs * base.episodes_per_update * int(params.max_steps) * base.updates_per_epoch
-    epochs = max(1, budget // per_epoch)
+    epochs = _epochs_for(base, budget)
     if paper_scale:
         return base.replace(num_epochs=epochs)
     return base.replace(num_epochs=epochs, epochs_per_segment=max(1, epochs // 20))
 
 
+def _steps_per_update(config: Config) -> int:
+    """Environment steps of one update of an on-policy (REINFORCE / PPO) config."""
+    import envs
+
+    _, params = envs.make(config.env, **dict(config.env_kwargs))
+    return config.num_envs * config.episodes_per_update * int(params.max_steps)
+
+
+def _epochs_for(config: Config, budget: int) -> int:
+    """Whole epochs of an on-policy config within ``budget`` environment steps (at least one)."""
+    return max(1, budget // (_steps_per_update(config) * config.updates_per_epoch))
+
+
 def env_steps_of(config: Config) -> int:
     """Environment steps per seed a TD3 or REINFORCE config trains for
     (TD3: its whole rounds, warm-up included)."""
-    import envs
-
     if hasattr(config, "total_env_steps"):
         rounds = config.warmup_rounds + config.num_segments * config.segment_chunks
         return rounds * config.steps_per_round
-    _, params = envs.make(config.env, **dict(config.env_kwargs))
-    per_update = config.num_envs * config.episodes_per_update * int(params.max_steps)
-    return config.num_segments * config.updates_per_segment * per_update
+    return config.num_segments * config.updates_per_segment * _steps_per_update(config)
 
 
 # ------------------------------------------------------------------ tables
@@ -353,6 +359,11 @@ QUICKSTART_BUDGET = 1_600_000
 QUICKSTART_TD3_BUDGET = 160_000
 
 
+def _fast_widths(model: str) -> dict[str, int]:
+    """:data:`FAST_MODEL` for ``model`` (``action_units`` is SARNet's only)."""
+    return dict(FAST_MODEL) if model == "sarnet" else {k: v for k, v in FAST_MODEL.items() if k != "action_units"}
+
+
 def fast_td3_config(
     env: str,
     env_kwargs: Mapping[str, Any],
@@ -393,7 +404,7 @@ def fast_td3_config(
     env_kwargs = dict(env_kwargs)
     if env == "cooperative_navigation":
         env_kwargs.setdefault("occupancy_penalty", 0.0)
-    widths = dict(FAST_MODEL) if model == "sarnet" else {k: v for k, v in FAST_MODEL.items() if k != "action_units"}
+    widths = _fast_widths(model)
     spec = TeamModel(model, widths)
     if quick:
         return td3_config(env, env_kwargs, model, model_kwargs=widths, team_models=team_models, budget=1, quick=True)
@@ -449,17 +460,13 @@ def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, bud
     from sarnet_jax.algos.reinforce import ReinforceConfig
     from sarnet_jax.algos.td3 import TeamModel
 
-    import envs
-
     env_kwargs = {"discrete_actions": True, "occupancy_penalty": 0.0, "coverage_weight": 1.0, **dict(env_kwargs)}
-    widths = dict(FAST_MODEL) if model == "sarnet" else {k: v for k, v in FAST_MODEL.items() if k != "action_units"}
-    _, params = envs.make("cooperative_navigation", **env_kwargs)
-    per_epoch = FAST_PPO["num_envs"] * FAST_PPO["episodes_per_update"] * int(params.max_steps) * FAST_PPO["updates_per_epoch"]
-    epochs = max(1, budget // per_epoch)
-    return ReinforceConfig(
-        env="cooperative_navigation", env_kwargs=env_kwargs, model=TeamModel(model, widths),
-        num_epochs=epochs, epochs_per_segment=max(1, epochs // 20), eval_envs=FAST_PPO["num_envs"], **FAST_PPO,
+    base = ReinforceConfig(
+        env="cooperative_navigation", env_kwargs=env_kwargs, model=TeamModel(model, _fast_widths(model)),
+        eval_envs=FAST_PPO["num_envs"], **FAST_PPO,
     )
+    epochs = _epochs_for(base, budget)
+    return base.replace(num_epochs=epochs, epochs_per_segment=max(1, epochs // 20))
 
 
 def quickstart_config(budget: int = QUICKSTART_BUDGET) -> Config:
@@ -485,6 +492,10 @@ def quickstart_td3_config(budget: int = QUICKSTART_TD3_BUDGET) -> Config:
     return fast_td3_config("cooperative_navigation", QUICKSTART_ENV, "sarnet", budget=budget)
 
 
+#: the quickstart presets by name: ``make(budget)``, each with its own default budget
+QUICKSTARTS = {"quickstart": quickstart_config, "quickstart_td3": quickstart_td3_config}
+
+
 __all__ = [
     "CN_COLUMNS",
     "Cell",
@@ -494,6 +505,7 @@ __all__ = [
     "PAPER_BUDGET",
     "PAPER_NUMBERS",
     "PAPER_TJ_BUDGET",
+    "QUICKSTARTS",
     "QUICKSTART_BUDGET",
     "QUICKSTART_TD3_BUDGET",
     "FAST_PPO",
