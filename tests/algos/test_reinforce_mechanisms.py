@@ -75,6 +75,15 @@ def test_schedules_value_warmup_entropy_anneal_and_lr_warmup():
     assert policy == [0, 0, 0, 1, 1, 1, 1, 1, 1, 1]
     np.testing.assert_allclose(entropy, [0, 0, 0, 0.2, 0.155, 0.11, 0.065, 0.02, 0.02, 0.02], rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(lr, [1e-3, 1e-3, 1e-3, 5e-4, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3], rtol=1e-6)
+    # the learning-rate anneal counts from the end of the warm-up and the ramp multiplies it
+    cfg = sarnet_preset(value_warmup_updates=2, lr_warmup_updates=2, lr_anneal_updates=4, learning_rate=1e-3,
+                        learning_rate_final=2e-4)
+    lr = [float(coefficients(cfg, HParams.from_config(cfg), u).learning_rate) for u in range(9)]
+    np.testing.assert_allclose(lr, [1e-3, 1e-3, 5e-4, 8e-4, 6e-4, 4e-4, 2e-4, 2e-4, 2e-4], rtol=1e-5)
+    with pytest.raises(ConfigError, match="learning_rate_final"):
+        sarnet_preset(learning_rate_final=-1e-3).validate()
+    with pytest.raises(ConfigError, match="lr_anneal_updates"):
+        sarnet_preset(lr_anneal_updates=-1).validate()
     # nothing configured: the constant weights of the plain trainer
     plain = sarnet_preset(entropy_coeff=0.05)
     c = coefficients(plain, HParams.from_config(plain), 123)

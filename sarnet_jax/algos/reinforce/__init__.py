@@ -71,6 +71,7 @@ presets): ``normalize_advantages`` (per batch over trained entries),
 ``entropy_anneal_updates``/``entropy_final`` (a linear anneal),
 ``adaptive_entropy`` (the weight adapts to hold ``entropy_target``),
 ``value_warmup_updates`` (value-only first updates), ``lr_warmup_updates``,
+``lr_anneal_updates``/``learning_rate_final`` (a linear learning-rate anneal),
 ``rms_bias_correction`` (RMSprop without PyTorch's 5.8× first steps).
 
 Environments without the junction's ``info`` keys (alive / is_completed /

@@ -6,7 +6,7 @@ settings; every field can be overridden. Static sizes (``num_envs``,
 ``episodes_per_update``, ``detach_gap``, ``ppo_epochs``, ``num_minibatches``,
 ...) are Python ints baked into the compiled program; the float
 hyperparameters (``gamma``, ``reward_scale``, ``mean_ratio``, ``value_coeff``, ``entropy_coeff``,
-``learning_rate``, PPO's ``gae_lambda``, ``clip_eps``, ``value_clip_eps``) are
+``learning_rate``, ``learning_rate_final``, PPO's ``gae_lambda``, ``clip_eps``, ``value_clip_eps``) are
 copied into a traced :class:`~sarnet_jax.algos.reinforce.train.HParams` pytree
 in the runner state, so they can be vmapped for sweeps and are saved with every
 checkpoint.
@@ -116,6 +116,9 @@ class ReinforceConfig(Config):
     explore_anneal_updates: int = 0
     #: linear learning-rate warm-up from ``learning_rate / lr_warmup_updates`` (0: none)
     lr_warmup_updates: int = 0
+    #: anneal the learning rate linearly from ``learning_rate`` to ``learning_rate_final``
+    #: over this many updates after the value warm-up, then hold it (0: constant)
+    lr_anneal_updates: int = 0
 
     # ------------------------------------------------- traced hyperparameters
     gamma: float = 0.96
@@ -134,6 +137,8 @@ class ReinforceConfig(Config):
     #: step size of the adaptive weight's log per update, per unit relative error
     entropy_coeff_lr: float = 0.05
     learning_rate: float = 1e-3
+    #: the learning rate at the end of its anneal (``lr_anneal_updates`` > 0)
+    learning_rate_final: float = 0.0
     #: PPO's GAE λ (1: Monte-Carlo returns minus the value, as REINFORCE's advantage)
     gae_lambda: float = 0.95
     #: PPO's ratio clip ε: the surrogate uses ``clip(ratio, 1 − ε, 1 + ε)``
@@ -166,7 +171,7 @@ class ReinforceConfig(Config):
                      "epochs_per_segment", "detach_gap", "ppo_epochs", "num_minibatches"):
             check_int(getattr(self, name), name, owner=own)
         for name in ("eval_envs", "entropy_anneal_updates", "value_warmup_updates", "lr_warmup_updates",
-                     "explore_anneal_updates"):
+                     "lr_anneal_updates", "explore_anneal_updates"):
             check_int(getattr(self, name), name, minimum=0, owner=own)
         check_divides(self.epochs_per_segment, "epochs_per_segment", self.num_epochs, "num_epochs", owner=own)
         for name in ("eval_greedy", "normalize_advantages", "rms_bias_correction", "adaptive_entropy"):
@@ -186,6 +191,7 @@ class ReinforceConfig(Config):
         check_float(self.value_coeff, "value_coeff", low=0.0, owner=own)
         check_float(self.entropy_coeff, "entropy_coeff", low=0.0, owner=own)
         check_float(self.entropy_final, "entropy_final", low=0.0, owner=own)
+        check_float(self.learning_rate_final, "learning_rate_final", low=0.0, owner=own)
         check_positive(self.entropy_target, "entropy_target", owner=own)
         check_positive(self.entropy_coeff_lr, "entropy_coeff_lr", owner=own)
         check_positive(self.q_temperature, "q_temperature", owner=own)

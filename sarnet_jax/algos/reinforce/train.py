@@ -67,6 +67,7 @@ class HParams:
     entropy_target: jax.Array
     entropy_coeff_lr: jax.Array
     learning_rate: jax.Array
+    learning_rate_final: jax.Array
     gae_lambda: jax.Array
     clip_eps: jax.Array
     value_clip_eps: jax.Array
@@ -549,7 +550,9 @@ def coefficients(
       weight :func:`next_log_entropy_coeff` adapts) instead;
     - learning rate: ``learning_rate · min(1, (u + 1) / lr_warmup_updates)``,
       ``u`` counting from the end of the value warm-up (the value-only updates
-      run at the full rate);
+      run at the full rate); with ``lr_anneal_updates``, ``learning_rate``
+      moves linearly to ``learning_rate_final`` over that many updates after
+      the warm-up (the ramp multiplies the annealed rate);
     - Monte-Carlo control's ε: ``explore_eps`` → ``explore_eps_final``
       linearly over the first ``explore_anneal_updates`` updates, then held."""
     u = jnp.asarray(updates, jnp.int32)
@@ -566,8 +569,9 @@ def coefficients(
         entropy = _anneal(hparams.entropy_coeff, hparams.entropy_final, after, config.entropy_anneal_updates)
     lr_scale = jnp.where(warmed > 0, _ramp(after, config.lr_warmup_updates), 1.0)
     eps = _anneal(hparams.explore_eps, hparams.explore_eps_final, u, config.explore_anneal_updates)
+    lr = _anneal(hparams.learning_rate, hparams.learning_rate_final, after, config.lr_anneal_updates)
     return Coefficients(
-        policy=policy_on, entropy=policy_on * entropy, learning_rate=hparams.learning_rate * lr_scale,
+        policy=policy_on, entropy=policy_on * entropy, learning_rate=lr * lr_scale,
         explore_eps=eps,
     )
 
