@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from sarnet_jax.training.loop import WALL_KEY
+
 TEAM_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:purple")
 
 
@@ -208,34 +210,46 @@ def plot_curves(
     title: str = "",
 ) -> Path:
     """One panel per metric against environment steps; thin lines per seed,
-    a thick line for their mean. Metrics absent from ``rows`` are skipped
-    (a ``ValueError`` if none is present). NaN entries (a segment in which
-    no episode ended) are left out, so the lines join the reported points."""
+    a thick line for their mean. When the rows have the host loop's wall
+    clock (``wall_s``, seconds since the run started, compilation included),
+    a second row of panels shows the same metrics against it. Metrics absent
+    from ``rows`` are skipped (a ``ValueError`` if none is present). NaN
+    entries (a segment in which no episode ended) are left out, so the lines
+    join the reported points."""
     plt = _plt()
     present = [k for k in keys if curve_series(rows, k)]
     if not present:
         raise ValueError(f"plot_curves: none of {list(keys)} is in the metrics")
-    x = curve_series(rows, "env_steps")
-    fig, axes = plt.subplots(1, len(present), figsize=(4.5 * len(present), 3.2), dpi=100, squeeze=False)
-    for ax, key in zip(axes[0], present):
-        series = curve_series(rows, key)
-        for i, y in series.items():
-            xs = np.asarray(x.get(i, x.get(0, np.arange(1, len(y) + 1))))
-            ok = np.isfinite(y)
-            ax.plot(xs[ok], np.asarray(y)[ok], lw=0.8, alpha=0.5 if len(series) > 1 else 1.0,
-                    marker="." if ok.sum() < 30 else None)
-        if len(series) > 1:
-            stacked = np.stack(list(series.values()))
-            with warnings.catch_warnings():  # a segment where every seed is NaN (no episode ended) stays NaN
-                warnings.simplefilter("ignore", RuntimeWarning)
-                mean = np.nanmean(stacked, 0)
-            ok = np.isfinite(mean)
-            ax.plot(np.asarray(next(iter(x.values())))[ok], mean[ok], lw=2.0, color="black", label="mean")
-            ax.legend(fontsize=7)
-        ax.set_xlabel("environment steps")
-        ax.set_title(key, fontsize=9)
-        ax.grid(alpha=0.3)
+    axes_x = [("environment steps", curve_series(rows, "env_steps"))]
+    wall = curve_series(rows, WALL_KEY)
+    if wall and np.all(np.isfinite(wall[0])):
+        axes_x.append(("wall-clock seconds (compilation included)", wall))
+    fig, axes = plt.subplots(len(axes_x), len(present), figsize=(4.5 * len(present), 3.2 * len(axes_x)), dpi=100,
+                             squeeze=False)
+    for row_axes, (label, x) in zip(axes, axes_x):
+        for ax, key in zip(row_axes, present):
+            _curve_panel(ax, curve_series(rows, key), x, label)
+            ax.set_title(key, fontsize=9)
     return _save_figure(plt, fig, path, title)
+
+
+def _curve_panel(ax: Any, series: dict[int, np.ndarray], x: dict[int, np.ndarray], label: str) -> None:
+    """Draw one metric's per-seed lines (and their mean) against ``x``."""
+    for i, y in series.items():
+        xs = np.asarray(x.get(i, x.get(0, np.arange(1, len(y) + 1))))
+        ok = np.isfinite(y)
+        ax.plot(xs[ok], np.asarray(y)[ok], lw=0.8, alpha=0.5 if len(series) > 1 else 1.0,
+                marker="." if ok.sum() < 30 else None)
+    if len(series) > 1:
+        stacked = np.stack(list(series.values()))
+        with warnings.catch_warnings():  # a segment where every seed is NaN (no episode ended) stays NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean = np.nanmean(stacked, 0)
+        ok = np.isfinite(mean)
+        ax.plot(np.asarray(next(iter(x.values())))[ok], mean[ok], lw=2.0, color="black", label="mean")
+        ax.legend(fontsize=7)
+    ax.set_xlabel(label)
+    ax.grid(alpha=0.3)
 
 
 # --------------------------------------------------------------- attention

@@ -33,3 +33,11 @@ def test_curves_join_the_reported_points_across_nan_segments(tmp_path, monkeypat
         np.testing.assert_array_equal(x, [2500, 5000, 7500, 10000])
     np.testing.assert_allclose(returns[2][1], [-90.0, -85.0, -80.0, -75.0])  # the mean of the seeds
     assert all(len(x) == 20 for x, _ in losses)
+    # with the host loop's wall clock, a second row of panels plots the same lines against it
+    for r in rows:
+        r["wall_s"] = 3.0 * r["segment"]
+    render.plot_curves(rows, ("return/agents", "loss/critic"), tmp_path / "w.png")
+    steps_ret, steps_loss, wall_ret, wall_loss = captured["lines"]
+    np.testing.assert_array_equal(wall_ret[0][0], [15.0, 30.0, 45.0, 60.0])
+    np.testing.assert_allclose(wall_ret[2][1], steps_ret[2][1])
+    assert [len(x) for x, _ in wall_loss] == [20, 20, 20]

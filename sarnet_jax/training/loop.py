@@ -84,6 +84,10 @@ def check_finite(metrics: dict[str, float], segment: int, keys: Sequence[str] | 
         )
 
 
+#: the CSV column of host wall-clock seconds since the run started (:func:`run`)
+WALL_KEY = "wall_s"
+
+
 class CSVLogger:
     """Appends one row per segment to ``path``.
 
@@ -103,6 +107,8 @@ class CSVLogger:
                 reader = csv.DictReader(f)
                 self._fields = list(reader.fieldnames or []) or None
                 rows = [r for r in reader if int(float(r["segment"])) <= resume_segment]
+        #: the last kept row's ``wall_s`` (0 for a new file or a log without the column)
+        self.last_wall = float(rows[-1].get(WALL_KEY) or 0.0) if rows else 0.0
         self._file = self.path.open("w", newline="")
         self._writer: csv.DictWriter | None = None
         if self._fields is not None:
@@ -228,7 +234,12 @@ def run(
     - ``checkpointer``/``checkpoint_every``/``config``: save the runner state
       (and ``config``) after every ``checkpoint_every``-th segment and after
       the last one; checkpoint step = segments completed.
-    - ``csv_path``: one CSV row of flattened metrics per segment.
+    - ``csv_path``: one CSV row of flattened metrics per segment, plus
+      ``wall_s`` (:data:`WALL_KEY`): host seconds since this call started,
+      continued from the last kept row when resuming, so a resumed log reads
+      as one run; the first segment's includes its compilation. Only the CSV
+      has it: ``RunResult.history`` holds the metrics alone (a resumed run's
+      rows equal the uninterrupted run's bit for bit).
     - ``tensorboard``: also write TensorBoard scalars to ``<csv dir>/tb``;
       None (default): when ``tensorboardX`` is installed and ``csv_path`` is set.
     - ``postfix_keys``: metric names shown live on the progress bar.
@@ -253,6 +264,7 @@ def run(
 
         bar = tqdm(total=num_segments, initial=start_segment, desc="segments", dynamic_ncols=True)
     result = RunResult(runner_state, segments_done=start_segment)
+    clock, wall_offset = time.perf_counter(), logger.last_wall if logger is not None else 0.0
     try:
         for segment in range(start_segment, num_segments):
             runner_state, metrics = train_segment(runner_state)
@@ -262,7 +274,7 @@ def run(
             result.history.append(row)
             result.segments_done = segment + 1
             if logger is not None:
-                logger.log(row)
+                logger.log({**row, WALL_KEY: round(wall_offset + time.perf_counter() - clock, 3)})
             if tb is not None:
                 tb.log(row)
             if bar is not None:

@@ -118,6 +118,9 @@ def test_killed_run_resumes_exactly(tmp_path):
     rows = _rows(log)
     assert [int(r["segment"]) for r in rows] == [1, 2, 3, 4, 5]
     assert float(rows[-1]["loss"]) == full.history[-1]["loss"]
+    # the CSV's wall clock runs on across the resume (the history has none: it equals the uninterrupted run's)
+    walls = [float(r["wall_s"]) for r in rows]
+    assert walls == sorted(walls) and walls[0] >= 0.0 and "wall_s" not in rest.history[0]
     assert ck.latest_step() == 5
     ck.close()
 
