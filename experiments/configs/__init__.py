@@ -466,7 +466,39 @@ def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, bud
         eval_envs=FAST_PPO["num_envs"], **FAST_PPO,
     )
     epochs = _epochs_for(base, budget)
-    return base.replace(num_epochs=epochs, epochs_per_segment=max(1, epochs // 20))
+    return base.replace(num_epochs=epochs, epochs_per_segment=_segment_epochs(epochs))
+
+
+def _segment_epochs(epochs: int, segments: int = 20) -> int:
+    """Epochs per segment for about ``segments`` segments: the largest divisor
+    of ``epochs`` not above ``epochs // segments`` (at least 1)."""
+    return max(d for d in range(1, max(1, epochs // segments) + 1) if epochs % d == 0)
+
+
+#: JaxMARL's cooperative navigation (``MPE_simple_spread_v3``: 25-step
+#: episodes, shared coverage reward plus each agent's collisions, Discrete(5))
+SPREAD_V3_ENV = {"env_id": "MPE_simple_spread_v3"}
+
+
+def spread_v3_ppo_config(model: str = "sarnet", *, budget: int) -> Config:
+    """The fast PPO preset (:data:`FAST_PPO`, the actor at :data:`FAST_MODEL`)
+    on JaxMARL's ``MPE_simple_spread_v3`` through the adapter
+    (``envs.make("jaxmarl", ...)``), for the side-by-side with JaxMARL's MAPPO
+    (:mod:`experiments.jaxmarl_spread`). Changed for the 25-step episodes:
+    two episodes per environment and update (3,200 env steps per update),
+    the recurrent chunks one whole episode (``detach_gap=25``), γ = 0.99 (the
+    MAPPO config's), and the learning rate annealed linearly to 0 over the
+    run (as MAPPO's ``ANNEAL_LR``)."""
+    from sarnet_jax.algos.reinforce import ReinforceConfig
+    from sarnet_jax.algos.td3 import TeamModel
+
+    base = ReinforceConfig(
+        env="jaxmarl", env_kwargs=dict(SPREAD_V3_ENV), model=TeamModel(model, _fast_widths(model)),
+        eval_envs=FAST_PPO["num_envs"], **{**FAST_PPO, "episodes_per_update": 2, "detach_gap": 25, "gamma": 0.99},
+    )
+    epochs = _epochs_for(base, budget)
+    return base.replace(num_epochs=epochs, epochs_per_segment=_segment_epochs(epochs),
+                        lr_anneal_updates=epochs * base.updates_per_epoch)
 
 
 def quickstart_config(budget: int = QUICKSTART_BUDGET) -> Config:
@@ -518,6 +550,8 @@ __all__ = [
     "env_steps_of",
     "fast_ppo_config",
     "fast_td3_config",
+    "spread_v3_ppo_config",
+    "SPREAD_V3_ENV",
     "quickstart_config",
     "quickstart_td3_config",
     "reinforce_config",

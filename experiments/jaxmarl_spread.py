@@ -1,0 +1,178 @@
+"""SARNet-PPO against JaxMARL's MAPPO on ``MPE_simple_spread_v3``, at equal CPU time.
+
+Trains :func:`experiments.configs.spread_v3_ppo_config` (our PPO with SARNet,
+through the JaxMARL adapter, on JaxMARL's own environment) one seed at a time,
+as a user runs it, and puts its training return next to the MAPPO curves that
+:mod:`experiments.jaxmarl_mappo` recorded on the same machine (JaxMARL's own
+``baselines/MAPPO/mappo_rnn_mpe.py``), against environment steps and against
+wall-clock seconds since each run started (compilation included for both).
+
+The compared quantity is each side's training-time (sampling policy) return in
+JaxMARL's logging convention: MAPPO logs ``MPELogWrapper``'s per-agent episode
+return times the number of agents, averaged over agents, which is the episode
+reward summed over the agents; ours logs that sum as ``train/reward``. Writes
+``experiments/results/jaxmarl_spread/``: ``results.json`` (both curves,
+configs, commits, command, wall times), ``README.md`` (returns at equal wall
+clock), ``curves.png``; ``runs/`` keeps our runs' logs and configs.
+
+    python -m experiments.jaxmarl_mappo --jaxmarl-repo /tmp/JaxMARL --out /tmp/mappo_0.json --seed 0
+    python -m experiments.jaxmarl_spread --budget 3000000 --seeds 2 --mappo /tmp/mappo_0.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import shutil
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from experiments import configs
+from experiments.tables import RESULTS, RUN_FILES
+from sarnet_jax import runs
+
+OUT = RESULTS / "jaxmarl_spread"
+#: the compared training return of our runs (see the module docstring)
+OUR_KEY = "train/reward"
+
+
+def our_curve(rows: Sequence[dict[str, float]]) -> list[dict[str, float]]:
+    """``[{env_steps, wall_s, returns}]`` of one of our runs' metric rows."""
+    return [{"env_steps": r["env_steps"], "wall_s": r["wall_s"], "returns": r[OUR_KEY]} for r in rows]
+
+
+def mappo_curve(record: dict[str, Any]) -> list[dict[str, float]]:
+    """``[{env_steps, wall_s, returns}]`` of an :mod:`experiments.jaxmarl_mappo`
+    record. Its ``env_step`` is logged before the update counter moves on, so
+    the steps done after an update are ``env_step + NUM_ENVS · NUM_STEPS``."""
+    per_update = int(record["config"]["NUM_ENVS"]) * int(record["config"]["NUM_STEPS"])
+    return [{"env_steps": r["env_step"] + per_update, "wall_s": r["wall_s"], "returns": r["returns"]}
+            for r in record["curve"]]
+
+
+def at_time(curve: Sequence[dict[str, float]], seconds: float, window: int = 3) -> float:
+    """The mean return of the ``window`` logged points up to ``seconds`` of
+    wall clock (NaN when the run had logged nothing by then)."""
+    ys = [p["returns"] for p in curve if p["wall_s"] <= seconds]
+    return float(np.mean(ys[-window:])) if ys else float("nan")
+
+
+def train_ours(config: Any, seed: int, out: Path) -> dict[str, Any]:
+    """One seed of ``config`` in ``out/runs/sarnet_ppo_seed<seed>``; its curve and wall time."""
+    run_dir = out / "runs" / f"sarnet_ppo_seed{seed}"
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    outcome = runs.train(config, run_dir, seeds=(seed,), progress=False, checkpoint_every=config.num_segments)
+    rows = runs.read_metrics(run_dir)
+    for f in run_dir.iterdir():  # keep logs and configs, not checkpoints
+        if f.is_dir():
+            shutil.rmtree(f)
+        elif f.name not in RUN_FILES:
+            f.unlink()
+    return {"seed": seed, "wall_time_s": outcome.wall_time, "curve": our_curve(rows)}
+
+
+def plot(results: dict[str, Any], path: Path) -> None:
+    from sarnet_jax.render import _plt
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), dpi=100)
+    for name, colour, entries in (("SARNet-PPO (sarnet-jax)", "tab:blue", results["ours"]),
+                                  ("MAPPO (JaxMARL)", "tab:orange", results["mappo"])):
+        for i, run in enumerate(entries):
+            c = run["curve"]
+            for ax, x in zip(axes, ("env_steps", "wall_s")):
+                ax.plot([p[x] for p in c], [p["returns"] for p in c], color=colour, lw=1.0, alpha=0.8,
+                        label=name if i == 0 else None)
+    axes[0].set_xlabel("environment steps")
+    axes[1].set_xlabel("wall-clock seconds (compilation included)")
+    for ax in axes:
+        ax.set_ylabel("training return (summed over agents)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"MPE_simple_spread_v3 on {results['machine']}, one seed per line", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def markdown(results: dict[str, Any]) -> str:
+    ours, mappo = results["ours"], results["mappo"]
+    horizon = min(r["wall_time_s"] for r in ours + mappo)
+    checkpoints = [t for t in (60, 120, 180, 300, 420, 540) if t < horizon] + [horizon]
+    lines = [
+        "# SARNet-PPO against JaxMARL's MAPPO on `MPE_simple_spread_v3` (equal CPU time)",
+        "",
+        f"Command: `{results['command']}`  ",
+        f"Commit: `{results['git_commit']}`, date {results['date']}, machine: {results['machine']}; "
+        f"MAPPO: JaxMARL `{mappo[0].get('jaxmarl_commit')}` `baselines/MAPPO/mappo_rnn_mpe.py` with its YAML "
+        "config, run by `experiments/jaxmarl_mappo.py`. One process at a time, one seed per run.",
+        "",
+        "Training return (sampling policy) summed over the agents: MAPPO's logged `returns` "
+        "(`MPELogWrapper`: reward × number of agents, averaged over agents), ours `train/reward`. "
+        "Each entry: the mean of a run's last 3 logged points up to that wall-clock time.",
+        "",
+        "| wall clock (s) | " + " | ".join(f"SARNet-PPO seed {r['seed']}" for r in ours) + " | "
+        + " | ".join(f"MAPPO seed {r['config']['SEED']}" for r in mappo) + " |",
+        "|---" * (1 + len(ours) + len(mappo)) + "|",
+    ]
+    for t in checkpoints:
+        cells = [f"{at_time(r['curve'], t):.2f}" for r in ours + mappo]
+        lines.append(f"| {t:.0f} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "Whole runs: " + "; ".join(
+            f"SARNet-PPO seed {r['seed']}: {r['curve'][-1]['env_steps']:,.0f} env steps in {r['wall_time_s']:.0f} s"
+            for r in ours) + "; " + "; ".join(
+            f"MAPPO seed {r['config']['SEED']}: {r['curve'][-1]['env_steps']:,.0f} env steps in {r['wall_time_s']:.0f} s"
+            for r in mappo) + ".",
+        "",
+        "Curves: `curves.png` (against environment steps and against wall clock). Our run logs: `runs/`.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(prog="python -m experiments.jaxmarl_spread", description=__doc__.split("\n\n")[0])
+    p.add_argument("--budget", type=int, default=3_000_000, help="env steps per seed of our runs")
+    p.add_argument("--seeds", type=int, default=1)
+    p.add_argument("--model", default="sarnet")
+    p.add_argument("--mappo", type=Path, nargs="+", required=True,
+                   help="records written by experiments.jaxmarl_mappo on this machine")
+    p.add_argument("--out", type=Path, default=OUT)
+    p.add_argument("--machine", default="2-core development CPU")
+    args = p.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    config = configs.spread_v3_ppo_config(args.model, budget=args.budget)
+    mappo = []
+    for path in args.mappo:
+        record = json.loads(path.read_text())
+        mappo.append({k: record[k] for k in ("config", "jaxmarl_commit", "wall_time_s", "command", "date")}
+                     | {"curve": mappo_curve(record)})
+    results: dict[str, Any] = {
+        "command": " ".join(["python -m experiments.jaxmarl_spread", *(argv if argv is not None else sys.argv[1:])]),
+        "git_commit": runs.git_commit(),
+        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "machine": args.machine,
+        "config": config.to_dict(),
+        "env_steps_per_seed": configs.env_steps_of(config),
+        "mappo": mappo,
+        "ours": [],
+    }
+    for seed in range(args.seeds):
+        print(f"[jaxmarl_spread] SARNet-PPO seed {seed}: {results['env_steps_per_seed']:,} env steps")
+        results["ours"].append(train_ours(config, seed, args.out))
+        runs.write_json(args.out / "results.json", results)
+    plot(results, args.out / "curves.png")
+    (args.out / "README.md").write_text(markdown(results))
+    print(f"wrote {args.out / 'results.json'}, README.md and curves.png")
+    return results
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,99 @@
+"""The MAPPO side-by-side tooling: ``experiments.jaxmarl_mappo`` runs a
+JaxMARL-layout baseline file from a checkout (here a stand-in checkout whose
+``make_train`` logs through ``wandb`` from inside the jit, as JaxMARL's does)
+and records its curve with wall-clock times; ``experiments.jaxmarl_spread``
+turns both sides' records into returns at equal wall clock and a plot."""
+
+from __future__ import annotations
+
+import json
+import math
+import textwrap
+
+import pytest
+
+from experiments import configs, jaxmarl_mappo, jaxmarl_spread
+
+FAKE_BASELINE = '''
+import hydra, wandb
+import jax, jax.numpy as jnp
+from omegaconf import OmegaConf
+
+def make_train(config):
+    assert isinstance(config["LR"], float), config["LR"]  # "2e-3" in the YAML
+    updates = int(config["TOTAL_TIMESTEPS"]) // (config["NUM_ENVS"] * config["NUM_STEPS"])
+    def train(rng):
+        def step(count, _):
+            def callback(m):
+                wandb.log({"returns": m["r"], "env_step": m["u"] * config["NUM_ENVS"] * config["NUM_STEPS"],
+                           "vector": jnp.zeros(2)})
+            jax.experimental.io_callback(callback, None, {"r": -10.0 + count, "u": count})
+            return count + 1, None
+        return jax.lax.scan(step, 0, None, updates)[0]
+    return train
+'''
+
+
+@pytest.fixture
+def fake_jaxmarl(tmp_path):
+    root = tmp_path / "JaxMARL"
+    (root / jaxmarl_mappo.CONFIG).parent.mkdir(parents=True)
+    (root / jaxmarl_mappo.BASELINE).write_text(textwrap.dedent(FAKE_BASELINE))
+    (root / jaxmarl_mappo.CONFIG).write_text(
+        '"LR": 2e-3\n"NUM_ENVS": 2\n"NUM_STEPS": 5\n"TOTAL_TIMESTEPS": 30\n"SEED": 1\n"WANDB_MODE": "online"\n'
+        '"ENV_NAME": "MPE_simple_spread_v3"\n'
+    )
+    return root
+
+
+def test_mappo_driver_records_the_baselines_own_logged_curve(fake_jaxmarl, tmp_path):
+    out = tmp_path / "mappo.json"
+    assert jaxmarl_mappo.main(["--jaxmarl-repo", str(fake_jaxmarl), "--seed", "3", "--out", str(out)]) == 0
+    record = json.loads(out.read_text())
+    assert record["config"]["SEED"] == 3 and record["config"]["WANDB_MODE"] == "disabled"
+    assert record["config"]["LR"] == pytest.approx(2e-3)
+    curve = record["curve"]
+    assert [r["returns"] for r in curve] == [-10.0, -9.0, -8.0]
+    assert [r["env_step"] for r in curve] == [0.0, 10.0, 20.0]
+    assert "vector" not in curve[0]  # only scalars are kept
+    walls = [r["wall_s"] for r in curve]
+    assert walls == sorted(walls) and record["wall_time_s"] >= walls[-1]
+    # the steps done after each update count that update's rollout
+    steps = [p["env_steps"] for p in jaxmarl_spread.mappo_curve(record)]
+    assert steps == [10.0, 20.0, 30.0]
+
+
+def test_mappo_driver_rejects_a_directory_that_is_not_a_checkout(tmp_path):
+    with pytest.raises(SystemExit, match="JaxMARL checkout"):
+        jaxmarl_mappo.main(["--jaxmarl-repo", str(tmp_path), "--out", str(tmp_path / "x.json")])
+
+
+def test_returns_at_equal_wall_clock_and_the_report(tmp_path):
+    ours_rows = [{"env_steps": 1000.0 * i, "wall_s": 10.0 * i, "train/reward": -50.0 + i} for i in range(1, 7)]
+    curve = jaxmarl_spread.our_curve(ours_rows)
+    assert jaxmarl_spread.at_time(curve, 35.0) == pytest.approx(-48.0)  # the points at 10, 20, 30 s
+    assert math.isnan(jaxmarl_spread.at_time(curve, 5.0))
+    mappo = {"config": {"SEED": 0, "NUM_ENVS": 2, "NUM_STEPS": 5}, "jaxmarl_commit": "abc", "wall_time_s": 50.0,
+             "curve": [{"env_steps": 10.0 * i, "wall_s": 12.0 * i, "returns": -60.0 + i} for i in range(1, 5)]}
+    results = {"command": "cmd", "git_commit": "def", "date": "today", "machine": "test",
+               "ours": [{"seed": 0, "wall_time_s": 60.0, "curve": curve}], "mappo": [mappo]}
+    text = jaxmarl_spread.markdown(results)
+    assert "| 50 | -46.00 | -57.00 |" in text  # the last 3 points up to the shorter run's end
+    jaxmarl_spread.plot(results, tmp_path / "curves.png")
+    assert (tmp_path / "curves.png").stat().st_size > 0
+
+
+def test_spread_v3_preset_is_valid_and_anneals_over_the_whole_run():
+    config = configs.spread_v3_ppo_config(budget=300_000)
+    config.validate()
+    assert config.env == "jaxmarl" and config.detach_gap == 25 and config.episodes_per_update == 2
+    assert config.lr_anneal_updates == config.num_epochs * config.updates_per_epoch
+    assert configs.env_steps_of(config) == 288_000  # whole epochs of 10 updates × 64 envs × 2 × 25 steps
+
+
+def test_mappo_driver_leaves_no_stand_in_module_behind(fake_jaxmarl, tmp_path):
+    import sys
+
+    before = {name: sys.modules.get(name) for name in ("hydra", "omegaconf", "wandb")}
+    jaxmarl_mappo.main(["--jaxmarl-repo", str(fake_jaxmarl), "--out", str(tmp_path / "m.json")])
+    assert {name: sys.modules.get(name) for name in before} == before
