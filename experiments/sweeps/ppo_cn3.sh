@@ -4,7 +4,7 @@
 # experiments/results/sweeps/ppo_cn3/. Usage: bash experiments/sweeps/ppo_cn3.sh [NAME ...]
 # Bases: ppo_cn3/base.json (the benchmark reward, 1.28M steps: gamma_lr);
 # ppo_cn3/quickstart_anneal.json (quickstart_config() at 1.6M steps with the coverage term and
-# lr_anneal_updates=250, the whole run: lr_anneal, entropy).
+# lr_anneal_updates=250, the whole run: lr_anneal, entropy_clip).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 export JAX_PLATFORMS=cpu
@@ -23,6 +23,9 @@ for n in "${names[@]}"; do
     gamma_lr) run gamma_lr "$base" --seeds 1 --grid gamma=0.9,0.95,0.99 --grid learning_rate=3e-4,1e-3 ;;
     # learning_rate_final = learning_rate is a constant rate (the quickstart's at 1e-3)
     lr_anneal) run lr_anneal "$anneal" --seeds 1 --grid learning_rate=1e-3,2e-3,3e-3 --grid learning_rate_final=0,1e-3 ;;
+    # at the lr_anneal sweep's choice (2e-3 annealed to 1e-3)
+    entropy_clip) run entropy_clip "$anneal" --seeds 1 --set learning_rate=2e-3 --set learning_rate_final=1e-3 \
+      --grid entropy_coeff=0.003,0.01,0.03 --grid clip_eps=0.2,0.3 ;;
     *) echo "unknown sweep $n"; exit 2 ;;
   esac
 done
