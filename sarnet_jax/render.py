@@ -87,6 +87,31 @@ def save_gif(frames: Sequence[np.ndarray], path: str | os.PathLike, fps: float =
     return path
 
 
+def gif_strip(gif: str | os.PathLike, steps: Sequence[int], path: str | os.PathLike) -> Path:
+    """Frames ``steps`` of the GIF ``gif`` side by side in one PNG (a still of
+    an episode for a README; negative steps count from the end)."""
+    from PIL import Image, ImageSequence
+
+    with Image.open(gif) as im:
+        frames = [f.convert("RGB") for f in ImageSequence.Iterator(im)]
+    try:
+        chosen = [frames[s] for s in steps]
+    except IndexError:
+        raise ValueError(f"gif_strip: {gif} has {len(frames)} frames; steps {list(steps)} are out of range") from None
+    if not chosen:
+        raise ValueError("gif_strip: no steps")
+    width, height = sum(f.width for f in chosen), max(f.height for f in chosen)
+    strip = Image.new("RGB", (width, height), "white")
+    x = 0
+    for f in chosen:
+        strip.paste(f, (x, 0))
+        x += f.width
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    strip.save(path)
+    return path
+
+
 # ---------------------------------------------------------------- episodes
 def _agent_positions(env: Any, state: Any, t: int) -> dict[str, np.ndarray]:
     """``{team: [n, 2]}`` positions at step ``t`` (particle envs)."""
@@ -290,6 +315,7 @@ def plot_attention_analysis(env: Any, trajectory: Any, team: str, path: str | os
 __all__ = [
     "attention_and_distances",
     "curve_series",
+    "gif_strip",
     "plot_attention_analysis",
     "plot_curves",
     "render_episode",

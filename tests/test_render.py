@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from sarnet_jax import render
 
@@ -41,3 +42,16 @@ def test_curves_join_the_reported_points_across_nan_segments(tmp_path, monkeypat
     np.testing.assert_array_equal(wall_ret[0][0], [15.0, 30.0, 45.0, 60.0])
     np.testing.assert_allclose(wall_ret[2][1], steps_ret[2][1])
     assert [len(x) for x, _ in wall_loss] == [20, 20, 20]
+
+
+def test_gif_strip_puts_the_chosen_frames_side_by_side(tmp_path):
+    frames = [np.full((4, 6, 3), 40 * i, np.uint8) for i in range(5)]
+    gif = render.save_gif(frames, tmp_path / "e.gif")
+    from PIL import Image
+
+    strip = np.asarray(Image.open(render.gif_strip(gif, [0, 2, -1], tmp_path / "s.png")))
+    assert strip.shape == (4, 18, 3)
+    np.testing.assert_allclose(strip[:, 6:12].mean(), 80, atol=3)  # frame 2
+    np.testing.assert_allclose(strip[:, 12:].mean(), 160, atol=3)  # the last frame
+    with pytest.raises(ValueError, match="has 5 frames"):
+        render.gif_strip(gif, [7], tmp_path / "t.png")
