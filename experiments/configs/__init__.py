@@ -425,7 +425,8 @@ def fast_td3_config(
 FAST_PPO = {
     "update": "ppo", "num_envs": 64, "episodes_per_update": 1, "updates_per_epoch": 10, "detach_gap": 20,
     "ppo_epochs": 4, "num_minibatches": 4, "normalize_advantages": True, "entropy_coeff": 0.01,
-    "value_coeff": 0.5, "gamma": 0.95, "gae_lambda": 0.95, "learning_rate": 1e-3, "max_grad_norm": 0.5,
+    "value_coeff": 0.5, "gamma": 0.95, "gae_lambda": 0.95, "learning_rate": 2e-3, "learning_rate_final": 1e-3,
+    "max_grad_norm": 0.5,
     "mean_ratio": 0.0, "reward_scale": 0.05, "value_clip_eps": 1e6, "optimizer": "adam",
 }
 
@@ -453,9 +454,13 @@ def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, bud
     - rewards scaled by 0.05 before GAE and no value clipping: unscaled
       returns of −100 and below make the value loss dominate the gradient clip
       and PPO stalls;
-    - γ = 0.95 (the sweep's best of 0.9 / 0.95 / 0.99 at lr 1e-3);
+    - γ = 0.95 (the ``gamma_lr`` sweep's best of 0.9 / 0.95 / 0.99 at lr 1e-3);
+    - the learning rate annealed linearly from 2e-3 to 1e-3 over the whole
+      run (``lr_anneal_updates``; the ``lr_anneal`` sweep: 3e-3 annealed to
+      1e-3 diverged, 2e-3 and 3e-3 annealed beat a constant 1e-3);
     - 64 environments × one 100-step episode per update, 4 epochs × 4
-      minibatches, ε = 0.2, GAE λ = 0.95, entropy 0.01, global-norm clip 0.5.
+      minibatches, ε = 0.2, GAE λ = 0.95, entropy 0.01 (the ``entropy_clip``
+      sweep's best of 0.003 / 0.01 / 0.03 × ε 0.2 / 0.3), global-norm clip 0.5.
     """
     from sarnet_jax.algos.reinforce import ReinforceConfig
     from sarnet_jax.algos.td3 import TeamModel
@@ -466,7 +471,8 @@ def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, bud
         eval_envs=FAST_PPO["num_envs"], **FAST_PPO,
     )
     epochs = _epochs_for(base, budget)
-    return base.replace(num_epochs=epochs, epochs_per_segment=_segment_epochs(epochs))
+    return base.replace(num_epochs=epochs, epochs_per_segment=_segment_epochs(epochs),
+                        lr_anneal_updates=epochs * base.updates_per_epoch)
 
 
 def _segment_epochs(epochs: int, segments: int = 20) -> int:
@@ -486,9 +492,10 @@ def spread_v3_ppo_config(model: str = "sarnet", *, budget: int) -> Config:
     (``envs.make("jaxmarl", ...)``), for the side-by-side with JaxMARL's MAPPO
     (:mod:`experiments.jaxmarl_spread`). Changed for the 25-step episodes:
     two episodes per environment and update (3,200 env steps per update),
-    the recurrent chunks one whole episode (``detach_gap=25``), γ = 0.99 (the
-    MAPPO config's), and the learning rate annealed linearly to 0 over the
-    run (as MAPPO's ``ANNEAL_LR``)."""
+    the recurrent chunks one whole episode (``detach_gap=25``) and γ = 0.99
+    (the MAPPO config's). Not tuned on this environment: every other choice,
+    the learning-rate anneal (2e-3 → 1e-3 over the run) among them, is the
+    cooperative-navigation preset's."""
     from sarnet_jax.algos.reinforce import ReinforceConfig
     from sarnet_jax.algos.td3 import TeamModel
 
