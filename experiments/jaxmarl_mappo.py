@@ -18,7 +18,10 @@ and environments of the last finished episode's return, with JaxMARL's
 ``MPELogWrapper`` convention of every reward multiplied by the number of
 agents (for ``MPE_simple_spread_v3``, where the agents' rewards differ only
 by their own collisions, about the team's summed return). ``env_step`` counts
-vectorised environment steps, as our ``env_steps`` does.
+vectorised environment steps, as our ``env_steps`` does. After training, the
+trained actor (the file's own ``ActorRNN``) plays ``--eval-episodes`` episodes
+of JaxMARL's environment, sampled and greedy (:func:`evaluate_actor`), for the
+per-agent episode return without the ×N.
 """
 
 from __future__ import annotations
@@ -109,12 +112,47 @@ def load_config(repo: Path, overrides: dict[str, Any]) -> dict[str, Any]:
     return config
 
 
+def evaluate_actor(module: types.ModuleType, config: dict[str, Any], actor_params: Any, key: jax.Array,
+                   episodes: int = 1000, greedy: bool = False) -> float:
+    """The per-agent episode return (no ×N) of the baseline's trained actor
+    over ``episodes`` episodes of one episode length each, run with the
+    baseline's own ``ActorRNN`` and ``jaxmarl.make``; actions sampled from
+    its categorical (as it trains) or the argmax (``greedy``)."""
+    import jax.numpy as jnp
+    import jaxmarl
+
+    env = jaxmarl.make(config["ENV_NAME"], **config.get("ENV_KWARGS", {}))
+    actor = module.ActorRNN(env.action_space(env.agents[0]).n, config=config)
+    n, steps = env.num_agents, int(env.max_steps)
+    key_reset, key_run = jax.random.split(key)
+    obs, state = jax.vmap(env.reset)(jax.random.split(key_reset, episodes))
+    hidden = jnp.zeros((n * episodes, int(config["GRU_HIDDEN_DIM"])))
+
+    def step(carry, k):
+        obs, state, hidden, total = carry
+        k_act, k_env = jax.random.split(k)
+        x = jnp.stack([obs[a] for a in env.agents]).reshape((n * episodes, -1))
+        hidden, pi = actor.apply(actor_params, hidden, (x[None], jnp.zeros((1, n * episodes), bool)))
+        action = jnp.argmax(pi.logits, -1) if greedy else pi.sample(seed=k_act)
+        action = action.reshape((n, episodes))
+        obs, state, reward, _, _ = jax.vmap(env.step)(
+            jax.random.split(k_env, episodes), state, {a: action[i] for i, a in enumerate(env.agents)}
+        )
+        return (obs, state, hidden, total + jnp.stack([reward[a] for a in env.agents])), None
+
+    start = (obs, state, hidden, jnp.zeros((n, episodes)))
+    (_, _, _, total), _ = jax.lax.scan(step, start, jax.random.split(key_run, steps))
+    return float(jnp.mean(total))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--jaxmarl-repo", type=Path, required=True, help="a JaxMARL checkout")
     ap.add_argument("--total-timesteps", type=float, default=None, help="override TOTAL_TIMESTEPS (default: the YAML's)")
     ap.add_argument("--seed", type=int, default=None, help="override SEED (default: the YAML's)")
     ap.add_argument("--out", type=Path, required=True, help="JSON file to write")
+    ap.add_argument("--eval-episodes", type=int, default=1000,
+                    help="evaluation episodes of the trained actor (0: none)")
     args = ap.parse_args(argv)
     overrides: dict[str, Any] = {"WANDB_MODE": "disabled"}
     if args.total_timesteps is not None:
@@ -130,6 +168,14 @@ def main(argv: list[str] | None = None) -> int:
     jax.block_until_ready(out)
     wall = time.perf_counter() - recorder.start
     commit = _git_head(args.jaxmarl_repo)
+    evaluation = None
+    if args.eval_episodes > 0:
+        # the baseline returns {"runner_state": ((train_states, env_state, obs, done, hstates, rng), updates)}
+        actor_params = out["runner_state"][0][0][0].params
+        key = jax.random.PRNGKey(10_000 + int(config["SEED"]))
+        evaluation = {"episodes": args.eval_episodes, **{
+            mode: evaluate_actor(module, config, actor_params, key, args.eval_episodes, greedy=mode == "greedy")
+            for mode in ("sampled", "greedy")}}
     result = {
         "what": "JaxMARL's baselines/MAPPO/mappo_rnn_mpe.py, run by experiments/jaxmarl_mappo.py",
         "command": " ".join(sys.argv),
@@ -138,12 +184,14 @@ def main(argv: list[str] | None = None) -> int:
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "devices": [str(d) for d in jax.devices()],
         "wall_time_s": wall,
+        "evaluation_per_agent_return": evaluation,
         "curve": recorder.rows,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     last = recorder.rows[-1] if recorder.rows else {}
-    print(f"jaxmarl_mappo: {len(recorder.rows)} updates in {wall:.0f} s; last returns {last.get('returns')}")
+    print(f"jaxmarl_mappo: {len(recorder.rows)} updates in {wall:.0f} s; last returns {last.get('returns')}; "
+          f"evaluation (per-agent return) {evaluation}")
     return 0
 
 

@@ -31,9 +31,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
+import envs
 from experiments import configs
-from experiments.tables import RESULTS, RUN_FILES
+from experiments.tables import RESULTS, RUN_FILES, evaluate_seeds
 from sarnet_jax import runs
+from sarnet_jax.evaluate import EvalConfig
 
 OUT = RESULTS / "jaxmarl_spread"
 #: the compared training return of our runs (see the module docstring)
@@ -61,19 +63,36 @@ def at_time(curve: Sequence[dict[str, float]], seconds: float, window: int = 3) 
     return float(np.mean(ys[-window:])) if ys else float("nan")
 
 
-def train_ours(config: Any, seed: int, out: Path) -> dict[str, Any]:
-    """One seed of ``config`` in ``out/runs/sarnet_ppo_seed<seed>``; its curve and wall time."""
+def evaluate_ours(config: Any, runner_state: Any, seed: int, episodes: int) -> dict[str, float]:
+    """Per-agent episode return (``return/agents`` / N) of a trained run over
+    ``episodes`` episodes, actions sampled from the policy and greedy."""
+    algo = runs.algo_of(config)
+    params = algo.actor_params(config, runner_state)
+    env, _ = envs.make(config.env, **dict(config.env_kwargs))
+    protocol = EvalConfig(num_envs=episodes, num_rounds=1)
+    out = {"episodes": episodes}
+    for mode, sample in (("sampled", True), ("greedy", False)):
+        metrics = evaluate_seeds(config, runs.reinforce_policy(config, sample=sample), params, [seed], protocol)
+        out[mode] = metrics["return/agents"][0] / env.n_agents
+    return out
+
+
+def train_ours(config: Any, seed: int, out: Path, eval_episodes: int = 1000) -> dict[str, Any]:
+    """One seed of ``config`` in ``out/runs/sarnet_ppo_seed<seed>``; its curve,
+    wall time and final evaluation."""
     run_dir = out / "runs" / f"sarnet_ppo_seed{seed}"
     if run_dir.exists():
         shutil.rmtree(run_dir)
     outcome = runs.train(config, run_dir, seeds=(seed,), progress=False, checkpoint_every=config.num_segments)
+    evaluation = evaluate_ours(config, outcome.runner_state, seed, eval_episodes) if eval_episodes else None
     rows = runs.read_metrics(run_dir)
     for f in run_dir.iterdir():  # keep logs and configs, not checkpoints
         if f.is_dir():
             shutil.rmtree(f)
         elif f.name not in RUN_FILES:
             f.unlink()
-    return {"seed": seed, "wall_time_s": outcome.wall_time, "curve": our_curve(rows)}
+    return {"seed": seed, "wall_time_s": outcome.wall_time, "evaluation_per_agent_return": evaluation,
+            "curve": our_curve(rows)}
 
 
 def plot(results: dict[str, Any], path: Path) -> None:
@@ -125,16 +144,30 @@ def markdown(results: dict[str, Any]) -> str:
         lines.append(f"| {t:.0f} | " + " | ".join(cells) + " |")
     lines += [
         "",
-        "Whole runs: " + "; ".join(
-            f"SARNet-PPO seed {r['seed']}: {r['curve'][-1]['env_steps']:,.0f} env steps in {r['wall_time_s']:.0f} s"
-            for r in ours) + "; " + "; ".join(
-            f"MAPPO seed {r['config']['SEED']}: {r['curve'][-1]['env_steps']:,.0f} env steps in {r['wall_time_s']:.0f} s"
-            for r in mappo) + ".",
+        f"Final policies: per-agent episode return (no ×N) over {_episodes(ours + mappo)} evaluation episodes "
+        "per run, actions sampled as in training and greedy; the wall clock is the whole training run's.",
+        "",
+        "| run | wall clock (s) | env steps | sampled | greedy |",
+        "|---|---|---|---|---|",
+        *[f"| {name} | {r['wall_time_s']:.0f} | {r['curve'][-1]['env_steps']:,.0f} | "
+          f"{_ev(r, 'sampled')} | {_ev(r, 'greedy')} |"
+          for name, r in [(f"SARNet-PPO seed {r['seed']}", r) for r in ours]
+          + [(f"MAPPO seed {r['config']['SEED']}", r) for r in mappo]],
         "",
         "Curves: `curves.png` (against environment steps and against wall clock). Our run logs: `runs/`.",
         "",
     ]
     return "\n".join(lines)
+
+
+def _episodes(entries: Sequence[dict[str, Any]]) -> str:
+    counts = {r["evaluation_per_agent_return"]["episodes"] for r in entries if r.get("evaluation_per_agent_return")}
+    return ", ".join(f"{c:,}" for c in sorted(counts)) or "no"
+
+
+def _ev(run: dict[str, Any], mode: str) -> str:
+    ev = run.get("evaluation_per_agent_return")
+    return "n/a" if not ev else f"{ev[mode]:.2f}"
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -145,6 +178,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--mappo", type=Path, nargs="+", required=True,
                    help="records written by experiments.jaxmarl_mappo on this machine")
     p.add_argument("--out", type=Path, default=OUT)
+    p.add_argument("--eval-episodes", type=int, default=1000, help="final evaluation episodes per run (0: none)")
     p.add_argument("--machine", default="2-core development CPU")
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -152,8 +186,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     mappo = []
     for path in args.mappo:
         record = json.loads(path.read_text())
-        mappo.append({k: record[k] for k in ("config", "jaxmarl_commit", "wall_time_s", "command", "date")}
-                     | {"curve": mappo_curve(record)})
+        keys = ("config", "jaxmarl_commit", "wall_time_s", "command", "date", "evaluation_per_agent_return")
+        mappo.append({k: record.get(k) for k in keys} | {"curve": mappo_curve(record)})
     results: dict[str, Any] = {
         "command": " ".join(["python -m experiments.jaxmarl_spread", *(argv if argv is not None else sys.argv[1:])]),
         "git_commit": runs.git_commit(),
@@ -166,7 +200,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     }
     for seed in range(args.seeds):
         print(f"[jaxmarl_spread] SARNet-PPO seed {seed}: {results['env_steps_per_seed']:,} env steps")
-        results["ours"].append(train_ours(config, seed, args.out))
+        results["ours"].append(train_ours(config, seed, args.out, args.eval_episodes))
         runs.write_json(args.out / "results.json", results)
     plot(results, args.out / "curves.png")
     (args.out / "README.md").write_text(markdown(results))

@@ -10,6 +10,8 @@ import json
 import math
 import textwrap
 
+import numpy as np
+
 import pytest
 
 from experiments import configs, jaxmarl_mappo, jaxmarl_spread
@@ -48,7 +50,8 @@ def fake_jaxmarl(tmp_path):
 
 def test_mappo_driver_records_the_baselines_own_logged_curve(fake_jaxmarl, tmp_path):
     out = tmp_path / "mappo.json"
-    assert jaxmarl_mappo.main(["--jaxmarl-repo", str(fake_jaxmarl), "--seed", "3", "--out", str(out)]) == 0
+    args = ["--jaxmarl-repo", str(fake_jaxmarl), "--seed", "3", "--out", str(out), "--eval-episodes", "0"]
+    assert jaxmarl_mappo.main(args) == 0
     record = json.loads(out.read_text())
     assert record["config"]["SEED"] == 3 and record["config"]["WANDB_MODE"] == "disabled"
     assert record["config"]["LR"] == pytest.approx(2e-3)
@@ -95,5 +98,43 @@ def test_mappo_driver_leaves_no_stand_in_module_behind(fake_jaxmarl, tmp_path):
     import sys
 
     before = {name: sys.modules.get(name) for name in ("hydra", "omegaconf", "wandb")}
-    jaxmarl_mappo.main(["--jaxmarl-repo", str(fake_jaxmarl), "--out", str(tmp_path / "m.json")])
+    jaxmarl_mappo.main(["--jaxmarl-repo", str(fake_jaxmarl), "--out", str(tmp_path / "m.json"), "--eval-episodes", "0"])
     assert {name: sys.modules.get(name) for name in before} == before
+
+
+def test_mappo_actor_evaluation_is_the_per_agent_episode_return():
+    """A stand-in ``ActorRNN`` that always picks action 1 for agent 0 and the
+    no-op for the others (its logits read the agent from the observation
+    batch layout): the evaluation equals a plain step loop with those actions."""
+    jaxmarl = pytest.importorskip("jaxmarl")
+    import distrax
+    import jax
+    import jax.numpy as jnp
+    import types
+
+    episodes = 4
+
+    class FixedActor:
+        def __init__(self, action_dim, config):
+            self.action_dim = action_dim
+
+        def apply(self, params, hidden, x):
+            obs, _ = x  # [1, N·E, obs], agent-major rows
+            agent = jnp.arange(obs.shape[1]) // episodes
+            logits = jnp.where((agent == 0)[:, None], jnp.eye(self.action_dim)[1], jnp.eye(self.action_dim)[0])
+            return hidden, distrax.Categorical(logits=10.0 * logits[None])
+
+    config = {"ENV_NAME": "MPE_simple_spread_v3", "ENV_KWARGS": {}, "GRU_HIDDEN_DIM": 8}
+    key = jax.random.PRNGKey(7)
+    got = jaxmarl_mappo.evaluate_actor(types.SimpleNamespace(ActorRNN=FixedActor), config, None, key,
+                                       episodes=episodes, greedy=True)
+    env = jaxmarl.make("MPE_simple_spread_v3")
+    key_reset, key_run = jax.random.split(key)
+    _, state = jax.vmap(env.reset)(jax.random.split(key_reset, episodes))
+    actions = {a: jnp.full(episodes, 1 if i == 0 else 0, jnp.int32) for i, a in enumerate(env.agents)}
+    total = 0.0
+    for k in jax.random.split(key_run, env.max_steps):
+        _, k_env = jax.random.split(k)
+        _, state, reward, _, _ = jax.vmap(env.step)(jax.random.split(k_env, episodes), state, actions)
+        total += np.mean([np.asarray(reward[a]) for a in env.agents])
+    assert got == pytest.approx(float(total), rel=1e-5) and got < 0
