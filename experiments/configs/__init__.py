@@ -353,8 +353,8 @@ FAST_MODEL = {"encoder_units": 64, "lstm_units": 64, "action_units": 64}
 QUICKSTART_MODEL = dict(FAST_MODEL)
 #: the quickstart's environment: CN N = 3 trained on the benchmark reward (see :func:`quickstart_config`)
 QUICKSTART_ENV = {"num_agents": 3, "occupancy_penalty": 0.0}
-#: environment steps of ``sarnet-jax train`` with no arguments (PPO, about 4 minutes of training on 2 cores)
-QUICKSTART_BUDGET = 1_600_000
+#: environment steps of ``sarnet-jax train`` with no arguments (PPO, about 3 minutes of training on 2 cores)
+QUICKSTART_BUDGET = 1_920_000
 #: environment steps of the TD3 quickstart (``--preset quickstart_td3``, about 5 minutes on 2 cores)
 QUICKSTART_TD3_BUDGET = 160_000
 
@@ -431,6 +431,17 @@ FAST_PPO = {
 }
 
 
+def _fast_ppo_model(model: str) -> Any:
+    """The fast PPO preset's actor: :func:`_fast_widths`, and SARNet without
+    its memory dropout (``memory_keep = read_keep = 1``; see :func:`fast_ppo_config`)."""
+    from sarnet_jax.algos.td3 import TeamModel
+
+    kwargs = _fast_widths(model)
+    if model == "sarnet":
+        kwargs.update(memory_keep=1.0, read_keep=1.0)
+    return TeamModel(model, kwargs)
+
+
 def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, budget: int) -> Config:
     """The fast on-policy preset for cooperative navigation: PPO (the on-policy
     trainer's ``update="ppo"``) with :data:`FAST_PPO`, the actor at the fast
@@ -460,14 +471,20 @@ def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, bud
       1e-3 diverged, 2e-3 and 3e-3 annealed beat a constant 1e-3);
     - 64 environments × one 100-step episode per update, 4 epochs × 4
       minibatches, ε = 0.2, GAE λ = 0.95, entropy 0.01 (the ``entropy_clip``
-      sweep's best of 0.003 / 0.01 / 0.03 × ε 0.2 / 0.3), global-norm clip 0.5.
+      sweep's best of 0.003 / 0.01 / 0.03 × ε 0.2 / 0.3), global-norm clip 0.5;
+    - SARNet without its dropout on the memory and the read
+      (``memory_keep = read_keep = 1``; the paper's 0.85): the memory update is
+      multiplicative in the previous memory and dropout rescales the kept units
+      by 1/0.85 at every step, so training-time memories reached |m| = 118
+      (4.2 without), value losses spiked to 1e23, and at lr 2e-3 one of three
+      seeds of a 3.2M-step run turned NaN (``experiments/results/quickstart/README.md``);
+      without it seed 0 trained 12 % faster and reached −20.1 against −21.1.
     """
     from sarnet_jax.algos.reinforce import ReinforceConfig
-    from sarnet_jax.algos.td3 import TeamModel
 
     env_kwargs = {"discrete_actions": True, "occupancy_penalty": 0.0, "coverage_weight": 1.0, **dict(env_kwargs)}
     base = ReinforceConfig(
-        env="cooperative_navigation", env_kwargs=env_kwargs, model=TeamModel(model, _fast_widths(model)),
+        env="cooperative_navigation", env_kwargs=env_kwargs, model=_fast_ppo_model(model),
         eval_envs=FAST_PPO["num_envs"], **FAST_PPO,
     )
     epochs = _epochs_for(base, budget)
@@ -497,10 +514,9 @@ def spread_v3_ppo_config(model: str = "sarnet", *, budget: int) -> Config:
     the learning-rate anneal (2e-3 → 1e-3 over the run) among them, is the
     cooperative-navigation preset's."""
     from sarnet_jax.algos.reinforce import ReinforceConfig
-    from sarnet_jax.algos.td3 import TeamModel
 
     base = ReinforceConfig(
-        env="jaxmarl", env_kwargs=dict(SPREAD_V3_ENV), model=TeamModel(model, _fast_widths(model)),
+        env="jaxmarl", env_kwargs=dict(SPREAD_V3_ENV), model=_fast_ppo_model(model),
         eval_envs=FAST_PPO["num_envs"], **{**FAST_PPO, "episodes_per_update": 2, "detach_gap": 25, "gamma": 0.99},
     )
     epochs = _epochs_for(base, budget)
@@ -516,9 +532,8 @@ def quickstart_config(budget: int = QUICKSTART_BUDGET) -> Config:
     compilation, evaluation and rendering included.
 
     PPO, not the paper's TD3: at equal CPU time it learns the task far
-    further (``experiments/results/quickstart``, 3 seeds: benchmark reward
-    −22.1 after about four minutes of training, against the TD3 quickstart's
-    −42.3 after about five). The TD3 quickstart is
+    further (``experiments/results/quickstart``, 3 seeds, with the numbers;
+    the TD3 quickstart reaches −42.3 after about five minutes). The TD3 quickstart is
     :func:`quickstart_td3_config` (``--preset quickstart_td3``)."""
     return fast_ppo_config(QUICKSTART_ENV, "sarnet", budget=budget)
 

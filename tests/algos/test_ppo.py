@@ -348,7 +348,7 @@ def test_reward_scale_scales_the_gae_targets_and_the_reinforce_returns():
 @pytest.mark.slow  # ~4 min on an idle 2-core CPU: the quickstart preset's whole budget
 def test_quickstart_ppo_preset_solves_most_of_cn3_within_its_budget():
     """The main job (``sarnet-jax train``'s preset: PPO, SARNet, discrete CN
-    N = 3; seed 0, its own 1.6M-step budget), the paper's protocol over 200
+    N = 3; seed 0, its own 1.92M-step budget), the paper's protocol over 200
     episodes with greedy actions, against thresholds from
     ``experiments/results/quickstart`` (800 episodes per seed): seeds 0/1/2
     trained vmapped reach benchmark reward −20.2 / −23.3 / −22.9, 1.3
