@@ -433,12 +433,13 @@ FAST_PPO = {
 
 def _fast_ppo_model(model: str) -> Any:
     """The fast PPO preset's actor: :func:`_fast_widths`, and SARNet without
-    its memory dropout (``memory_keep = read_keep = 1``; see :func:`fast_ppo_config`)."""
+    its memory dropout and with its memory bounded (``memory_keep = read_keep
+    = 1``, ``memory_clip = 10``; see :func:`fast_ppo_config`)."""
     from sarnet_jax.algos.td3 import TeamModel
 
     kwargs = _fast_widths(model)
     if model == "sarnet":
-        kwargs.update(memory_keep=1.0, read_keep=1.0)
+        kwargs.update(memory_keep=1.0, read_keep=1.0, memory_clip=10.0)
     return TeamModel(model, kwargs)
 
 
@@ -472,13 +473,19 @@ def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, bud
     - 64 environments × one 100-step episode per update, 4 epochs × 4
       minibatches, ε = 0.2, GAE λ = 0.95, entropy 0.01 (the ``entropy_clip``
       sweep's best of 0.003 / 0.01 / 0.03 × ε 0.2 / 0.3), global-norm clip 0.5;
+    - SARNet's memory bounded, ``memory_clip = 10`` (``|m| ≤ 10`` elementwise;
+      the paper's memory is unbounded): the memory update is multiplicative in
+      the previous memory, and without a bound single updates had value losses
+      of 1e21–1e27 (segment means; about 0.01 otherwise) in 4 of 6 seed-runs,
+      and one run turned NaN at segment 20 of a 3.2M-step run
+      (``experiments/results/quickstart/with_dropout``, ``unclipped``). A
+      trained quickstart policy's memories stay below 6.2 (256 episodes), so
+      the bound only acts on a blow-up;
     - SARNet without its dropout on the memory and the read
-      (``memory_keep = read_keep = 1``; the paper's 0.85): the memory update is
-      multiplicative in the previous memory and dropout rescales the kept units
-      by 1/0.85 at every step, so training-time memories reached |m| = 118
-      (4.2 without), value losses spiked to 1e23, and at lr 2e-3 one of three
-      seeds of a 3.2M-step run turned NaN (``experiments/results/quickstart/README.md``);
-      without it seed 0 trained 12 % faster and reached −20.1 against −21.1.
+      (``memory_keep = read_keep = 1``; the paper's 0.85): dropout rescales the
+      kept memory units by 1/0.85 at every step (training-time memories reached
+      |m| = 118, 4.2 without); without it seed 0 trained 12 % faster and
+      reached −20.1 against −21.1 at 1.6M steps.
     """
     from sarnet_jax.algos.reinforce import ReinforceConfig
 

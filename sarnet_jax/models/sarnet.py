@@ -80,11 +80,19 @@ class SARNetConfig:
     """False: the no-memory ablation, the memory unit reads with ``m^{t-1} = 0``."""
     feed_interactions: bool = True
     """True: ``u = W_r(m ⊙ v + v) + b_r`` (original default); False: ``W_r(m ⊙ v) + b_r + v``."""
+    memory_clip: float | None = None
+    """Bound on the new memory, ``m^t ← clip(m^t, −c, c)`` elementwise (None: unbounded, the
+    original). The memory update is multiplicative in ``m^{t−1}`` (``m ⊙ v``), so once its gain
+    exceeds one the memory grows geometrically along an episode; under PPO that produced value
+    losses of 1e27 and a NaN (``experiments.configs.fast_ppo_config``)."""
 
     def __post_init__(self) -> None:
         check_positive_ints(self, "encoder_units", "lstm_units", "query_units", "value_units", "action_units")
         check_keep_prob(self, "memory_keep", "read_keep")
         check_choice(self, "attention", ("lin", "dot"))
+        clip = self.memory_clip
+        if clip is not None and (isinstance(clip, bool) or not isinstance(clip, (int, float)) or not clip > 0):
+            raise ValueError(f"SARNetConfig.memory_clip must be None or a number > 0, got {clip!r}")
         for name in ("memory", "feed_interactions"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"SARNetConfig.{name} must be a bool, got {getattr(self, name)!r}")
@@ -142,6 +150,7 @@ class MemoryUnit(nn.Module):
     read_keep: float
     feed_interactions: bool
     use_memory: bool
+    memory_clip: float | None = None
 
     @nn.compact
     def __call__(self, prev_memory: jax.Array, v: jax.Array, attention: jax.Array, train: bool) -> jax.Array:
@@ -159,7 +168,10 @@ class MemoryUnit(nn.Module):
         else:
             read = (m_prev * attended) @ w_r + mass * b_r + attended
         read = nn.Dropout(1.0 - self.read_keep, deterministic=not train, name="read_dropout")(read)
-        return dense(d, "final")(read)
+        memory = dense(d, "final")(read)
+        if self.memory_clip is not None:  # SARNetConfig.memory_clip: keeps the multiplicative recurrence bounded
+            memory = jnp.clip(memory, -self.memory_clip, self.memory_clip)
+        return memory
 
 
 class ActionUnit(nn.Module):
@@ -190,7 +202,8 @@ class SARNetCell(nn.Module):
             q, k, pair_mask(alive, include_self=True)
         )
         memory = MemoryUnit(
-            cfg.value_units, cfg.memory_keep, cfg.read_keep, cfg.feed_interactions, cfg.memory, name="memory"
+            cfg.value_units, cfg.memory_keep, cfg.read_keep, cfg.feed_interactions, cfg.memory,
+            None if cfg.memory_clip is None else float(cfg.memory_clip), name="memory",
         )(carry.memory, v, attention, train)
         z = ActionUnit(cfg.action_units, name="action")(h, memory)
         logits, value = policy_heads(z, self.action_dim)

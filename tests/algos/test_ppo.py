@@ -345,16 +345,15 @@ def test_reward_scale_scales_the_gae_targets_and_the_reinforce_returns():
         CN_PPO.replace(reward_scale=0.0).validate()
 
 
-@pytest.mark.slow  # ~4 min on an idle 2-core CPU: the quickstart preset's whole budget
+@pytest.mark.slow  # ~3 min on an idle 2-core CPU: the quickstart preset's whole budget
 def test_quickstart_ppo_preset_solves_most_of_cn3_within_its_budget():
     """The main job (``sarnet-jax train``'s preset: PPO, SARNet, discrete CN
     N = 3; seed 0, its own 1.92M-step budget), the paper's protocol over 200
     episodes with greedy actions, against thresholds from
     ``experiments/results/quickstart`` (800 episodes per seed): seeds 0/1/2
-    trained vmapped reach benchmark reward −20.2 / −23.3 / −22.9, 1.3
-    collisions and distance 21 per agent and episode, seed 0 trained alone
-    (``sarnet-jax train``) −20.1, 1.0 and 19.0; random actions give −107 and
-    distance 106, the TD3 quickstart −42 in about the same time."""
+    trained vmapped reach benchmark reward −18.2 / −16.4 / −17.5, 1.3
+    collisions and distance 16 per agent and episode; random actions give
+    −107 and distance 106, the TD3 quickstart −42 in about the same time."""
     import envs
     from experiments.configs import quickstart_config
     from sarnet_jax import runs
@@ -366,6 +365,6 @@ def test_quickstart_ppo_preset_solves_most_of_cn3_within_its_budget():
     env, env_params = envs.make(config.env, **dict(config.env_kwargs))
     evaluate = make_evaluate(env, env_params, algo.policy(config), EvalConfig(num_envs=200, num_rounds=1))
     metrics = evaluate(algo.actor_params(config, runner), jax.random.key(11))
-    assert float(metrics["agents/reward"]) > -30.0, metrics
-    assert float(metrics["agents/collisions"]) < 4.0, metrics
-    assert float(metrics["agents/min_dist"]) < 28.0, metrics
+    assert float(metrics["agents/reward"]) > -24.0, metrics
+    assert float(metrics["agents/collisions"]) < 3.0, metrics
+    assert float(metrics["agents/min_dist"]) < 22.0, metrics

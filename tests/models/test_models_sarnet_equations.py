@@ -30,7 +30,8 @@ def _linear(p, x):
     return x @ p["kernel"] + p["bias"]
 
 
-def numpy_sarnet_step(p, h_prev, c_prev, m_prev, obs, alive, attention_mode, feed_interactions, use_memory):
+def numpy_sarnet_step(p, h_prev, c_prev, m_prev, obs, alive, attention_mode, feed_interactions, use_memory,
+                      memory_clip=None):
     """One SARNet step for one team, ``obs: [N, obs]``; returns a dict of every quantity."""
     n = obs.shape[0]
     d_q = p["thought"]["query"]["kernel"].shape[1]
@@ -70,6 +71,8 @@ def numpy_sarnet_step(p, h_prev, c_prev, m_prev, obs, alive, attention_mode, fee
                 u_ij = (mem[i] * v[j]) @ w_r + b_r + v[j]
             r[i] += alpha[i, j] * u_ij
     m = _linear(p["memory"]["final"], r)
+    if memory_clip is not None:  # the optional bound (SARNetConfig.memory_clip; the original has none)
+        m = np.clip(m, -memory_clip, memory_clip)
     # (4) action unit on [h; m]
     zact = np.maximum(_linear(p["action"]["hidden"], np.concatenate([h, m], axis=1)), 0.0)
     logits = _linear(p["logits"], zact)
@@ -88,11 +91,13 @@ def _variant(harness, **changes):
 
 
 @pytest.mark.parametrize(
-    "attention,feed_interactions,memory",
-    [("lin", True, True), ("dot", True, True), ("lin", False, True), ("lin", True, False)],
+    "attention,feed_interactions,memory,memory_clip",
+    [("lin", True, True, None), ("dot", True, True, None), ("lin", False, True, None), ("lin", True, False, None),
+     ("lin", True, True, 0.05)],
 )
-def test_sarnet_matches_numpy_equations(harness, attention, feed_interactions, memory):
-    config, params = _variant(harness, attention=attention, feed_interactions=feed_interactions, memory=memory)
+def test_sarnet_matches_numpy_equations(harness, attention, feed_interactions, memory, memory_clip):
+    config, params = _variant(harness, attention=attention, feed_interactions=feed_interactions, memory=memory,
+                              memory_clip=memory_clip)
     cell = SARNetCell(config, ACT)
 
     @jax.jit
@@ -116,7 +121,9 @@ def test_sarnet_matches_numpy_equations(harness, attention, feed_interactions, m
     # three steps: the memory and LSTM state must follow the recurrence, with agents dying and reviving
     for alive in alive_steps:
         obs = rng.normal(size=(N, OBS))
-        ref = numpy_sarnet_step(p64, h, c, m, obs, alive, attention, feed_interactions, memory)
+        ref = numpy_sarnet_step(p64, h, c, m, obs, alive, attention, feed_interactions, memory, memory_clip)
+        if memory_clip is not None:  # the bound binds on this input
+            assert np.max(np.abs(ref["memory"])) == pytest.approx(memory_clip)
         carry, out, (q, k, v) = step(carry, jnp.asarray(obs, jnp.float32), jnp.asarray(alive))
         got = dict(h=carry.h, c=carry.c, q=q, k=k, v=v, attention=out.attention, memory=out.memory,
                    logits=out.logits, value=out.value)
@@ -124,6 +131,14 @@ def test_sarnet_matches_numpy_equations(harness, attention, feed_interactions, m
             np.testing.assert_allclose(np.asarray(value), ref[name], atol=1e-5, rtol=1e-5, err_msg=name)
         np.testing.assert_array_equal(np.asarray(carry.memory), np.asarray(out.memory))
         h, c, m = ref["h"], ref["c"], ref["memory"]
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, True, "1"])
+def test_sarnet_memory_clip_is_validated(bad):
+    from sarnet_jax.models.sarnet import SARNetConfig
+
+    with pytest.raises(ValueError, match="memory_clip"):
+        SARNetConfig(memory_clip=bad)
 
 
 def test_sarnet_dropout_only_in_training(harness):
