@@ -1,0 +1,104 @@
+"""How often a trained cooperative-navigation policy ends an episode with every
+landmark covered: the "agents spread to distinct landmarks" of a solved task,
+which the paper's per-step benchmark sums do not show directly.
+
+For a run directory (``sarnet-jax train``'s, any cooperative-navigation run),
+plays ``--episodes`` episodes with the run's evaluation policy and reports, at
+the last step of each episode, how many landmarks have an agent within
+``r_agent + r_landmark`` (the environment's own "on a landmark" distance,
+0.2 for N = 3) and the fraction of episodes in which all of them do. The same
+for uniformly random actions, for scale. A final state, not a sum: an agent
+passing through a landmark mid-episode does not count.
+
+    python -m experiments.cn_coverage runs/quickstart --out coverage.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs
+from sarnet_jax import runs
+from sarnet_jax.evaluate import Policy
+
+
+def covered_landmarks(agent_pos: jax.Array, landmark_pos: jax.Array, radius: float) -> jax.Array:
+    """``int32[...]``: landmarks with some agent within ``radius``
+    (``agent_pos: [..., N, 2]``, ``landmark_pos: [..., L, 2]``)."""
+    d = jnp.linalg.norm(agent_pos[..., :, None, :] - landmark_pos[..., None, :, :], axis=-1)  # [..., N, L]
+    return jnp.sum(jnp.min(d, axis=-2) < radius, axis=-1)
+
+
+def final_coverage(env: Any, env_params: Any, policy: Policy, params: Any, key: jax.Array, episodes: int) -> np.ndarray:
+    """Covered landmarks at the last step of ``episodes`` episodes, ``int[episodes]``."""
+    n = env.n_agents
+    key_reset, key_run = jax.random.split(key)
+    obs, state = jax.vmap(env.reset, (0, None))(jax.random.split(key_reset, episodes), env_params)
+    carry = policy.initial_carry((episodes,), {"agents": n})
+
+    def body(c, k):
+        obs, state, carry = c
+        k_act, k_env = jax.random.split(k)
+        alive = jax.vmap(env.alive)(state)
+        carry, actions, _ = policy.act(params, carry, obs, alive, k_act)
+        # step_env: no auto-reset, so the last state is the episode's own
+        obs, state, *_ = jax.vmap(env.step_env, (0, 0, 0, None))(
+            jax.random.split(k_env, episodes), state, actions, env_params
+        )
+        return (obs, state, carry), None
+
+    (_, state, _), _ = jax.lax.scan(body, (obs, state, carry), jax.random.split(key_run, int(env_params.max_steps)))
+    radius = float(env_params.occupancy_dist)
+    return np.asarray(covered_landmarks(state.p_pos[:, :n], state.p_pos[:, n:], radius))
+
+
+def summary(covered: np.ndarray, num_landmarks: int) -> dict[str, float]:
+    return {
+        "episodes": int(covered.size),
+        "mean_covered_landmarks": float(np.mean(covered)),
+        "all_covered_fraction": float(np.mean(covered == num_landmarks)),
+        "histogram": [int(np.sum(covered == k)) for k in range(num_landmarks + 1)],
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(prog="python -m experiments.cn_coverage", description=__doc__.split("\n\n")[0])
+    p.add_argument("run_dir", type=Path)
+    p.add_argument("--episodes", type=int, default=800)
+    p.add_argument("--seed", type=int, default=0, help="evaluation key")
+    p.add_argument("--out", type=Path, default=None)
+    args = p.parse_args(argv)
+    run = runs.load(args.run_dir)
+    if run.config.env != "cooperative_navigation":
+        raise SystemExit(f"cn_coverage: {args.run_dir} trained {run.config.env!r}, not cooperative_navigation")
+    env, env_params = envs.make(run.config.env, **dict(run.config.env_kwargs))
+    key = jax.random.key(args.seed)
+    # random actions: a uniformly random one-hot soft action (the network is ignored), which moves the
+    # agents as a uniformly random one of the five discrete actions does
+    box_env, box_params = envs.make(run.config.env, **{**dict(run.config.env_kwargs), "discrete_actions": False})
+    uniform = Policy(run.policy.models, {t: "uniform" for t in run.policy.teams})
+    out = {
+        "command": " ".join(["python -m experiments.cn_coverage", *(argv if argv is not None else sys.argv[1:])]),
+        "run_dir": str(args.run_dir),
+        "checkpoint": run.step,
+        "git_commit": runs.git_commit(),
+        "radius": float(env_params.occupancy_dist),
+        "trained": summary(final_coverage(env, env_params, run.policy, run.params, key, args.episodes), env.n_agents),
+        "random": summary(final_coverage(box_env, box_params, uniform, run.params, key, args.episodes), env.n_agents),
+    }
+    print(json.dumps(out, indent=1))
+    if args.out is not None:
+        args.out.write_text(json.dumps(out, indent=1) + "\n")
+    return out
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
