@@ -16,7 +16,7 @@ next to a uniformly random policy, and writes ``experiments/results/quickstart/`
 ``sarnet-jax train`` prints its own evaluation next to the ``random`` and
 ``reference`` entries of this file (``--preset quickstart_td3``: of the TD3 one).
 
-    python -m experiments.quickstart --seeds 3 --reference-budget 3200000
+    python -m experiments.quickstart --seeds 3                 # reference: twice the preset's budget
     python -m experiments.quickstart --algo td3 --seeds 3 --reference-budget 320000
 """
 

@@ -476,9 +476,10 @@ def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, bud
     - SARNet's memory bounded, ``memory_clip = 10`` (``|m| ≤ 10`` elementwise;
       the paper's memory is unbounded): the memory update is multiplicative in
       the previous memory, and without a bound single updates had value losses
-      of 1e21–1e27 (segment means; about 0.01 otherwise) in 4 of 6 seed-runs,
-      and one run turned NaN at segment 20 of a 3.2M-step run
-      (``experiments/results/quickstart/with_dropout``, ``unclipped``). A
+      up to 8e27 (segment means; about 0.01 otherwise) in 3 of 6 seed-runs
+      without dropout, and a run with dropout turned NaN at segment 20 of 3.2M
+      steps (``experiments/results/quickstart/unclipped``, ``with_dropout``);
+      with the bound the largest is 0.10. A
       trained quickstart policy's memories stay below 6.2 (256 episodes), so
       the bound only acts on a blow-up;
     - SARNet without its dropout on the memory and the read

@@ -84,7 +84,7 @@ class SARNetConfig:
     """Bound on the new memory, ``m^t ← clip(m^t, −c, c)`` elementwise (None: unbounded, the
     original). The memory update is multiplicative in ``m^{t−1}`` (``m ⊙ v``), so once its gain
     exceeds one the memory grows geometrically along an episode; under PPO that produced value
-    losses of 1e27 and a NaN (``experiments.configs.fast_ppo_config``)."""
+    losses up to 8e27 and a NaN (``experiments.configs.fast_ppo_config``)."""
 
     def __post_init__(self) -> None:
         check_positive_ints(self, "encoder_units", "lstm_units", "query_units", "value_units", "action_units")
