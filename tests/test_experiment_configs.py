@@ -230,7 +230,9 @@ def test_quickstart_is_the_fast_ppo_preset_on_discrete_cn3():
     assert q.update == "ppo" and q.env == "cooperative_navigation"
     assert dict(q.env_kwargs) == {"discrete_actions": True, "occupancy_penalty": 0.0, "coverage_weight": 1.0,
                                   "num_agents": 3}
-    assert dict(q.model.kwargs) == {**configs.FAST_MODEL, "memory_keep": 1.0, "read_keep": 1.0, "memory_clip": 10.0}
+    assert dict(q.model.kwargs) == configs.QUICKSTART_MODEL
+    assert configs.QUICKSTART_MODEL == {**configs.FAST_MODEL, "memory_keep": 1.0, "read_keep": 1.0, "memory_clip": 10.0}
+    assert "memory_clip" not in configs.fast_ppo_config({"num_agents": 3}, "tarmac", budget=64_000).model.kwargs
     assert q.model.name == "sarnet"
     assert (q.reward_scale, q.gamma, q.learning_rate, q.value_clip_eps) == (0.05, 0.95, 2e-3, 1e6)
     # the learning rate anneals to 1e-3 over exactly the run's updates, whatever the budget

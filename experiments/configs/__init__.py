@@ -349,8 +349,9 @@ def _prey_model() -> Any:
 
 #: the fast presets' actor widths (half the paper's 128) (``action_units`` for SARNet only)
 FAST_MODEL = {"encoder_units": 64, "lstm_units": 64, "action_units": 64}
-#: the quickstart's actor (SARNet at the fast widths)
-QUICKSTART_MODEL = dict(FAST_MODEL)
+#: the quickstart's actor: SARNet at the fast widths, without dropout, its memory bounded (see
+#: :func:`fast_ppo_config`)
+QUICKSTART_MODEL = {**FAST_MODEL, "memory_keep": 1.0, "read_keep": 1.0, "memory_clip": 10.0}
 #: the quickstart's environment: CN N = 3 trained on the benchmark reward (see :func:`quickstart_config`)
 QUICKSTART_ENV = {"num_agents": 3, "occupancy_penalty": 0.0}
 #: environment steps of ``sarnet-jax train`` with no arguments (PPO, about 3 minutes of training on 2 cores)
@@ -437,10 +438,7 @@ def _fast_ppo_model(model: str) -> Any:
     = 1``, ``memory_clip = 10``; see :func:`fast_ppo_config`)."""
     from sarnet_jax.algos.td3 import TeamModel
 
-    kwargs = _fast_widths(model)
-    if model == "sarnet":
-        kwargs.update(memory_keep=1.0, read_keep=1.0, memory_clip=10.0)
-    return TeamModel(model, kwargs)
+    return TeamModel(model, dict(QUICKSTART_MODEL) if model == "sarnet" else _fast_widths(model))
 
 
 def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, budget: int) -> Config:
