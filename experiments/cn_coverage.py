@@ -27,7 +27,7 @@ import numpy as np
 
 import envs
 from sarnet_jax import runs
-from sarnet_jax.evaluate import Policy
+from sarnet_jax.evaluate import Policy, record_episode
 
 
 def covered_landmarks(agent_pos: jax.Array, landmark_pos: jax.Array, radius: float) -> jax.Array:
@@ -38,26 +38,15 @@ def covered_landmarks(agent_pos: jax.Array, landmark_pos: jax.Array, radius: flo
 
 
 def final_coverage(env: Any, env_params: Any, policy: Policy, params: Any, key: jax.Array, episodes: int) -> np.ndarray:
-    """Covered landmarks at the last step of ``episodes`` episodes, ``int[episodes]``."""
+    """Covered landmarks at the last step of ``episodes`` episodes, ``int[episodes]``
+    (:func:`~sarnet_jax.evaluate.record_episode` vmapped over episode keys; its
+    ``final_state`` is the episode's own, before any reset)."""
     n = env.n_agents
-    key_reset, key_run = jax.random.split(key)
-    obs, state = jax.vmap(env.reset, (0, None))(jax.random.split(key_reset, episodes), env_params)
-    carry = policy.initial_carry((episodes,), {"agents": n})
-
-    def body(c, k):
-        obs, state, carry = c
-        k_act, k_env = jax.random.split(k)
-        alive = jax.vmap(env.alive)(state)
-        carry, actions, _ = policy.act(params, carry, obs, alive, k_act)
-        # step_env: no auto-reset, so the last state is the episode's own
-        obs, state, *_ = jax.vmap(env.step_env, (0, 0, 0, None))(
-            jax.random.split(k_env, episodes), state, actions, env_params
-        )
-        return (obs, state, carry), None
-
-    (_, state, _), _ = jax.lax.scan(body, (obs, state, carry), jax.random.split(key_run, int(env_params.max_steps)))
+    final = jax.jit(jax.vmap(lambda k: record_episode(env, env_params, policy, params, k).final_state))(
+        jax.random.split(key, episodes)
+    )
     radius = float(env_params.occupancy_dist)
-    return np.asarray(covered_landmarks(state.p_pos[:, :n], state.p_pos[:, n:], radius))
+    return np.asarray(covered_landmarks(final.p_pos[:, :n], final.p_pos[:, n:], radius))
 
 
 def summary(covered: np.ndarray, num_landmarks: int) -> dict[str, float]:

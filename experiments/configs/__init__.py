@@ -200,7 +200,7 @@ def reinforce_config(
     epochs = _epochs_for(base, budget)
     if paper_scale:
         return base.replace(num_epochs=epochs)
-    return base.replace(num_epochs=epochs, epochs_per_segment=max(1, epochs // 20))
+    return base.replace(num_epochs=epochs, epochs_per_segment=_segment_epochs(epochs))
 
 
 def _steps_per_update(config: Config) -> int:
