@@ -10,7 +10,7 @@ from experiments.tables import markdown
 from sarnet_jax.algos.reinforce import ReinforceConfig
 from sarnet_jax.algos.td3 import TD3Config
 
-EXPECTED_CELLS = {"table1": 10, "table2": 28, "deception": 5, "memory": 2, "attention": 1, "fast": 20}
+EXPECTED_CELLS = {"table1": 10, "table2": 28, "deception": 5, "memory": 2, "attention": 1, "fast": 20, "ppo": 10}
 # table2: 10 predator-prey cells, 15 junction cells and IC3Net's learned-gate row for each junction size
 
 
@@ -56,6 +56,21 @@ def test_fast_cells_stand_next_to_the_paper_and_the_quickstart_is_one():
     q = configs.quickstart_td3_config()
     assert q == configs.fast_td3_config("cooperative_navigation", {"num_agents": 3}, "sarnet", budget=q.total_env_steps)
     assert all(c.config.num_envs == 4 for c in configs.cells("fast", quick=True, models=("sarnet",)))
+
+
+def test_ppo_cells_are_the_quickstart_preset_next_to_table1():
+    ppo = {c.name: c for c in configs.cells("ppo")}
+    table1 = {c.name: c for c in configs.cells("table1")}
+    assert set(ppo) == set(table1)
+    assert all(ppo[n].paper == table1[n].paper for n in ppo)
+    c = ppo["cn10/tarmac"].config
+    assert isinstance(c, ReinforceConfig) and c.update == "ppo" and c.env_kwargs["num_agents"] == 10
+    assert c == configs.fast_ppo_config({"num_agents": 10}, "tarmac", budget=configs.DEFAULT_BUDGETS["ppo"])
+    # the quickstart is this table's preset on N = 3
+    assert configs.quickstart_config() == configs.fast_ppo_config(configs.QUICKSTART_ENV, "sarnet",
+                                                                  budget=configs.QUICKSTART_BUDGET)
+    quick = configs.cells("ppo", quick=True, models=("commnet",))
+    assert all(q.config.num_envs == 4 and q.config.num_epochs == 2 for q in quick)
 
 
 def test_table2_teams_and_tj_budget():

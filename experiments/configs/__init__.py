@@ -24,7 +24,10 @@ Tables (:data:`TABLES`, :func:`cells`):
 - ``fast``: Table 1's cells and Table 2's predator-prey cells with the fast
   TD3 preset (:func:`fast_td3_config`, the quickstart's sizes; cooperative
   navigation trained on the benchmark reward), next to the paper's numbers
-  for the same cell (``fast/cn6/sarnet``, ...).
+  for the same cell (``fast/cn6/sarnet``, ...);
+- ``ppo``: Table 1's cells with the fast PPO preset (:func:`fast_ppo_config`,
+  the quickstart's algorithm: PPO with discrete actions, not the paper's TD3),
+  next to the paper's numbers for the same cell (``ppo/cn6/sarnet``, ...).
 
 Budgets. The paper trains every particle run for 5e6 environment steps
 (200 environments; :data:`PAPER_BUDGET`) and TJ6 for 500k episodes (1e7
@@ -79,7 +82,7 @@ PAPER_TJ_BUDGET = 10_000_000
 #: default per-run budgets (environment steps) of each table at 5 seeds on 2 CPU cores
 DEFAULT_BUDGETS = {
     "table1": 50_000, "table2": 50_000, "deception": 100_000, "memory": 100_000, "attention": 200_000,
-    "fast": 160_000,
+    "fast": 160_000, "ppo": 3_840_000,
 }
 
 #: the paper's numbers per (table, cell name, column), from
@@ -226,19 +229,22 @@ def env_steps_of(config: Config) -> int:
 
 
 # ------------------------------------------------------------------ tables
-TABLES = ("table1", "table2", "deception", "memory", "attention", "fast")
-#: which paper table a ``fast`` cell's numbers come from
+TABLES = ("table1", "table2", "deception", "memory", "attention", "fast", "ppo")
+#: which paper table a ``fast`` or ``ppo`` cell's numbers come from
 _FAST_PAPER = {"cn": "table1", "pp": "table2"}
 
 
 def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[str, float | None]:
-    if table == "fast":  # a fast preset stands next to the paper's number for its cell
+    if table in ("fast", "ppo"):  # a fast preset stands next to the paper's number for its cell
         table = _FAST_PAPER[name[:2]]
     return {label: PAPER_NUMBERS.get((table, name, label)) for label, _ in columns}
 
 
 #: what every ``fast`` cell's note says
 FAST_NOTE = "fast TD3 preset (fast_td3_config: 32 envs, update every step, batch 32, widths 64, critic 64)"
+#: what every ``ppo`` cell's note says
+PPO_NOTE = ("PPO, not the paper's TD3 (fast_ppo_config: discrete actions, 64 envs, widths 64; "
+            "trained on the benchmark reward plus the coverage term)")
 
 
 #: the particle-environment protocol: 800 episodes, also the publication-time
@@ -335,6 +341,12 @@ def cells(
                 add(f"pp{p}v{q}/{m}", f"PP {p}v{q} {MODELS[m]} (fast)", "td3",
                     fast("predator_prey", {"num_predators": p, "num_prey": q}, m, team_models={"prey": prey}),
                     MPE_EVAL, PP_COLUMNS, PAPER_BUDGET, FAST_NOTE + "; prey: CommNet, trained alongside")
+    elif table == "ppo":  # Table 1's cells with the fast PPO preset
+        for n in (6, 10):
+            for m in chosen:
+                add(f"cn{n}/{m}", f"CN N={n} {MODELS[m]} (PPO)", "reinforce",
+                    fast_ppo_config({"num_agents": n}, m, budget=budget, quick=quick),
+                    MPE_EVAL, CN_COLUMNS, PAPER_BUDGET, PPO_NOTE)
     else:  # attention
         add("cn6/sarnet", "CN N=6 SARNet", "td3", td3("cooperative_navigation", {"num_agents": 6}, "sarnet"),
             MPE_EVAL, CN_COLUMNS, PAPER_BUDGET)
@@ -435,13 +447,17 @@ FAST_PPO = {
 def _fast_ppo_model(model: str) -> Any:
     """The fast PPO preset's actor: :func:`_fast_widths`, and SARNet without
     its memory dropout and with its memory bounded (``memory_keep = read_keep
-    = 1``, ``memory_clip = 10``; see :func:`fast_ppo_config`)."""
+    = 1``, ``memory_clip = 10``; see :func:`fast_ppo_config`); IC3Net's
+    learned gate sampled as an action."""
     from sarnet_jax.algos.td3 import TeamModel
 
-    return TeamModel(model, dict(QUICKSTART_MODEL) if model == "sarnet" else _fast_widths(model))
+    kwargs = dict(QUICKSTART_MODEL) if model == "sarnet" else _fast_widths(model)
+    if model == "ic3net":  # PPO needs the learned gate's log-probability: the gate is sampled
+        kwargs["gate_mode"] = "sample"
+    return TeamModel(model, kwargs)
 
 
-def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, budget: int) -> Config:
+def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, budget: int, quick: bool = False) -> Config:
     """The fast on-policy preset for cooperative navigation: PPO (the on-policy
     trainer's ``update="ppo"``) with :data:`FAST_PPO`, the actor at the fast
     widths (:data:`FAST_MODEL`), for about ``budget`` environment steps
@@ -493,6 +509,17 @@ def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, bud
         env="cooperative_navigation", env_kwargs=env_kwargs, model=_fast_ppo_model(model),
         eval_envs=FAST_PPO["num_envs"], **FAST_PPO,
     )
+    return _sized_ppo(base, budget, quick)
+
+
+def _sized_ppo(base: Config, budget: int, quick: bool = False) -> Config:
+    """An on-policy PPO preset ``base`` for about ``budget`` environment steps
+    (whole epochs, about 20 segments), the learning rate annealed over the
+    whole run; ``quick``: smoke-test sizes (4 environments, 2 epochs of 2
+    updates), budget ignored."""
+    if quick:
+        return base.replace(num_envs=4, eval_envs=4, num_minibatches=2, updates_per_epoch=2, num_epochs=2,
+                            lr_anneal_updates=4)
     epochs = _epochs_for(base, budget)
     return base.replace(num_epochs=epochs, epochs_per_segment=_segment_epochs(epochs),
                         lr_anneal_updates=epochs * base.updates_per_epoch)
@@ -525,9 +552,7 @@ def spread_v3_ppo_config(model: str = "sarnet", *, budget: int) -> Config:
         env="jaxmarl", env_kwargs=dict(SPREAD_V3_ENV), model=_fast_ppo_model(model),
         eval_envs=FAST_PPO["num_envs"], **{**FAST_PPO, "episodes_per_update": 2, "detach_gap": 25, "gamma": 0.99},
     )
-    epochs = _epochs_for(base, budget)
-    return base.replace(num_epochs=epochs, epochs_per_segment=_segment_epochs(epochs),
-                        lr_anneal_updates=epochs * base.updates_per_epoch)
+    return _sized_ppo(base, budget)
 
 
 def quickstart_config(budget: int = QUICKSTART_BUDGET) -> Config:
