@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import shutil
 import sys
 import time
@@ -108,6 +109,29 @@ def random_baseline(config: Any, seeds: Sequence[int], protocol: EvalConfig = PR
     return _evaluate(config, policy, params, [seeds[0]], protocol)
 
 
+def reused_reference(path: Path, config: Any, seeds: Sequence[int], protocol: EvalConfig) -> dict[str, Any]:
+    """The ``reference`` entry of an earlier ``results.json`` at ``path``, for
+    a rerun whose reference run would be the same: its config, seeds and
+    protocol must equal ``config``'s, ``seeds`` and ``protocol`` exactly
+    (else ``ValueError`` naming the difference). The entry keeps where it
+    came from (``reused_from``: path, commit, date, command)."""
+    earlier = json.loads(Path(path).read_text())
+    entry = earlier.get("reference")
+    if not entry:
+        raise ValueError(f"{path} holds no reference entry")
+    want = json.loads(json.dumps(config.to_dict()))
+    for name, have, need in (("config", entry.get("config"), want), ("seeds", earlier.get("seeds"), list(seeds)),
+                             ("protocol", earlier.get("protocol"), protocol.to_dict())):
+        if have != need:
+            diff = sorted(k for k in set(have or {}) | set(need) if (have or {}).get(k) != need.get(k)) \
+                if isinstance(need, dict) else [name]
+            raise ValueError(f"{path}: the earlier reference differs from this run's in its {name} "
+                             f"({', '.join(map(str, diff))}); "
+                             "train the reference again (drop --reference-from)")
+    origin = {k: earlier.get(k) for k in ("command", "git_commit", "date")}
+    return entry | {"reused_from": {"path": str(path), **origin}}
+
+
 #: how each quickstart is named and acts in its README
 DESCRIPTION = {
     "ppo": ("`sarnet-jax train`", "PPO (`fast_ppo_config`), discrete actions", "greedy (argmax) actions"),
@@ -150,6 +174,10 @@ def markdown(results: dict[str, Any]) -> str:
         "exploring policy). Run logs and configs: `runs/`.",
         "",
     ]
+    if r.get("reused_from"):
+        src = r["reused_from"]
+        lines += [f"The reference entry was trained earlier, with the same config, seeds and protocol: "
+                  f"`{src['command']}` at commit `{src['git_commit']}`, {src['date']}.", ""]
     return "\n".join(lines)
 
 
@@ -159,6 +187,9 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--reference-budget", type=int, default=None,
                    help="env steps of the long reference run (default: twice the preset's)")
+    p.add_argument("--reference-from", type=Path, default=None,
+                   help="take the reference entry from this results.json instead of training it again; "
+                        "its config must equal the reference config exactly")
     p.add_argument("--out", type=Path, default=None, help="output directory (default: the algorithm's)")
     p.add_argument("--machine", default="2-core development CPU")
     p.add_argument("--quick", action="store_true", help="smoke mode: tiny sizes and budgets, numbers meaningless")
@@ -186,10 +217,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "quick": bool(args.quick),
         "algo": args.algo,
     }
+    earlier = None if args.reference_from is None else reused_reference(args.reference_from, reference, seeds, protocol)
     results["random"] = random_baseline(box, seeds, protocol)
     results["quickstart"] = train_and_evaluate("quickstart", quick, seeds, out, protocol)
     runs.write_json(out / "results.json", results | {"reference": None})
-    results["reference"] = train_and_evaluate("reference", reference, seeds, out, protocol)
+    if earlier is None:
+        results["reference"] = train_and_evaluate("reference", reference, seeds, out, protocol)
+    else:
+        results["reference"] = earlier
     runs.write_json(out / "results.json", results)
     (out / "README.md").write_text(markdown(results))
     print(f"wrote {out / 'results.json'} and {out / 'README.md'}")

@@ -82,3 +82,25 @@ def test_uniform_policy_acts_with_random_one_hot_actions():
     assert a.shape == (500, 3, 5) and np.all(a.sum(-1) == 1.0) and set(np.unique(a)) == {0.0, 1.0}
     counts = a.reshape(-1, 5).sum(0)
     assert counts.min() > 200  # every action drawn (1500 draws, 300 expected each)
+
+
+def test_reused_reference_must_match_config_seeds_and_protocol(tmp_path):
+    """``--reference-from`` copies an earlier reference entry only when the
+    reference run would be identical, and says where it came from."""
+    config = quickstart.preset_config("ppo", 3_840_000)
+    entry = {"config": json.loads(json.dumps(config.to_dict())), "aggregate": {"agents/reward": {"mean": -13.2}}}
+    earlier = {"command": "python -m experiments.quickstart --seeds 3", "git_commit": "abc", "date": "d",
+               "seeds": [0, 1, 2], "protocol": quickstart.PROTOCOL.to_dict(), "reference": entry}
+    path = tmp_path / "results.json"
+    path.write_text(json.dumps(earlier))
+    got = quickstart.reused_reference(path, config, [0, 1, 2], quickstart.PROTOCOL)
+    assert got["aggregate"] == entry["aggregate"] and got["reused_from"]["git_commit"] == "abc"
+    with pytest.raises(ValueError, match="seeds"):
+        quickstart.reused_reference(path, config, [0, 1], quickstart.PROTOCOL)
+    with pytest.raises(ValueError, match="num_epochs"):  # another budget is another run
+        quickstart.reused_reference(path, quickstart.preset_config("ppo", 2_880_000), [0, 1, 2], quickstart.PROTOCOL)
+    with pytest.raises(ValueError, match="protocol"):
+        quickstart.reused_reference(path, config, [0, 1, 2], quickstart.PROTOCOL.replace(num_rounds=1))
+    path.write_text(json.dumps(earlier | {"reference": None}))
+    with pytest.raises(ValueError, match="no reference"):
+        quickstart.reused_reference(path, config, [0, 1, 2], quickstart.PROTOCOL)
