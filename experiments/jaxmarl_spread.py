@@ -73,26 +73,42 @@ def evaluate_ours(config: Any, runner_state: Any, seed: int, episodes: int) -> d
     out = {"episodes": episodes}
     for mode, sample in (("sampled", True), ("greedy", False)):
         metrics = evaluate_seeds(config, runs.reinforce_policy(config, sample=sample), params, [seed], protocol)
-        out[mode] = metrics["return/agents"][0] / env.n_agents
+        out[mode] = metrics["return/agents"][0] / env.total_agents
     return out
 
 
 def train_ours(config: Any, seed: int, out: Path, eval_episodes: int = 1000) -> dict[str, Any]:
     """One seed of ``config`` in ``out/runs/sarnet_ppo_seed<seed>``; its curve,
-    wall time and final evaluation."""
+    wall time (the run's training wall clock, compilation included, summed
+    over resumes) and final evaluation. A run directory holding this config
+    and seed resumes (a finished run trains nothing more), so a failed
+    evaluation does not cost the training; any other is replaced."""
     run_dir = out / "runs" / f"sarnet_ppo_seed{seed}"
-    if run_dir.exists():
+    if run_dir.exists() and not _same_run(run_dir, config, seed):
         shutil.rmtree(run_dir)
     outcome = runs.train(config, run_dir, seeds=(seed,), progress=False, checkpoint_every=config.num_segments)
     evaluation = evaluate_ours(config, outcome.runner_state, seed, eval_episodes) if eval_episodes else None
     rows = runs.read_metrics(run_dir)
+    wall = json.loads((run_dir / "run.json").read_text())["wall_time_s"]
     for f in run_dir.iterdir():  # keep logs and configs, not checkpoints
         if f.is_dir():
             shutil.rmtree(f)
         elif f.name not in RUN_FILES:
             f.unlink()
-    return {"seed": seed, "wall_time_s": outcome.wall_time, "evaluation_per_agent_return": evaluation,
+    return {"seed": seed, "wall_time_s": wall, "evaluation_per_agent_return": evaluation,
             "curve": our_curve(rows)}
+
+
+def _same_run(run_dir: Path, config: Any, seed: int) -> bool:
+    """Whether ``run_dir`` holds a resumable run of ``config`` and ``seed``
+    (its config, its seeds and a checkpoint)."""
+    try:
+        stored = type(config).from_json((run_dir / "config.json").read_text())
+        meta = json.loads((run_dir / "run.json").read_text())
+    except (OSError, ValueError, TypeError):
+        return False
+    same = stored == config and list(meta.get("seeds", [])) == [seed]
+    return same and (run_dir / "checkpoints").is_dir()
 
 
 def plot(results: dict[str, Any], path: Path) -> None:

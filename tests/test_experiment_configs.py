@@ -251,10 +251,10 @@ def test_quickstart_is_the_fast_ppo_preset_on_discrete_cn3():
     assert q.model.name == "sarnet"
     assert (q.reward_scale, q.gamma, q.learning_rate, q.value_clip_eps) == (0.05, 0.95, 2e-3, 1e6)
     # the learning rate anneals to 1e-3 over exactly the run's updates, whatever the budget
-    assert q.learning_rate_final == 1e-3 and q.lr_anneal_updates == q.num_epochs * q.updates_per_epoch == 300
+    assert q.learning_rate_final == 1e-3 and q.lr_anneal_updates == q.num_epochs * q.updates_per_epoch == 350
     assert configs.quickstart_config(128_000).lr_anneal_updates == 20
     # whole epochs of 10 updates x 64 environments x one 100-step episode
-    assert configs.env_steps_of(q) == configs.QUICKSTART_BUDGET == 1_920_000
+    assert configs.env_steps_of(q) == configs.QUICKSTART_BUDGET == 2_240_000
     assert configs.env_steps_of(configs.quickstart_config(100)) == 64_000  # at least one epoch
     assert configs.quickstart_config(128_000).num_epochs == 2
     assert runs_algo(q) == "reinforce"

@@ -138,3 +138,34 @@ def test_mappo_actor_evaluation_is_the_per_agent_episode_return():
         _, state, reward, _, _ = jax.vmap(env.step)(jax.random.split(k_env, episodes), state, actions)
         total += np.mean([np.asarray(reward[a]) for a in env.agents])
     assert got == pytest.approx(float(total), rel=1e-5) and got < 0
+
+
+def test_our_run_survives_a_failed_evaluation_and_evaluates_per_agent(tmp_path, monkeypatch):
+    """``train_ours`` at smoke sizes: when the evaluation fails, the rerun
+    resumes the finished run (no retraining: the same curve and wall time)
+    instead of deleting it, and the evaluation is the per-agent return."""
+    pytest.importorskip("jaxmarl")
+    import json
+
+    config = configs.spread_v3_ppo_config(budget=1, quick=True)
+    real = jaxmarl_spread.evaluate_ours
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("evaluation failed")
+
+    monkeypatch.setattr(jaxmarl_spread, "evaluate_ours", broken)
+    with pytest.raises(RuntimeError):
+        jaxmarl_spread.train_ours(config, 0, tmp_path, eval_episodes=4)
+    run_dir = tmp_path / "runs" / "sarnet_ppo_seed0"
+    assert jaxmarl_spread._same_run(run_dir, config, 0)
+    assert not jaxmarl_spread._same_run(run_dir, config.replace(entropy_coeff=0.02), 0)
+    assert not jaxmarl_spread._same_run(run_dir, config, 1)
+    trained = json.loads((run_dir / "run.json").read_text())
+    monkeypatch.setattr(jaxmarl_spread, "evaluate_ours", real)
+    got = jaxmarl_spread.train_ours(config, 0, tmp_path, eval_episodes=4)
+    assert got["wall_time_s"] == pytest.approx(trained["wall_time_s"], abs=5.0)  # only the reload added
+    assert len(got["curve"]) == config.num_segments
+    ev = got["evaluation_per_agent_return"]
+    assert ev["episodes"] == 4 and math.isfinite(ev["sampled"])
+    assert -200.0 < ev["greedy"] < 0.0  # a per-agent 25-step return, not summed over agents
+    assert not (run_dir / "checkpoints").exists()  # logs only once it is done

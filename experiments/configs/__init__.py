@@ -366,8 +366,9 @@ FAST_MODEL = {"encoder_units": 64, "lstm_units": 64, "action_units": 64}
 QUICKSTART_MODEL = {**FAST_MODEL, "memory_keep": 1.0, "read_keep": 1.0, "memory_clip": 10.0}
 #: the quickstart's environment: CN N = 3 trained on the benchmark reward (see :func:`quickstart_config`)
 QUICKSTART_ENV = {"num_agents": 3, "occupancy_penalty": 0.0}
-#: environment steps of ``sarnet-jax train`` with no arguments (PPO, about 3 minutes of training on 2 cores)
-QUICKSTART_BUDGET = 1_920_000
+#: environment steps of ``sarnet-jax train`` with no arguments (PPO, 35 epochs: about 3.5-4 minutes of
+#: training on 2 cores, whose speed varies by about 30 % between sessions)
+QUICKSTART_BUDGET = 2_240_000
 #: environment steps of the TD3 quickstart (``--preset quickstart_td3``, about 5 minutes on 2 cores)
 QUICKSTART_TD3_BUDGET = 160_000
 
@@ -536,7 +537,7 @@ def _segment_epochs(epochs: int, segments: int = 20) -> int:
 SPREAD_V3_ENV = {"env_id": "MPE_simple_spread_v3"}
 
 
-def spread_v3_ppo_config(model: str = "sarnet", *, budget: int) -> Config:
+def spread_v3_ppo_config(model: str = "sarnet", *, budget: int, quick: bool = False) -> Config:
     """The fast PPO preset (:data:`FAST_PPO`, the actor at :data:`FAST_MODEL`)
     on JaxMARL's ``MPE_simple_spread_v3`` through the adapter
     (``envs.make("jaxmarl", ...)``), for the side-by-side with JaxMARL's MAPPO
@@ -552,7 +553,7 @@ def spread_v3_ppo_config(model: str = "sarnet", *, budget: int) -> Config:
         env="jaxmarl", env_kwargs=dict(SPREAD_V3_ENV), model=_fast_ppo_model(model),
         eval_envs=FAST_PPO["num_envs"], **{**FAST_PPO, "episodes_per_update": 2, "detach_gap": 25, "gamma": 0.99},
     )
-    return _sized_ppo(base, budget)
+    return _sized_ppo(base, budget, quick)
 
 
 def quickstart_config(budget: int = QUICKSTART_BUDGET) -> Config:
