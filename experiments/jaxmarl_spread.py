@@ -115,16 +115,20 @@ def plot(results: dict[str, Any], path: Path) -> None:
     from sarnet_jax.render import _plt
 
     plt = _plt()
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), dpi=100)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 3.6), dpi=100)
     for name, colour, entries in (("SARNet-PPO (sarnet-jax)", "tab:blue", results["ours"]),
                                   ("MAPPO (JaxMARL)", "tab:orange", results["mappo"])):
         for i, run in enumerate(entries):
             c = run["curve"]
-            for ax, x in zip(axes, ("env_steps", "wall_s")):
+            for ax, x in zip(axes, ("env_steps", "wall_s", "wall_s")):
                 ax.plot([p[x] for p in c], [p["returns"] for p in c], color=colour, lw=1.0, alpha=0.8,
                         label=name if i == 0 else None)
     axes[0].set_xlabel("environment steps")
     axes[1].set_xlabel("wall-clock seconds (compilation included)")
+    # the third panel: the first minutes, where both sides ran (MAPPO's run is ~10x longer)
+    ours_end = max(r["wall_time_s"] for r in results["ours"])
+    axes[2].set_xlim(0, 2 * ours_end)
+    axes[2].set_xlabel(f"wall-clock seconds, first {2 * ours_end:.0f} s")
     for ax in axes:
         ax.set_ylabel("training return (summed over agents)")
         ax.grid(alpha=0.3)
