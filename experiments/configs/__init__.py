@@ -79,7 +79,9 @@ PAPER_BUDGET = 5_000_000
 #: environment steps per run in the paper's TJ6 command (500k episodes of 20 steps)
 PAPER_TJ_BUDGET = 10_000_000
 
-#: default per-run budgets (environment steps) of each table at 5 seeds on 2 CPU cores
+#: default per-run budgets (environment steps) of each table at 5 seeds on 2 CPU cores; ``ppo``'s
+#: is the quickstart reference's budget and not sized to that time (CN N = 6 SARNet, 2 seeds vmapped,
+#: trained 1.28M steps in 7.7 min: ``experiments/results/ppo``; N = 10 is slower)
 DEFAULT_BUDGETS = {
     "table1": 50_000, "table2": 50_000, "deception": 100_000, "memory": 100_000, "attention": 200_000,
     "fast": 160_000, "ppo": 3_840_000,
@@ -519,9 +521,8 @@ def _sized_ppo(base: Config, budget: int, quick: bool = False) -> Config:
     whole run; ``quick``: smoke-test sizes (4 environments, 2 epochs of 2
     updates), budget ignored."""
     if quick:
-        return base.replace(num_envs=4, eval_envs=4, num_minibatches=2, updates_per_epoch=2, num_epochs=2,
-                            lr_anneal_updates=4)
-    epochs = _epochs_for(base, budget)
+        base = base.replace(num_envs=4, eval_envs=4, num_minibatches=2, updates_per_epoch=2)
+    epochs = 2 if quick else _epochs_for(base, budget)
     return base.replace(num_epochs=epochs, epochs_per_segment=_segment_epochs(epochs),
                         lr_anneal_updates=epochs * base.updates_per_epoch)
 
