@@ -166,48 +166,56 @@ def _describe(config: Any) -> str:
 
 
 def sweep_scaling(quick: bool, counts: Sequence[int]) -> dict[str, Any]:
-    """Wall time of one ``train_segment`` of ``n`` vmapped seeds, for each n.
+    """Wall time of one ``train_segment`` of ``n`` vmapped seeds, for each n,
+    as ``sarnet-jax train --seeds n`` compiles it (:func:`sarnet_jax.runs.compiled`):
+    all on one device, and, where JAX sees several, split over as many as
+    divide ``n`` (:func:`sarnet_jax.runs.seed_devices`; on a CPU the
+    ``sarnet-jax`` command shows each core as a device).
 
-    Each n compiles its own program; runners are initialised and warmed up
-    (buffer filled to ``learning_starts``) first, then the median of a few
-    segment calls is timed (the runner is donated, as a host loop would)."""
-    from sarnet_jax.algos.td3 import make_trainer
+    Each layout compiles its own program; runners are initialised and warmed
+    up (buffer filled to ``learning_starts``) first, then the median of a few
+    segment calls is timed."""
+    from sarnet_jax import runs
 
     config = _td3_config(quick)
     repeats = 2 if quick else 3
     rows = []
     for n in counts:
-        # a fresh trainer per size: nothing traced for one size is reused by the next
-        trainer = make_trainer(config)
-        keys = jax.random.split(jax.random.key(0), n)
-        runner = jax.jit(jax.vmap(lambda k: trainer.warmup(trainer.init(k))))(keys)
-        segment = jax.jit(jax.vmap(trainer.train_segment), donate_argnums=0)
-        start = time.perf_counter()
-        runner, metrics = segment(runner)
-        jax.block_until_ready(metrics)
-        first = time.perf_counter() - start
-        times = []
-        for _ in range(repeats):
+        for devices in sorted({1, runs.seed_devices(n)}):
+            comp = runs.compiled(config, n, devices)
+            keys = runs.seed_keys(range(n))
+            runner = comp.warmup(comp.init(keys))
             start = time.perf_counter()
-            runner, metrics = segment(runner)
+            runner, metrics = comp.train_segment(runner)
             jax.block_until_ready(metrics)
-            times.append(time.perf_counter() - start)
-        seg_s = statistics.median(times)
-        steps = n * config.segment_chunks * config.steps_per_round
-        rows.append({"seeds": n, "segment_s": seg_s, "first_call_s": first, "env_steps_per_s": steps / seg_s})
-        print(f"  sweep scaling: {n:>2} seeds  {seg_s:.3f} s/segment  {steps / seg_s:,.0f} env steps/s", flush=True)
-        del runner, metrics
+            first = time.perf_counter() - start
+            times = []
+            for _ in range(repeats):
+                start = time.perf_counter()
+                runner, metrics = comp.train_segment(runner)
+                jax.block_until_ready(metrics)
+                times.append(time.perf_counter() - start)
+            seg_s = statistics.median(times)
+            steps = n * config.segment_chunks * config.steps_per_round
+            rows.append({"seeds": n, "devices": devices, "segment_s": seg_s, "first_call_s": first,
+                         "env_steps_per_s": steps / seg_s})
+            print(f"  sweep scaling: {n:>2} seeds on {devices} device(s)  {seg_s:.3f} s/segment  "
+                  f"{steps / seg_s:,.0f} env steps/s", flush=True)
+            del runner, metrics
     one = next((r["segment_s"] for r in rows if r["seeds"] == 1), None)
     for r in rows:
         r["vs_one_seed"] = None if one is None else r["segment_s"] / one
-    eight = next((r["vs_one_seed"] for r in rows if r["seeds"] == 8), None)
+    # the layout `sarnet-jax train --seeds 8` uses: the most devices measured
+    eight = min((r for r in rows if r["seeds"] == 8), key=lambda r: -r["devices"], default=None)
+    eight_ratio = None if eight is None else eight["vs_one_seed"]
     return {
         "config": _describe(config),
         "segment_env_steps_per_seed": config.segment_chunks * config.steps_per_round,
+        "devices_seen": jax.local_device_count(),
         "rows": rows,
-        "eight_vs_one": eight,
+        "eight_vs_one": eight_ratio,
         "target": f"8 seeds <= {SCALING_TARGET:g}x one seed",
-        "meets_target": None if eight is None else bool(eight <= SCALING_TARGET),
+        "meets_target": None if eight_ratio is None else bool(eight_ratio <= SCALING_TARGET),
     }
 
 
@@ -347,17 +355,21 @@ def to_markdown(report: dict[str, Any]) -> str:
             "## Sweep scaling (vmapped seeds)",
             "",
             f"One TD3 `train_segment` ({first['segment_env_steps_per_seed']:,} env steps per seed) for n seeds "
-            f"under one `vmap`; median wall time of warm calls. Config: {first['config']}. "
-            f"Target: {first['target']}.",
+            f"under one `vmap`, on one device and split over several (as `sarnet-jax train --seeds n` lays "
+            f"them out; devices seen: {first.get('devices_seen', 1)}); median wall time of warm calls. "
+            f"Config: {first['config']}. Target: {first['target']}.",
             "",
-            "| seeds | " + " | ".join(f"{b}: s/segment | {b}: × one seed | {b}: env steps/s" for b in backends) + " |",
-            "|---:|" + "---:|" * (3 * len(backends)),
+            "| seeds | devices | " + " | ".join(f"{b}: s/segment | {b}: × one seed | {b}: env steps/s"
+                                              for b in backends) + " |",
+            "|---:|---:|" + "---:|" * (3 * len(backends)),
         ]
-        counts = sorted({r["seeds"] for s in scaling.values() if s and "rows" in s for r in s["rows"]})
-        for n in counts:
-            cells = [str(n)]
+        layouts = sorted({(r["seeds"], r.get("devices", 1))
+                          for s in scaling.values() if s and "rows" in s for r in s["rows"]})
+        for n, d in layouts:
+            cells = [str(n), str(d)]
             for b in backends:
-                row = next((r for r in (scaling[b] or {}).get("rows", []) if r["seeds"] == n), None)
+                row = next((r for r in (scaling[b] or {}).get("rows", [])
+                            if (r["seeds"], r.get("devices", 1)) == (n, d)), None)
                 cells += ["–"] * 3 if row is None else [
                     _fmt(row["segment_s"]), _fmt(row["vs_one_seed"]), _fmt(row["env_steps_per_s"])]
             lines.append("| " + " | ".join(cells) + " |")
@@ -488,6 +500,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
                         help="path to IC3Net's ic3net-envs folder: also time the original traffic junction")
     parser.add_argument("--out", type=Path, default=RESULTS, help="directory of bench.md / bench.json")
     args = parser.parse_args(argv)
+    # as the `sarnet-jax` command does: each CPU core a device, so the sweep-scaling
+    # section can measure seeds split over them (single programs run on the first)
+    from sarnet_jax.sharding import use_cpu_cores
+
+    use_cpu_cores()
     only = args.only.split(",") if args.only else list(QUICK_SECTIONS if args.quick else ALL_SECTIONS)
     only = [s for s in only if s]
     skip = {s for s in args.skip.split(",") if s}

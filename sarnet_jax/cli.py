@@ -574,6 +574,17 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def entry() -> None:
+    """The ``sarnet-jax`` console command and ``python -m sarnet_jax``:
+    :func:`main` on ``sys.argv``, with the CPU's cores shown to JAX as devices
+    first (:func:`sarnet_jax.sharding.use_cpu_cores`: vmapped seeds and sweep
+    points are split over them; ``SARNET_CPU_DEVICES=1`` turns it off)."""
+    from sarnet_jax.sharding import use_cpu_cores
+
+    use_cpu_cores()
+    sys.exit(main())
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; ``argv`` defaults to ``sys.argv[1:]``. No command = ``--help``.
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import math
 import os
 import subprocess
 import sys
@@ -33,9 +34,11 @@ from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
+from jax.sharding import NamedSharding
 
 import envs
 from sarnet_jax.evaluate import TJ_EVAL, EvalConfig, Policy, td3_policy
+from sarnet_jax.sharding import run_mesh, run_sharding
 from sarnet_jax.training import Checkpointer, RunResult, run as host_loop
 from sarnet_jax.training.checkpoint import no_checkpoint_message
 from sarnet_jax.training.loop import prepare_run_dir, resume
@@ -177,33 +180,62 @@ def algo_of(config: Config) -> Algo:
 @dataclasses.dataclass(frozen=True)
 class Compiled:
     """Jitted entry points of one config; ``seeds`` > 1 vmaps every one over a
-    leading seed axis."""
+    leading seed axis, split over ``sharding`` (see :func:`seed_devices`) when
+    it is not None."""
 
     trainer: Any
     init: Callable[[jax.Array], Any]
     warmup: Callable[[Any], Any] | None
     train_segment: Callable[[Any], tuple[Any, dict[str, Any]]]
+    sharding: NamedSharding | None = None
+
+    def place(self, state: Any) -> Any:
+        """``state`` laid out as the compiled programs return it (a restored
+        checkpoint comes back on one device), so resuming does not compile a
+        second program for another input layout."""
+        return state if self.sharding is None else jax.device_put(state, self.sharding)
+
+
+def seed_devices(num_seeds: int) -> int:
+    """How many of this process's devices the seed axis of ``num_seeds``
+    vmapped seeds is split over: the largest count that divides it evenly
+    (1: not split). Independent seeds need no communication, so on a CPU
+    whose cores JAX sees as devices (:func:`sarnet_jax.sharding.use_cpu_cores`,
+    which the ``sarnet-jax`` command calls) each core trains its own seeds:
+    vmapping alone runs the batched program on one core."""
+    if num_seeds <= 1:
+        return 1
+    return math.gcd(num_seeds, jax.local_device_count())
 
 
 @functools.lru_cache(maxsize=8)
-def _compiled(algo_name: str, config_json: str, vmapped: bool) -> Compiled:
+def _compiled(algo_name: str, config_json: str, vmapped: bool, devices: int = 1) -> Compiled:
     a = algo(algo_name)
     trainer = a.make_trainer(a.config_cls.from_json(config_json))
     wrap = jax.vmap if vmapped else (lambda f: f)
     warmup = getattr(trainer, "warmup", None)
     # CPU buffers cannot be donated (jax warns and copies), so donate elsewhere only
     donate = (0,) if jax.default_backend() != "cpu" else ()
+    spec = run_sharding(run_mesh(jax.local_devices()[:devices])) if vmapped and devices > 1 else None
+    out = {} if spec is None else {"out_shardings": spec}  # every output leaf has the seed axis first
     return Compiled(
         trainer=trainer,
-        init=jax.jit(wrap(trainer.init)),
-        warmup=jax.jit(wrap(warmup)) if warmup is not None else None,
-        train_segment=jax.jit(wrap(trainer.train_segment), donate_argnums=donate),
+        init=jax.jit(wrap(trainer.init), **out),
+        warmup=jax.jit(wrap(warmup), **out) if warmup is not None else None,
+        train_segment=jax.jit(wrap(trainer.train_segment), donate_argnums=donate, **out),
+        sharding=spec,
     )
 
 
-def compiled(config: Config, num_seeds: int = 1) -> Compiled:
-    """Cached :class:`Compiled` for ``config`` (vmapped when ``num_seeds > 1``)."""
-    return _compiled(algo_of(config).name, config.to_json(), num_seeds > 1)
+def compiled(config: Config, num_seeds: int = 1, devices: int | None = None) -> Compiled:
+    """Cached :class:`Compiled` for ``config`` (vmapped when ``num_seeds > 1``,
+    the seeds split over ``devices`` of this process's devices, default
+    :func:`seed_devices`; it must divide ``num_seeds``)."""
+    devices = seed_devices(num_seeds) if devices is None else devices
+    if devices < 1 or num_seeds % devices or devices > jax.local_device_count():
+        raise ValueError(f"compiled: {num_seeds} seeds cannot be split evenly over {devices} of "
+                         f"{jax.local_device_count()} devices")
+    return _compiled(algo_of(config).name, config.to_json(), num_seeds > 1, devices)
 
 
 def seed_keys(seeds: Sequence[int]) -> jax.Array:
@@ -326,7 +358,8 @@ def train(
     """Train ``config`` in ``run_dir`` (resuming its latest checkpoint).
 
     Several ``seeds`` are trained at once, vmapped (one compiled program; the
-    runner state and checkpoints carry a leading seed axis). A run directory
+    runner state and checkpoints carry a leading seed axis), the seed axis
+    split over :func:`seed_devices` devices. A run directory
     that already holds a different config or other seeds is a
     :class:`ConfigError`. ``num_segments`` (default the config's) is the total
     to reach, counting resumed ones. ``on_segment(done, metrics, runner_state)``
@@ -376,6 +409,7 @@ def train(
     checkpointer = Checkpointer(out / "checkpoints", max_to_keep=max_to_keep)
     try:
         start, state = resume(checkpointer, comp.init(seed_keys(seeds)))
+        state = comp.place(state)
         if start == 0 and comp.warmup is not None:
             state = comp.warmup(state)  # TD3: fill the buffer to learning_starts
         result = host_loop(

@@ -38,6 +38,10 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 #: name of the mesh axis that independent runs are spread over
 RUN_AXIS = "runs"
 
+#: ``SARNET_CPU_DEVICES``: how many devices :func:`use_cpu_cores` asks for (``1`` turns it off)
+ENV_CPU_DEVICES = "SARNET_CPU_DEVICES"
+_HOST_COUNT_FLAG = "--xla_force_host_platform_device_count"
+
 _ENV_COORDINATOR = "SARNET_COORDINATOR"
 _ENV_NUM_PROCESSES = "SARNET_NUM_PROCESSES"
 _ENV_PROCESS_ID = "SARNET_PROCESS_ID"
@@ -92,6 +96,50 @@ def initialize(
         coordinator_address=coordinator_address, num_processes=num_processes, process_id=process_id
     )
     return True
+
+
+def use_cpu_cores(count: int | None = None) -> int | None:
+    """Let JAX's CPU backend show ``count`` devices (default
+    ``SARNET_CPU_DEVICES``, else the cores this process may use), so that
+    independent runs (vmapped seeds, sweep points) are split over the cores:
+    XLA runs one program's small operations on one core, and a vmapped batch
+    of runs is still one program. Measured on 2 cores
+    (``experiments/results/bench_sweep_scaling``): 8 TD3 seeds 4.6× one seed
+    split over 2 devices against 8.3× on one; 2 PPO seeds 0.97× one seed. One
+    run is not split (it runs on the first device as before), and other
+    backends (GPU, TPU) are unaffected.
+
+    Appends ``--xla_force_host_platform_device_count=<count>`` to
+    ``XLA_FLAGS``. Does nothing (returns None) when ``XLA_FLAGS`` already
+    sets that count, when ``count <= 1``, or when JAX's backends are already
+    initialised (the flag is read once, at initialisation); otherwise returns
+    the count. The ``sarnet-jax`` command calls it before anything touches a
+    device; call it first thing in a script for the same effect."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if _HOST_COUNT_FLAG in flags:
+        return None
+    if count is None:
+        count = _env_int(ENV_CPU_DEVICES) if os.environ.get(ENV_CPU_DEVICES) else _usable_cores()
+    if count <= 1 or _backends_initialized():
+        return None
+    os.environ["XLA_FLAGS"] = f"{flags} {_HOST_COUNT_FLAG}={count}".strip()
+    return count
+
+
+def _usable_cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def _backends_initialized() -> bool:
+    try:
+        from jax._src import xla_bridge
+    except ImportError:  # private module moved: assume the worst, change nothing
+        return True
+    check = getattr(xla_bridge, "backends_are_initialized", None)
+    return True if check is None else bool(check())
 
 
 def _env_int(name: str) -> int:

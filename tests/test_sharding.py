@@ -125,3 +125,81 @@ def test_memory_budget_is_positive():
     assert sharding.device_memory_budget(jax.devices()[0]) > 0
     with pytest.raises(ValueError, match="fraction"):
         sharding.device_memory_budget(jax.devices()[0], fraction=0.0)
+
+
+# ------------------------------------------- seeds of one run over the CPU cores
+# A fresh process without XLA_FLAGS: use_cpu_cores() makes JAX show 3 CPU
+# devices; runs.train splits the seed axis over as many as divide it evenly
+# (3 seeds over 3, 2 seeds stay on one), and an interrupted run resumes onto
+# the same layout and reproduces the uninterrupted one.
+_SEEDS_SCRIPT = textwrap.dedent(
+    """
+    import csv, json, sys
+    from sarnet_jax import sharding
+    assert sharding.use_cpu_cores() == 3
+    import jax
+    assert jax.device_count() == 3, jax.devices()
+    assert sharding.use_cpu_cores() is None  # initialised now: a no-op
+    from sarnet_jax import runs
+    from sarnet_jax.algos.reinforce import sarnet_preset
+    from sarnet_jax.algos.td3.config import TeamModel
+
+    cfg = sarnet_preset(
+        env="traffic_junction",
+        env_kwargs=dict(difficulty="easy", num_cars=2, dim=4, max_steps=4, add_rate_min=0.3, add_rate_max=0.3),
+        model=TeamModel("commnet", {"encoder_units": 8, "lstm_units": 8}),
+        num_envs=2, episodes_per_update=2, updates_per_epoch=1, num_epochs=4, detach_gap=2, eval_envs=0,
+    )
+    out = sys.argv[1]
+    layout = {n: runs.seed_devices(n) for n in (1, 2, 3, 6)}
+    whole = runs.train(cfg, out + "/whole", seeds=(0, 1, 2), progress=False)
+    part = runs.train(cfg, out + "/part", seeds=(0, 1, 2), num_segments=2, progress=False)
+    part = runs.train(cfg, out + "/part", seeds=(0, 1, 2), progress=False)
+    state = whole.result.runner_state
+    rows = lambda d: [r for r in csv.DictReader(open(d + "/metrics.csv"))]
+    print("RESULT" + json.dumps({
+        "layout": layout,
+        "state_devices": len(jax.tree.leaves(state)[0].sharding.device_set),
+        "whole": rows(out + "/whole"), "part": rows(out + "/part"),
+    }))
+    """
+)
+
+
+def test_seeds_of_a_run_are_split_over_the_cpu_cores(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", sharding.ENV_CPU_DEVICES)}
+    env.update(JAX_PLATFORMS="cpu", PYTHONPATH=os.pathsep.join([str(TESTS.parent), env.get("PYTHONPATH", "")]))
+    env[sharding.ENV_CPU_DEVICES] = "3"
+    proc = subprocess.run([sys.executable, "-c", _SEEDS_SCRIPT, str(tmp_path)], env=env, capture_output=True,
+                          text=True, timeout=600, cwd=TESTS.parent)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    out = json.loads(next(line for line in proc.stdout.splitlines() if line.startswith("RESULT"))[len("RESULT"):])
+    assert out["layout"] == {"1": 1, "2": 1, "3": 3, "6": 3}
+    assert out["state_devices"] == 3
+    drop = ("wall_s", "time_s", "steps_per_s")  # timings
+    clean = lambda rows: [{k: v for k, v in r.items() if not any(d in k for d in drop)} for r in rows]
+    whole, part = clean(out["whole"]), clean(out["part"])
+    assert len(whole) == 4 and len(part) == 4
+    for w, p in zip(whole, part):
+        assert {k: (w[k], p.get(k)) for k in w if w[k] != p.get(k)} == {}
+
+
+def test_use_cpu_cores_leaves_an_initialised_or_configured_jax_alone(monkeypatch):
+    import jax
+
+    jax.devices()  # initialised in this process
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    assert sharding.use_cpu_cores(4) is None and "XLA_FLAGS" not in os.environ
+    monkeypatch.setattr(sharding, "_backends_initialized", lambda: False)
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+    assert sharding.use_cpu_cores(4) is None  # the user's count stands
+    assert os.environ["XLA_FLAGS"] == "--xla_force_host_platform_device_count=2"
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_enable_fast_math=false")
+    assert sharding.use_cpu_cores(1) is None  # one device: nothing to split over
+    monkeypatch.setenv(sharding.ENV_CPU_DEVICES, "5")
+    assert sharding.use_cpu_cores() == 5
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_enable_fast_math=false --xla_force_host_platform_device_count=5"
+    monkeypatch.setenv(sharding.ENV_CPU_DEVICES, "five")
+    monkeypatch.setenv("XLA_FLAGS", "")
+    with pytest.raises(ValueError, match="SARNET_CPU_DEVICES must be an int"):
+        sharding.use_cpu_cores()

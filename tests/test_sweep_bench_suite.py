@@ -39,7 +39,10 @@ def test_report_has_a_column_per_backend(tj_component):
         "config": "tiny", "segment_env_steps_per_seed": 160, "target": "8 seeds <= 4x one seed",
         "rows": [
             {"seeds": 1, "segment_s": 1.0, "vs_one_seed": 1.0, "env_steps_per_s": 160.0, "first_call_s": 2.0},
-            {"seeds": 8, "segment_s": 3.0, "vs_one_seed": 3.0, "env_steps_per_s": 426.7, "first_call_s": 5.0},
+            {"seeds": 8, "devices": 1, "segment_s": 5.0, "vs_one_seed": 5.0, "env_steps_per_s": 256.0,
+             "first_call_s": 5.0},
+            {"seeds": 8, "devices": 2, "segment_s": 3.0, "vs_one_seed": 3.0, "env_steps_per_s": 426.7,
+             "first_call_s": 5.0},
         ],
         "eight_vs_one": 3.0, "meets_target": True,
     }
@@ -55,8 +58,10 @@ def test_report_has_a_column_per_backend(tj_component):
         },
     }
     md = bench_suite.to_markdown(report)
-    assert "| seeds | cpu: s/segment | cpu: × one seed | cpu: env steps/s | gpu: s/segment |" in md
-    assert "| 8 | 3 | 3 | 427 | – | – | – |" in md
+    assert "| seeds | devices | cpu: s/segment | cpu: × one seed | cpu: env steps/s | gpu: s/segment |" in md
+    assert "| 1 | 1 | 1 | 1 | 160 | 1 | 1 | 160 |" in md  # rows without a device count: one device
+    assert "| 8 | 1 | 5 | 5 | 256 | – | – | – |" in md
+    assert "| 8 | 2 | 3 | 3 | 427 | – | – | – |" in md
     assert "Meets the target: cpu: yes (3×), gpu: – (–×)." in md
     assert "## `bench_tj` (cpu)" in md and "### Traffic junction throughput" in md
     assert "| td3 | tiny | 1 | 2 | 3 | 4 | 1 | 2 | 3 | 4 |" in md
