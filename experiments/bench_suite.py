@@ -178,7 +178,7 @@ def sweep_scaling(quick: bool, counts: Sequence[int]) -> dict[str, Any]:
     from sarnet_jax import runs
 
     config = _td3_config(quick)
-    repeats = 2 if quick else 3
+    repeats = 7  # warm calls are short (0.1-1 s): the median of several steadies the ratio
     rows = []
     for n in counts:
         for devices in sorted({1, runs.seed_devices(n)}):

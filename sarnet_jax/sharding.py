@@ -104,8 +104,8 @@ def use_cpu_cores(count: int | None = None) -> int | None:
     independent runs (vmapped seeds, sweep points) are split over the cores:
     XLA runs one program's small operations on one core, and a vmapped batch
     of runs is still one program. Measured on 2 cores
-    (``experiments/results/bench_sweep_scaling``): 8 TD3 seeds 4.6× one seed
-    split over 2 devices against 8.3× on one; 2 PPO seeds 0.97× one seed. One
+    (``experiments/results/bench_sweep_scaling``): 8 seeds of a small TD3
+    config took 4.2× one seed's time split over 2 devices, 7.9× on one. One
     run is not split (it runs on the first device as before), and other
     backends (GPU, TPU) are unaffected.
 
