@@ -206,7 +206,7 @@ def sweep_scaling(quick: bool, counts: Sequence[int]) -> dict[str, Any]:
     for r in rows:
         r["vs_one_seed"] = None if one is None else r["segment_s"] / one
     # the layout `sarnet-jax train --seeds 8` uses: the most devices measured
-    eight = min((r for r in rows if r["seeds"] == 8), key=lambda r: -r["devices"], default=None)
+    eight = max((r for r in rows if r["seeds"] == 8), key=lambda r: r["devices"], default=None)
     eight_ratio = None if eight is None else eight["vs_one_seed"]
     return {
         "config": _describe(config),

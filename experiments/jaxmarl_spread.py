@@ -103,12 +103,10 @@ def _same_run(run_dir: Path, config: Any, seed: int) -> bool:
     """Whether ``run_dir`` holds a resumable run of ``config`` and ``seed``
     (its config, its seeds and a checkpoint)."""
     try:
-        stored = type(config).from_json((run_dir / "config.json").read_text())
-        meta = json.loads((run_dir / "run.json").read_text())
-    except (OSError, ValueError, TypeError):
+        meta, stored = runs.read_run_dir(run_dir)
+    except runs.RunDirError:  # missing or damaged: not resumable
         return False
-    same = stored == config and list(meta.get("seeds", [])) == [seed]
-    return same and (run_dir / "checkpoints").is_dir()
+    return stored == config and meta["seeds"] == [seed] and (run_dir / "checkpoints").is_dir()
 
 
 def plot(results: dict[str, Any], path: Path) -> None:

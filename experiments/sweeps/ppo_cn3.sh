@@ -5,7 +5,7 @@
 # Bases: ppo_cn3/base.json (the benchmark reward, 1.28M steps: gamma_lr);
 # ppo_cn3/quickstart_anneal.json (quickstart_config() at 1.6M steps with the coverage term and
 # lr_anneal_updates=250, the whole run: lr_anneal, entropy_clip); wallclock_*.json (the quickstart
-# preset and its variants with fewer PPO epochs, each sized to the preset's wall clock).
+# preset and its variants with other PPO epoch counts, each sized to the preset's wall clock).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 export JAX_PLATFORMS=cpu
