@@ -106,7 +106,8 @@ def _is_orphaned_loop_callback(unraisable: Any) -> bool:
 def _silence_orphaned_loop_callbacks() -> None:
     """Install (once) an ``sys.unraisablehook`` that drops exactly the errors
     of :func:`_is_orphaned_loop_callback` and passes everything else on. They
-    arrive after the failed restore has returned, so the filter stays."""
+    arrive while and after a failed restore returns, so the filter is installed
+    before every restore and stays."""
     previous = sys.unraisablehook
     if getattr(previous, "_sarnet_filter", False):
         return
@@ -274,6 +275,10 @@ class Checkpointer:
         if step not in self.all_steps():
             raise CheckpointError(f"{where} does not exist; available steps: {self.all_steps()}")
         abstract = {name: _stored_spec(leaf) for name, leaf in _flatten_abstract(template).items()}
+        # Before the read, not in the handler: on a corrupt file orbax closes its
+        # loop while other reads are pending, and their callbacks can fire before
+        # the error reaches this frame (seen once in CI: one traceback printed).
+        _silence_orphaned_loop_callbacks()
         try:
             restored = self._manager.restore(
                 step,
@@ -283,7 +288,6 @@ class Checkpointer:
                 ),
             )
         except Exception as err:  # orbax/tensorstore raise many types on corrupt files
-            _silence_orphaned_loop_callbacks()
             raise CheckpointError(f"{where} could not be read: {_short(err)}") from err
         state = _unflatten(dict(restored["state"]), template, where)
         config = (restored["config"] or {}).get("config")
