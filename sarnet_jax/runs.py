@@ -34,11 +34,11 @@ from typing import Any, Callable, Sequence
 
 import jax
 import jax.numpy as jnp
-from jax.sharding import NamedSharding
+from jax.sharding import NamedSharding, PartitionSpec
 
 import envs
 from sarnet_jax.evaluate import TJ_EVAL, EvalConfig, Policy, td3_policy
-from sarnet_jax.sharding import run_mesh, run_sharding
+from sarnet_jax.sharding import env_shard_mesh, run_mesh, run_sharding
 from sarnet_jax.training import Checkpointer, RunResult, run as host_loop
 from sarnet_jax.training.checkpoint import no_checkpoint_message
 from sarnet_jax.training.loop import prepare_run_dir, resume
@@ -217,6 +217,9 @@ def _compiled(algo_name: str, config_json: str, vmapped: bool, devices: int = 1)
     # CPU buffers cannot be donated (jax warns and copies), so donate elsewhere only
     donate = (0,) if jax.default_backend() != "cpu" else ()
     spec = run_sharding(run_mesh(jax.local_devices()[:devices])) if vmapped and devices > 1 else None
+    shard_mesh = env_shard_mesh(_env_shards(a.config_cls.from_json(config_json)))
+    if shard_mesh is not None:  # one data-parallel run over these devices: its state replicated on each
+        spec = NamedSharding(shard_mesh, PartitionSpec())
     out = {} if spec is None else {"out_shardings": spec}  # every output leaf has the seed axis first
     return Compiled(
         trainer=trainer,
@@ -227,10 +230,20 @@ def _compiled(algo_name: str, config_json: str, vmapped: bool, devices: int = 1)
     )
 
 
+def _env_shards(config: Any) -> int:
+    """A data-parallel on-policy config's environment shards (1 otherwise)."""
+    return int(getattr(config, "env_shards", 1))
+
+
 def compiled(config: Config, num_seeds: int = 1, devices: int | None = None) -> Compiled:
     """Cached :class:`Compiled` for ``config`` (vmapped when ``num_seeds > 1``,
     the seeds split over ``devices`` of this process's devices, default
     :func:`seed_devices`; it must divide ``num_seeds``)."""
+    if _env_shards(config) > 1:  # the devices hold the environment shards, not seeds
+        if devices not in (None, 1):
+            raise ValueError(f"compiled: a config with env_shards={_env_shards(config)} splits its environments, "
+                             f"not its seeds, over the devices; devices={devices} is not 1")
+        devices = 1
     devices = seed_devices(num_seeds) if devices is None else devices
     if devices < 1 or num_seeds % devices or devices > jax.local_device_count():
         raise ValueError(f"compiled: {num_seeds} seeds cannot be split evenly over {devices} of "

@@ -37,6 +37,8 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 #: name of the mesh axis that independent runs are spread over
 RUN_AXIS = "runs"
+#: mesh axis over the environment shards of one data-parallel PPO run (``env_shards``)
+ENV_SHARD_AXIS = "env_shards"
 
 #: ``SARNET_CPU_DEVICES``: how many devices :func:`use_cpu_cores` asks for (``1`` turns it off)
 ENV_CPU_DEVICES = "SARNET_CPU_DEVICES"
@@ -170,6 +172,17 @@ def run_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
     return Mesh(np.array(devices, dtype=object), (RUN_AXIS,))
 
 
+def env_shard_mesh(num_shards: int) -> Mesh | None:
+    """A 1-D mesh (axis :data:`ENV_SHARD_AXIS`) of this process's first
+    ``num_shards`` devices, one environment shard of a data-parallel PPO run
+    each, or None when there is one shard or the process has fewer devices
+    (the shards are then vmapped on one device)."""
+    devices = jax.local_devices()
+    if num_shards <= 1 or len(devices) < num_shards:
+        return None
+    return Mesh(np.array(devices[:num_shards], dtype=object), (ENV_SHARD_AXIS,))
+
+
 def run_sharding(mesh: Mesh) -> NamedSharding:
     """Split the leading axis over the mesh's ``"runs"`` axis; replicate the rest."""
     return NamedSharding(mesh, PartitionSpec(RUN_AXIS))
@@ -291,8 +304,10 @@ def device_memory_budget(device: jax.Device, fraction: float = 0.75) -> int:
 
 
 __all__ = [
+    "ENV_SHARD_AXIS",
     "RUN_AXIS",
     "device_memory_budget",
+    "env_shard_mesh",
     "gather",
     "initialize",
     "is_main_process",

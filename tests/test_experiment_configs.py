@@ -66,9 +66,9 @@ def test_ppo_cells_are_the_quickstart_preset_next_to_table1():
     c = ppo["cn10/tarmac"].config
     assert isinstance(c, ReinforceConfig) and c.update == "ppo" and c.env_kwargs["num_agents"] == 10
     assert c == configs.fast_ppo_config({"num_agents": 10}, "tarmac", budget=configs.DEFAULT_BUDGETS["ppo"])
-    # the quickstart is this table's preset on N = 3
-    assert configs.quickstart_config() == configs.fast_ppo_config(configs.QUICKSTART_ENV, "sarnet",
-                                                                  budget=configs.QUICKSTART_BUDGET)
+    # the quickstart is this table's preset on N = 3, its environments in one shard per core
+    assert configs.quickstart_config() == configs.fast_ppo_config(
+        configs.QUICKSTART_ENV, "sarnet", budget=configs.QUICKSTART_BUDGET).replace(env_shards=2)
     quick = configs.cells("ppo", quick=True, models=("commnet",))
     assert all(q.config.num_envs == 4 and q.config.num_epochs == 2 for q in quick)
 
@@ -251,10 +251,12 @@ def test_quickstart_is_the_fast_ppo_preset_on_discrete_cn3():
     assert q.model.name == "sarnet"
     assert (q.reward_scale, q.gamma, q.learning_rate, q.value_clip_eps) == (0.05, 0.95, 2e-3, 1e6)
     # the learning rate anneals to 1e-3 over exactly the run's updates, whatever the budget
-    assert q.learning_rate_final == 1e-3 and q.lr_anneal_updates == q.num_epochs * q.updates_per_epoch == 350
+    assert q.learning_rate_final == 1e-3 and q.lr_anneal_updates == q.num_epochs * q.updates_per_epoch == 500
     assert configs.quickstart_config(128_000).lr_anneal_updates == 20
     # whole epochs of 10 updates x 64 environments x one 100-step episode
-    assert configs.env_steps_of(q) == configs.QUICKSTART_BUDGET == 2_240_000
+    assert configs.env_steps_of(q) == configs.QUICKSTART_BUDGET == 3_200_000
+    # data-parallel: one shard of 32 environments per core of the 2-core machine, 8 per minibatch
+    assert (q.num_envs, q.env_shards, q.num_minibatches) == (64, 2, 4)
     assert configs.env_steps_of(configs.quickstart_config(100)) == 64_000  # at least one epoch
     assert configs.quickstart_config(128_000).num_epochs == 2
     assert runs_algo(q) == "reinforce"

@@ -368,9 +368,11 @@ FAST_MODEL = {"encoder_units": 64, "lstm_units": 64, "action_units": 64}
 QUICKSTART_MODEL = {**FAST_MODEL, "memory_keep": 1.0, "read_keep": 1.0, "memory_clip": 10.0}
 #: the quickstart's environment: CN N = 3 trained on the benchmark reward (see :func:`quickstart_config`)
 QUICKSTART_ENV = {"num_agents": 3, "occupancy_penalty": 0.0}
-#: environment steps of ``sarnet-jax train`` with no arguments (PPO, 35 epochs: about 3.5-4 minutes of
+#: environment steps of ``sarnet-jax train`` with no arguments (PPO, 50 epochs: about 3-4 minutes of
 #: training on 2 cores, whose speed varies by about 30 % between sessions)
-QUICKSTART_BUDGET = 2_240_000
+QUICKSTART_BUDGET = 3_200_000
+#: environment shards of the quickstart (``env_shards``: one per core of the 2-core reference machine)
+QUICKSTART_ENV_SHARDS = 2
 #: environment steps of the TD3 quickstart (``--preset quickstart_td3``, about 5 minutes on 2 cores)
 QUICKSTART_TD3_BUDGET = 160_000
 
@@ -567,8 +569,14 @@ def quickstart_config(budget: int = QUICKSTART_BUDGET) -> Config:
     PPO, not the paper's TD3: at equal CPU time it learns the task far
     further (``experiments/results/quickstart``, 3 seeds, with the numbers;
     the TD3 quickstart reaches −42.3 after about five minutes). The TD3 quickstart is
-    :func:`quickstart_td3_config` (``--preset quickstart_td3``)."""
-    return fast_ppo_config(QUICKSTART_ENV, "sarnet", budget=budget)
+    :func:`quickstart_td3_config` (``--preset quickstart_td3``).
+
+    Its 64 environments are split into :data:`QUICKSTART_ENV_SHARDS` shards
+    (``env_shards``, data-parallel PPO: one shard per CPU core, which the
+    ``sarnet-jax`` command shows JAX as devices; on one device the shards are
+    vmapped with the same numbers): on two cores an update takes about 0.6×
+    the time of the unsharded one, so the five minutes hold more steps."""
+    return fast_ppo_config(QUICKSTART_ENV, "sarnet", budget=budget).replace(env_shards=QUICKSTART_ENV_SHARDS)
 
 
 def quickstart_td3_config(budget: int = QUICKSTART_TD3_BUDGET) -> Config:
@@ -594,6 +602,7 @@ __all__ = [
     "PAPER_TJ_BUDGET",
     "QUICKSTARTS",
     "QUICKSTART_BUDGET",
+    "QUICKSTART_ENV_SHARDS",
     "QUICKSTART_TD3_BUDGET",
     "FAST_PPO",
     "QUICKSTART_MODEL",

@@ -92,6 +92,14 @@ class ReinforceConfig(Config):
     ppo_epochs: int = 4
     #: PPO: minibatches per pass, split over the environments (must divide ``num_envs``)
     num_minibatches: int = 1
+    #: PPO: split the ``num_envs`` environments into this many shards, each
+    #: rolled out and cut into minibatches on its own (its own noise keys and
+    #: permutation), the gradients summed over the shards; each shard runs on
+    #: a device of its own when this process has that many (data parallelism:
+    #: one run on every CPU core, see :mod:`~.ppo`), else the shards are
+    #: vmapped on one device with the same numbers. Results depend on the
+    #: shard count, not on the devices (1: the unsharded update)
+    env_shards: int = 1
 
     # ------------------------------------------------------------------- loss
     #: ``"post"``: the alive mask returned by the step (IC3Net's off-by-one);
@@ -168,7 +176,7 @@ class ReinforceConfig(Config):
     def validate(self) -> None:
         own = "ReinforceConfig"
         for name in ("num_envs", "episodes_per_update", "updates_per_epoch", "num_epochs",
-                     "epochs_per_segment", "detach_gap", "ppo_epochs", "num_minibatches"):
+                     "epochs_per_segment", "detach_gap", "ppo_epochs", "num_minibatches", "env_shards"):
             check_int(getattr(self, name), name, owner=own)
         for name in ("eval_envs", "entropy_anneal_updates", "value_warmup_updates", "lr_warmup_updates",
                      "lr_anneal_updates", "explore_anneal_updates"):
@@ -181,6 +189,15 @@ class ReinforceConfig(Config):
         if self.update == "ppo":
             # minibatches are sets of whole environments (their recurrent chunks stay together)
             check_divides(self.num_minibatches, "num_minibatches", self.num_envs, "num_envs", owner=own)
+            check_divides(self.env_shards, "env_shards", self.num_envs, "num_envs", owner=own)
+            if self.num_envs // self.env_shards % self.num_minibatches:
+                raise ConfigError(
+                    f"{own}.num_minibatches={self.num_minibatches} must divide the environments of one shard, "
+                    f"num_envs / env_shards = {self.num_envs} / {self.env_shards} = {self.num_envs // self.env_shards}"
+                )
+        elif self.env_shards != 1:
+            raise ConfigError(f"{own}.env_shards={self.env_shards} needs update='ppo' "
+                              f"(the {self.update!r} update is not sharded); use env_shards=1")
         check_choice(self.entropy_mask, "entropy_mask", ENTROPY_MASKS, owner=own)
         check_choice(self.loss_mask, "loss_mask", LOSS_MASKS, owner=own)
         check_choice(self.normalizer, "normalizer", NORMALIZERS, owner=own)

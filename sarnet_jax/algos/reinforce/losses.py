@@ -89,27 +89,38 @@ class LossTerms:
     mask_count: jax.Array
 
 
-def normalized_advantages(adv: jax.Array, mask: jax.Array, eps: float = 1e-8) -> jax.Array:
+def total(x: jax.Array, axis_name: str | None = None) -> jax.Array:
+    """``Σ x`` over every entry, and over the shards of the named mapped axis
+    ``axis_name`` when given (a batch split over devices or a vmap: the sum of
+    the whole batch, the same on every shard)."""
+    s = jnp.sum(x)
+    return s if axis_name is None else jax.lax.psum(s, axis_name)
+
+
+def normalized_advantages(
+    adv: jax.Array, mask: jax.Array, eps: float = 1e-8, axis_name: str | None = None
+) -> jax.Array:
     """``(A − μ) / (σ + eps)`` with the mean and standard deviation over the
-    trained entries (``mask`` ≠ 0) of the whole batch; entries outside the mask
-    keep the shifted value but are never trained. Constant in the parameters
-    (the statistics are of ``stop_gradient`` advantages)."""
+    trained entries (``mask`` ≠ 0) of the whole batch (all shards of
+    ``axis_name`` together when given); entries outside the mask keep the
+    shifted value but are never trained. Constant in the parameters (the
+    statistics are of ``stop_gradient`` advantages)."""
     mask = jnp.asarray(mask, jnp.float32)
-    count = jnp.maximum(jnp.sum(mask), 1.0)
-    mean = jnp.sum(mask * adv) / count
-    var = jnp.sum(mask * jnp.square(adv - mean)) / count
+    count = jnp.maximum(total(mask, axis_name), 1.0)
+    mean = total(mask * adv, axis_name) / count
+    var = total(mask * jnp.square(adv - mean), axis_name) / count
     return (adv - mean) / (jnp.sqrt(var) + eps)
 
 
 def _trained_entries(
-    mask: jax.Array, entropy_mask: jax.Array | None, adv: jax.Array, normalize: bool
+    mask: jax.Array, entropy_mask: jax.Array | None, adv: jax.Array, normalize: bool, axis_name: str | None = None
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """``(mask, entropy mask, advantages)`` as float32 arrays: the entropy mask
     defaults to the loss mask; the advantages are standardised over the
     trained entries when ``normalize``."""
     mask = jnp.asarray(mask, jnp.float32)
     emask = mask if entropy_mask is None else jnp.asarray(entropy_mask, jnp.float32)
-    return mask, emask, normalized_advantages(adv, mask) if normalize else adv
+    return mask, emask, normalized_advantages(adv, mask, axis_name=axis_name) if normalize else adv
 
 
 def reinforce_loss(
@@ -284,6 +295,7 @@ def ppo_loss(
     policy_coeff: float | jax.Array = 1.0,
     entropy_mask: jax.Array | None = None,
     normalize_advantages: bool = False,
+    axis_name: str | None = None,
 ) -> PPOLossTerms:
     """PPO's clipped surrogate, clipped value error and entropy bonus.
 
@@ -304,8 +316,14 @@ def ppo_loss(
         :func:`reinforce_loss`.
       normalize_advantages: standardise ``A`` over this minibatch's trained
         entries first (:func:`normalized_advantages`).
+      axis_name: the minibatch is split over the shards of this mapped axis
+        (``env_shards``): the advantage statistics and the diagnostic means
+        are over all shards; ``loss``, ``policy_loss`` and ``value_loss`` stay
+        this shard's share (``normalizer`` is the whole minibatch's), so the
+        whole minibatch's loss and gradient are their sums over the shards.
     """
-    mask, emask, adv = _trained_entries(mask, entropy_mask, jax.lax.stop_gradient(advantages), normalize_advantages)
+    mask, emask, adv = _trained_entries(mask, entropy_mask, jax.lax.stop_gradient(advantages), normalize_advantages,
+                                        axis_name)
     log_ratio = log_prob - jax.lax.stop_gradient(old_log_prob)
     ratio = jnp.exp(log_ratio)
     clipped_ratio = jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps)
@@ -316,15 +334,15 @@ def ppo_loss(
     value_l = jnp.sum(mask * jnp.maximum(jnp.square(value - targets), jnp.square(value_clipped - targets)))
     ent = jnp.sum(emask * entropy)
     loss = (policy_coeff * policy + value_coeff * value_l - entropy_coeff * ent) / normalizer
-    count = jnp.maximum(jnp.sum(mask), 1.0)
-    masked_mean = lambda x: jnp.sum(mask * x) / count
+    count = jnp.maximum(total(mask, axis_name), 1.0)
+    masked_mean = lambda x: total(mask * x, axis_name) / count
     return PPOLossTerms(
         loss=loss,
         policy_loss=policy / normalizer,
         value_loss=value_l / normalizer,
-        entropy=ent / jnp.maximum(jnp.sum(emask), 1.0),
+        entropy=total(emask * entropy, axis_name) / jnp.maximum(total(emask, axis_name), 1.0),
         mean_advantage=masked_mean(adv),
-        mask_count=jnp.sum(mask),
+        mask_count=total(mask, axis_name),
         approx_kl=jax.lax.stop_gradient(masked_mean((ratio - 1.0) - log_ratio)),
         clip_fraction=jax.lax.stop_gradient(masked_mean((jnp.abs(ratio - 1.0) > clip_eps).astype(jnp.float32))),
         value_clip_fraction=jax.lax.stop_gradient(

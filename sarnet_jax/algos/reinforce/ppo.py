@@ -29,6 +29,21 @@ rollout's log-probabilities and values: SARNet's dropout masks are redrawn
 identically, and the gate's log-probability joins the action's as in
 :func:`~.train.act_policy`.
 
+Data parallelism (``env_shards = S > 1``): the update runs once per shard of
+``E / S`` environments (:func:`ppo_update_step` maps :func:`ppo_update_shard`
+over the shards: ``shard_map`` over ``S`` devices when this process has them,
+else ``vmap`` on one). Each shard rolls out with its own keys (the update's
+keys folded with the shard index) and draws its own minibatch permutation;
+minibatch ``m`` is the union of every shard's minibatch ``m``, its loss
+normalised by the whole minibatch (:func:`~.losses.ppo_loss`'s ``axis_name``:
+advantage statistics over all shards), and the gradient is the sum of the
+shards' (``psum``), so every shard takes the same optimiser step and the
+parameters stay replicated. Only the environment-to-minibatch assignment and
+the noise differ from the unsharded update, and the numbers depend on ``S``,
+not on the devices. The metrics are the means over the shards. On a 2-core
+CPU whose cores JAX sees as two devices this runs one PPO run about 1.8×
+faster than on one (``experiments/results/quickstart``).
+
 Shapes: ``T`` episode length, ``K`` episodes per update, ``E`` environments,
 ``N`` slots, ``O`` observation width, ``G = detach_gap``, ``C = ⌈T / G⌉``
 chunks per episode (an episode's last chunk is padded to ``G`` steps with
@@ -45,6 +60,7 @@ import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
+from jax.sharding import PartitionSpec
 
 from sarnet_jax.algos.reinforce.losses import PPOLossTerms, gae_advantages, ppo_loss
 from sarnet_jax.algos.reinforce.train import (
@@ -64,9 +80,40 @@ from sarnet_jax.algos.reinforce.train import (
     rollout_episodes,
     update_metrics,
 )
+from sarnet_jax.sharding import ENV_SHARD_AXIS, env_shard_mesh
 from sarnet_jax.training.optim import optimizer_step
 
 Tree = Any
+
+
+# ------------------------------------------------------------------ shards
+def shard_axis(ctx: Context) -> str | None:
+    """The mapped axis the update's collectives reduce over, None unsharded."""
+    return ENV_SHARD_AXIS if ctx.config.env_shards > 1 else None
+
+
+def shard_envs(ctx: Context) -> int:
+    """Environments of one shard, ``E / env_shards``."""
+    return ctx.config.num_envs // ctx.config.env_shards
+
+
+def shard_key(ctx: Context, key: jax.Array) -> jax.Array:
+    """``key`` folded with this shard's index (unchanged unsharded), so that
+    every shard draws its own noise from the update's replicated key."""
+    axis = shard_axis(ctx)
+    return key if axis is None else jax.random.fold_in(key, jax.lax.axis_index(axis))
+
+
+def shard_sum(ctx: Context, tree: Tree) -> Tree:
+    """``tree`` summed over the shards (unchanged unsharded)."""
+    axis = shard_axis(ctx)
+    return tree if axis is None else jax.lax.psum(tree, axis)
+
+
+def shard_mean(ctx: Context, tree: Tree) -> Tree:
+    """``tree`` averaged over the shards (unchanged unsharded)."""
+    axis = shard_axis(ctx)
+    return tree if axis is None else jax.lax.pmean(tree, axis)
 
 
 # ------------------------------------------------------------------- rollout
@@ -105,12 +152,12 @@ def evaluate_actions(
 
 def collect_rollout(ctx: Context, params: Tree, env_params: Any, key: jax.Array) -> StepRecord:
     """One update's replayable rollout with ``params`` (no gradient flows
-    through it): records ``[K·T, E, ...]`` with ``obs``, ``act_key`` and the
+    through it) in this shard's environments: records ``[K·T, E / S, ...]`` with ``obs``, ``act_key`` and the
     per-step start ``carry`` stored (:func:`~.train.rollout_step`)."""
-    cfg = ctx.config
     act = functools.partial(act_replayable, ctx)
     params = jax.lax.stop_gradient(params)
-    return rollout_episodes(ctx, act, params, env_params, key, cfg.num_envs, cfg.episodes_per_update, replayable=True)
+    return rollout_episodes(ctx, act, params, env_params, key, shard_envs(ctx), ctx.config.episodes_per_update,
+                            replayable=True)
 
 
 # --------------------------------------------------------------------- batch
@@ -282,17 +329,20 @@ def minibatch_loss(
     """PPO's loss of one minibatch (:func:`~.losses.ppo_loss` over the
     re-evaluated policy), differentiable in ``params``; the summed loss is
     divided by the minibatch's env steps (``normalizer="steps"``) or its
-    trained entries (``"alive"``)."""
+    trained entries (``"alive"``), over all shards: sharded, the loss is this
+    shard's share of the whole minibatch's."""
     cfg = ctx.config
+    axis = shard_axis(ctx)
     new = reevaluate(ctx, params, batch)
-    # the minibatch's env steps: K·T per environment (the chunks' padding excluded)
-    normalizer = loss_normalizer(cfg, batch.mask, cfg.episodes_per_update * ctx.episode_len * batch.action.shape[2])
+    # the whole minibatch's env steps: K·T per environment (the chunks' padding excluded)
+    env_steps = cfg.episodes_per_update * ctx.episode_len * batch.action.shape[2] * cfg.env_shards
+    normalizer = loss_normalizer(cfg, batch.mask, env_steps, axis)
     terms = ppo_loss(
         new.log_prob, batch.log_prob, new.value, batch.value, batch.advantage, batch.target,
         batch.mask, new.entropy, hparams.clip_eps, hparams.value_clip_eps,
         hparams.value_coeff, coeffs.entropy, normalizer,
         policy_coeff=coeffs.policy, entropy_mask=batch.entropy_mask,
-        normalize_advantages=cfg.normalize_advantages,
+        normalize_advantages=cfg.normalize_advantages, axis_name=axis,
     )
     return terms.loss, terms
 
@@ -323,10 +373,16 @@ def minibatch_step(
     carry: OptCarry,
     envs: jax.Array,
 ) -> tuple[OptCarry, MinibatchMetrics]:
-    """One optimiser step on the minibatch of environments ``envs: int32[E / M]``
-    (scan body of :func:`epoch_step`)."""
+    """One optimiser step on the minibatch of environments ``envs: int32[E / (S·M)]``
+    of this shard (scan body of :func:`epoch_step`); sharded, the gradient and
+    the loss terms are summed over the shards first."""
     loss_fn = functools.partial(minibatch_loss, ctx, hparams=hparams, coeffs=coeffs, batch=select_envs(batch, envs))
     (_, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(carry.params)
+    if shard_axis(ctx) is not None:
+        grads = shard_sum(ctx, grads)
+        # this shard's share of the loss; the means are over all shards already
+        terms = terms.replace(**shard_sum(ctx, {"loss": terms.loss, "policy_loss": terms.policy_loss,
+                                                "value_loss": terms.value_loss}))
     params, opt_state = optimizer_step(ctx.optimizer, carry.params, grads, carry.opt_state, coeffs.learning_rate)
     grad_norm = optax.global_norm(grads)
     return carry.replace(params=params, opt_state=opt_state), MinibatchMetrics(terms=terms, grad_norm=grad_norm)
@@ -335,29 +391,51 @@ def minibatch_step(
 def epoch_step(
     ctx: Context, hparams: HParams, coeffs: Coefficients, batch: PPOBatch, carry: OptCarry, _: Any = None
 ) -> tuple[OptCarry, MinibatchMetrics]:
-    """One pass over the batch: a fresh permutation of the environments cut
-    into ``num_minibatches`` minibatches, one optimiser step each (scan body)."""
+    """One pass over the batch: a fresh permutation of the (shard's)
+    environments cut into ``num_minibatches`` minibatches, one optimiser step
+    each (scan body)."""
     cfg = ctx.config
     key, key_perm = jax.random.split(carry.key)
-    order = jax.random.permutation(key_perm, cfg.num_envs).reshape(cfg.num_minibatches, -1)
+    order = jax.random.permutation(shard_key(ctx, key_perm), shard_envs(ctx)).reshape(cfg.num_minibatches, -1)
     body = functools.partial(minibatch_step, ctx, hparams, coeffs, batch)
     carry, metrics = jax.lax.scan(body, carry.replace(key=key), order)
     return carry, metrics
 
 
 def ppo_update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[RunnerState, dict[str, jax.Array]]:
-    """One PPO update (scan body of ``train_segment``): rollout, GAE, then
-    ``ppo_epochs × num_minibatches`` optimiser steps. ``runner.key`` splits
-    into ``(next key, rollout key, epochs key)``. Metrics: REINFORCE's keys
-    (losses, entropy, advantage and gradient norm averaged over the
-    minibatches) plus ``ppo/approx_kl``, ``ppo/clip_fraction`` and
-    ``ppo/value_clip_fraction``."""
+    """One PPO update (scan body of ``train_segment``): :func:`ppo_update_shard`,
+    mapped over the ``env_shards`` shards when there are several (``shard_map``
+    over that many devices of this process when it has them, else ``vmap``;
+    the runner state is the same on every shard before and after)."""
+    num_shards = ctx.config.env_shards
+    if num_shards == 1:
+        return ppo_update_shard(ctx, runner)
+    update = functools.partial(ppo_update_shard, ctx)
+    mesh = env_shard_mesh(num_shards)
+    if mesh is not None:
+        # check_vma off: the rollout's zero initial carries are replicated and
+        # its outputs per shard, which the checker would have cast at every
+        # scan; that the outputs are the same on every shard is tested instead
+        # (tests/algos/test_ppo_shards.py, on the vmapped shards)
+        return jax.shard_map(update, mesh=mesh, in_specs=PartitionSpec(), out_specs=PartitionSpec(),
+                             check_vma=False)(runner)
+    stacked = jax.vmap(update, in_axes=None, out_axes=0, axis_name=ENV_SHARD_AXIS, axis_size=num_shards)(runner)
+    return jax.tree.map(lambda x: x[0], stacked)
+
+
+def ppo_update_shard(ctx: Context, runner: RunnerState) -> tuple[RunnerState, dict[str, jax.Array]]:
+    """One PPO update of one shard's environments (all of them unsharded):
+    rollout, GAE, then ``ppo_epochs × num_minibatches`` optimiser steps.
+    ``runner.key`` splits into ``(next key, rollout key, epochs key)``.
+    Metrics: REINFORCE's keys (losses, entropy, advantage and gradient norm
+    averaged over the minibatches, and over the shards) plus
+    ``ppo/approx_kl``, ``ppo/clip_fraction`` and ``ppo/value_clip_fraction``."""
     cfg = ctx.config
     train = runner.train
     key, key_roll, key_epochs = jax.random.split(runner.key, 3)
     env_params = curriculum_params(ctx, train.updates)
     coeffs = coefficients(cfg, runner.hparams, train.updates, train.log_entropy_coeff)
-    records = collect_rollout(ctx, train.params, env_params, key_roll)
+    records = collect_rollout(ctx, train.params, env_params, shard_key(ctx, key_roll))
     batch = prepare_batch(ctx, records, runner.hparams)
     start = OptCarry(params=train.params, opt_state=train.opt_state, key=key_epochs)
     body = functools.partial(epoch_step, ctx, runner.hparams, coeffs, batch)
@@ -369,6 +447,7 @@ def ppo_update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[R
         "ppo/clip_fraction": terms.clip_fraction,
         "ppo/value_clip_fraction": terms.value_clip_fraction,
     }
+    metrics = shard_mean(ctx, metrics)
     runner = runner.replace(
         train=next_train_state(ctx, runner, done.params, done.opt_state, terms.entropy),
         key=key,
@@ -378,6 +457,7 @@ def ppo_update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[R
 
 
 __all__ = [
+    "ENV_SHARD_AXIS",
     "MinibatchMetrics",
     "OptCarry",
     "PPOBatch",
@@ -390,9 +470,15 @@ __all__ = [
     "evaluate_actions",
     "minibatch_loss",
     "minibatch_step",
+    "ppo_update_shard",
     "ppo_update_step",
     "prepare_batch",
     "reevaluate",
     "select_envs",
+    "shard_axis",
+    "shard_envs",
+    "shard_key",
+    "shard_mean",
+    "shard_sum",
     "to_chunks",
 ]

@@ -44,7 +44,7 @@ from flax import struct
 import envs
 from sarnet_jax import models
 from sarnet_jax.algos.reinforce.config import JUNCTION_INFO, ReinforceConfig
-from sarnet_jax.algos.reinforce.losses import LossTerms, discounted_returns, reinforce_loss
+from sarnet_jax.algos.reinforce.losses import LossTerms, discounted_returns, reinforce_loss, total
 from sarnet_jax.training.config import ConfigError
 from sarnet_jax.training.optim import make_optimizer, make_rmsprop, optimizer_step
 
@@ -587,13 +587,16 @@ def loss_masks(config: ReinforceConfig, records: StepRecord) -> tuple[jax.Array,
     return mask, entropy_mask
 
 
-def loss_normalizer(config: ReinforceConfig, mask: jax.Array, env_steps: int) -> jax.Array:
+def loss_normalizer(
+    config: ReinforceConfig, mask: jax.Array, env_steps: int, axis_name: str | None = None
+) -> jax.Array:
     """The divisor of a summed loss: the ``env_steps`` the loss covers
     (``normalizer="steps"``, IC3Net) or the number of trained entries
-    (``"alive"``, a mean; at least 1). REINFORCE and PPO."""
+    (``"alive"``, a mean; at least 1; over all shards of ``axis_name`` when
+    given). REINFORCE and PPO."""
     if config.normalizer == "steps":
         return jnp.float32(env_steps)
-    return jnp.maximum(jnp.sum(mask), 1.0)
+    return jnp.maximum(total(mask, axis_name), 1.0)
 
 
 def records_loss(
