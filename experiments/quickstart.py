@@ -216,6 +216,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "protocol": protocol.to_dict(),
         "quick": bool(args.quick),
         "algo": args.algo,
+        "devices": jax.device_count(),
     }
     earlier = None if args.reference_from is None else reused_reference(args.reference_from, reference, seeds, protocol)
     results["random"] = random_baseline(box, seeds, protocol)
@@ -232,4 +233,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
 
 if __name__ == "__main__":  # pragma: no cover
+    from sarnet_jax.sharding import use_cpu_cores
+
+    use_cpu_cores()  # as the `sarnet-jax` command: one device per core (the quickstart's environment shards)
     main()
