@@ -26,6 +26,8 @@ Launch commands are in ``docs/scaling.md``.
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import math
 import os
 from collections.abc import Sequence
@@ -172,13 +174,30 @@ def run_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
     return Mesh(np.array(devices, dtype=object), (RUN_AXIS,))
 
 
+_ENV_SHARDS_ON_DEVICES: contextvars.ContextVar[bool] = contextvars.ContextVar(
+    "sarnet_jax_env_shards_on_devices", default=True)
+
+
+@contextlib.contextmanager
+def env_shards_vmapped():
+    """Within this context :func:`env_shard_mesh` is None: programs traced here
+    vmap their environment shards on one device. The sweep traces in it, since
+    it already splits its runs over the devices."""
+    token = _ENV_SHARDS_ON_DEVICES.set(False)
+    try:
+        yield
+    finally:
+        _ENV_SHARDS_ON_DEVICES.reset(token)
+
+
 def env_shard_mesh(num_shards: int) -> Mesh | None:
     """A 1-D mesh (axis :data:`ENV_SHARD_AXIS`) of this process's first
     ``num_shards`` devices, one environment shard of a data-parallel PPO run
-    each, or None when there is one shard or the process has fewer devices
-    (the shards are then vmapped on one device)."""
+    each, or None when there is one shard, the process has fewer devices, or
+    inside :func:`env_shards_vmapped` (the shards are then vmapped on one
+    device)."""
     devices = jax.local_devices()
-    if num_shards <= 1 or len(devices) < num_shards:
+    if num_shards <= 1 or len(devices) < num_shards or not _ENV_SHARDS_ON_DEVICES.get():
         return None
     return Mesh(np.array(devices[:num_shards], dtype=object), (ENV_SHARD_AXIS,))
 
@@ -308,6 +327,7 @@ __all__ = [
     "RUN_AXIS",
     "device_memory_budget",
     "env_shard_mesh",
+    "env_shards_vmapped",
     "gather",
     "initialize",
     "is_main_process",

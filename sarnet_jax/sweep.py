@@ -672,7 +672,8 @@ def sweep(
         # (e.g. jitted initialisers), which must not leak between traces.
         block_fn = make_block_fn(target.make_trainer(config))
         fn = jax.jit(block_fn, in_shardings=(shard, shard), out_shardings=shard)
-        lowered = fn.lower(keys_shape, hp_shape)
+        with sharding.env_shards_vmapped():  # the runs hold the devices; a PPO run's env shards stay on its own
+            lowered = fn.lower(keys_shape, hp_shape)
         # Check the ranking metric before paying for the compile.
         out_info = lowered.out_info
         if not isinstance(out_info, Mapping) or metric not in out_info:

@@ -31,3 +31,16 @@ def test_attention_script_writes_table_and_analysis(tmp_path):
     assert "python -m experiments.attention --quick --seeds 2" in text
     saved = json.loads((tmp_path / "attention.json").read_text())
     assert saved["git_commit"] == summary["git_commit"]
+
+
+def test_ppo_shards_bench_times_every_variant_side_by_side(tmp_path):
+    from experiments import bench_ppo_shards
+
+    report = bench_ppo_shards.main(["--quick", "--repeats", "2", "--shards", "1,2", "--out", str(tmp_path)])
+    rows = {r["env_shards"]: r for r in report["rows"]}
+    assert sorted(rows) == [1, 2] and rows[1]["speedup_vs_first"] == 1.0
+    assert all(len(r["segment_s"]) == 2 and r["segment_s_median"] > 0 for r in rows.values())
+    assert rows[1]["mapped"] == "-" and rows[2]["mapped"] in ("vmap", "shard_map")
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["config"]["quick"] and saved["rows"][1]["env_shards"] == 2
+    assert "| 2 |" in (tmp_path / "README.md").read_text()

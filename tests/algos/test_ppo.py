@@ -345,15 +345,16 @@ def test_reward_scale_scales_the_gae_targets_and_the_reinforce_returns():
         CN_PPO.replace(reward_scale=0.0).validate()
 
 
-@pytest.mark.slow  # ~4 min on an idle 2-core CPU: the quickstart preset's whole budget
+@pytest.mark.slow  # ~5 min on an idle 2-core CPU: the quickstart preset's whole budget (its 2 shards vmapped)
 def test_quickstart_ppo_preset_solves_most_of_cn3_within_its_budget():
     """The main job (``sarnet-jax train``'s preset: PPO, SARNet, discrete CN
-    N = 3; seed 0, its own 2.24M-step budget), the paper's protocol over 200
-    episodes with greedy actions, against thresholds from
-    ``experiments/results/quickstart`` (800 episodes per seed): seeds 0/1/2
-    trained vmapped reach benchmark reward −17.0 / −15.6 / −15.8, 1.1–1.3
-    collisions and distance 14–16 per agent and episode; random actions give
-    −107 and distance 106, the TD3 quickstart −42 in about the same time."""
+    N = 3, its 64 environments in 2 shards; seed 0, its own 3.2M-step
+    budget), the paper's protocol over 200 episodes with greedy actions,
+    against thresholds from ``experiments/results/quickstart`` (800 episodes
+    per seed): seeds 0/1/2 trained vmapped reach benchmark reward −15.0 /
+    −15.5 / −14.6, 1.1–1.6 collisions per agent and episode, and seed 0 alone
+    (``cli_run/``) −13.0; random actions give −107 and distance 106, the TD3
+    quickstart −42 in about the same time."""
     import envs
     from experiments.configs import quickstart_config
     from sarnet_jax import runs

@@ -151,9 +151,14 @@ _SCRIPT = textwrap.dedent(
     state, metrics = comp.train_segment(state)
     devices = sorted(d.id for d in jax.tree.leaves(state.train.params)[0].sharding.device_set)
     resumed, _ = comp.train_segment(comp.place(jax.device_get(state)))
+    # a sweep splits its runs over the devices: each run's shards are vmapped on its device
+    import sarnet_jax
+    swept = sarnet_jax.sweep(TJ_PPO.replace(env_shards=2, num_epochs=1), {"learning_rate": [1e-3, 3e-3]}, [5],
+                             metric="train/reward", verbose=False)
     out = {"params": [np.asarray(x).ravel().tolist() for x in jax.tree.leaves(state.train.params)],
            "loss": float(metrics["loss/total"]), "reward": float(metrics["train/reward"]),
-           "devices": devices, "compiles": comp.train_segment._cache_size()}
+           "devices": devices, "compiles": comp.train_segment._cache_size(),
+           "sweep_reward": np.asarray(swept.metrics["train/reward"]).tolist()}
     print("RESULT" + json.dumps(out))
     """
 )
@@ -183,6 +188,16 @@ def test_shard_map_over_two_devices_matches_the_vmapped_shards(two_devices):
     assert two_devices["reward"] == pytest.approx(float(metrics["train/reward"]), rel=1e-5)
     assert two_devices["devices"] == [0, 1]  # the state replicated on both devices
     assert two_devices["compiles"] == 1  # the resumed (host) state was placed back, not recompiled
+
+
+def test_a_sweep_of_a_sharded_config_runs_each_point_on_its_own_device(two_devices):
+    """The sweep's points take the devices; point ``p`` is the single sharded run
+    with its learning rate (the first segment's training reward: same rollout)."""
+    reward = np.asarray(two_devices["sweep_reward"])  # [points, seeds, segments] or [points, seeds]
+    assert reward.shape[:2] == (2, 1)
+    comp = runs.compiled(TJ_SHARDED.replace(num_epochs=1), 1)
+    _, metrics = comp.train_segment(comp.init(jax.random.key(5)))
+    np.testing.assert_allclose(reward.reshape(2, -1)[:, 0], float(metrics["train/reward"]), rtol=1e-5)
 
 
 def test_a_sharded_config_round_trips_through_json():
