@@ -6,8 +6,9 @@ For a run directory (``sarnet-jax train``'s, any cooperative-navigation run),
 plays ``--episodes`` episodes with the run's evaluation policy and reports, at
 the last step of each episode, how many landmarks have an agent within
 ``r_agent + r_landmark`` (the environment's own "on a landmark" distance,
-0.2 for N = 3) and the fraction of episodes in which all of them do. The same
-for uniformly random actions, for scale. A final state, not a sum: an agent
+0.2 for N = 3) and the fraction of episodes in which all of them do (a run
+of several seeds: every seed's episodes pooled, and each seed's on its own).
+The same for uniformly random actions, for scale. A final state, not a sum: an agent
 passing through a landmark mid-episode does not count.
 
     python -m experiments.cn_coverage runs/quickstart --out coverage.json
@@ -80,9 +81,16 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "checkpoint": run.step,
         "git_commit": runs.git_commit(),
         "radius": float(env_params.occupancy_dist),
-        "trained": summary(final_coverage(env, env_params, run.policy, run.params, key, args.episodes), env.n_agents),
-        "random": summary(final_coverage(box_env, box_params, uniform, run.params, key, args.episodes), env.n_agents),
+        "seeds": list(run.seeds),
     }
+    # one evaluation per trained seed (a run of several seeds stacks their parameters)
+    per_seed = [final_coverage(env, env_params, run.policy, run.seed_params(i), key, args.episodes)
+                for i in range(len(run.seeds))]
+    out["trained"] = summary(np.concatenate(per_seed), env.n_agents)  # all seeds' episodes pooled
+    if len(per_seed) > 1:
+        out["trained_per_seed"] = [summary(c, env.n_agents) for c in per_seed]
+    out["random"] = summary(final_coverage(box_env, box_params, uniform, run.seed_params(0), key, args.episodes),
+                            env.n_agents)
     print(json.dumps(out, indent=1))
     if args.out is not None:
         args.out.write_text(json.dumps(out, indent=1) + "\n")

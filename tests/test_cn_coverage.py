@@ -20,3 +20,16 @@ def test_covered_landmarks_counts_landmarks_with_an_agent_within_the_radius():
 def test_summary_histogram_and_all_covered_fraction():
     s = summary(np.array([3, 3, 2, 0]), 3)
     assert s == {"episodes": 4, "mean_covered_landmarks": 2.0, "all_covered_fraction": 0.5, "histogram": [1, 0, 1, 2]}
+
+
+def test_a_run_of_two_seeds_is_evaluated_per_seed_and_pooled(tmp_path):
+    from experiments import cn_coverage, configs
+    from sarnet_jax import runs
+
+    config = configs.fast_ppo_config({"num_agents": 3, "max_steps": 5}, "commnet", budget=0, quick=True)
+    runs.train(config, tmp_path / "run", seeds=(0, 1), progress=False, checkpoint_every=config.num_segments)
+    out = cn_coverage.main([str(tmp_path / "run"), "--episodes", "4"])
+    assert out["seeds"] == [0, 1] and out["trained"]["episodes"] == 8
+    assert [s["episodes"] for s in out["trained_per_seed"]] == [4, 4]
+    assert sum(s["histogram"][k] for s in out["trained_per_seed"] for k in range(4)) == 8
+    assert out["random"]["episodes"] == 4

@@ -574,7 +574,7 @@ def quickstart_config(budget: int = QUICKSTART_BUDGET) -> Config:
     Its 64 environments are split into :data:`QUICKSTART_ENV_SHARDS` shards
     (``env_shards``, data-parallel PPO: one shard per CPU core, which the
     ``sarnet-jax`` command shows JAX as devices; on one device the shards are
-    vmapped with the same numbers): on two cores an update takes about 0.6×
+    vmapped with the same numbers): on two cores an update takes about 0.55×
     the time of the unsharded one, so the five minutes hold more steps."""
     return fast_ppo_config(QUICKSTART_ENV, "sarnet", budget=budget).replace(env_shards=QUICKSTART_ENV_SHARDS)
 

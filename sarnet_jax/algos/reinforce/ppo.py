@@ -41,8 +41,8 @@ shards' (``psum``), so every shard takes the same optimiser step and the
 parameters stay replicated. Only the environment-to-minibatch assignment and
 the noise differ from the unsharded update, and the numbers depend on ``S``,
 not on the devices. The metrics are the means over the shards. On a 2-core
-CPU whose cores JAX sees as two devices this runs one PPO run about 1.8×
-faster than on one (``experiments/results/quickstart``).
+CPU whose cores JAX sees as two devices, two shards run the quickstart's
+update 1.82× faster than one (``experiments/results/bench_ppo_shards``).
 
 Shapes: ``T`` episode length, ``K`` episodes per update, ``E`` environments,
 ``N`` slots, ``O`` observation width, ``G = detach_gap``, ``C = ⌈T / G⌉``
