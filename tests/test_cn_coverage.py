@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from experiments.cn_coverage import covered_landmarks, summary
 
@@ -22,6 +23,7 @@ def test_summary_histogram_and_all_covered_fraction():
     assert s == {"episodes": 4, "mean_covered_landmarks": 2.0, "all_covered_fraction": 0.5, "histogram": [1, 0, 1, 2]}
 
 
+@pytest.mark.slow  # ~25 s: trains a tiny 2-seed run
 def test_a_run_of_two_seeds_is_evaluated_per_seed_and_pooled(tmp_path):
     from experiments import cn_coverage, configs
     from sarnet_jax import runs

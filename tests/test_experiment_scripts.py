@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from experiments import attention
 
 
@@ -33,6 +35,7 @@ def test_attention_script_writes_table_and_analysis(tmp_path):
     assert saved["git_commit"] == summary["git_commit"]
 
 
+@pytest.mark.slow  # a benchmark's smoke run (~25 s): out of the default suite's time budget
 def test_ppo_shards_bench_times_every_variant_side_by_side(tmp_path):
     from experiments import bench_ppo_shards
 

@@ -140,6 +140,7 @@ def test_mappo_actor_evaluation_is_the_per_agent_episode_return():
     assert got == pytest.approx(float(total), rel=1e-5) and got < 0
 
 
+@pytest.mark.slow  # ~27 s: trains a tiny run end to end
 def test_our_run_survives_a_failed_evaluation_and_evaluates_per_agent(tmp_path, monkeypatch):
     """``train_ours`` at smoke sizes: when the evaluation fails, the rerun
     resumes the finished run (no retraining: the same curve and wall time)

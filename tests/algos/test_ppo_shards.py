@@ -54,7 +54,7 @@ def _split_envs(tree, num_shards):
     return steps.replace(start_carry=jax.tree.map(lambda x: split(x, 1), tree.start_carry))
 
 
-@pytest.mark.parametrize("normalizer", ["alive", "steps"])
+@pytest.mark.parametrize("normalizer", ["alive", pytest.param("steps", marks=pytest.mark.slow)])
 def test_sharded_minibatch_gradient_is_the_whole_minibatch_gradient(normalizer):
     cfg = TJ_PPO.replace(normalizer=normalizer, num_minibatches=1)
     _, ctx, runner, _, batch = _rollout_batch(cfg)
@@ -85,7 +85,8 @@ def test_sharded_minibatch_gradient_is_the_whole_minibatch_gradient(normalizer):
     assert float(want_terms.approx_kl) > 0.0
 
 
-@pytest.mark.parametrize("cfg", [TJ_SHARDED, CN_PPO.replace(env_shards=2)], ids=["tj", "cn"])
+@pytest.mark.parametrize("cfg", [TJ_SHARDED, pytest.param(CN_PPO.replace(env_shards=2), marks=pytest.mark.slow)],
+                         ids=["tj", "cn"])
 def test_every_shard_ends_an_update_with_the_same_state_and_metrics(cfg):
     trainer = make_trainer(cfg)
     ctx = trainer.context

@@ -269,7 +269,9 @@ def test_vmapped_train_equals_single_runs():
             np.testing.assert_allclose(batched[k][i], m[k], rtol=1e-5, atol=1e-6, err_msg=k)
 
 
-@pytest.mark.parametrize("mode,before_max,after_min", [("discrete", -1.0, -0.3), ("continuous", -0.7, -0.1)])
+# the continuous probe (~30 s) is slow; the discrete one keeps a learning run in the default suite
+@pytest.mark.parametrize("mode,before_max,after_min", [
+    ("discrete", -1.0, -0.3), pytest.param("continuous", -0.7, -0.1, marks=pytest.mark.slow)])
 def test_probe_learning_in_both_action_modes(mode, before_max, after_min):
     """Both action modes learn the probe bandit (optimum: return 0) in 400
     updates. Measured (seed 0): discrete −1.221 → −0.151, continuous −0.852 →

@@ -125,6 +125,7 @@ def test_heterogeneous_jaxmarl_environments_are_rejected():
         env.num_agents("prey")
 
 
+@pytest.mark.slow  # ~45 s on 2 loaded cores; the adapter's step-for-step parity stays in the default suite
 def test_td3_trains_and_evaluates_on_a_jaxmarl_environment():
     # JaxMARL's continuous MPE actions are the original soft action vectors (u = a1 - a2, a3 - a4)
     from sarnet_jax.algos.td3 import TD3Config, TeamModel, make_trainer
