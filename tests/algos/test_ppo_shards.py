@@ -8,9 +8,11 @@ gradients summed over the shards.
 - every shard ends an update with the same runner state and metrics (the
   vmapped shards, where nothing would hide a shard-dependent output; the
   ``shard_map`` path does not check it);
-- ``shard_map`` over two devices (a subprocess with two CPU devices) gives the
-  numbers of the shards vmapped on one device, its state replicated on both,
-  and a resumed state does not compile a second program;
+- ``shard_map`` over two devices gives the numbers of the shards vmapped on
+  one device, its state replicated on both, and a resumed state does not
+  compile a second program; a sweep of a sharded config equals the single
+  runs (both need two devices: skipped on one, run by ``.ci/run`` under 4
+  forced host devices);
 - config errors name the field; ``env_shards=1`` is the unsharded update.
 
 Sizes: the 4×4 junction and the 8-step spread of ``test_ppo.py``."""
@@ -18,12 +20,6 @@ Sizes: the 4×4 junction and the 8-step spread of ``test_ppo.py``."""
 from __future__ import annotations
 
 import functools
-import json
-import os
-import subprocess
-import sys
-import textwrap
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -33,12 +29,11 @@ import pytest
 from sarnet_jax import runs
 from sarnet_jax.algos.reinforce import make_trainer, ppo, sarnet_preset
 from sarnet_jax.algos.reinforce.train import coefficients
-from sarnet_jax.sharding import ENV_SHARD_AXIS
+from sarnet_jax.sharding import ENV_SHARD_AXIS, env_shards_vmapped
 from sarnet_jax.training import ConfigError
 
 from test_ppo import CN_PPO, TJ_PPO, _rollout_batch  # tests/algos is on sys.path (pytest's rootdir import)
 
-REPO = Path(__file__).resolve().parents[2]
 # 4 environments in 2 shards of 2, one environment per shard in each of the 2 minibatches
 TJ_SHARDED = TJ_PPO.replace(env_shards=2)
 
@@ -139,66 +134,44 @@ def test_a_sharded_config_splits_its_environments_not_its_seeds():
         runs.compiled(TJ_SHARDED, 2, devices=2)
 
 
-# shard_map over two CPU devices against the vmapped shards of this process
-_SCRIPT = textwrap.dedent(
-    """
-    import json, sys
-    import jax, numpy as np
-    assert jax.device_count() == 2, jax.devices()
-    from sarnet_jax import runs
-    from test_ppo import TJ_PPO
-    comp = runs.compiled(TJ_PPO.replace(env_shards=2), 1)
-    state = comp.init(jax.random.key(5))
-    state, metrics = comp.train_segment(state)
-    devices = sorted(d.id for d in jax.tree.leaves(state.train.params)[0].sharding.device_set)
-    resumed, _ = comp.train_segment(comp.place(jax.device_get(state)))
-    # a sweep splits its runs over the devices: each run's shards are vmapped on its device
-    import sarnet_jax
-    swept = sarnet_jax.sweep(TJ_PPO.replace(env_shards=2, num_epochs=1), {"learning_rate": [1e-3, 3e-3]}, [5],
-                             metric="train/reward", verbose=False)
-    out = {"params": [np.asarray(x).ravel().tolist() for x in jax.tree.leaves(state.train.params)],
-           "loss": float(metrics["loss/total"]), "reward": float(metrics["train/reward"]),
-           "devices": devices, "compiles": comp.train_segment._cache_size(),
-           "sweep_reward": np.asarray(swept.metrics["train/reward"]).tolist()}
-    print("RESULT" + json.dumps(out))
-    """
-)
+# shard_map needs two devices: the default suite runs on one (skipped there), and
+# .ci/run runs this file again under 4 forced host devices
+needs_two_devices = pytest.mark.skipif(
+    jax.device_count() < 2, reason="shard_map needs 2 devices (.ci/run runs this file under 4 forced host devices)")
 
 
-@pytest.fixture(scope="module")
-def two_devices():
-    env = dict(os.environ, JAX_PLATFORMS="cpu", SARNET_CPU_DEVICES="2")
-    env["XLA_FLAGS"] = " ".join(f for f in env.get("XLA_FLAGS", "").split()
-                                if "xla_force_host_platform_device_count" not in f)
-    env["XLA_FLAGS"] += " --xla_force_host_platform_device_count=2"
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO), str(Path(__file__).parent), env.get("PYTHONPATH", "")])
-    result = subprocess.run([sys.executable, "-c", _SCRIPT], cwd=REPO, env=env, capture_output=True, text=True,
-                            timeout=300)
-    assert result.returncode == 0, result.stderr[-3000:]
-    line = next(x for x in result.stdout.splitlines() if x.startswith("RESULT"))
-    return json.loads(line[len("RESULT"):])
-
-
-def test_shard_map_over_two_devices_matches_the_vmapped_shards(two_devices):
+@needs_two_devices
+def test_shard_map_over_two_devices_matches_the_vmapped_shards():
     comp = runs.compiled(TJ_SHARDED, 1)
     state = comp.init(jax.random.key(5))
     state, metrics = comp.train_segment(state)
-    for got, want in zip(two_devices["params"], jax.tree.leaves(state.train.params)):
-        np.testing.assert_allclose(got, np.asarray(want).ravel(), rtol=1e-4, atol=1e-6)
-    assert two_devices["loss"] == pytest.approx(float(metrics["loss/total"]), rel=1e-4, abs=1e-6)
-    assert two_devices["reward"] == pytest.approx(float(metrics["train/reward"]), rel=1e-5)
-    assert two_devices["devices"] == [0, 1]  # the state replicated on both devices
-    assert two_devices["compiles"] == 1  # the resumed (host) state was placed back, not recompiled
+    leaf = jax.tree.leaves(state.train.params)[0]
+    assert len(leaf.sharding.device_set) == 2  # the state replicated on both devices of the env mesh
+    with env_shards_vmapped():  # traced here: the same shards vmapped on one device
+        trainer = make_trainer(TJ_SHARDED)
+        ref, ref_metrics = jax.jit(trainer.train_segment)(jax.jit(trainer.init)(jax.random.key(5)))
+    for got, want in zip(jax.tree.leaves(state.train.params), jax.tree.leaves(ref.train.params)):
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-6)
+    for name in ("loss/total", "train/reward", "grad_norm"):
+        np.testing.assert_allclose(metrics[name], ref_metrics[name], rtol=1e-4, atol=1e-6, err_msg=name)
+    # a resumed (host) state is placed back on the mesh: no second program
+    comp.train_segment(comp.place(jax.device_get(state)))
+    assert comp.train_segment._cache_size() == 1
 
 
-def test_a_sweep_of_a_sharded_config_runs_each_point_on_its_own_device(two_devices):
-    """The sweep's points take the devices; point ``p`` is the single sharded run
-    with its learning rate (the first segment's training reward: same rollout)."""
-    reward = np.asarray(two_devices["sweep_reward"])  # [points, seeds, segments] or [points, seeds]
-    assert reward.shape[:2] == (2, 1)
-    comp = runs.compiled(TJ_SHARDED.replace(num_epochs=1), 1)
+@needs_two_devices
+def test_a_sweep_of_a_sharded_config_runs_each_point_on_its_own_device():
+    """The sweep's points take the devices and each run's shards are vmapped on
+    its device; point ``p`` is the single sharded run (the first segment's
+    training reward: the rollout before any update, whatever the learning rate)."""
+    import sarnet_jax
+
+    config = TJ_SHARDED.replace(num_epochs=1)
+    swept = sarnet_jax.sweep(config, {"learning_rate": [1e-3, 3e-3]}, [5], metric="train/reward", verbose=False)
+    reward = np.asarray(swept.metrics["train/reward"]).reshape(2, -1)
+    comp = runs.compiled(config, 1)
     _, metrics = comp.train_segment(comp.init(jax.random.key(5)))
-    np.testing.assert_allclose(reward.reshape(2, -1)[:, 0], float(metrics["train/reward"]), rtol=1e-5)
+    np.testing.assert_allclose(reward[:, 0], float(metrics["train/reward"]), rtol=1e-5)
 
 
 def test_a_sharded_config_round_trips_through_json():
