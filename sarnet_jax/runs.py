@@ -211,15 +211,19 @@ def seed_devices(num_seeds: int) -> int:
 @functools.lru_cache(maxsize=8)
 def _compiled(algo_name: str, config_json: str, vmapped: bool, devices: int = 1) -> Compiled:
     a = algo(algo_name)
-    trainer = a.make_trainer(a.config_cls.from_json(config_json))
+    config = a.config_cls.from_json(config_json)
+    trainer = a.make_trainer(config)
     wrap = jax.vmap if vmapped else (lambda f: f)
     warmup = getattr(trainer, "warmup", None)
     # CPU buffers cannot be donated (jax warns and copies), so donate elsewhere only
     donate = (0,) if jax.default_backend() != "cpu" else ()
-    spec = run_sharding(run_mesh(jax.local_devices()[:devices])) if vmapped and devices > 1 else None
-    shard_mesh = env_shard_mesh(_env_shards(a.config_cls.from_json(config_json)))
+    shard_mesh = env_shard_mesh(_env_shards(config))
     if shard_mesh is not None:  # one data-parallel run over these devices: its state replicated on each
         spec = NamedSharding(shard_mesh, PartitionSpec())
+    elif vmapped and devices > 1:
+        spec = run_sharding(run_mesh(jax.local_devices()[:devices]))
+    else:
+        spec = None
     out = {} if spec is None else {"out_shardings": spec}  # every output leaf has the seed axis first
     return Compiled(
         trainer=trainer,

@@ -378,11 +378,10 @@ def minibatch_step(
     the loss terms are summed over the shards first."""
     loss_fn = functools.partial(minibatch_loss, ctx, hparams=hparams, coeffs=coeffs, batch=select_envs(batch, envs))
     (_, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(carry.params)
-    if shard_axis(ctx) is not None:
-        grads = shard_sum(ctx, grads)
-        # this shard's share of the loss; the means are over all shards already
-        terms = terms.replace(**shard_sum(ctx, {"loss": terms.loss, "policy_loss": terms.policy_loss,
-                                                "value_loss": terms.value_loss}))
+    grads = shard_sum(ctx, grads)  # unchanged unsharded
+    # sharded, the loss terms are this shard's share; the means are over all shards already
+    terms = terms.replace(**shard_sum(ctx, {"loss": terms.loss, "policy_loss": terms.policy_loss,
+                                            "value_loss": terms.value_loss}))
     params, opt_state = optimizer_step(ctx.optimizer, carry.params, grads, carry.opt_state, coeffs.learning_rate)
     grad_norm = optax.global_norm(grads)
     return carry.replace(params=params, opt_state=opt_state), MinibatchMetrics(terms=terms, grad_norm=grad_norm)
