@@ -116,6 +116,58 @@ def test_update_loss_from_hand_records(mean_ratio, want_returns, loss_mask, norm
     assert float(terms.mean_advantage) == pytest.approx(np.sum(want_mask * adv) / want_mask.sum(), rel=1e-5)
 
 
+def _q_lambda_reference(v, lam, gamma, mask):
+    """Individual λ-returns (μ = 0) by a plain backward loop over the hand
+    example: G_t = r_t + γ·em_t·mm_t·[(1 − λ'_{t+1})·V_{t+1} + λ'_{t+1}·G_{t+1}],
+    λ' = λ where the loss trains the entry, else 1."""
+    g = np.zeros_like(R)
+    for t in reversed(range(6)):
+        last = t % 3 == 2
+        for n in range(2):
+            nxt = 0.0
+            if not last and not DONE[t, n]:
+                lam_next = lam if mask[t + 1, n] else 1.0
+                nxt = (1.0 - lam_next) * v[t + 1, n] + lam_next * g[t + 1, n]
+            g[t, n] = R[t, n] + gamma * nxt
+    return g
+
+
+@pytest.mark.parametrize("lam", [1.0, 0.5, 0.0])
+def test_mc_control_bootstrapped_targets_from_hand_records(lam):
+    # Q(λ): the regression targets are λ-returns of the recorded state values;
+    # λ = 1 gives the Monte-Carlo returns back, λ = 0 one-step targets
+    cfg = sarnet_preset(update="mc_control", q_bootstrap="max", loss_mask="pre")
+    hp = HParams.from_config(cfg).replace(gamma=jnp.float32(0.5), mean_ratio=jnp.float32(0.0),
+                                          gae_lambda=jnp.float32(lam))
+    v = RNG_V.normal(-3.0, 2.0, (6, 2)).astype(np.float32)
+    records = _records(value=-1.0, log_prob=-0.5).replace(bootstrap=jnp.asarray(v)[:, None])
+    _, targets, mask = records_loss(cfg, records, hp, episode_len=3)
+    want = HAND_INDIVIDUAL if lam == 1.0 else _q_lambda_reference(v, lam, 0.5, PRE)
+    np.testing.assert_allclose(np.asarray(targets)[:, 0], want, atol=1e-5)
+    if lam == 0.0:
+        # slot 1 at t1 is dead: its target runs on to the λ-return of t2 (an entry), and slot 0 at t0
+        # bootstraps from V at t1 where the loss trains it
+        assert np.asarray(targets)[0, 0, 0] == pytest.approx(0.5 * v[1, 0], abs=1e-6)
+
+
+RNG_V = np.random.default_rng(11)
+
+
+def test_mc_control_bootstrap_options():
+    from sarnet_jax.algos.reinforce.train import behaviour_logits, state_value
+
+    q = jnp.asarray(np.random.default_rng(3).normal(size=(5, 3, 2)), jnp.float32)
+    b = behaviour_logits(q, jnp.float32(0.3), jnp.float32(0.1))
+    np.testing.assert_allclose(state_value(q, b, "max"), np.max(np.asarray(q), -1))
+    np.testing.assert_allclose(state_value(q, b, "expected"), np.sum(np.exp(np.asarray(b)) * np.asarray(q), -1),
+                               rtol=1e-6)
+    assert state_value(q, b, "none") is None
+    with pytest.raises(ConfigError, match=r"ReinforceConfig\.q_bootstrap='max' needs update='mc_control'"):
+        sarnet_preset(q_bootstrap="max")
+    with pytest.raises(ConfigError, match=r"ReinforceConfig\.q_bootstrap must be one of"):
+        sarnet_preset(update="mc_control", q_bootstrap="greedy")
+
+
 def test_rmsprop_is_pytorch_rmsprop():
     # v ← 0.97 v + 0.03 g², θ ← θ − lr g / (√v + 1e-6), v₀ = 0
     opt = make_rmsprop()

@@ -202,7 +202,9 @@ def test_mc_control_regresses_q_of_the_taken_action_only():
     carry = ctx.model.initial_carry((3,), ctx.num_agents)
     obs = jnp.zeros((3, ctx.num_agents, ctx.obs_dim))
     alive = jnp.ones((3, ctx.num_agents), bool)
-    _, action, _, q_taken, _, _ = act(runner.train.params, carry, obs, alive, key)
+    _, out = act(runner.train.params, carry, obs, alive, key)
+    action, q_taken = out.action, out.value
+    assert out.bootstrap is None  # q_bootstrap="none": Monte-Carlo returns
     _, out = ctx.model.apply(runner.train.params, carry, obs, alive, jax.random.split(key)[0], True)
     np.testing.assert_allclose(np.asarray(q_taken), np.take_along_axis(np.asarray(out.logits), np.asarray(action)[..., None], -1)[..., 0])
     assert records.value.shape == records.reward.shape
@@ -221,6 +223,17 @@ def test_mc_control_exploration_anneal():
     warm = sarnet_preset(update="mc_control", value_warmup_updates=2, lr_warmup_updates=4, learning_rate=1e-3)
     lr = [float(coefficients(warm, HParams.from_config(warm), u).learning_rate) for u in range(7)]
     np.testing.assert_allclose(lr, [1e-3, 1e-3, 2.5e-4, 5e-4, 7.5e-4, 1e-3, 1e-3], rtol=1e-6)
+
+
+def test_mc_control_temperature_anneal():
+    cfg = sarnet_preset(update="mc_control", q_temperature=1.0, q_temperature_final=0.2,
+                        q_temperature_anneal_updates=8)
+    hp = HParams.from_config(cfg)
+    temps = [float(coefficients(cfg, hp, u).q_temperature) for u in (0, 2, 8, 40)]
+    np.testing.assert_allclose(temps, [1.0, 0.8, 0.2, 0.2], rtol=1e-6)
+    # no anneal: the constant temperature
+    const = sarnet_preset(update="mc_control", q_temperature=0.3)
+    assert float(coefficients(const, HParams.from_config(const), 100).q_temperature) == pytest.approx(0.3)
 
 
 def test_mc_control_rejects_a_learned_gate():

@@ -139,7 +139,8 @@ def test_gradient_through_the_rollout_equals_a_rerun_over_stored_observations():
 
     def stash_obs(params, carry, obs, alive, key):
         # the trainer's policy step, with the observation returned in the (unused) gate slot
-        return (*act_policy(ctx, True, False, params, carry, obs, alive, key)[:5], obs)
+        carry, out = act_policy(ctx, True, False, params, carry, obs, alive, key)
+        return carry, out.replace(gate=obs)
 
     def rollout_loss(params, key):
         records = rollout_episodes(ctx, stash_obs, params, env_params, key, cfg.num_envs, cfg.episodes_per_update)
@@ -193,7 +194,8 @@ def test_ic3net_gate_log_prob_joins_the_action_log_prob():
     carry = carry.replace(h=jax.random.normal(k_h, carry.h.shape), gate=jnp.ones(carry.gate.shape))
     obs = jax.random.uniform(k_obs, (batch, n, ctx.obs_dim))
     alive = jnp.ones((batch, n), bool)
-    _, action, log_prob, _, entropy, gate = act_policy(ctx, True, False, params, carry, obs, alive, key)
+    _, out = act_policy(ctx, True, False, params, carry, obs, alive, key)
+    action, log_prob, entropy, gate = out.action, out.log_prob, out.entropy, out.gate
     # act_policy draws the model's noise (the gate sample) from the first half of its key
     _, out = ctx.model.apply(params, carry, obs, alive, jax.random.split(key)[0], True)
     head = jnp.take_along_axis(jax.nn.log_softmax(out.logits), action[..., None], -1)[..., 0]

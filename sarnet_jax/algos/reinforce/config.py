@@ -6,8 +6,8 @@ settings; every field can be overridden. Static sizes (``num_envs``,
 ``episodes_per_update``, ``detach_gap``, ``ppo_epochs``, ``num_minibatches``,
 ...) are Python ints baked into the compiled program; the float
 hyperparameters (``gamma``, ``reward_scale``, ``mean_ratio``, ``value_coeff``, ``entropy_coeff``,
-``learning_rate``, ``learning_rate_final``, PPO's ``gae_lambda``, ``clip_eps``, ``value_clip_eps``) are
-copied into a traced :class:`~sarnet_jax.algos.reinforce.train.HParams` pytree
+``learning_rate``, ``learning_rate_final``, PPO's ``gae_lambda``, ``clip_eps``, ``value_clip_eps``,
+Monte-Carlo control's temperatures and ε) are copied into a traced :class:`~sarnet_jax.algos.reinforce.train.HParams` pytree
 in the runner state, so they can be vmapped for sweeps and are saved with every
 checkpoint.
 """
@@ -39,6 +39,8 @@ NORMALIZERS = ("steps", "alive")
 OPTIMIZERS = ("rmsprop", "adam")
 #: the update rule: REINFORCE through the rollout, or PPO over stored rollouts
 UPDATES = ("reinforce", "ppo", "mc_control")
+#: Monte-Carlo control's regression targets (``ReinforceConfig.q_bootstrap``)
+Q_BOOTSTRAPS = ("none", "max", "expected")
 #: the traffic junction's per-step ``info`` keys the trainer reads when present;
 #: an environment without them (the particle environments) has every slot alive,
 #: no slot completing, and no success metric (:func:`~.train.make_context`)
@@ -122,6 +124,14 @@ class ReinforceConfig(Config):
     value_warmup_updates: int = 0
     #: Monte-Carlo control: anneal ε linearly to ``explore_eps_final`` over this many updates (0: constant)
     explore_anneal_updates: int = 0
+    #: Monte-Carlo control: anneal the temperature linearly to ``q_temperature_final``
+    #: over this many updates (0: a constant ``q_temperature``)
+    q_temperature_anneal_updates: int = 0
+    #: Monte-Carlo control's regression targets: ``"none"``, the Monte-Carlo
+    #: returns; ``"max"``, λ-returns bootstrapped from ``max_a Q`` (Peng's
+    #: Q(λ)); ``"expected"``, from the behaviour policy's ``E_a Q`` (expected
+    #: SARSA(λ)); λ is ``gae_lambda`` (1: the Monte-Carlo returns again)
+    q_bootstrap: str = "none"
     #: linear learning-rate warm-up from ``learning_rate / lr_warmup_updates`` (0: none)
     lr_warmup_updates: int = 0
     #: anneal the learning rate linearly from ``learning_rate`` to ``learning_rate_final``
@@ -147,7 +157,8 @@ class ReinforceConfig(Config):
     learning_rate: float = 1e-3
     #: the learning rate at the end of its anneal (``lr_anneal_updates`` > 0)
     learning_rate_final: float = 0.0
-    #: PPO's GAE λ (1: Monte-Carlo returns minus the value, as REINFORCE's advantage)
+    #: PPO's GAE λ (1: Monte-Carlo returns minus the value, as REINFORCE's advantage);
+    #: also the λ of Monte-Carlo control's bootstrapped targets (``q_bootstrap``)
     gae_lambda: float = 0.95
     #: PPO's ratio clip ε: the surrogate uses ``clip(ratio, 1 − ε, 1 + ε)``
     clip_eps: float = 0.2
@@ -156,6 +167,8 @@ class ReinforceConfig(Config):
     value_clip_eps: float = 0.2
     #: Monte-Carlo control: Boltzmann temperature of the behaviour policy on Q (reward units)
     q_temperature: float = 1.0
+    #: Monte-Carlo control: the temperature at the end of its anneal (``q_temperature_anneal_updates`` > 0)
+    q_temperature_final: float = 1.0
     #: Monte-Carlo control: the uniform share of the behaviour policy (every action ≥ ε/A)
     explore_eps: float = 0.05
     #: Monte-Carlo control: ε at the end of its anneal (``explore_anneal_updates`` > 0)
@@ -179,7 +192,7 @@ class ReinforceConfig(Config):
                      "epochs_per_segment", "detach_gap", "ppo_epochs", "num_minibatches", "env_shards"):
             check_int(getattr(self, name), name, owner=own)
         for name in ("eval_envs", "entropy_anneal_updates", "value_warmup_updates", "lr_warmup_updates",
-                     "lr_anneal_updates", "explore_anneal_updates"):
+                     "lr_anneal_updates", "explore_anneal_updates", "q_temperature_anneal_updates"):
             check_int(getattr(self, name), name, minimum=0, owner=own)
         check_divides(self.epochs_per_segment, "epochs_per_segment", self.num_epochs, "num_epochs", owner=own)
         for name in ("eval_greedy", "normalize_advantages", "rms_bias_correction", "adaptive_entropy"):
@@ -212,6 +225,11 @@ class ReinforceConfig(Config):
         check_positive(self.entropy_target, "entropy_target", owner=own)
         check_positive(self.entropy_coeff_lr, "entropy_coeff_lr", owner=own)
         check_positive(self.q_temperature, "q_temperature", owner=own)
+        check_positive(self.q_temperature_final, "q_temperature_final", owner=own)
+        check_choice(self.q_bootstrap, "q_bootstrap", Q_BOOTSTRAPS, owner=own)
+        if self.q_bootstrap != "none" and self.update != "mc_control":
+            raise ConfigError(f"{own}.q_bootstrap={self.q_bootstrap!r} needs update='mc_control' "
+                              f"(got update={self.update!r}); use q_bootstrap='none'")
         check_float(self.explore_eps, "explore_eps", low=0.0, high=1.0, owner=own)
         check_float(self.explore_eps_final, "explore_eps_final", low=0.0, high=1.0, owner=own)
         if self.adaptive_entropy and self.entropy_anneal_updates:

@@ -44,7 +44,7 @@ from flax import struct
 import envs
 from sarnet_jax import models
 from sarnet_jax.algos.reinforce.config import JUNCTION_INFO, ReinforceConfig
-from sarnet_jax.algos.reinforce.losses import LossTerms, discounted_returns, reinforce_loss, total
+from sarnet_jax.algos.reinforce.losses import LossTerms, discounted_returns, gae_advantages, reinforce_loss, total
 from sarnet_jax.training.config import ConfigError
 from sarnet_jax.training.optim import make_optimizer, make_rmsprop, optimizer_step
 
@@ -72,6 +72,7 @@ class HParams:
     clip_eps: jax.Array
     value_clip_eps: jax.Array
     q_temperature: jax.Array
+    q_temperature_final: jax.Array
     explore_eps: jax.Array
     explore_eps_final: jax.Array
 
@@ -155,6 +156,8 @@ class StepRecord:
     obs: jax.Array | None = None
     act_key: jax.Array | None = None
     carry: Any = None
+    #: Monte-Carlo control with ``q_bootstrap``: ``[E, N]`` the state's value (:class:`Act`), else None
+    bootstrap: jax.Array | None = None
 
 
 # ------------------------------------------------------------ static context
@@ -256,8 +259,32 @@ def curriculum_params(ctx: Context, updates: jax.Array) -> Any:
 
 
 # ------------------------------------------------------------------- acting
-#: ``act(params, carry, obs, alive, key) -> (carry, action, log_prob, value, entropy, gate)``
-ActFn = Callable[..., tuple[Any, jax.Array, jax.Array, jax.Array, jax.Array, jax.Array | None]]
+@struct.dataclass
+class Act:
+    """What one policy step returns next to the model carry (leading ``[E, N]``
+    or one environment's ``[N]``).
+
+    - ``action``: ``int32`` the actions taken;
+    - ``log_prob``: their log-probability (plus the gate's for a sampled
+      IC3Net gate); ``entropy``: of the heads;
+    - ``value``: the baseline ``V(s)`` (Monte-Carlo control: ``Q(s, a)`` of the
+      action taken, the regressed quantity);
+    - ``gate``: the gate the model chose (IC3Net), or None;
+    - ``bootstrap``: Monte-Carlo control with bootstrapped targets
+      (``q_bootstrap``): the constant value of the state, ``max_a Q(s, a)`` or
+      ``E_{a~behaviour} Q(s, a)``, that the λ-returns bootstrap from; else None.
+    """
+
+    action: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    entropy: jax.Array
+    gate: jax.Array | None = None
+    bootstrap: jax.Array | None = None
+
+
+#: ``act(params, carry, obs, alive, key) -> (carry, Act)``
+ActFn = Callable[..., tuple[Any, Act]]
 
 
 def _head_terms(logits: jax.Array, action: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -297,7 +324,7 @@ def act_policy(
     else:
         action = jax.random.categorical(key_action, out.logits, axis=-1).astype(jnp.int32)
     log_prob, entropy = policy_terms(out, action)
-    return carry, action, log_prob, out.value, entropy, out.gate
+    return carry, Act(action=action, log_prob=log_prob, value=out.value, entropy=entropy, gate=out.gate)
 
 
 def behaviour_logits(q: jax.Array, temperature: jax.Array, eps: jax.Array) -> jax.Array:
@@ -305,6 +332,22 @@ def behaviour_logits(q: jax.Array, temperature: jax.Array, eps: jax.Array) -> ja
     action values ``q: [..., A]`` (Monte-Carlo control's behaviour policy)."""
     probs = (1.0 - eps) * jax.nn.softmax(q / temperature, axis=-1) + eps / q.shape[-1]
     return jnp.log(probs)
+
+
+def state_value(q: jax.Array, behaviour: jax.Array, bootstrap: str) -> jax.Array | None:
+    """The value of a state that Monte-Carlo control's λ-returns bootstrap
+    from, constant in the parameters: ``max_a Q(s, a)`` (``bootstrap="max"``,
+    Peng's Q(λ): the targets lean toward the greedy policy's values) or
+    ``Σ_a b(a|s)·Q(s, a)`` under the behaviour policy ``behaviour`` (log-probs,
+    ``"expected"``: expected SARSA(λ)); None for ``"none"`` (Monte-Carlo
+    returns). ``q``, ``behaviour``: ``[..., A]``."""
+    if bootstrap == "none":
+        return None
+    if bootstrap == "max":
+        v = jnp.max(q, axis=-1)
+    else:
+        v = jnp.sum(jnp.exp(behaviour) * q, axis=-1)
+    return jax.lax.stop_gradient(v)
 
 
 def act_mc_control(
@@ -323,14 +366,19 @@ def act_mc_control(
     action (differentiable), which the value term of the loss regresses on the
     return — a regression whose gradient does not shrink with the action's
     probability, unlike a policy gradient's. Log-probability and entropy are
-    the behaviour policy's (diagnostics; the policy term is off)."""
+    the behaviour policy's (diagnostics; the policy term is off); the
+    bootstrap is :func:`state_value` under the config's ``q_bootstrap``."""
     key_model, key_action = jax.random.split(key)
     carry, out = ctx.model.apply(params, carry, obs, alive, key_model, True)
     logits = behaviour_logits(out.logits, temperature, eps)
     action = jax.random.categorical(key_action, logits, axis=-1).astype(jnp.int32)
     q_taken = jnp.take_along_axis(out.logits, action[..., None], axis=-1)[..., 0]
     log_prob, entropy = _head_terms(logits, action)
-    return carry, action, jax.lax.stop_gradient(log_prob), q_taken, jax.lax.stop_gradient(entropy), out.gate
+    return carry, Act(
+        action=action, log_prob=jax.lax.stop_gradient(log_prob), value=q_taken,
+        entropy=jax.lax.stop_gradient(entropy), gate=out.gate,
+        bootstrap=state_value(out.logits, logits, ctx.config.q_bootstrap),
+    )
 
 
 def act_fixed(ctx: Context, action: int, params: Tree, carry: Any, obs: jax.Array, alive: jax.Array, key: jax.Array):
@@ -338,7 +386,7 @@ def act_fixed(ctx: Context, action: int, params: Tree, carry: Any, obs: jax.Arra
     del params, alive, key
     shape = obs.shape[:-1]
     zeros = jnp.zeros(shape, jnp.float32)
-    return carry, jnp.full(shape, action, jnp.int32), zeros, zeros, zeros, None
+    return carry, Act(action=jnp.full(shape, action, jnp.int32), log_prob=zeros, value=zeros, entropy=zeros)
 
 
 # ------------------------------------------------------------------- rollout
@@ -371,7 +419,8 @@ def rollout_step(
     start_carry = model_carry
     if replayable:
         key_act = jax.random.split(key_act, alive.shape[0])
-    model_carry, action, log_prob, value, entropy, gate = act(params, model_carry, carry.obs, alive, key_act)
+    model_carry, out = act(params, model_carry, carry.obs, alive, key_act)
+    action = out.action
 
     env_keys = jax.random.split(key_env, alive.shape[0])
     obs, env_state, rewards, _, _, info = jax.vmap(ctx.env.step, in_axes=(0, 0, 0, None))(
@@ -383,11 +432,12 @@ def rollout_step(
     else:
         success = crashes = None
     record = StepRecord(
-        log_prob=log_prob,
-        value=value,
-        entropy=entropy,
+        log_prob=out.log_prob,
+        value=out.value,
+        entropy=out.entropy,
         action=action,
-        gate=gate,
+        gate=out.gate,
+        bootstrap=out.bootstrap,
         reward=rewards[ctx.team],
         alive=alive,
         next_alive=info["alive"] if "alive" in ctx.info_keys else jnp.ones_like(alive),
@@ -489,6 +539,8 @@ class Coefficients:
     learning_rate: jax.Array
     #: Monte-Carlo control's uniform share of the behaviour policy
     explore_eps: jax.Array
+    #: Monte-Carlo control's Boltzmann temperature
+    q_temperature: jax.Array
 
 
 def _anneal(start: jax.Array, end: jax.Array, done: jax.Array, length: int) -> jax.Array:
@@ -554,7 +606,9 @@ def coefficients(
       moves linearly to ``learning_rate_final`` over that many updates after
       the warm-up (the ramp multiplies the annealed rate);
     - Monte-Carlo control's ε: ``explore_eps`` → ``explore_eps_final``
-      linearly over the first ``explore_anneal_updates`` updates, then held."""
+      linearly over the first ``explore_anneal_updates`` updates, then held;
+      its temperature ``q_temperature`` → ``q_temperature_final`` likewise
+      over the first ``q_temperature_anneal_updates``."""
     u = jnp.asarray(updates, jnp.int32)
     warm = config.value_warmup_updates
     warmed = (u >= warm).astype(jnp.float32)
@@ -570,9 +624,10 @@ def coefficients(
     lr_scale = jnp.where(warmed > 0, _ramp(after, config.lr_warmup_updates), 1.0)
     eps = _anneal(hparams.explore_eps, hparams.explore_eps_final, u, config.explore_anneal_updates)
     lr = _anneal(hparams.learning_rate, hparams.learning_rate_final, after, config.lr_anneal_updates)
+    temperature = _anneal(hparams.q_temperature, hparams.q_temperature_final, u, config.q_temperature_anneal_updates)
     return Coefficients(
         policy=policy_on, entropy=policy_on * entropy, learning_rate=lr * lr_scale,
-        explore_eps=eps,
+        explore_eps=eps, q_temperature=temperature,
     )
 
 
@@ -619,10 +674,19 @@ def records_loss(
     coeffs = coefficients(config, hparams, 0) if coeffs is None else coeffs
     steps, num_envs = records.reward.shape[:2]
     em = episode_mask(episode_len, steps // episode_len, num_envs)
-    returns = discounted_returns(
-        hparams.reward_scale * records.reward, em, records.completed, hparams.gamma, hparams.mean_ratio
-    )
     mask, entropy_mask = loss_masks(config, records)
+    if records.bootstrap is None:
+        returns = discounted_returns(
+            hparams.reward_scale * records.reward, em, records.completed, hparams.gamma, hparams.mean_ratio
+        )
+    else:
+        # Monte-Carlo control with bootstrapped targets: the λ-returns of the
+        # state values the rollout recorded (λ = gae_lambda), each slot's own
+        # value bootstrapping both return streams where it is trained
+        _, returns = gae_advantages(
+            hparams.reward_scale * records.reward, records.bootstrap, em, records.completed, mask,
+            hparams.gamma, hparams.gae_lambda, hparams.mean_ratio,
+        )
     normalizer = loss_normalizer(config, mask, steps * num_envs)
     terms = reinforce_loss(
         records.log_prob, records.value, returns, mask, records.entropy,
@@ -640,7 +704,7 @@ def update_loss(
     loss (differentiable in ``params``) with its terms and the records."""
     cfg = ctx.config
     if cfg.update == "mc_control":
-        act = functools.partial(act_mc_control, ctx, hparams.q_temperature, coeffs.explore_eps)
+        act = functools.partial(act_mc_control, ctx, coeffs.q_temperature, coeffs.explore_eps)
     else:
         act = functools.partial(act_policy, ctx, True, False)
     records = rollout_episodes(ctx, act, params, env_params, key, cfg.num_envs, cfg.episodes_per_update)
@@ -685,6 +749,7 @@ def update_metrics(
         "coeff/entropy": coeffs.entropy,
         "coeff/learning_rate": coeffs.learning_rate,
         "coeff/explore_eps": coeffs.explore_eps,
+        "coeff/q_temperature": coeffs.q_temperature,
         "add_rate": env_params.add_rate() if hasattr(env_params, "add_rate") else jnp.float32(jnp.nan),
     }
     if records.gate is not None:
