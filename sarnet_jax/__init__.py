@@ -4,7 +4,7 @@ __version__ = "0.1.0"
 
 
 def __getattr__(name: str):
-    # ``sarnet_jax.sweep(config, space, seeds)``: imported on first use so that
+    # ``sarnet_jax.sweep`` (the sweep package): imported on first use so that
     # ``import sarnet_jax`` stays light (no jax import).
     if name == "sweep":
         import importlib

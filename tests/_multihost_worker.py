@@ -41,7 +41,7 @@ def main() -> None:
         "device_count": jax.device_count(),
         "local_device_count": jax.local_device_count(),
     }
-    run = lambda **kw: sarnet_jax.sweep(ToyConfig(), SPACE, SEEDS, metric="loss", mode="min", **kw)  # noqa: E731
+    run = lambda **kw: sarnet_jax.sweep.sweep(ToyConfig(), SPACE, SEEDS, metric="loss", mode="min", **kw)  # noqa: E731
     # each process is given its own out_dir, so the test can see who wrote
     results = [("one_call", run(out_dir=base / f"api_p{pid}")), ("split", run(max_parallel=1))]
     if pid == 1:

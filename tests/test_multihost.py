@@ -93,7 +93,7 @@ def single_process():
     from _multihost_worker import SEEDS, SPACE
     from _sweep_toy import ToyConfig
 
-    return sarnet_jax.sweep(ToyConfig(), SPACE, SEEDS, metric="loss", mode="min", devices=jax.devices()[:1])
+    return sarnet_jax.sweep.sweep(ToyConfig(), SPACE, SEEDS, metric="loss", mode="min", devices=jax.devices()[:1])
 
 
 def test_both_processes_see_one_global_mesh(two_processes):

@@ -32,7 +32,7 @@ _SCRIPT = textwrap.dedent(
     from _sweep_toy import ToyConfig
 
     space = {"lr": [0.02, 0.05, 0.1, 0.2, 0.3]}
-    run = lambda **kw: sarnet_jax.sweep(ToyConfig(), space, [0, 1, 2], metric="loss", mode="min", **kw)
+    run = lambda **kw: sarnet_jax.sweep.sweep(ToyConfig(), space, [0, 1, 2], metric="loss", mode="min", **kw)
     single = run(devices=jax.devices()[:1])
     sharded = run()
     split = run(max_parallel=1)

@@ -46,7 +46,7 @@ _train_jit = jax.jit(lambda key, hp: make_trainer(CONFIG).train(key, hp))
 
 @pytest.fixture(scope="module")
 def full():
-    return sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2)
+    return sarnet_jax.sweep.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2)
 
 
 # ------------------------------------------------------------------ spaces
@@ -87,15 +87,15 @@ def test_parse_space_arg():
 
 def test_bad_points_are_rejected_naming_the_field():
     with pytest.raises(ConfigError, match=r"ToyConfig\.batch is static"):
-        sarnet_jax.sweep(CONFIG, {"batch": [4, 8]}, 1, metric="loss")
+        sarnet_jax.sweep.sweep(CONFIG, {"batch": [4, 8]}, 1, metric="loss")
     with pytest.raises(ConfigError, match="has no field 'learning_rate'"):
-        sarnet_jax.sweep(CONFIG, {"learning_rate": [0.1]}, 1, metric="loss")
+        sarnet_jax.sweep.sweep(CONFIG, {"learning_rate": [0.1]}, 1, metric="loss")
     with pytest.raises(ConfigError, match=r"point 1 \{'lr': -0\.1\} is invalid: ToyConfig\.lr"):
-        sarnet_jax.sweep(CONFIG, {"lr": [0.1, -0.1]}, 1, metric="loss")
+        sarnet_jax.sweep.sweep(CONFIG, {"lr": [0.1, -0.1]}, 1, metric="loss")
     with pytest.raises(ValueError, match="seeds must be distinct"):
-        sarnet_jax.sweep(CONFIG, {"lr": [0.1]}, [1, 1], metric="loss")
+        sarnet_jax.sweep.sweep(CONFIG, {"lr": [0.1]}, [1, 1], metric="loss")
     with pytest.raises(ValueError, match="mode must be"):
-        sarnet_jax.sweep(CONFIG, {"lr": [0.1]}, 1, metric="loss", mode="best")
+        sarnet_jax.sweep.sweep(CONFIG, {"lr": [0.1]}, 1, metric="loss", mode="best")
 
 
 # ---------------------------------------------------------------- planning
@@ -151,7 +151,7 @@ def test_max_parallel_splits_into_calls_with_equal_results(full):
     # a cap small enough that the 18 runs need several calls of the same program
     devices = jax.device_count()
     cap = 4 if 4 * devices < 18 else 1
-    chunked = sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, max_parallel=cap)
+    chunked = sarnet_jax.sweep.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, max_parallel=cap)
     assert chunked.plan.num_devices == devices and chunked.plan.runs_per_device <= cap
     assert chunked.plan.num_calls == math.ceil(6 * 3 / (cap * devices)) > 1
     for name in full.metrics:
@@ -165,18 +165,18 @@ def test_memory_budget_triggers_chunking(full, capsys):
     assert full.plan.num_calls == 1 and full.plan.runs_per_device > 1
     # A program's memory is a fixed part (code, constants) plus a part per run,
     # so the smallest program (one run per device) is measured, not assumed.
-    one = sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, max_parallel=1)
+    one = sarnet_jax.sweep.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, max_parallel=1)
     floor = one.timing["memory_per_device_bytes"]
     assert floor < needed
     budget = (floor + needed) // 2  # fits one run per device, not all of them
-    small = sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, memory_budget=budget)
+    small = sarnet_jax.sweep.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, memory_budget=budget)
     assert small.plan.num_calls > 1 and small.plan.runs_per_device < full.plan.runs_per_device
     assert small.timing["memory_per_device_bytes"] <= budget
     assert small.timing["memory_budget_bytes"] == budget
     np.testing.assert_allclose(small.metrics["loss"], full.metrics["loss"], rtol=1e-6, atol=1e-7)
     assert "over the budget" not in capsys.readouterr().err
     # below the one-run floor it still runs (one run per device) and says so in real units
-    tiny = sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, memory_budget=floor // 2)
+    tiny = sarnet_jax.sweep.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, memory_budget=floor // 2)
     assert tiny.plan.runs_per_device == 1
     err = capsys.readouterr().err
     assert f"needs {sweep_mod.format_bytes(floor)}, over the budget {sweep_mod.format_bytes(floor // 2)}" in err
@@ -193,7 +193,7 @@ def test_format_bytes_picks_a_readable_unit():
 def test_unknown_metric_fails_before_running(full):
     with pytest.raises(ValueError, match=r"metric 'return' is not among the trainer's metrics "
                        r"\['loss', 'stats/w_norm', 'w_err'\]"):
-        sarnet_jax.sweep(CONFIG, SPACE, SEEDS, metric="return")
+        sarnet_jax.sweep.sweep(CONFIG, SPACE, SEEDS, metric="return")
 
 
 def test_write_json_markdown_and_reproducible_configs(full, tmp_path):
@@ -256,7 +256,7 @@ def test_td3_swept_point_equals_individual_run():
         num_envs=2, chunk_len=2, update_every=2, buffer_capacity=16, learning_starts=4, batch_size=2,
         critic_units=8, segment_chunks=2, total_env_steps=24, eval_envs=2,
     )
-    result = sarnet_jax.sweep(config, {"actor_lr": [1e-3, 3e-3]}, [0, 1], metric="return/agents")
+    result = sarnet_jax.sweep.sweep(config, {"actor_lr": [1e-3, 3e-3]}, [0, 1], metric="return/agents")
     point = result.configs[1]
     _, alone = jax.jit(lambda k, h: make_td3(config).train(k, h))(jax.random.key(1), TD3HParams.from_config(point))
     for name, value in alone.items():

@@ -167,7 +167,7 @@ def test_a_sweep_of_a_sharded_config_runs_each_point_on_its_own_device():
     import sarnet_jax
 
     config = TJ_SHARDED.replace(num_epochs=1)
-    swept = sarnet_jax.sweep(config, {"learning_rate": [1e-3, 3e-3]}, [5], metric="train/reward", verbose=False)
+    swept = sarnet_jax.sweep.sweep(config, {"learning_rate": [1e-3, 3e-3]}, [5], metric="train/reward", verbose=False)
     reward = np.asarray(swept.metrics["train/reward"]).reshape(2, -1)
     comp = runs.compiled(config, 1)
     _, metrics = comp.train_segment(comp.init(jax.random.key(5)))

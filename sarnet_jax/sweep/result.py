@@ -1,0 +1,196 @@
+"""A sweep's result: every run's metrics, the scores and ranking, and the
+files it writes."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sarnet_jax.sweep.plan import Plan
+from sarnet_jax.training.config import Config
+
+
+@dataclasses.dataclass
+class SweepResult:
+    """All runs of a sweep.
+
+    - ``points[p]``: the swept values of point p; ``configs[p]``: its full
+      config; ``seeds[s]``: seed s (key ``jax.random.key(seeds[s])``).
+    - ``metrics[name]: [P, S, ...]`` every metric the trainer returned
+      (per segment: ``[P, S, num_segments]``).
+    - ``scores: [P, S]`` the ranking metric per run; ``order``: point indices
+      best first (NaN scores last).
+    """
+
+    points: list[dict[str, Any]]
+    configs: list[Config]
+    seeds: list[int]
+    metrics: dict[str, np.ndarray]
+    metric: str
+    mode: str
+    last: int
+    scores: np.ndarray
+    order: list[int]
+    timing: dict[str, Any]
+    plan: Plan
+
+    @property
+    def mean(self) -> np.ndarray:
+        """``[P]`` mean score over seeds (NaN seeds ignored)."""
+        return nan_reduce(np.nanmean, self.scores)
+
+    @property
+    def std(self) -> np.ndarray:
+        """``[P]`` standard deviation over seeds (NaN seeds ignored)."""
+        return nan_reduce(np.nanstd, self.scores)
+
+    @property
+    def best(self) -> tuple[dict[str, Any], Config]:
+        """The best point's values and its config."""
+        return self.points[self.order[0]], self.configs[self.order[0]]
+
+    def rows(self) -> list[dict[str, Any]]:
+        """Ranked table rows: rank, point, values, mean, std, per-seed scores."""
+        mean, std = self.mean, self.std
+        return [
+            {
+                "rank": rank + 1,
+                "point": p,
+                "values": self.points[p],
+                "mean": _jsonable(mean[p]),
+                "std": _jsonable(std[p]),
+                "per_seed": {str(s): _jsonable(v) for s, v in zip(self.seeds, self.scores[p])},
+            }
+            for rank, p in enumerate(self.order)
+        ]
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able summary: ranking, per-seed scores, every metric's final
+        value per run, the ranking metric's curve per run, configs, timing."""
+        finals = {name: _last_value(v) for name, v in self.metrics.items()}
+        curves = self.metrics[self.metric]
+        return {
+            "metric": self.metric,
+            "mode": self.mode,
+            "last_segments": self.last,
+            "seeds": self.seeds,
+            "config_class": f"{type(self.configs[0]).__module__}.{type(self.configs[0]).__qualname__}",
+            "plan": {**dataclasses.asdict(self.plan), "num_calls": self.plan.num_calls, "padding": self.plan.padding},
+            "timing": self.timing,
+            "ranking": [
+                {
+                    **row,
+                    "config": self.configs[row["point"]].to_dict(),
+                    "final": {
+                        name: {str(s): _jsonable(v) for s, v in zip(self.seeds, vals[row["point"]])}
+                        for name, vals in finals.items()
+                    },
+                    "curve": {str(s): _jsonable(c) for s, c in zip(self.seeds, curves[row["point"]])},
+                }
+                for row in self.rows()
+            ],
+        }
+
+    def to_markdown(self) -> str:
+        names = list(self.points[0])
+        lines = [
+            f"# Sweep: {type(self.configs[0]).__name__}, ranked by `{self.metric}` ({self.mode}, "
+            f"mean of the last {self.last} segment(s), then over seeds)",
+            "",
+            f"{len(self.points)} points × {len(self.seeds)} seeds (seeds {self.seeds}); "
+            f"{self.plan.num_calls} call(s) of {self.plan.groups_per_call} group(s) × "
+            f"{self.plan.seeds_per_group} seed(s) over {self.plan.num_devices} device(s); "
+            f"compile {self.timing['compile_s']:.1f} s, run {self.timing['run_s']:.1f} s.",
+            "",
+            "| rank | point | " + " | ".join(names) + " | mean | std | "
+            + " | ".join(f"seed {s}" for s in self.seeds) + " |",
+            "|" + "---|" * (4 + len(names) + len(self.seeds)),
+        ]
+        for row in self.rows():
+            cells = [str(row["rank"]), str(row["point"])]
+            cells += [_fmt(row["values"][n]) for n in names]
+            cells += [_fmt(row["mean"]), _fmt(row["std"])]
+            cells += [_fmt(v) for v in row["per_seed"].values()]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines += [
+            "",
+            "Reproduce point `p`, seed `s`: `configs/point_<p>.json` holds its full config; run it with "
+            "`make_trainer(Config.from_json(...)).train(jax.random.key(s), HParams.from_config(config))`.",
+            "",
+        ]
+        return "\n".join(lines)
+
+    def write(self, out_dir: str | Path) -> Path:
+        """Write ``sweep.json``, ``sweep.md`` and ``configs/point_<p>.json``
+        under ``out_dir`` (process 0 only on multi-host); return the directory."""
+        from sarnet_jax.sharding import is_main_process
+
+        out = Path(out_dir)
+        if not is_main_process():
+            return out
+        (out / "configs").mkdir(parents=True, exist_ok=True)
+        (out / "sweep.json").write_text(json.dumps(self.to_dict(), indent=1, allow_nan=False) + "\n")
+        (out / "sweep.md").write_text(self.to_markdown())
+        for p, cfg in enumerate(self.configs):
+            (out / "configs" / f"point_{p}.json").write_text(cfg.to_json() + "\n")
+        return out
+
+
+def nan_reduce(fn: Callable, x: np.ndarray) -> np.ndarray:
+    out = np.full(x.shape[0], np.nan)
+    finite = np.any(np.isfinite(x), axis=1)
+    if finite.any():
+        out[finite] = fn(x[finite], axis=1)
+    return out
+
+
+def _last_value(x: np.ndarray) -> np.ndarray:
+    """``[P, S, T, ...]`` → ``[P, S]``: the last segment (mean over trailing axes)."""
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim > 2:
+        x = x[:, :, -1]
+    return x.reshape(x.shape[0], x.shape[1], -1).mean(-1)
+
+
+def _jsonable(x: Any) -> Any:
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim:
+        return [_jsonable(v) for v in x]
+    return float(x) if np.isfinite(x) else None
+
+
+def _fmt(x: Any) -> str:
+    if x is None:
+        return "nan"
+    if isinstance(x, float):
+        return f"{x:.4g}"
+    return str(x)
+
+
+def run_scores(values: np.ndarray, last: int) -> np.ndarray:
+    """``[P, S, num_segments]`` (or ``[P, S]``) → ``[P, S]``: NaN-aware mean
+    over the last ``last`` segments (NaN only if all of them are NaN, e.g. no
+    episode finished)."""
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim == 2:
+        return values
+    if values.ndim != 3:
+        raise ValueError(f"sweep: the ranking metric must be [num_segments] per run, got shape {values.shape[2:]}")
+    tail = values[:, :, -last:]
+    finite = np.isfinite(tail)
+    count = finite.sum(-1)
+    total = np.where(finite, tail, 0.0).sum(-1)
+    return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def rank(mean: np.ndarray, mode: str) -> list[int]:
+    """Point indices best first; NaN means rank last; ties keep point order."""
+    if mode not in ("max", "min"):
+        raise ValueError(f"sweep: mode must be 'max' or 'min', got {mode!r}")
+    key = np.where(np.isnan(mean), np.inf, -mean if mode == "max" else mean)
+    return [int(i) for i in np.argsort(key, kind="stable")]

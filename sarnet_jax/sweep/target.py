@@ -1,0 +1,78 @@
+"""The trainer a sweep runs: its ``make_trainer`` and traced hyperparameters,
+and the configs of the points."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+from sarnet_jax.training.config import Config, ConfigError
+
+
+@dataclasses.dataclass(frozen=True)
+class Target:
+    """How to build and run one configured trainer (found by :func:`resolve_target`)."""
+
+    make_trainer: Callable[[Config], Any]
+    hparams_from_config: Callable[[Config], Any]
+    #: field names of the HParams pytree (the only sweepable config fields)
+    traced_fields: tuple[str, ...]
+
+
+def resolve_target(
+    config: Config,
+    make_trainer: Callable[[Config], Any] | None = None,
+    hparams_from_config: Callable[[Config], Any] | None = None,
+) -> Target:
+    """Find ``make_trainer`` and ``HParams.from_config`` for ``config``: the
+    given callables, else the attributes of that name in the config class's
+    module or its parent package (``sarnet_jax.algos.td3.config`` →
+    ``sarnet_jax.algos.td3``)."""
+    if not isinstance(config, Config):
+        raise TypeError(f"sweep: config must be a sarnet_jax Config dataclass, got {type(config).__name__}")
+    module_name = type(config).__module__
+    candidates = [module_name]
+    if "." in module_name:
+        candidates.append(module_name.rsplit(".", 1)[0])
+    modules = [importlib.import_module(name) for name in candidates]
+
+    def find(attr: str) -> Any:
+        for module in modules:
+            if hasattr(module, attr):
+                return getattr(module, attr)
+        raise ValueError(
+            f"sweep: found no {attr!r} for {type(config).__name__} in {candidates}; pass "
+            f"{'make_trainer' if attr == 'make_trainer' else 'hparams_from_config'}= explicitly"
+        )
+
+    make_trainer = make_trainer or find("make_trainer")
+    if hparams_from_config is None:
+        hparams_from_config = find("HParams").from_config
+    probe = hparams_from_config(config)
+    if not dataclasses.is_dataclass(probe):
+        raise TypeError(f"sweep: hparams_from_config must return a dataclass pytree, got {type(probe).__name__}")
+    return Target(make_trainer, hparams_from_config, tuple(f.name for f in dataclasses.fields(probe)))
+
+
+def point_configs(config: Config, points: Sequence[Mapping[str, Any]], traced_fields: Sequence[str]) -> list[Config]:
+    """``config.replace(**point)`` for every point, after checking that each
+    swept field is a traced hyperparameter (shapes must stay static)."""
+    config_fields = {f.name for f in dataclasses.fields(config)}
+    own = type(config).__name__
+    for name in points[0]:
+        if name not in config_fields:
+            raise ConfigError(f"sweep: {own} has no field {name!r}; traced fields are {sorted(traced_fields)}")
+        if name not in traced_fields:
+            raise ConfigError(
+                f"sweep: {own}.{name} is static (it sets shapes or the compiled program) and cannot be "
+                f"swept inside one jit; run one sweep per value. Traced fields: {sorted(traced_fields)}"
+            )
+    out = []
+    for i, point in enumerate(points):
+        try:
+            out.append(config.replace(**point))
+        except ConfigError as err:
+            raise ConfigError(f"sweep: point {i} {dict(point)} is invalid: {err}") from err
+    return out
