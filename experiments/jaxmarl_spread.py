@@ -35,7 +35,7 @@ import envs
 from experiments import configs
 from experiments.tables import RESULTS, RUN_FILES, evaluate_seeds
 from sarnet_jax import runs
-from sarnet_jax.evaluate import EvalConfig
+from sarnet_jax.evaluate import EvalConfig, reinforce_policy
 
 OUT = RESULTS / "jaxmarl_spread"
 #: the compared training return of our runs (see the module docstring)
@@ -72,7 +72,7 @@ def evaluate_ours(config: Any, runner_state: Any, seed: int, episodes: int) -> d
     protocol = EvalConfig(num_envs=episodes, num_rounds=1)
     out = {"episodes": episodes}
     for mode, sample in (("sampled", True), ("greedy", False)):
-        metrics = evaluate_seeds(config, runs.reinforce_policy(config, sample=sample), params, [seed], protocol)
+        metrics = evaluate_seeds(config, reinforce_policy(config, sample=sample), params, [seed], protocol)
         out[mode] = metrics["return/agents"][0] / env.total_agents
     return out
 

@@ -14,7 +14,7 @@ from sarnet_jax.algos.reinforce.config import sarnet_preset
 from sarnet_jax.algos.reinforce.train import make_trainer
 from sarnet_jax.algos.td3.config import TeamModel
 from sarnet_jax import evaluate as ev
-from sarnet_jax.runs import reinforce_policy
+from sarnet_jax.evaluate import reinforce_policy
 
 
 def main() -> None:

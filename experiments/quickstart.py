@@ -36,7 +36,8 @@ import jax
 from experiments import configs
 from experiments.tables import RESULTS, RUN_FILES, evaluate_seeds
 from sarnet_jax import runs
-from sarnet_jax.evaluate import EvalConfig, Policy, aggregate_metrics, format_ci
+from sarnet_jax.evaluate import EvalConfig, Policy
+from sarnet_jax.seed_stats import aggregate_metrics, format_ci
 
 OUT = RESULTS / "quickstart"
 #: where each algorithm's quickstart evidence lives

@@ -33,7 +33,8 @@ import numpy as np
 import envs
 from experiments import configs
 from sarnet_jax import runs
-from sarnet_jax.evaluate import aggregate_metrics, format_ci, make_evaluate
+from sarnet_jax.evaluate import make_evaluate
+from sarnet_jax.seed_stats import aggregate_metrics, format_ci
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -309,7 +309,7 @@ def print_metrics(metrics: Mapping[str, Any], title: str = "evaluation") -> None
         v = metrics[k]
         std = metrics.get(f"{k}_std")
         if isinstance(v, Mapping):
-            from sarnet_jax.evaluate import format_ci
+            from sarnet_jax.seed_stats import format_ci
 
             print(f"  {k:<{width}}  {format_ci(v, 3)}  (mean ± 95% CI, {v['n']} seeds)")
         elif std is not None:
@@ -327,7 +327,8 @@ def evaluate_run(run_dir: Path, *, num_envs: int | None, num_rounds: int | None,
     import numpy as np
 
     from sarnet_jax import runs
-    from sarnet_jax.evaluate import Policy, aggregate_metrics, make_evaluate
+    from sarnet_jax.evaluate import Policy, make_evaluate
+    from sarnet_jax.seed_stats import aggregate_metrics
 
     meta, _ = runs.read_run_dir(run_dir)  # a missing or damaged run directory: before any tracing
     _check_key(key, len(meta["seeds"]), "--key")

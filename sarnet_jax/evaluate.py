@@ -195,6 +195,34 @@ def td3_policy(config: Any) -> Policy:
     return Policy(team_models, {t: mode for t in env.teams})
 
 
+def reinforce_policy(config: Any, sample: bool | None = None) -> Policy:
+    """The acting policy of a :class:`~sarnet_jax.algos.reinforce.ReinforceConfig`
+    run: the model without dropout, actions sampled from ``softmax(ℓ)``
+    (``sample=True``) or the argmax (``sample=False``).
+
+    By default (``None``) the traffic junction samples (the original
+    benchmark does), and the particle environments follow the config's
+    ``eval_greedy``: the argmax is the deterministic policy, as the TD3
+    protocol's softmax without Gumbel noise is."""
+    import envs
+    from sarnet_jax import models
+
+    env, _ = envs.make(config.env, **dict(config.env_kwargs))
+    if sample is None:
+        sample = is_traffic_junction(env) or not config.eval_greedy
+    model = models.make(config.model.name, **dict(config.model.kwargs))
+    mode = "categorical" if sample else "greedy"
+    return Policy({t: model for t in env.teams}, {t: mode for t in env.teams})
+
+
+def is_traffic_junction(env: Any) -> bool:
+    """``env`` is the traffic junction (its protocol samples actions and reports successes)."""
+    from envs.traffic_junction import TrafficJunction
+
+    return isinstance(env, TrafficJunction)
+
+
+
 # ------------------------------------------------------------------ rollouts
 @struct.dataclass
 class EpisodeSums:
@@ -421,42 +449,6 @@ def has_attention(policy: Policy, team: str) -> bool:
     return policy.models[team].name in ("sarnet", "tarmac")
 
 
-# ----------------------------------------------------------------- seeds
-def t_quantile_975(dof: int) -> float:
-    """Two-sided 95 % Student-t critical value for ``dof`` degrees of freedom."""
-    from scipy import stats
-
-    return float(stats.t.ppf(0.975, dof))
-
-
-def aggregate_seeds(values: Sequence[float] | np.ndarray) -> dict[str, float]:
-    """Mean, sample standard deviation (ddof 1) and the half-width of the
-    Student-t 95 % confidence interval of the mean over seeds.
-
-    One seed gives ``std = ci95 = nan`` (no spread can be estimated)."""
-    x = np.asarray(values, np.float64).reshape(-1)
-    if x.size == 0:
-        raise ValueError("aggregate_seeds: no values")
-    n = int(x.size)
-    mean = float(np.mean(x))
-    if n == 1:
-        return {"mean": mean, "std": math.nan, "ci95": math.nan, "n": n}
-    std = float(np.std(x, ddof=1))
-    return {"mean": mean, "std": std, "ci95": t_quantile_975(n - 1) * std / math.sqrt(n), "n": n}
-
-
-def aggregate_metrics(per_seed: Mapping[str, Sequence[float] | np.ndarray]) -> dict[str, dict[str, float]]:
-    """:func:`aggregate_seeds` for every metric of ``{name: [S] values}``."""
-    return {name: aggregate_seeds(v) for name, v in per_seed.items()}
-
-
-def format_ci(stats: Mapping[str, float], digits: int = 2) -> str:
-    """``"mean ± ci95"`` (or just the mean for a single seed)."""
-    if math.isnan(stats.get("ci95", math.nan)):
-        return f"{stats['mean']:.{digits}f}"
-    return f"{stats['mean']:.{digits}f} ± {stats['ci95']:.{digits}f}"
-
-
 __all__ = [
     "ACTING_MODES",
     "TJ_EVAL",
@@ -464,15 +456,13 @@ __all__ = [
     "EvalConfig",
     "Policy",
     "Trajectory",
-    "aggregate_metrics",
-    "aggregate_seeds",
     "evaluate",
-    "format_ci",
     "has_attention",
+    "is_traffic_junction",
     "logits_to_action",
     "make_evaluate",
     "protocol_metrics",
     "record_episode",
+    "reinforce_policy",
     "run_episodes",
-    "t_quantile_975",
 ]

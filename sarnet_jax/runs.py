@@ -37,7 +37,7 @@ import jax.numpy as jnp
 from jax.sharding import NamedSharding, PartitionSpec
 
 import envs
-from sarnet_jax.evaluate import TJ_EVAL, EvalConfig, Policy, td3_policy
+from sarnet_jax.evaluate import TJ_EVAL, EvalConfig, Policy, is_traffic_junction, reinforce_policy, td3_policy
 from sarnet_jax.sharding import env_shard_mesh, run_mesh, run_sharding
 from sarnet_jax.training import Checkpointer, RunResult, run as host_loop
 from sarnet_jax.training.checkpoint import no_checkpoint_message
@@ -103,33 +103,8 @@ def _td3() -> Algo:
     )
 
 
-def reinforce_policy(config: Any, sample: bool | None = None) -> Policy:
-    """The acting policy of a :class:`~sarnet_jax.algos.reinforce.ReinforceConfig`
-    run: the model without dropout, actions sampled from ``softmax(ℓ)``
-    (``sample=True``) or the argmax (``sample=False``).
-
-    By default (``None``) the traffic junction samples (the original
-    benchmark does), and the particle environments follow the config's
-    ``eval_greedy``: the argmax is the deterministic policy, as the TD3
-    protocol's softmax without Gumbel noise is."""
-    from sarnet_jax import models
-
-    env, _ = envs.make(config.env, **dict(config.env_kwargs))
-    if sample is None:
-        sample = _is_traffic_junction(env) or not config.eval_greedy
-    model = models.make(config.model.name, **dict(config.model.kwargs))
-    mode = "categorical" if sample else "greedy"
-    return Policy({t: model for t in env.teams}, {t: mode for t in env.teams})
-
-
-def _is_traffic_junction(env: Any) -> bool:
-    from envs.traffic_junction import TrafficJunction
-
-    return isinstance(env, TrafficJunction)
-
-
 def _config_is_traffic_junction(config: Any) -> bool:
-    return _is_traffic_junction(envs.make(config.env, **dict(config.env_kwargs))[0])
+    return is_traffic_junction(envs.make(config.env, **dict(config.env_kwargs))[0])
 
 
 def _reinforce() -> Algo:
@@ -562,7 +537,6 @@ __all__ = [
     "load",
     "read_metrics",
     "read_run_dir",
-    "reinforce_policy",
     "seed_keys",
     "train",
     "write_json",

@@ -18,16 +18,14 @@ from sarnet_jax import models
 from sarnet_jax.evaluate import (
     EvalConfig,
     Policy,
-    aggregate_seeds,
     evaluate,
-    format_ci,
     logits_to_action,
     make_evaluate,
     protocol_metrics,
     record_episode,
     run_episodes,
-    t_quantile_975,
 )
+from sarnet_jax.seed_stats import aggregate_seeds, format_ci, t_quantile_975
 from sarnet_jax.models.base import Model, ModelOutput
 
 
