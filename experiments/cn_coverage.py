@@ -42,7 +42,7 @@ def final_coverage(env: Any, env_params: Any, policy: Policy, params: Any, key: 
     """Covered landmarks at the last step of ``episodes`` episodes, ``int[episodes]``
     (:func:`~sarnet_jax.evaluate.record_episode` vmapped over episode keys; its
     ``final_state`` is the episode's own, before any reset)."""
-    n = env.n_agents
+    n = env.total_agents
     final = jax.jit(jax.vmap(lambda k: record_episode(env, env_params, policy, params, k).final_state))(
         jax.random.split(key, episodes)
     )
@@ -86,11 +86,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     # one evaluation per trained seed (a run of several seeds stacks their parameters)
     per_seed = [final_coverage(env, env_params, run.policy, run.seed_params(i), key, args.episodes)
                 for i in range(len(run.seeds))]
-    out["trained"] = summary(np.concatenate(per_seed), env.n_agents)  # all seeds' episodes pooled
+    out["trained"] = summary(np.concatenate(per_seed), env.total_agents)  # all seeds' episodes pooled
     if len(per_seed) > 1:
-        out["trained_per_seed"] = [summary(c, env.n_agents) for c in per_seed]
+        out["trained_per_seed"] = [summary(c, env.total_agents) for c in per_seed]
     out["random"] = summary(final_coverage(box_env, box_params, uniform, run.seed_params(0), key, args.episodes),
-                            env.n_agents)
+                            env.total_agents)
     print(json.dumps(out, indent=1))
     if args.out is not None:
         args.out.write_text(json.dumps(out, indent=1) + "\n")

@@ -136,11 +136,11 @@ def _attention_edges(ax: Any, pos: np.ndarray, att: np.ndarray, alive: np.ndarra
 def _mpe_frame(plt: Any, env: Any, params: Any, traj: Any, t: int, attention_teams: Sequence[str], min_weight: float, title: str) -> np.ndarray:
     fig, ax = plt.subplots(figsize=(4, 4), dpi=80)
     size = np.asarray(params.size)
-    n_agents = env.n_agents
+    total = env.total_agents
     pos_all = traj.states.p_pos[t]
     for k in range(env.n_landmarks):
         goal = bool(getattr(env, "has_goal", False)) and int(traj.states.goal[t]) == k
-        ax.add_patch(plt.Circle(pos_all[n_agents + k], size[n_agents + k], color="0.6",
+        ax.add_patch(plt.Circle(pos_all[total + k], size[total + k], color="0.6",
                                 ec="red" if goal else None, lw=2 if goal else 0))
     positions = _agent_positions(env, traj.states, t)
     for c, team in enumerate(env.teams):

@@ -341,9 +341,8 @@ class MPEEnv(MultiAgentEnv[MPEState, MPEParams]):
         starts = np.cumsum((0,) + team_sizes)
         #: ``team -> slice`` of that team's agents in world order
         self.team_slices = {t: slice(int(s), int(s + n)) for t, s, n in zip(teams, starts, team_sizes)}
-        self.n_agents = int(sum(team_sizes))
         self.n_landmarks = int(num_landmarks)
-        self.n_entities = self.n_agents + self.n_landmarks
+        self.n_entities = self.total_agents + self.n_landmarks
         self.integration: Integration = integration
         self.action_sign: ActionSign = action_sign
         self.discrete = bool(discrete)
@@ -380,10 +379,10 @@ class MPEEnv(MultiAgentEnv[MPEState, MPEParams]):
         agent; this is several times cheaper under ``vmap`` than one draw per agent.
         Discrete indices are ``floor(5 u)`` of a float32 uniform ``u`` (bias below 1e-7)."""
         if self.discrete:
-            u = jax.random.uniform(key, (self.n_agents,), jnp.float32)
+            u = jax.random.uniform(key, (self.total_agents,), jnp.float32)
             a = jnp.minimum(jnp.floor(u * ACTION_DIM), ACTION_DIM - 1).astype(jnp.int32)
         else:
-            a = jax.random.uniform(key, (self.n_agents, ACTION_DIM), jnp.float32)
+            a = jax.random.uniform(key, (self.total_agents, ACTION_DIM), jnp.float32)
         return self.split_teams(a)
 
     def make_params(self, **kwargs: Any) -> MPEParams:
@@ -407,7 +406,7 @@ class MPEEnv(MultiAgentEnv[MPEState, MPEParams]):
         # kernel, and reset runs on every auto-resetting step
         u = jax.random.uniform(key, (2 * self.n_entities + 1,), jnp.float32)
         spawn = jnp.concatenate([
-            jnp.full((self.n_agents, 1), params.agent_spawn, jnp.float32),
+            jnp.full((self.total_agents, 1), params.agent_spawn, jnp.float32),
             jnp.full((self.n_landmarks, 1), params.landmark_spawn, jnp.float32),
         ])
         p_pos = (2.0 * u[:-1].reshape(self.n_entities, 2) - 1.0) * spawn
@@ -442,7 +441,7 @@ class MPEEnv(MultiAgentEnv[MPEState, MPEParams]):
         self, state: MPEState, actions: dict[str, jax.Array], params: MPEParams
     ) -> tuple[jax.Array, jax.Array]:
         """Apply forces and integrate; returns the new ``p_pos, p_vel: [E, 2]``."""
-        n = self.n_agents
+        n = self.total_agents
         a = jnp.concatenate([actions[t] for t in self.teams], axis=0)
         force = decode_actions(a, params.accel, self.action_sign, self.discrete)
         if self._n_colliding_agents and self._n_colliders > 1:

@@ -121,7 +121,7 @@ class SimpleSpread(MPEEnv):
     def make_params(self, local_ratio: float = 0.5, max_cycles: int = 25) -> SimpleSpreadParams:
         if not 0.0 <= local_ratio <= 1.0:
             raise ValueError(f"{self.name}: local_ratio must be in [0, 1], got {local_ratio!r}")
-        n = self.n_agents
+        n = self.total_agents
         return SimpleSpreadParams(
             max_steps=max_cycles,
             local_ratio=local_ratio,
@@ -130,14 +130,14 @@ class SimpleSpread(MPEEnv):
 
 
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
-        n = self.n_agents
+        n = self.total_agents
         p = state.p_pos[:n]
         lm, others = _full_view(state, n, self._others)
         comm = jnp.zeros((n, 2 * (n - 1)), jnp.float32)
         return {"agents": jnp.concatenate([state.p_vel[:n], p, lm, others, comm], axis=-1)}
 
     def rewards_and_benchmark(self, state: MPEState, params: SimpleSpreadParams):
-        n = self.n_agents
+        n = self.total_agents
         p = state.p_pos[:n]
         d_l = core.dist_xy(*core.rel_xy(p, state.p_pos[n:]))  # [N, L]
         nearest = jnp.min(d_l, axis=0)  # per landmark
@@ -233,7 +233,7 @@ class SimpleTag(MPEEnv):
 
 
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
-        n = self.n_agents
+        n = self.total_agents
         p, v = state.p_pos[:n], state.p_vel[:n]
         lm, others = _full_view(state, n, self._others)
         base = jnp.concatenate([v, p, lm, others], axis=-1)
@@ -307,7 +307,7 @@ class SimpleAdversary(MPEEnv):
         self._others = _others_index(n)
 
     def make_params(self, max_cycles: int = 25) -> MPEParams:
-        n = self.n_agents
+        n = self.total_agents
         return MPEParams(
             max_steps=max_cycles,
             **core.physics_arrays(
@@ -317,7 +317,7 @@ class SimpleAdversary(MPEEnv):
 
 
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
-        n = self.n_agents
+        n = self.total_agents
         p = state.p_pos[:n]
         lm, others = _full_view(state, n, self._others)
         base = jnp.concatenate([lm, others], axis=-1)
@@ -326,7 +326,7 @@ class SimpleAdversary(MPEEnv):
         return {"adversaries": base[sa], "agents": jnp.concatenate([goal_rel, base[sg]], axis=-1)}
 
     def rewards_and_benchmark(self, state: MPEState, params: MPEParams):
-        n = self.n_agents
+        n = self.total_agents
         sa, sg = self.team_slices["adversaries"], self.team_slices["agents"]
         rel = state.p_pos[:n] - state.p_pos[n + state.goal][None]
         dist = core.dist_xy(rel[:, 0], rel[:, 1])

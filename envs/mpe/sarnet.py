@@ -140,7 +140,7 @@ class CooperativeNavigation(MPEEnv):
     ) -> CooperativeNavigationParams:
         """Default params; ``occupancy`` is ``"paper"`` (``r_a + r_l``) or ``"head"`` (``r_a - r_l``)."""
         core.check_choice(self.name, "occupancy", occupancy, ("paper", "head"))
-        n = self.n_agents
+        n = self.total_agents
         r_a, r_l = cn_sizes(n)
         occ = r_a + r_l if occupancy == "paper" else r_a - r_l
         return CooperativeNavigationParams(
@@ -156,14 +156,14 @@ class CooperativeNavigation(MPEEnv):
 
     def _geometry(self, state: MPEState) -> tuple[jax.Array, ...]:
         """Landmark and agent offsets ``(dx, dy)`` and distances, all ``[N, L]`` / ``[N, N]``."""
-        n = self.n_agents
+        n = self.total_agents
         p = state.p_pos[:n]
         lx, ly = core.rel_xy(p, state.p_pos[n:])
         ax, ay = core.rel_xy(p, p)
         return lx, ly, core.dist_xy(lx, ly), ax, ay, core.dist_xy(ax, ay)
 
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
-        n = self.n_agents
+        n = self.total_agents
         lx, ly, d_l, ax, ay, d_a = self._geometry(state)
         d_a = jnp.where(self._self, jnp.inf, d_a)
         lm = core.gather_slots(core.nearest_index_order(d_l, self.k_landmarks), lx, ly)
@@ -171,7 +171,7 @@ class CooperativeNavigation(MPEEnv):
         return {"agents": jnp.concatenate([state.p_vel[:n], state.p_pos[:n], lm, ag], axis=-1)}
 
     def rewards_and_benchmark(self, state: MPEState, params: CooperativeNavigationParams):
-        n = self.n_agents
+        n = self.total_agents
         *_, d_l, _, _, d_a = self._geometry(state)
         r = params.size[:n]
         min_dist = jnp.min(d_l, axis=-1)
@@ -332,7 +332,7 @@ class PredatorPrey(MPEEnv):
 
 
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
-        n = self.n_agents
+        n = self.total_agents
         p, v = state.p_pos[:n], state.p_vel[:n]
         lx, ly = core.rel_xy(p, state.p_pos[n:])
         ax, ay = core.rel_xy(p, p)
@@ -446,7 +446,7 @@ class PhysicalDeception(MPEEnv):
         self._others = np.stack([np.delete(np.arange(n), i) for i in range(num_agents, n)])
 
     def make_params(self, max_steps: int = 100) -> PhysicalDeceptionParams:
-        n = self.n_agents
+        n = self.total_agents
         return PhysicalDeceptionParams(
             max_steps=max_steps,
             **core.physics_arrays(
@@ -456,7 +456,7 @@ class PhysicalDeception(MPEEnv):
 
 
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
-        n, st, sa = self.n_agents, self.team_slices["agents"], self.team_slices["adversaries"]
+        n, st, sa = self.total_agents, self.team_slices["agents"], self.team_slices["adversaries"]
         p = state.p_pos[:n]
         g = state.p_pos[n + state.goal]
         lx, ly = core.rel_xy(p, state.p_pos[n:])
@@ -481,7 +481,7 @@ class PhysicalDeception(MPEEnv):
         return {"agents": team, "adversaries": opp}
 
     def rewards_and_benchmark(self, state: MPEState, params: PhysicalDeceptionParams):
-        n, st, sa = self.n_agents, self.team_slices["agents"], self.team_slices["adversaries"]
+        n, st, sa = self.total_agents, self.team_slices["agents"], self.team_slices["adversaries"]
         rel_g = state.p_pos[:n] - state.p_pos[n + state.goal][None]
         sq = jnp.sum(jnp.square(rel_g), axis=-1)
         dist = jnp.sqrt(sq)

@@ -122,7 +122,7 @@ def test_replay_original_trace(fixture):
         arr = episode_arrays(ep)
         n_steps = len(ep["steps"])
         goal = ep["goal_index"] or 0
-        assert ep["num_agents"] == env.n_agents and ep["num_landmarks"] == env.n_landmarks
+        assert ep["num_agents"] == env.total_agents and ep["num_landmarks"] == env.n_landmarks
         np.testing.assert_allclose(
             np.asarray(params.size), [a["size"] for a in ep["agents"]] + [lm["size"] for lm in ep["landmarks"]],
             rtol=1e-6,

@@ -35,7 +35,7 @@ def test_reset_distribution(name, kwargs, landmark_bound):
     _, s = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(keys, params)
     pos, vel = np.asarray(s.p_pos), np.asarray(s.p_vel)
     assert np.all(vel == 0) and np.all(np.asarray(s.step) == 0)
-    n = env.n_agents
+    n = env.total_agents
     for block, bound in ((pos[:, :n], 1.0), (pos[:, n:], landmark_bound)):
         assert np.all(np.abs(block) <= bound)
         assert np.abs(block).max() > 0.99 * bound  # the whole range is used
