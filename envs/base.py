@@ -118,9 +118,7 @@ class MultiAgentEnv(Generic[StateT, ParamsT]):
         params = self.default_params if params is None else params
         actions = self.check_actions(actions)
         key_step, key_reset = jax.random.split(key)
-        obs_st, state_st, rewards, terminated, truncated, info = self.step_env(
-            key_step, state, actions, params
-        )
+        obs_st, state_st, rewards, terminated, truncated, info = self.step_env(key_step, state, actions, params)
         obs_re, state_re = self.reset_env(key_reset, params)
         done = jnp.logical_or(terminated, truncated)
         state = jax.tree.map(lambda r, s: jnp.where(done, r, s), state_re, state_st)
@@ -137,14 +135,10 @@ class MultiAgentEnv(Generic[StateT, ParamsT]):
         what was expected. Returns the actions cast to the space dtype."""
         if not isinstance(actions, dict):
             raise TypeError(
-                f"{self.name}: actions must be a dict keyed by team {list(self.teams)}, "
-                f"got {type(actions).__name__}"
+                f"{self.name}: actions must be a dict keyed by team {list(self.teams)}, got {type(actions).__name__}"
             )
         if set(actions) != set(self.teams):
-            raise ValueError(
-                f"{self.name}: action keys {sorted(actions)} do not match teams "
-                f"{list(self.teams)}"
-            )
+            raise ValueError(f"{self.name}: action keys {sorted(actions)} do not match teams {list(self.teams)}")
         out = {}
         for team in self.teams:
             out[team] = self._check_team_action(team, actions[team])
@@ -168,13 +162,9 @@ class MultiAgentEnv(Generic[StateT, ParamsT]):
                 )
             return a.astype(space.dtype)
         if a.shape != expected:
-            raise ValueError(
-                f"{self.name}: actions[{team!r}] has shape {a.shape}, expected {expected}"
-            )
+            raise ValueError(f"{self.name}: actions[{team!r}] has shape {a.shape}, expected {expected}")
         if not jnp.issubdtype(a.dtype, jnp.floating):
-            raise TypeError(
-                f"{self.name}: actions[{team!r}] has dtype {a.dtype}, expected a float dtype"
-            )
+            raise TypeError(f"{self.name}: actions[{team!r}] has dtype {a.dtype}, expected a float dtype")
         return a.astype(space.dtype)
 
     def sample_actions(self, key: jax.Array) -> Actions:

@@ -36,9 +36,7 @@ try:
     from jaxmarl.environments import MultiAgentEnv as _JaxMARLEnv
     from jaxmarl.environments import spaces as jm_spaces
 except ImportError as err:  # pragma: no cover - exercised only without the extra
-    raise ImportError(
-        "envs.jaxmarl_adapter needs JaxMARL: pip install -e '.[jaxmarl]' (jaxmarl==0.2.0)"
-    ) from err
+    raise ImportError("envs.jaxmarl_adapter needs JaxMARL: pip install -e '.[jaxmarl]' (jaxmarl==0.2.0)") from err
 
 from envs.base import EnvParams, EnvState, MultiAgentEnv
 from envs.spaces import Box, Discrete
@@ -59,7 +57,9 @@ def _from_jaxmarl_space(space: Any, what: str) -> Box | Discrete:
         for bound in (space.low, space.high):
             values = np.unique(np.asarray(bound, np.float64))
             if values.size != 1:
-                raise ValueError(f"{what}: a Box with per-element bounds {values.tolist()} has no scalar-bound equivalent")
+                raise ValueError(
+                    f"{what}: a Box with per-element bounds {values.tolist()} has no scalar-bound equivalent"
+                )
             bounds.append(float(values[0]))
         return Box(bounds[0], bounds[1], tuple(int(d) for d in space.shape), space.dtype)
     raise TypeError(f"{what}: unsupported JaxMARL space {type(space).__name__} (expected Box or Discrete)")
@@ -85,7 +85,9 @@ class ToJaxMARL(_JaxMARLEnv):
         self.params = env.default_params if params is None else params
         self.team_agents = {t: [f"{t}_{i}" for i in range(env.num_agents(t))] for t in env.teams}
         self.agents = [a for t in env.teams for a in self.team_agents[t]]
-        self.observation_spaces = {a: _to_jaxmarl_space(env.observation_space(t)) for t in env.teams for a in self.team_agents[t]}
+        self.observation_spaces = {
+            a: _to_jaxmarl_space(env.observation_space(t)) for t in env.teams for a in self.team_agents[t]
+        }
         self.action_spaces = {a: _to_jaxmarl_space(env.action_space(t)) for t in env.teams for a in self.team_agents[t]}
 
     @property
@@ -124,7 +126,8 @@ class ToJaxMARL(_JaxMARLEnv):
 
     def get_obs(self, state: EnvState) -> dict[str, jax.Array]:
         raise NotImplementedError(
-            f"{self.name}: observations are produced by reset/step only; JaxMARL's step(reset_state=...) is not supported"
+            f"{self.name}: observations are produced by reset/step only; "
+            "JaxMARL's step(reset_state=...) is not supported"
         )
 
     @partial(jax.jit, static_argnums=(0,))
@@ -162,7 +165,10 @@ class FromJaxMARL(MultiAgentEnv[JaxMARLState, EnvParams]):
         self.inner = env
         self.agent_names = list(env.agents)
         self.name = f"jaxmarl:{name or env.name}"
-        obs = {a: _from_jaxmarl_space(env.observation_space(a), f"{self.name} observation of {a}") for a in self.agent_names}
+        obs = {
+            a: _from_jaxmarl_space(env.observation_space(a), f"{self.name} observation of {a}")
+            for a in self.agent_names
+        }
         act = {a: _from_jaxmarl_space(env.action_space(a), f"{self.name} action of {a}") for a in self.agent_names}
         for kind, spaces in (("observation", obs), ("action", act)):
             if len(set(spaces.values())) != 1:

@@ -30,9 +30,7 @@ def make(name: str, **kwargs: Any) -> tuple[Any, Any]:
     ``[1, 2**31 - 1]``; anything else (``max_steps=0`` trains on empty
     episodes) is a ``ValueError`` naming ``max_steps``."""
     if name not in _REGISTRY:
-        raise ValueError(
-            f"unknown environment {name!r}; registered environments: {', '.join(registered())}"
-        )
+        raise ValueError(f"unknown environment {name!r}; registered environments: {', '.join(registered())}")
     if "max_steps" in kwargs:
         _check_max_steps(name, kwargs["max_steps"])
     env, params = _REGISTRY[name](**kwargs)

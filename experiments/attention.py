@@ -41,10 +41,17 @@ def analyse(run_dir: Path, out: Path, *, command: str, team: str = "agents", age
         att, dist = attention_and_distances(env, traj, team, agent)
         others = [j for j in range(att.shape[1]) if j != agent]
         corr = float(np.corrcoef(att[:, others].ravel(), dist[:, others].ravel())[0, 1])
-        plot_attention_analysis(env, traj, team, out / f"attention_seed{seed}.png", agent=agent,
-                                title=f"SARNet, CN N={env.num_agents(team)}, seed {seed}")
-        render_episode(env, env_params, traj, out / f"attention_seed{seed}.gif", attention_teams=(team,),
-                       title=f"seed {seed}")
+        plot_attention_analysis(
+            env,
+            traj,
+            team,
+            out / f"attention_seed{seed}.png",
+            agent=agent,
+            title=f"SARNet, CN N={env.num_agents(team)}, seed {seed}",
+        )
+        render_episode(
+            env, env_params, traj, out / f"attention_seed{seed}.gif", attention_teams=(team,), title=f"seed {seed}"
+        )
         summary["seeds"][str(seed)] = {
             "attention": att.tolist(),
             "normalised_distance": dist.tolist(),
@@ -80,8 +87,10 @@ def markdown(summary: dict[str, Any]) -> str:
         "|---|---|---|---|",
     ]
     for seed, rec in summary["seeds"].items():
-        lines.append(f"| {seed} | {rec['pearson_attention_vs_distance']:+.3f} | "
-                     f"[png](attention_seed{seed}.png) | [gif](attention_seed{seed}.gif) |")
+        lines.append(
+            f"| {seed} | {rec['pearson_attention_vs_distance']:+.3f} | "
+            f"[png](attention_seed{seed}.png) | [gif](attention_seed{seed}.gif) |"
+        )
     lines.append("")
     return "\n".join(lines)
 

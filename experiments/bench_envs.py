@@ -160,14 +160,20 @@ def time_runner(run, init, batch: int, cfg: BenchConfig) -> dict[str, float]:
     per_call = batch * cfg.steps
     max_reps = max(cfg.min_reps, cfg.max_env_steps // per_call)
     # the first call is the warm-up; each call continues from the previous one's carry
-    t = time_calls(compiled, *carry, repeats=cfg.min_reps, min_time=cfg.min_time, max_repeats=max_reps,
-                   chain=lambda out: out)
+    t = time_calls(
+        compiled, *carry, repeats=cfg.min_reps, min_time=cfg.min_time, max_repeats=max_reps, chain=lambda out: out
+    )
     reps, elapsed, cpu = t.calls, t.total_wall, t.total_cpu
     # wall-clock rate, plus the rate per CPU-second of this process (all its
     # threads), which is less distorted when other jobs share the machine
     return dict(
-        env_steps_per_s=reps * per_call / elapsed, env_steps_per_cpu_s=reps * per_call / cpu,
-        seconds=elapsed, cpu_seconds=cpu, calls=reps, env_steps=reps * per_call, compile_s=compile_s,
+        env_steps_per_s=reps * per_call / elapsed,
+        env_steps_per_cpu_s=reps * per_call / cpu,
+        seconds=elapsed,
+        cpu_seconds=cpu,
+        calls=reps,
+        env_steps=reps * per_call,
+        compile_s=compile_s,
     )
 
 
@@ -191,15 +197,25 @@ def mpe2_rate(seconds: float) -> dict[str, float]:
         n += 1
     elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     penv.close()
-    return dict(env_steps_per_s=n / elapsed, env_steps_per_cpu_s=n / cpu, seconds=elapsed,
-                cpu_seconds=cpu, env_steps=n, episodes=episodes)
+    return dict(
+        env_steps_per_s=n / elapsed,
+        env_steps_per_cpu_s=n / cpu,
+        seconds=elapsed,
+        cpu_seconds=cpu,
+        env_steps=n,
+        episodes=episodes,
+    )
 
 
 # ------------------------------------------------------------------ driver
 def machine_info() -> dict[str, Any]:
     return dict(
-        platform=platform.platform(), processor=platform.processor(), cpu_count=os.cpu_count(),
-        python=platform.python_version(), jax=jax.__version__, backend=jax.default_backend(),
+        platform=platform.platform(),
+        processor=platform.processor(),
+        cpu_count=os.cpu_count(),
+        python=platform.python_version(),
+        jax=jax.__version__,
+        backend=jax.default_backend(),
         devices=[str(d) for d in jax.devices()],
         load_avg=os.getloadavg() if hasattr(os, "getloadavg") else None,
     )
@@ -256,13 +272,19 @@ def markdown(result: dict[str, Any]) -> str:
             cells.append(f"{row['jaxmarl_simple_spread']['env_steps_per_s']:,.0f}")
         cells += [f"{row[n]['env_steps_per_s']:,.0f}" for n in names]
         if cfg["jaxmarl"] and "simple_spread" in names:
-            cells.append(f"{row['simple_spread']['env_steps_per_s'] / row['jaxmarl_simple_spread']['env_steps_per_s']:.2f}x")
+            cells.append(
+                f"{row['simple_spread']['env_steps_per_s'] / row['jaxmarl_simple_spread']['env_steps_per_s']:.2f}x"
+            )
         if "mpe2" in result and "simple_spread" in names:
             cells.append(f"{row['simple_spread']['env_steps_per_s'] / result['mpe2']['env_steps_per_s']:,.0f}x")
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "Per CPU-second of the benchmark process (same runs; less sensitive to other jobs on the machine):", "",
-              "| " + " | ".join(head[: 1 + int(cfg["jaxmarl"]) + len(names)]) + " |",
-              "|" + "---|" * (1 + int(cfg["jaxmarl"]) + len(names))]
+    lines += [
+        "",
+        "Per CPU-second of the benchmark process (same runs; less sensitive to other jobs on the machine):",
+        "",
+        "| " + " | ".join(head[: 1 + int(cfg["jaxmarl"]) + len(names)]) + " |",
+        "|" + "---|" * (1 + int(cfg["jaxmarl"]) + len(names)),
+    ]
     for row in result["rows"]:
         cells = [str(row["batch"])]
         if cfg["jaxmarl"]:
@@ -271,15 +293,20 @@ def markdown(result: dict[str, Any]) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     if "mpe2" in result:
         r = result["mpe2"]
-        lines += ["", f"mpe2 `simple_spread_v3` (serial, parallel API, discrete, resets every 25 steps): "
-                      f"{r['env_steps_per_s']:,.0f} env-steps/s ({r['env_steps_per_cpu_s']:,.0f} per CPU-second) "
-                      f"over {r['env_steps']:,} steps / {r['episodes']} episodes."]
+        lines += [
+            "",
+            f"mpe2 `simple_spread_v3` (serial, parallel API, discrete, resets every 25 steps): "
+            f"{r['env_steps_per_s']:,.0f} env-steps/s ({r['env_steps_per_cpu_s']:,.0f} per CPU-second) "
+            f"over {r['env_steps']:,} steps / {r['episodes']} episodes.",
+        ]
     return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="a < 1 minute smoke run (2 envs at 1024 parallel envs, JaxMARL and mpe2)")
+    ap.add_argument(
+        "--quick", action="store_true", help="a < 1 minute smoke run (2 envs at 1024 parallel envs, JaxMARL and mpe2)"
+    )
     ap.add_argument("--batch-sizes", nargs="+", type=int, default=None)
     ap.add_argument("--steps", type=int, default=None)
     ap.add_argument("--min-time", type=float, default=None)
@@ -288,9 +315,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--out", default=None, help="output path without extension")
     a = ap.parse_args(argv)
     cfg = QUICK if a.quick else BenchConfig()
-    overrides = {k: v for k, v in dict(
-        batch_sizes=tuple(a.batch_sizes) if a.batch_sizes else None, steps=a.steps, min_time=a.min_time,
-    ).items() if v is not None}
+    overrides = {
+        k: v
+        for k, v in dict(
+            batch_sizes=tuple(a.batch_sizes) if a.batch_sizes else None,
+            steps=a.steps,
+            min_time=a.min_time,
+        ).items()
+        if v is not None
+    }
     if a.no_jaxmarl:
         overrides["jaxmarl"] = False
     if a.no_mpe2:

@@ -26,8 +26,8 @@ from datetime import datetime, timezone
 import jax
 import jax.numpy as jnp
 
-from sarnet_jax import models
 from experiments._timing import time_calls
+from sarnet_jax import models
 
 MODELS = {
     "sarnet": {},
@@ -158,8 +158,15 @@ def main():
     rows = []
     for name in names:
         row = bench_model(
-            name, MODELS[name], args.obs_dim, args.action_dim, args.num_agents,
-            args.batch, args.steps, args.envs, args.repeats,
+            name,
+            MODELS[name],
+            args.obs_dim,
+            args.action_dim,
+            args.num_agents,
+            args.batch,
+            args.steps,
+            args.envs,
+            args.repeats,
         )
         print(json.dumps(row), flush=True)
         rows.append(row)

@@ -47,8 +47,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     from sarnet_jax import runs
     from sarnet_jax.sharding import env_shard_mesh
 
-    base = configs.fast_ppo_config(configs.QUICKSTART_ENV, "sarnet", budget=0, quick=True) if args.quick \
+    base = (
+        configs.fast_ppo_config(configs.QUICKSTART_ENV, "sarnet", budget=0, quick=True)
+        if args.quick
         else configs.quickstart_config()
+    )
     variants = {}
     for s in shards:
         cfg = base.replace(env_shards=s)
@@ -57,8 +60,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         state = comp.init(jax.random.key(0))
         state, _ = comp.train_segment(state)
         jax.block_until_ready(state)
-        variants[s] = {"comp": comp, "state": state, "compile_s": time.perf_counter() - start, "wall": [],
-                       "mapped": "shard_map" if env_shard_mesh(s) is not None else ("vmap" if s > 1 else "-")}
+        variants[s] = {
+            "comp": comp,
+            "state": state,
+            "compile_s": time.perf_counter() - start,
+            "wall": [],
+            "mapped": "shard_map" if env_shard_mesh(s) is not None else ("vmap" if s > 1 else "-"),
+        }
     for _ in range(args.repeats):
         for v in variants.values():
             start = time.perf_counter()
@@ -67,12 +75,18 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             v["wall"].append(time.perf_counter() - start)
     steps = configs.env_steps_of(base) // base.num_segments
     one = statistics.median(variants[shards[0]]["wall"])
-    rows = [{
-        "env_shards": s, "mapped": v["mapped"], "compile_and_first_segment_s": v["compile_s"],
-        "segment_s_median": statistics.median(v["wall"]), "segment_s": v["wall"],
-        "env_steps_per_s": steps / statistics.median(v["wall"]),
-        "speedup_vs_first": one / statistics.median(v["wall"]),
-    } for s, v in variants.items()]
+    rows = [
+        {
+            "env_shards": s,
+            "mapped": v["mapped"],
+            "compile_and_first_segment_s": v["compile_s"],
+            "segment_s_median": statistics.median(v["wall"]),
+            "segment_s": v["wall"],
+            "env_steps_per_s": steps / statistics.median(v["wall"]),
+            "speedup_vs_first": one / statistics.median(v["wall"]),
+        }
+        for s, v in variants.items()
+    ]
     report = {
         "command": " ".join(["python -m experiments.bench_ppo_shards", *(argv if argv is not None else sys.argv[1:])]),
         "git_commit": runs.git_commit(),
@@ -80,9 +94,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "devices": [str(d) for d in jax.devices()],
         "cpu_count": os.cpu_count(),
         "load_average_after": list(os.getloadavg()),
-        "config": {"num_envs": base.num_envs, "num_minibatches": base.num_minibatches, "ppo_epochs": base.ppo_epochs,
-                   "updates_per_segment": base.updates_per_epoch * base.epochs_per_segment,
-                   "env_steps_per_segment": steps, "quick": bool(args.quick)},
+        "config": {
+            "num_envs": base.num_envs,
+            "num_minibatches": base.num_minibatches,
+            "ppo_epochs": base.ppo_epochs,
+            "updates_per_segment": base.updates_per_epoch * base.epochs_per_segment,
+            "env_steps_per_segment": steps,
+            "quick": bool(args.quick),
+        },
         "repeats": args.repeats,
         "rows": rows,
     }
@@ -99,20 +118,28 @@ def markdown(report: dict[str, Any]) -> str:
         "# Data-parallel PPO: one run's segment time against its environment shards",
         "",
         f"`{report['command']}` at {report['git_commit']}, {report['date']}; {len(report['devices'])} device(s) "
-        f"({report['cpu_count']} CPU cores), load average after {', '.join(f'{x:.1f}' for x in report['load_average_after'])}.",
+        f"({report['cpu_count']} CPU cores), load average after "
+        f"{', '.join(f'{x:.1f}' for x in report['load_average_after'])}.",
         f"The quickstart preset ({c['num_envs']} environments, {c['ppo_epochs']} epochs × {c['num_minibatches']} "
         f"minibatches, {c['updates_per_segment']} updates = {c['env_steps_per_segment']:,} env steps per segment), "
         f"only `env_shards` changed; compile excluded; the variants timed in turns, {report['repeats']} rounds, "
         "each segment ended by `block_until_ready`.",
         "",
-        "| env_shards | mapped by | segment s (median) | env steps/s | speed-up vs first row | compile + first segment s |",
+        "| env_shards | mapped by | segment s (median) | env steps/s | speed-up vs first row "
+        "| compile + first segment s |",
         "|---|---|---|---|---|---|",
     ]
     for r in report["rows"]:
-        lines.append(f"| {r['env_shards']} | {r['mapped']} | {r['segment_s_median']:.3f} | {r['env_steps_per_s']:,.0f} "
-                     f"| {r['speedup_vs_first']:.2f}× | {r['compile_and_first_segment_s']:.1f} |")
-    lines += ["", "The shards change the numbers (each draws its own noise and minibatches), not the algorithm: "
-              "see `sarnet_jax/algos/reinforce/ppo.py`.", ""]
+        lines.append(
+            f"| {r['env_shards']} | {r['mapped']} | {r['segment_s_median']:.3f} | {r['env_steps_per_s']:,.0f} "
+            f"| {r['speedup_vs_first']:.2f}× | {r['compile_and_first_segment_s']:.1f} |"
+        )
+    lines += [
+        "",
+        "The shards change the numbers (each draws its own noise and minibatches), not the algorithm: "
+        "see `sarnet_jax/algos/reinforce/ppo.py`.",
+        "",
+    ]
     return "\n".join(lines)
 
 

@@ -30,15 +30,16 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
+from experiments._timing import time_calls
 from sarnet_jax.algos.reinforce import make_trainer, sarnet_preset
 from sarnet_jax.algos.reinforce.train import act_policy, rollout_episodes
 from sarnet_jax.algos.td3.config import TeamModel
-from experiments._timing import time_calls
 
 
 def bench_one(env: str, model: str, num_envs: int, updates: int, repeats: int) -> dict:
-    cfg = sarnet_preset(env=env, model=TeamModel(model), num_envs=num_envs, updates_per_epoch=updates,
-                        num_epochs=1, eval_envs=0)
+    cfg = sarnet_preset(
+        env=env, model=TeamModel(model), num_envs=num_envs, updates_per_epoch=updates, num_epochs=1, eval_envs=0
+    )
     trainer = make_trainer(cfg)
     ctx = trainer.context
     runner = jax.jit(trainer.init)(jax.random.key(0))
@@ -61,6 +62,7 @@ def bench_one(env: str, model: str, num_envs: int, updates: int, repeats: int) -
             o, a, k = xs
             carry, out = ctx.model.apply(p, carry, o, a, k, True)
             return carry, out.logits
+
         keys = jax.random.split(key, obs.shape[0])
         return jax.lax.scan(body, ctx.model.initial_carry((num_envs,), ctx.num_agents), (obs, alive, keys))[1]
 
@@ -92,8 +94,9 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=5)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--out", default="experiments/results/bench_reinforce")
-    parser.add_argument("--markdown-only", action="store_true",
-                        help="rewrite the .md from the existing .json without benchmarking")
+    parser.add_argument(
+        "--markdown-only", action="store_true", help="rewrite the .md from the existing .json without benchmarking"
+    )
     args = parser.parse_args()
     if args.markdown_only:
         saved = json.loads(Path(args.out).with_suffix(".json").read_text())
@@ -118,9 +121,7 @@ def main() -> None:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     settings = {"num_envs": args.num_envs, "updates": args.updates, "repeats": args.repeats}
-    out.with_suffix(".json").write_text(
-        json.dumps({"meta": meta, "settings": settings, "rows": rows}, indent=2) + "\n"
-    )
+    out.with_suffix(".json").write_text(json.dumps({"meta": meta, "settings": settings, "rows": rows}, indent=2) + "\n")
     write_markdown(out, meta, settings, rows)
 
 

@@ -92,8 +92,13 @@ def _cpu_model() -> str:
 def _git_commit() -> str | None:
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True, timeout=10)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT,
-                               capture_output=True, text=True, timeout=10)
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
         return out.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "") if out.returncode == 0 else None
     except (OSError, subprocess.SubprocessError):
         return None
@@ -145,24 +150,46 @@ def _td3_config(quick: bool, **overrides: Any):
 
     if quick:
         base = dict(
-            env="cooperative_navigation", env_kwargs={"num_agents": 3},
-            model=TeamModel("rmaddpg", {"encoder_units": 64, "lstm_units": 64}), num_envs=16, buffer_capacity=2_000, learning_starts=256, batch_size=32, critic_units=64,
-            segment_chunks=2, total_env_steps=16 * 10 * (16 + 2),
+            env="cooperative_navigation",
+            env_kwargs={"num_agents": 3},
+            model=TeamModel("rmaddpg", {"encoder_units": 64, "lstm_units": 64}),
+            num_envs=16,
+            buffer_capacity=2_000,
+            learning_starts=256,
+            batch_size=32,
+            critic_units=64,
+            segment_chunks=2,
+            total_env_steps=16 * 10 * (16 + 2),
         )
     else:
         base = dict(
-            env="cooperative_navigation", env_kwargs={"num_agents": 6}, model=TeamModel("sarnet"),
-            buffer_capacity=20_000, learning_starts=1_024, segment_chunks=5,
+            env="cooperative_navigation",
+            env_kwargs={"num_agents": 6},
+            model=TeamModel("sarnet"),
+            buffer_capacity=20_000,
+            learning_starts=1_024,
+            segment_chunks=5,
         )
     base.update(overrides)
     return TD3Config(**base)
 
 
 def _describe(config: Any) -> str:
-    fields = ("env", "env_kwargs", "num_envs", "chunk_len", "batch_size", "buffer_capacity", "critic_units",
-              "segment_chunks", "total_env_steps")
+    fields = (
+        "env",
+        "env_kwargs",
+        "num_envs",
+        "chunk_len",
+        "batch_size",
+        "buffer_capacity",
+        "critic_units",
+        "segment_chunks",
+        "total_env_steps",
+    )
     d = config.to_dict()
-    return ", ".join(f"{f}={d[f]}" for f in fields if f in d) + (f", model={d['model']['name']}" if "model" in d else "")
+    return ", ".join(f"{f}={d[f]}" for f in fields if f in d) + (
+        f", model={d['model']['name']}" if "model" in d else ""
+    )
 
 
 def sweep_scaling(quick: bool, counts: Sequence[int]) -> dict[str, Any]:
@@ -197,10 +224,20 @@ def sweep_scaling(quick: bool, counts: Sequence[int]) -> dict[str, Any]:
                 times.append(time.perf_counter() - start)
             seg_s = statistics.median(times)
             steps = n * config.segment_chunks * config.steps_per_round
-            rows.append({"seeds": n, "devices": devices, "segment_s": seg_s, "first_call_s": first,
-                         "env_steps_per_s": steps / seg_s})
-            print(f"  sweep scaling: {n:>2} seeds on {devices} device(s)  {seg_s:.3f} s/segment  "
-                  f"{steps / seg_s:,.0f} env steps/s", flush=True)
+            rows.append(
+                {
+                    "seeds": n,
+                    "devices": devices,
+                    "segment_s": seg_s,
+                    "first_call_s": first,
+                    "env_steps_per_s": steps / seg_s,
+                }
+            )
+            print(
+                f"  sweep scaling: {n:>2} seeds on {devices} device(s)  {seg_s:.3f} s/segment  "
+                f"{steps / seg_s:,.0f} env steps/s",
+                flush=True,
+            )
             del runner, metrics
     one = next((r["segment_s"] for r in rows if r["seeds"] == 1), None)
     for r in rows:
@@ -225,8 +262,9 @@ def first_compile(quick: bool) -> dict[str, Any]:
     from sarnet_jax.algos.td3 import make_trainer
 
     rows = []
-    td3_config = _td3_config(quick, **({} if quick else {"buffer_capacity": 100_000, "learning_starts": 10_000,
-                                                          "segment_chunks": 50}))
+    td3_config = _td3_config(
+        quick, **({} if quick else {"buffer_capacity": 100_000, "learning_starts": 10_000, "segment_chunks": 50})
+    )
     rows.append(_compile_row("td3", td3_config, make_trainer))
     if quick:  # one compile is the point of the quick figure
         return {"rows": rows, "target_s": COMPILE_TARGET_S}
@@ -252,8 +290,10 @@ def _compile_row(name: str, config: Any, make_trainer: Callable[[Any], Any]) -> 
     total = lower_s + compile_s
     # CPU seconds of this process: less sensitive than wall time to other load
     cpu_s = time.process_time() - cpu_start
-    print(f"  first compile {name}: trace+lower {lower_s:.1f} s, compile {compile_s:.1f} s "
-          f"({cpu_s:.1f} CPU s)", flush=True)
+    print(
+        f"  first compile {name}: trace+lower {lower_s:.1f} s, compile {compile_s:.1f} s ({cpu_s:.1f} CPU s)",
+        flush=True,
+    )
     return {
         "trainer": name,
         "config": _describe(config),
@@ -299,8 +339,12 @@ def run_component(name: str, extra: list[str], out: Path) -> dict[str, Any]:
         if err.code not in (0, None):
             return {"status": "failed", "detail": f"exited with {err.code}", "argv": argv}
     except Exception as err:  # a failing component must not take the suite down
-        return {"status": "failed", "detail": _summary_line(err), "traceback": traceback.format_exc(limit=8),
-                "argv": argv}
+        return {
+            "status": "failed",
+            "detail": _summary_line(err),
+            "traceback": traceback.format_exc(limit=8),
+            "argv": argv,
+        }
     result: dict[str, Any] = {"status": "ok", "argv": argv, "wall_s": time.perf_counter() - start}
     json_path = out.with_suffix(".json")
     if json_path.exists():
@@ -339,8 +383,11 @@ def to_markdown(report: dict[str, Any]) -> str:
         f"commit `{m['git_commit']}`, {report['wall_s']:.0f} s in all.",
         "",
         f"- Machine: {m['cpu']} ({m['cpu_count']} cores), {m['memory_gib']} GiB; {m['platform']}.",
-        "- Devices: " + "; ".join(f"{b}: {', '.join(d[:1])}{f' (+{len(d) - 1})' if len(d) > 1 else ''}"
-                                    for b, d in m["devices"].items()) + ".",
+        "- Devices: "
+        + "; ".join(
+            f"{b}: {', '.join(d[:1])}{f' (+{len(d) - 1})' if len(d) > 1 else ''}" for b, d in m["devices"].items()
+        )
+        + ".",
         "- Versions: " + ", ".join(f"{k} {v}" for k, v in m["versions"].items() if v) + ".",
         f"- Host load average (1/5/15 min) before: {', '.join(f'{x:.1f}' for x in report['load_before'])}; "
         f"after: {', '.join(f'{x:.1f}' for x in report['load_after'])}. Above the core count, timings are "
@@ -359,23 +406,36 @@ def to_markdown(report: dict[str, Any]) -> str:
             f"them out; devices seen: {first.get('devices_seen', 1)}); median wall time of warm calls. "
             f"Config: {first['config']}. Target: {first['target']}.",
             "",
-            "| seeds | devices | " + " | ".join(f"{b}: s/segment | {b}: × one seed | {b}: env steps/s"
-                                              for b in backends) + " |",
+            "| seeds | devices | "
+            + " | ".join(f"{b}: s/segment | {b}: × one seed | {b}: env steps/s" for b in backends)
+            + " |",
             "|---:|---:|" + "---:|" * (3 * len(backends)),
         ]
-        layouts = sorted({(r["seeds"], r.get("devices", 1))
-                          for s in scaling.values() if s and "rows" in s for r in s["rows"]})
+        layouts = sorted(
+            {(r["seeds"], r.get("devices", 1)) for s in scaling.values() if s and "rows" in s for r in s["rows"]}
+        )
         for n, d in layouts:
             cells = [str(n), str(d)]
             for b in backends:
-                row = next((r for r in (scaling[b] or {}).get("rows", [])
-                            if (r["seeds"], r.get("devices", 1)) == (n, d)), None)
-                cells += ["–"] * 3 if row is None else [
-                    _fmt(row["segment_s"]), _fmt(row["vs_one_seed"]), _fmt(row["env_steps_per_s"])]
+                row = next(
+                    (r for r in (scaling[b] or {}).get("rows", []) if (r["seeds"], r.get("devices", 1)) == (n, d)), None
+                )
+                cells += (
+                    ["–"] * 3
+                    if row is None
+                    else [_fmt(row["segment_s"]), _fmt(row["vs_one_seed"]), _fmt(row["env_steps_per_s"])]
+                )
             lines.append("| " + " | ".join(cells) + " |")
-        lines += ["", "Meets the target: " + ", ".join(
-            f"{b}: {_fmt((scaling[b] or {}).get('meets_target'))} ({_fmt((scaling[b] or {}).get('eight_vs_one'))}×)"
-            for b in backends) + ".", ""]
+        lines += [
+            "",
+            "Meets the target: "
+            + ", ".join(
+                f"{b}: {_fmt((scaling[b] or {}).get('meets_target'))} ({_fmt((scaling[b] or {}).get('eight_vs_one'))}×)"
+                for b in backends
+            )
+            + ".",
+            "",
+        ]
     for b in backends:
         err = (report["backends"][b].get("sweep_scaling") or {}).get("error")
         if err:
@@ -390,7 +450,8 @@ def to_markdown(report: dict[str, Any]) -> str:
             f"a freshly built trainer. Target ≤ {COMPILE_TARGET_S:.0f} s.",
             "",
             "| trainer | config | "
-            + " | ".join(f"{b}: lower s | {b}: compile s | {b}: total s | {b}: CPU s" for b in backends) + " |",
+            + " | ".join(f"{b}: lower s | {b}: compile s | {b}: total s | {b}: CPU s" for b in backends)
+            + " |",
             "|---|---|" + "---:|" * (4 * len(backends)),
         ]
         first = next(c for c in compiles.values() if c and "rows" in c)
@@ -411,8 +472,7 @@ def to_markdown(report: dict[str, Any]) -> str:
                 continue
             title = f"## `bench_{name}` ({b})"
             if comp["status"] != "ok":
-                lines += [title, "", f"Not measured: {comp['status']}: "
-                          f"{comp.get('detail', '')}", ""]
+                lines += [title, "", f"Not measured: {comp['status']}: {comp.get('detail', '')}", ""]
                 continue
             lines += [title, "", f"`{' '.join(comp['argv'])}` ({comp['wall_s']:.0f} s)", ""]
             if comp.get("markdown"):
@@ -492,12 +552,18 @@ QUICK_SECTIONS = ("envs", "tj", "models", "sweep_scaling", "first_compile")
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="small workloads (a few minutes on a CPU)")
-    parser.add_argument("--only", default=None,
-                        help=f"comma-separated sections to run (default: all of {','.join(ALL_SECTIONS)}; "
-                        f"with --quick: {','.join(QUICK_SECTIONS)})")
+    parser.add_argument(
+        "--only",
+        default=None,
+        help=f"comma-separated sections to run (default: all of {','.join(ALL_SECTIONS)}; "
+        f"with --quick: {','.join(QUICK_SECTIONS)})",
+    )
     parser.add_argument("--skip", default="", help="comma-separated sections to leave out")
-    parser.add_argument("--ic3net-envs", default=None,
-                        help="path to IC3Net's ic3net-envs folder: also time the original traffic junction")
+    parser.add_argument(
+        "--ic3net-envs",
+        default=None,
+        help="path to IC3Net's ic3net-envs folder: also time the original traffic junction",
+    )
     parser.add_argument("--out", type=Path, default=RESULTS, help="directory of bench.md / bench.json")
     args = parser.parse_args(argv)
     # as the `sarnet-jax` command does: each CPU core a device, so the sweep-scaling

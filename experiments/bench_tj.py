@@ -110,20 +110,26 @@ def make_rollout(env, params, num_envs: int, steps: int):
 def bench_jax(name: str, num_envs: int, cfg: BenchConfig) -> dict:
     env, params = envs.make(name)
     key = jax.random.key(0)
-    obs, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(
-        jax.random.split(key, num_envs), params
-    )
+    obs, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(jax.random.split(key, num_envs), params)
     rollout = make_rollout(env, params, num_envs, cfg.steps)
-    t = time_calls(rollout, key, obs["agents"], state, repeats=cfg.min_reps, min_time=cfg.min_time,
-                   chain=lambda out: out)
+    t = time_calls(
+        rollout, key, obs["agents"], state, repeats=cfg.min_reps, min_time=cfg.min_time, chain=lambda out: out
+    )
     reps, elapsed, cpu, compile_s = t.calls, t.total_wall, t.total_cpu, t.first_call_s
     sps = num_envs * cfg.steps * reps / elapsed
     obs_bytes = env.num_cars * env.obs_dim * 4
     return dict(
-        preset=name, num_envs=num_envs, steps_per_call=cfg.steps, reps=reps,
-        seconds=elapsed, cpu_seconds=cpu, first_call_seconds=compile_s, env_steps_per_s=sps,
+        preset=name,
+        num_envs=num_envs,
+        steps_per_call=cfg.steps,
+        reps=reps,
+        seconds=elapsed,
+        cpu_seconds=cpu,
+        first_call_seconds=compile_s,
+        env_steps_per_s=sps,
         env_steps_per_cpu_s=num_envs * cfg.steps * reps / cpu,
-        obs_bytes_per_env_step=obs_bytes, obs_bytes_per_s=sps * obs_bytes,
+        obs_bytes_per_env_step=obs_bytes,
+        obs_bytes_per_s=sps * obs_bytes,
     )
 
 
@@ -175,8 +181,14 @@ def bench_original(env_cls, name: str, cfg: BenchConfig) -> dict:
     env_jax, params = envs.make(name)
     rate = float(params.add_rate())
     args = types.SimpleNamespace(
-        dim=env_jax.dim, vision=env_jax.vision, add_rate_min=rate, add_rate_max=rate,
-        curr_start=0, curr_end=0, difficulty=env_jax.difficulty, vocab_type="bool",
+        dim=env_jax.dim,
+        vision=env_jax.vision,
+        add_rate_min=rate,
+        add_rate_max=rate,
+        curr_start=0,
+        curr_end=0,
+        difficulty=env_jax.difficulty,
+        vocab_type="bool",
         nagents=env_jax.num_cars,
     )
     env = env_cls()
@@ -200,8 +212,12 @@ def bench_original(env_cls, name: str, cfg: BenchConfig) -> dict:
     steps, elapsed, cpu = run(build_obs=True)
     raw_steps, raw_elapsed, raw_cpu = run(build_obs=False)
     return dict(
-        preset=name, env_steps=steps, seconds=elapsed, cpu_seconds=cpu,
-        env_steps_per_s=steps / elapsed, env_steps_per_cpu_s=steps / cpu,
+        preset=name,
+        env_steps=steps,
+        seconds=elapsed,
+        cpu_seconds=cpu,
+        env_steps_per_s=steps / elapsed,
+        env_steps_per_cpu_s=steps / cpu,
         step_only_env_steps_per_s=raw_steps / raw_elapsed,
         step_only_env_steps_per_cpu_s=raw_steps / raw_cpu,
     )
@@ -211,9 +227,14 @@ def bench_original(env_cls, name: str, cfg: BenchConfig) -> dict:
 def machine_info() -> dict:
     dev = jax.devices()[0]
     return dict(
-        jax=jax.__version__, backend=jax.default_backend(), device=str(dev.device_kind),
-        cpu_count=os.cpu_count(), platform=platform.platform(), python=platform.python_version(),
-        load_average=os.getloadavg(), time=time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        jax=jax.__version__,
+        backend=jax.default_backend(),
+        device=str(dev.device_kind),
+        cpu_count=os.cpu_count(),
+        platform=platform.platform(),
+        python=platform.python_version(),
+        load_average=os.getloadavg(),
+        time=time.strftime("%Y-%m-%d %H:%M:%S %Z"),
     )
 
 
@@ -239,8 +260,7 @@ def to_markdown(result: dict) -> str:
     ]
     if orig:
         lines += ["Original numpy env (IC3Net `ic3net-envs`, one env, serial):", ""]
-        lines += ["| preset | with obs array, env-steps/s (wall / CPU) | `step` only |",
-                  "|---|---|---|"]
+        lines += ["| preset | with obs array, env-steps/s (wall / CPU) | `step` only |", "|---|---|---|"]
         for p, r in orig.items():
             lines.append(
                 f"| {p} | {r['env_steps_per_s']:,.0f} / {r['env_steps_per_cpu_s']:,.0f} | "
@@ -248,8 +268,11 @@ def to_markdown(result: dict) -> str:
                 f"{r['step_only_env_steps_per_cpu_s']:,.0f} |"
             )
         lines += [""]
-    lines += ["| preset | envs | env-steps/s (wall) | env-steps per CPU-s | obs MB/s (wall) | "
-              "vs original (wall) | vs original (CPU) |", "|---|---|---|---|---|---|---|"]
+    lines += [
+        "| preset | envs | env-steps/s (wall) | env-steps per CPU-s | obs MB/s (wall) | "
+        "vs original (wall) | vs original (CPU) |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in result["jax"]:
         o = orig.get(r["preset"])
         if o:
@@ -276,22 +299,32 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--out", default=str(RESULTS / "bench_tj"))
     a = ap.parse_args(argv)
     cfg = BenchConfig(
-        presets=tuple(a.presets), batch_sizes=tuple(a.batch_sizes), steps=a.steps,
-        min_time=a.min_time, ic3net_envs=a.ic3net_envs, original_time=a.original_time,
+        presets=tuple(a.presets),
+        batch_sizes=tuple(a.batch_sizes),
+        steps=a.steps,
+        min_time=a.min_time,
+        ic3net_envs=a.ic3net_envs,
+        original_time=a.original_time,
     )
     result = dict(machine=machine_info(), config=cfg.__dict__, original=[], jax=[])
     if cfg.ic3net_envs:
         env_cls = load_original(cfg.ic3net_envs)
         for name in cfg.presets:
             r = bench_original(env_cls, name, cfg)
-            print(f"original {name}: {r['env_steps_per_s']:,.0f} env-steps/s "
-                  f"({r['step_only_env_steps_per_s']:,.0f} step only)", flush=True)
+            print(
+                f"original {name}: {r['env_steps_per_s']:,.0f} env-steps/s "
+                f"({r['step_only_env_steps_per_s']:,.0f} step only)",
+                flush=True,
+            )
             result["original"].append(r)
     for name in cfg.presets:
         for b in cfg.batch_sizes:
             r = bench_jax(name, b, cfg)
-            print(f"jax {name} B={b}: {r['env_steps_per_s']:,.0f} env-steps/s, "
-                  f"{r['obs_bytes_per_s'] / 1e6:,.1f} MB/s obs", flush=True)
+            print(
+                f"jax {name} B={b}: {r['env_steps_per_s']:,.0f} env-steps/s, "
+                f"{r['obs_bytes_per_s'] / 1e6:,.1f} MB/s obs",
+                flush=True,
+            )
             result["jax"].append(r)
     result["load_average_end"] = os.getloadavg()
     out = Path(a.out)

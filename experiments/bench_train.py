@@ -34,10 +34,10 @@ import jax
 import jax.numpy as jnp
 from jax.extend import core as jcore
 
+from experiments._timing import time_calls
 from sarnet_jax.algos.td3 import TD3Config, TeamModel, make_trainer
 from sarnet_jax.algos.td3 import train as td3
 from sarnet_jax.algos.td3.replay import replay_gather, replay_sample_indices
-from experiments._timing import time_calls
 
 
 # ------------------------------------------------------------ FLOP counting
@@ -59,8 +59,13 @@ def matmul_flops(jaxpr, cond_branch: str = "max") -> int:
             total += _dot_flops(eqn)
             continue
         subs = [v for v in eqn.params.values() if isinstance(v, (jcore.ClosedJaxpr, jcore.Jaxpr))]
-        subs += [b for v in eqn.params.values() if isinstance(v, (tuple, list)) for b in v
-                 if isinstance(b, (jcore.ClosedJaxpr, jcore.Jaxpr))]
+        subs += [
+            b
+            for v in eqn.params.values()
+            if isinstance(v, (tuple, list))
+            for b in v
+            if isinstance(b, (jcore.ClosedJaxpr, jcore.Jaxpr))
+        ]
         if not subs:
             continue
         inner = [matmul_flops(s.jaxpr if isinstance(s, jcore.ClosedJaxpr) else s, cond_branch) for s in subs]
@@ -123,8 +128,12 @@ def profile_update(ctx, runner, peak: float) -> dict[str, dict[str, float]]:
         jax.block_until_ready(compiled(*args))
         seconds = timeit(compiled, *args, repeats=3)
         flops = count(fn, *args)
-        out[name] = {"s": seconds, "matmul_flops": flops, "gflops": flops / seconds / 1e9,
-                     "roofline_fraction": flops / seconds / 1e9 / peak}
+        out[name] = {
+            "s": seconds,
+            "matmul_flops": flops,
+            "gflops": flops / seconds / 1e9,
+            "roofline_fraction": flops / seconds / 1e9 / peak,
+        }
         print(name, out[name], flush=True)
     return out
 
@@ -135,8 +144,11 @@ def main() -> None:
     parser.add_argument("--capacity", type=int, default=100_000)
     parser.add_argument("--segment-chunks", type=int, default=2)
     parser.add_argument("--out", default="experiments/results/bench_train.json")
-    parser.add_argument("--profile", action="store_true",
-                        help="also time the parts of an update round (targets, critic step, actor step)")
+    parser.add_argument(
+        "--profile",
+        action="store_true",
+        help="also time the parts of an update round (targets, critic step, actor step)",
+    )
     args = parser.parse_args()
 
     result: dict = {

@@ -46,12 +46,15 @@ def pd_action(p: jax.Array, v: jax.Array, goal: jax.Array, kp: float, kd: float,
         return jnp.where(jnp.abs(comp) < dead_band, 0, index).astype(jnp.int32)
     f = jnp.clip(f, -1.0, 1.0)
     zero = jnp.zeros(f.shape[0])
-    return jnp.stack([zero, jnp.maximum(f[:, 0], 0), jnp.maximum(-f[:, 0], 0), jnp.maximum(f[:, 1], 0),
-                      jnp.maximum(-f[:, 1], 0)], axis=-1)
+    return jnp.stack(
+        [zero, jnp.maximum(f[:, 0], 0), jnp.maximum(-f[:, 0], 0), jnp.maximum(f[:, 1], 0), jnp.maximum(-f[:, 1], 0)],
+        axis=-1,
+    )
 
 
-def evaluate(num_agents: int, discrete: bool, episodes: int, kp: float, kd: float, dead_band: float,
-             seed: int = 0) -> dict[str, float]:
+def evaluate(
+    num_agents: int, discrete: bool, episodes: int, kp: float, kd: float, dead_band: float, seed: int = 0
+) -> dict[str, float]:
     env, params = envs.make("cooperative_navigation", num_agents=num_agents, discrete_actions=discrete)
     n = num_agents
 
@@ -73,17 +76,24 @@ def evaluate(num_agents: int, discrete: bool, episodes: int, kp: float, kd: floa
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
-    p = argparse.ArgumentParser(prog="python -m experiments.cn_assignment_baseline", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m experiments.cn_assignment_baseline", description=__doc__.split("\n\n")[0]
+    )
     p.add_argument("--num-agents", type=int, default=3)
     p.add_argument("--episodes", type=int, default=800)
     p.add_argument("--out", type=Path, default=OUT)
     args = p.parse_args(argv)
     result = {
         "command": " ".join(["python -m experiments.cn_assignment_baseline", *(argv or [])]),
-        "num_agents": args.num_agents, "episodes": args.episodes,
+        "num_agents": args.num_agents,
+        "episodes": args.episodes,
         "soft_actions": {"kp": 2.0, "kd": 0.5, **evaluate(args.num_agents, False, args.episodes, 2.0, 0.5, 0.0)},
-        "discrete_actions": {"kp": 2.0, "kd": 0.5, "dead_band": 0.1,
-                             **evaluate(args.num_agents, True, args.episodes, 2.0, 0.5, 0.1)},
+        "discrete_actions": {
+            "kp": 2.0,
+            "kd": 0.5,
+            "dead_band": 0.1,
+            **evaluate(args.num_agents, True, args.episodes, 2.0, 0.5, 0.1),
+        },
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")

@@ -84,13 +84,16 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "seeds": list(run.seeds),
     }
     # one evaluation per trained seed (a run of several seeds stacks their parameters)
-    per_seed = [final_coverage(env, env_params, run.policy, run.seed_params(i), key, args.episodes)
-                for i in range(len(run.seeds))]
+    per_seed = [
+        final_coverage(env, env_params, run.policy, run.seed_params(i), key, args.episodes)
+        for i in range(len(run.seeds))
+    ]
     out["trained"] = summary(np.concatenate(per_seed), env.total_agents)  # all seeds' episodes pooled
     if len(per_seed) > 1:
         out["trained_per_seed"] = [summary(c, env.total_agents) for c in per_seed]
-    out["random"] = summary(final_coverage(box_env, box_params, uniform, run.seed_params(0), key, args.episodes),
-                            env.total_agents)
+    out["random"] = summary(
+        final_coverage(box_env, box_params, uniform, run.seed_params(0), key, args.episodes), env.total_agents
+    )
     print(json.dumps(out, indent=1))
     if args.out is not None:
         args.out.write_text(json.dumps(out, indent=1) + "\n")

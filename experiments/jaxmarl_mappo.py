@@ -66,7 +66,7 @@ def _stub_modules(recorder: _Recorder) -> dict[str, types.ModuleType]:
     stubs: dict[str, types.ModuleType] = {}
     if importlib.util.find_spec("hydra") is None:
         stubs["hydra"] = types.ModuleType("hydra")
-        stubs["hydra"].main = lambda **kwargs: (lambda fn: fn)
+        stubs["hydra"].main = lambda **kwargs: lambda fn: fn
     if importlib.util.find_spec("omegaconf") is None:
         stubs["omegaconf"] = types.ModuleType("omegaconf")
         stubs["omegaconf"].OmegaConf = types.SimpleNamespace(to_container=lambda c: dict(c))
@@ -112,8 +112,14 @@ def load_config(repo: Path, overrides: dict[str, Any]) -> dict[str, Any]:
     return config
 
 
-def evaluate_actor(module: types.ModuleType, config: dict[str, Any], actor_params: Any, key: jax.Array,
-                   episodes: int = 1000, greedy: bool = False) -> float:
+def evaluate_actor(
+    module: types.ModuleType,
+    config: dict[str, Any],
+    actor_params: Any,
+    key: jax.Array,
+    episodes: int = 1000,
+    greedy: bool = False,
+) -> float:
     """The per-agent episode return (no ×N) of the baseline's trained actor
     over ``episodes`` episodes of one episode length each, run with the
     baseline's own ``ActorRNN`` and ``jaxmarl.make``; actions sampled from
@@ -148,11 +154,14 @@ def evaluate_actor(module: types.ModuleType, config: dict[str, Any], actor_param
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--jaxmarl-repo", type=Path, required=True, help="a JaxMARL checkout")
-    ap.add_argument("--total-timesteps", type=float, default=None, help="override TOTAL_TIMESTEPS (default: the YAML's)")
+    ap.add_argument(
+        "--total-timesteps", type=float, default=None, help="override TOTAL_TIMESTEPS (default: the YAML's)"
+    )
     ap.add_argument("--seed", type=int, default=None, help="override SEED (default: the YAML's)")
     ap.add_argument("--out", type=Path, required=True, help="JSON file to write")
-    ap.add_argument("--eval-episodes", type=int, default=1000,
-                    help="evaluation episodes of the trained actor (0: none)")
+    ap.add_argument(
+        "--eval-episodes", type=int, default=1000, help="evaluation episodes of the trained actor (0: none)"
+    )
     args = ap.parse_args(argv)
     overrides: dict[str, Any] = {"WANDB_MODE": "disabled"}
     if args.total_timesteps is not None:
@@ -173,9 +182,13 @@ def main(argv: list[str] | None = None) -> int:
         # the baseline returns {"runner_state": ((train_states, env_state, obs, done, hstates, rng), updates)}
         actor_params = out["runner_state"][0][0][0].params
         key = jax.random.PRNGKey(10_000 + int(config["SEED"]))
-        evaluation = {"episodes": args.eval_episodes, **{
-            mode: evaluate_actor(module, config, actor_params, key, args.eval_episodes, greedy=mode == "greedy")
-            for mode in ("sampled", "greedy")}}
+        evaluation = {
+            "episodes": args.eval_episodes,
+            **{
+                mode: evaluate_actor(module, config, actor_params, key, args.eval_episodes, greedy=mode == "greedy")
+                for mode in ("sampled", "greedy")
+            },
+        }
     result = {
         "what": "JaxMARL's baselines/MAPPO/mappo_rnn_mpe.py, run by experiments/jaxmarl_mappo.py",
         "command": " ".join(sys.argv),
@@ -190,8 +203,10 @@ def main(argv: list[str] | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     last = recorder.rows[-1] if recorder.rows else {}
-    print(f"jaxmarl_mappo: {len(recorder.rows)} updates in {wall:.0f} s; last returns {last.get('returns')}; "
-          f"evaluation (per-agent return) {evaluation}")
+    print(
+        f"jaxmarl_mappo: {len(recorder.rows)} updates in {wall:.0f} s; last returns {last.get('returns')}; "
+        f"evaluation (per-agent return) {evaluation}"
+    )
     return 0
 
 
@@ -199,8 +214,9 @@ def _git_head(repo: Path) -> str | None:
     import subprocess
 
     try:
-        return subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()
+        return subprocess.run(
+            ["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return None
 

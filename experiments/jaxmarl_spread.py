@@ -52,8 +52,10 @@ def mappo_curve(record: dict[str, Any]) -> list[dict[str, float]]:
     record. Its ``env_step`` is logged before the update counter moves on, so
     the steps done after an update are ``env_step + NUM_ENVS · NUM_STEPS``."""
     per_update = int(record["config"]["NUM_ENVS"]) * int(record["config"]["NUM_STEPS"])
-    return [{"env_steps": r["env_step"] + per_update, "wall_s": r["wall_s"], "returns": r["returns"]}
-            for r in record["curve"]]
+    return [
+        {"env_steps": r["env_step"] + per_update, "wall_s": r["wall_s"], "returns": r["returns"]}
+        for r in record["curve"]
+    ]
 
 
 def at_time(curve: Sequence[dict[str, float]], seconds: float, window: int = 3) -> float:
@@ -95,8 +97,7 @@ def train_ours(config: Any, seed: int, out: Path, eval_episodes: int = 1000) -> 
             shutil.rmtree(f)
         elif f.name not in RUN_FILES:
             f.unlink()
-    return {"seed": seed, "wall_time_s": wall, "evaluation_per_agent_return": evaluation,
-            "curve": our_curve(rows)}
+    return {"seed": seed, "wall_time_s": wall, "evaluation_per_agent_return": evaluation, "curve": our_curve(rows)}
 
 
 def _same_run(run_dir: Path, config: Any, seed: int) -> bool:
@@ -114,13 +115,21 @@ def plot(results: dict[str, Any], path: Path) -> None:
 
     plt = _plt()
     fig, axes = plt.subplots(1, 3, figsize=(15, 3.6), dpi=100)
-    for name, colour, entries in (("SARNet-PPO (sarnet-jax)", "tab:blue", results["ours"]),
-                                  ("MAPPO (JaxMARL)", "tab:orange", results["mappo"])):
+    for name, colour, entries in (
+        ("SARNet-PPO (sarnet-jax)", "tab:blue", results["ours"]),
+        ("MAPPO (JaxMARL)", "tab:orange", results["mappo"]),
+    ):
         for i, run in enumerate(entries):
             c = run["curve"]
             for ax, x in zip(axes, ("env_steps", "wall_s", "wall_s")):
-                ax.plot([p[x] for p in c], [p["returns"] for p in c], color=colour, lw=1.0, alpha=0.8,
-                        label=name if i == 0 else None)
+                ax.plot(
+                    [p[x] for p in c],
+                    [p["returns"] for p in c],
+                    color=colour,
+                    lw=1.0,
+                    alpha=0.8,
+                    label=name if i == 0 else None,
+                )
     axes[0].set_xlabel("environment steps")
     axes[1].set_xlabel("wall-clock seconds (compilation included)")
     # the third panel: the first minutes, where both sides ran (MAPPO's run is ~10x longer)
@@ -153,8 +162,11 @@ def markdown(results: dict[str, Any]) -> str:
         "(`MPELogWrapper`: reward × number of agents, averaged over agents), ours `train/reward`. "
         "Each entry: the mean of a run's last 3 logged points up to that wall-clock time.",
         "",
-        "| wall clock (s) | " + " | ".join(f"SARNet-PPO seed {r['seed']}" for r in ours) + " | "
-        + " | ".join(f"MAPPO seed {r['config']['SEED']}" for r in mappo) + " |",
+        "| wall clock (s) | "
+        + " | ".join(f"SARNet-PPO seed {r['seed']}" for r in ours)
+        + " | "
+        + " | ".join(f"MAPPO seed {r['config']['SEED']}" for r in mappo)
+        + " |",
         "|---" * (1 + len(ours) + len(mappo)) + "|",
     ]
     for t in checkpoints:
@@ -167,10 +179,12 @@ def markdown(results: dict[str, Any]) -> str:
         "",
         "| run | wall clock (s) | env steps | sampled | greedy |",
         "|---|---|---|---|---|",
-        *[f"| {name} | {r['wall_time_s']:.0f} | {r['curve'][-1]['env_steps']:,.0f} | "
-          f"{_ev(r, 'sampled')} | {_ev(r, 'greedy')} |"
-          for name, r in [(f"SARNet-PPO seed {r['seed']}", r) for r in ours]
-          + [(f"MAPPO seed {r['config']['SEED']}", r) for r in mappo]],
+        *[
+            f"| {name} | {r['wall_time_s']:.0f} | {r['curve'][-1]['env_steps']:,.0f} | "
+            f"{_ev(r, 'sampled')} | {_ev(r, 'greedy')} |"
+            for name, r in [(f"SARNet-PPO seed {r['seed']}", r) for r in ours]
+            + [(f"MAPPO seed {r['config']['SEED']}", r) for r in mappo]
+        ],
         "",
         "Curves: `curves.png` (against environment steps and against wall clock). Our run logs: `runs/`.",
         "",
@@ -193,8 +207,13 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--budget", type=int, default=3_000_000, help="env steps per seed of our runs")
     p.add_argument("--seeds", type=int, default=1)
     p.add_argument("--model", default="sarnet")
-    p.add_argument("--mappo", type=Path, nargs="+", required=True,
-                   help="records written by experiments.jaxmarl_mappo on this machine")
+    p.add_argument(
+        "--mappo",
+        type=Path,
+        nargs="+",
+        required=True,
+        help="records written by experiments.jaxmarl_mappo on this machine",
+    )
     p.add_argument("--out", type=Path, default=OUT)
     p.add_argument("--eval-episodes", type=int, default=1000, help="final evaluation episodes per run (0: none)")
     p.add_argument("--machine", default="2-core development CPU")

@@ -67,23 +67,30 @@ def _evaluate(config: Any, policy: Policy, params: Any, seeds: Sequence[int], pr
     return {"per_seed": per_seed, "aggregate": aggregate_metrics(per_seed)}
 
 
-def train_and_evaluate(name: str, config: Any, seeds: Sequence[int], out: Path, protocol: EvalConfig = PROTOCOL) -> dict[str, Any]:
+def train_and_evaluate(
+    name: str, config: Any, seeds: Sequence[int], out: Path, protocol: EvalConfig = PROTOCOL
+) -> dict[str, Any]:
     """Train ``config`` for ``seeds`` (vmapped) in ``out/runs/<name>`` and evaluate it."""
     run_dir = out / "runs" / name
     if run_dir.exists():
         shutil.rmtree(run_dir)
     print(f"[quickstart] {name}: {configs.env_steps_of(config)} env steps x {len(seeds)} seeds")
     t0 = time.time()
-    outcome = runs.train(config, run_dir, seeds=tuple(seeds), progress=False,
-                         checkpoint_every=max(1, config.num_segments))
+    outcome = runs.train(
+        config, run_dir, seeds=tuple(seeds), progress=False, checkpoint_every=max(1, config.num_segments)
+    )
     wall = time.time() - t0
     algo = runs.algo_of(config)
     params = algo.actor_params(config, outcome.runner_state)
     result = _evaluate(config, algo.policy(config), params, seeds, protocol)
     from sarnet_jax.render import plot_curves
 
-    plot_curves(runs.read_metrics(run_dir), algo.curve_keys(config), out / "curves" / f"{name}.png",
-                title=f"quickstart preset, {configs.env_steps_of(config)} env steps")
+    plot_curves(
+        runs.read_metrics(run_dir),
+        algo.curve_keys(config),
+        out / "curves" / f"{name}.png",
+        title=f"quickstart preset, {configs.env_steps_of(config)} env steps",
+    )
     for f in run_dir.iterdir():  # keep logs and configs, not checkpoints
         if f.is_dir():
             shutil.rmtree(f)
@@ -121,14 +128,22 @@ def reused_reference(path: Path, config: Any, seeds: Sequence[int], protocol: Ev
     if not entry:
         raise ValueError(f"{path} holds no reference entry")
     want = json.loads(json.dumps(config.to_dict()))
-    for name, have, need in (("config", entry.get("config"), want), ("seeds", earlier.get("seeds"), list(seeds)),
-                             ("protocol", earlier.get("protocol"), protocol.to_dict())):
+    for name, have, need in (
+        ("config", entry.get("config"), want),
+        ("seeds", earlier.get("seeds"), list(seeds)),
+        ("protocol", earlier.get("protocol"), protocol.to_dict()),
+    ):
         if have != need:
-            diff = sorted(k for k in set(have or {}) | set(need) if (have or {}).get(k) != need.get(k)) \
-                if isinstance(need, dict) else [name]
-            raise ValueError(f"{path}: the earlier reference differs from this run's in its {name} "
-                             f"({', '.join(map(str, diff))}); "
-                             "train the reference again (drop --reference-from)")
+            diff = (
+                sorted(k for k in set(have or {}) | set(need) if (have or {}).get(k) != need.get(k))
+                if isinstance(need, dict)
+                else [name]
+            )
+            raise ValueError(
+                f"{path}: the earlier reference differs from this run's in its {name} "
+                f"({', '.join(map(str, diff))}); "
+                "train the reference again (drop --reference-from)"
+            )
     origin = {k: earlier.get(k) for k in ("command", "git_commit", "date")}
     return entry | {"reused_from": {"path": str(path), **origin}}
 
@@ -136,8 +151,11 @@ def reused_reference(path: Path, config: Any, seeds: Sequence[int], protocol: Ev
 #: how each quickstart is named and acts in its README
 DESCRIPTION = {
     "ppo": ("`sarnet-jax train`", "PPO (`fast_ppo_config`), discrete actions", "greedy (argmax) actions"),
-    "td3": ("`sarnet-jax train --preset quickstart_td3`", "TD3 (`fast_td3_config`)",
-            "softmax actions without Gumbel noise"),
+    "td3": (
+        "`sarnet-jax train --preset quickstart_td3`",
+        "TD3 (`fast_td3_config`)",
+        "softmax actions without Gumbel noise",
+    ),
 }
 
 
@@ -177,8 +195,11 @@ def markdown(results: dict[str, Any]) -> str:
     ]
     if r.get("reused_from"):
         src = r["reused_from"]
-        lines += [f"The reference entry was trained earlier, with the same config, seeds and protocol: "
-                  f"`{src['command']}` at commit `{src['git_commit']}`, {src['date']}.", ""]
+        lines += [
+            f"The reference entry was trained earlier, with the same config, seeds and protocol: "
+            f"`{src['command']}` at commit `{src['git_commit']}`, {src['date']}.",
+            "",
+        ]
     return "\n".join(lines)
 
 
@@ -186,11 +207,19 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(prog="python -m experiments.quickstart", description=__doc__.split("\n\n")[0])
     p.add_argument("--algo", choices=sorted(OUTS), default="ppo", help="which quickstart (default: ppo, the CLI's)")
     p.add_argument("--seeds", type=int, default=3)
-    p.add_argument("--reference-budget", type=int, default=None,
-                   help="env steps of the long reference run (default: twice the preset's)")
-    p.add_argument("--reference-from", type=Path, default=None,
-                   help="take the reference entry from this results.json instead of training it again; "
-                        "its config must equal the reference config exactly")
+    p.add_argument(
+        "--reference-budget",
+        type=int,
+        default=None,
+        help="env steps of the long reference run (default: twice the preset's)",
+    )
+    p.add_argument(
+        "--reference-from",
+        type=Path,
+        default=None,
+        help="take the reference entry from this results.json instead of training it again; "
+        "its config must equal the reference config exactly",
+    )
     p.add_argument("--out", type=Path, default=None, help="output directory (default: the algorithm's)")
     p.add_argument("--machine", default="2-core development CPU")
     p.add_argument("--quick", action="store_true", help="smoke mode: tiny sizes and budgets, numbers meaningless")

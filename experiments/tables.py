@@ -45,9 +45,13 @@ def parser(table: str) -> argparse.ArgumentParser:
         description=f"Train and evaluate every cell of '{table}' (see experiments/configs).",
     )
     p.add_argument("--seeds", type=int, default=5, help="training seeds per cell, run vmapped (default 5)")
-    p.add_argument("--budget", type=int, default=None,
-                   help=f"environment steps per run (default {configs.DEFAULT_BUDGETS[table]}; the paper: "
-                        f"{configs.PAPER_BUDGET} for particle envs)")
+    p.add_argument(
+        "--budget",
+        type=int,
+        default=None,
+        help=f"environment steps per run (default {configs.DEFAULT_BUDGETS[table]}; the paper: "
+        f"{configs.PAPER_BUDGET} for particle envs)",
+    )
     p.add_argument("--quick", action="store_true", help="smoke mode: tiny sizes, SARNet only unless --models, 2 seeds")
     p.add_argument("--paper-scale", action="store_true", help="the paper's sizes and budget (days on a CPU)")
     p.add_argument("--models", default=None, help=f"comma-separated subset of {','.join(configs.MODELS)}")
@@ -66,7 +70,9 @@ def run_table(table: str, argv: Sequence[str] | None = None) -> dict[str, Any]:
     seeds = 2 if args.quick and args.seeds == 5 else args.seeds
     models = tuple(args.models.split(",")) if args.models else (("sarnet",) if args.quick else None)
     try:
-        table_cells = configs.cells(table, budget=args.budget, quick=args.quick, paper_scale=args.paper_scale, models=models)
+        table_cells = configs.cells(
+            table, budget=args.budget, quick=args.quick, paper_scale=args.paper_scale, models=models
+        )
     except ValueError as err:
         raise SystemExit(str(err)) from err
     if args.cells:
@@ -88,21 +94,30 @@ def run_table(table: str, argv: Sequence[str] | None = None) -> dict[str, Any]:
     results["parts"] = [_provenance(results) | {"cells": [c.name for c in table_cells]}]
     path = out / "results.json"
     for cell in table_cells:
-        results["cells"][cell.name] = run_cell(cell, seeds, out, truncated=args.truncated, progress=not args.no_progress)
+        results["cells"][cell.name] = run_cell(
+            cell, seeds, out, truncated=args.truncated, progress=not args.no_progress
+        )
         runs.write_json(path, results)  # after every cell: a long table survives an interruption
     (out / "README.md").write_text(markdown(results, table_cells))
     print(f"wrote {path} and {out / 'README.md'}")
     return results
 
 
-def run_cell(cell: configs.Cell, num_seeds: int, out: Path, *, truncated: bool = False, progress: bool = True) -> dict[str, Any]:
+def run_cell(
+    cell: configs.Cell, num_seeds: int, out: Path, *, truncated: bool = False, progress: bool = True
+) -> dict[str, Any]:
     """Train ``num_seeds`` seeds of ``cell`` (vmapped), evaluate each, plot curves."""
     slug = _slug(cell.name)
     seeds = tuple(range(num_seeds))
     print(f"[{cell.table}] {cell.name}: {num_seeds} seed(s), {cell.budget} env steps each")
     t0 = time.time()
-    outcome = runs.train(cell.config, out / "runs" / slug, seeds=seeds, progress=progress,
-                         checkpoint_every=max(1, cell.config.num_segments // 4))
+    outcome = runs.train(
+        cell.config,
+        out / "runs" / slug,
+        seeds=seeds,
+        progress=progress,
+        checkpoint_every=max(1, cell.config.num_segments // 4),
+    )
     train_wall = time.time() - t0
     a = runs.algo(cell.algo)
     params = a.actor_params(cell.config, outcome.runner_state)
@@ -130,7 +145,9 @@ def run_cell(cell: configs.Cell, num_seeds: int, out: Path, *, truncated: bool =
     }
 
 
-def evaluate_seeds(config: Any, policy: Any, params: Any, seeds: Sequence[int], protocol: Any) -> dict[str, list[float]]:
+def evaluate_seeds(
+    config: Any, policy: Any, params: Any, seeds: Sequence[int], protocol: Any
+) -> dict[str, list[float]]:
     """``protocol`` on ``config``'s environment for each training seed's
     ``params`` (stacked over seeds when there are several; evaluation key
     ``10_000 + seed``): ``{metric: [per-seed value]}``."""
@@ -265,7 +282,9 @@ def render(out: Path, table: str | None = None) -> None:
                 while i < len(lines) and lines[i].startswith("- "):
                     i += 1
                 tail = "\n".join(lines[i:]).lstrip("\n")
-    readme.write_text(markdown(results, configs.cells(table)) + (tail + ("\n" if tail and not tail.endswith("\n") else "")))
+    readme.write_text(
+        markdown(results, configs.cells(table)) + (tail + ("\n" if tail and not tail.endswith("\n") else ""))
+    )
 
 
 def _provenance(results: dict[str, Any]) -> dict[str, Any]:
@@ -314,8 +333,11 @@ def merge(out: Path, sources: Sequence[Path], table: str | None = None) -> dict[
     defined = {c.name for c in configs.cells(table)}
     merged: dict[str, Any] = {"table": table, "quick": False, "cells": {}, "parts": []}
     for src, part in zip(sources, parts):
-        taken = {name: res for name, res in part["cells"].items()
-                 if part["table"] == table or (name in defined and _same_config(table, name, res))}
+        taken = {
+            name: res
+            for name, res in part["cells"].items()
+            if part["table"] == table or (name in defined and _same_config(table, name, res))
+        }
         if not taken:
             raise ValueError(f"{src}: no cell of {part['table']!r} is a cell of {table!r} with the same config")
         merged["cells"].update(taken)
@@ -333,7 +355,7 @@ def merge(out: Path, sources: Sequence[Path], table: str | None = None) -> dict[
                     shutil.copy2(a, b)
     # a cell taken again from a later source no longer belongs to the earlier part
     for i, part in enumerate(merged["parts"]):
-        later = {c for p in merged["parts"][i + 1:] for c in p["cells"]}
+        later = {c for p in merged["parts"][i + 1 :] for c in p["cells"]}
         part["cells"] = [c for c in part["cells"] if c not in later]
     merged["parts"] = [p for p in merged["parts"] if p["cells"]]
     merged |= _provenance(merged["parts"][-1])

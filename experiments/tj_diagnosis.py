@@ -104,18 +104,31 @@ def measure_advantages(q: float, add_rate: float, num_envs: int, gamma: float, s
 
     def row(name: str, sel: np.ndarray) -> None:
         b, g = sel & (action == 1), sel & (action == 0)
-        rows.append({"state": name, "n_brake": int(b.sum()), "n_gas": int(g.sum()),
-                     "return_brake": float(ret[b].mean()) if b.any() else None,
-                     "return_gas": float(ret[g].mean()) if g.any() else None,
-                     "brake_minus_gas": float(ret[b].mean() - ret[g].mean()) if b.any() and g.any() else None})
+        rows.append(
+            {
+                "state": name,
+                "n_brake": int(b.sum()),
+                "n_gas": int(g.sum()),
+                "return_brake": float(ret[b].mean()) if b.any() else None,
+                "return_gas": float(ret[g].mean()) if g.any() else None,
+                "brake_minus_gas": float(ret[b].mean() - ret[g].mean()) if b.any() and g.any() else None,
+            }
+        )
 
     for p in range(JUNCTION_POS):
         at = alive & (pos == p)
         row(f"pos {p}, conflict", at & classes["conflict"])
         row(f"pos {p}, no conflict", at & ~classes["conflict"] & ~classes["merged"])
     row("merged (any pos)", classes["merged"])
-    return {"q": q, "add_rate": add_rate, "num_envs": num_envs, "gamma": gamma, "seed": seed,
-            "success": float(success), "rows": rows}
+    return {
+        "q": q,
+        "add_rate": add_rate,
+        "num_envs": num_envs,
+        "gamma": gamma,
+        "seed": seed,
+        "success": float(success),
+        "rows": rows,
+    }
 
 
 def measure_representation(model_name: str, add_rate: float, steps: int, num_envs: int, seed: int) -> dict[str, Any]:
@@ -143,8 +156,9 @@ def measure_representation(model_name: str, add_rate: float, steps: int, num_env
             carry, out = model.apply(theta, carry, obs["agents"], state.alive, km, False)
             other = state.route_id[:, None, :] == 1 - state.route_id[:, :, None]
             same_pos = state.route_pos[:, None, :] == state.route_pos[:, :, None]
-            label = ((state.alive[:, None, :] & other & same_pos).any(-1) & state.alive
-                     & (state.route_pos < JUNCTION_POS)).astype(jnp.int32)
+            label = (
+                (state.alive[:, None, :] & other & same_pos).any(-1) & state.alive & (state.route_pos < JUNCTION_POS)
+            ).astype(jnp.int32)
             nll = -jnp.take_along_axis(jax.nn.log_softmax(out.logits, -1), label[..., None], -1)[..., 0]
             hit = (jnp.argmax(out.logits, -1) == 1) * label
             obs, state, *_ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
@@ -209,17 +223,26 @@ def measure_training(config_path: str, overrides: dict[str, Any], seed: int, dia
         cls = state_classes(rid, pos, alive)
         near = alive & (pos == JUNCTION_POS - 1)
         mean = lambda m: float(p_brake[m].mean()) if m.any() else None  # noqa: E731
-        rows.append({
-            "segment": s, "env_steps": int(metrics["env_steps"]), "wall_s": round(time.time() - start, 1),
-            "train_success": float(metrics["train/success"]), "entropy": float(metrics["entropy"]),
-            "eval_success": float(metrics["eval/success"]) if "eval/success" in metrics else None,
-            "eval_steps_before_first_crash": (float(metrics["eval/steps_before_first_crash"])
-                                              if "eval/steps_before_first_crash" in metrics else None),
-            "p_brake_conflict_pos2": mean(near & cls["conflict"]),
-            "p_brake_no_conflict_pos2": mean(near & ~cls["conflict"] & ~cls["merged"]),
-            "p_brake_merged": mean(cls["merged"]), "p_brake_lone": mean(alive & ~cls["merged"]),
-            "n_merged": int(cls["merged"].sum()),
-        })
+        rows.append(
+            {
+                "segment": s,
+                "env_steps": int(metrics["env_steps"]),
+                "wall_s": round(time.time() - start, 1),
+                "train_success": float(metrics["train/success"]),
+                "entropy": float(metrics["entropy"]),
+                "eval_success": float(metrics["eval/success"]) if "eval/success" in metrics else None,
+                "eval_steps_before_first_crash": (
+                    float(metrics["eval/steps_before_first_crash"])
+                    if "eval/steps_before_first_crash" in metrics
+                    else None
+                ),
+                "p_brake_conflict_pos2": mean(near & cls["conflict"]),
+                "p_brake_no_conflict_pos2": mean(near & ~cls["conflict"] & ~cls["merged"]),
+                "p_brake_merged": mean(cls["merged"]),
+                "p_brake_lone": mean(alive & ~cls["merged"]),
+                "n_merged": int(cls["merged"].sum()),
+            }
+        )
         print(json.dumps(rows[-1]), flush=True)
     return {"config": json.loads(config.to_json()), "seed": seed, "rows": rows}
 
@@ -250,8 +273,11 @@ def main(argv: list[str] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     start = time.time()
     if args.what == "advantages":
-        result = {"runs": [measure_advantages(q, rate, args.envs, args.gamma, args.seed)
-                           for rate in args.add_rate for q in args.q]}
+        result = {
+            "runs": [
+                measure_advantages(q, rate, args.envs, args.gamma, args.seed) for rate in args.add_rate for q in args.q
+            ]
+        }
         name = "advantages"
     elif args.what == "represent":
         result = measure_representation(args.model, args.add_rate, args.steps, args.envs, args.seed)

@@ -80,11 +80,14 @@ def classify_error(err: BaseException) -> tuple[int, str] | None:
     if isinstance(err, (UsageError, RunDirError, ConfigError)):
         return 2, _one_line(err)
     if isinstance(err, NonFiniteMetricError):
-        return 1, (f"{_one_line(err)} Train with a changed config (e.g. lower learning rates with --set) "
-                   "in a new --run-dir")
+        return 1, (
+            f"{_one_line(err)} Train with a changed config (e.g. lower learning rates with --set) in a new --run-dir"
+        )
     if isinstance(err, CheckpointError):
-        return 1, (f"{_one_line(err)}; move the damaged checkpoints/<step> directories aside to start "
-                   "over, or use a new --run-dir")
+        return 1, (
+            f"{_one_line(err)}; move the damaged checkpoints/<step> directories aside to start "
+            "over, or use a new --run-dir"
+        )
     if isinstance(err, OSError):
         return 1, f"{_one_line(err)} (set {TRACEBACK_ENV}=1 for the traceback)"
     return None
@@ -242,8 +245,11 @@ def _build_config(args: argparse.Namespace) -> tuple[Any, str]:
             name = preset
         else:
             table, _, cell_name = preset.partition("/")
-            matches = [c for c in configs.cells(table, budget=args.budget) if c.name == cell_name] \
-                if table in configs.TABLES and cell_name else []
+            matches = (
+                [c for c in configs.cells(table, budget=args.budget) if c.name == cell_name]
+                if table in configs.TABLES and cell_name
+                else []
+            )
             if not matches:
                 raise UsageError(f"unknown preset {preset!r}; see `sarnet-jax train --list-presets`")
             config = matches[0].config
@@ -295,8 +301,10 @@ def fit_chunk_len(config: Any, *, keep_update_every: bool = False) -> Any:
         new_chunk = divisors[0]
         new_every = next(d for d in range(min(every, new_chunk), 0, -1) if new_chunk % d == 0)
     also = f" and update_every={new_every} (was {every})" if new_every != every else ""
-    print(f"note: chunk_len={new_chunk}{also}: the preset's chunk_len={chunk} does not divide the episode "
-          f"length max_steps={episode} of {config.env!r} (--set chunk_len=N chooses another)")
+    print(
+        f"note: chunk_len={new_chunk}{also}: the preset's chunk_len={chunk} does not divide the episode "
+        f"length max_steps={episode} of {config.env!r} (--set chunk_len=N chooses another)"
+    )
     return config.replace(chunk_len=new_chunk, update_every=new_every)
 
 
@@ -318,8 +326,15 @@ def print_metrics(metrics: Mapping[str, Any], title: str = "evaluation") -> None
             print(f"  {k:<{width}}  {float(v):.4g}")
 
 
-def evaluate_run(run_dir: Path, *, num_envs: int | None, num_rounds: int | None, truncate: bool,
-                 greedy: bool = False, key: int = 10_000) -> dict[str, Any]:
+def evaluate_run(
+    run_dir: Path,
+    *,
+    num_envs: int | None,
+    num_rounds: int | None,
+    truncate: bool,
+    greedy: bool = False,
+    key: int = 10_000,
+) -> dict[str, Any]:
     """The protocol on ``run_dir``'s latest checkpoint; writes ``eval.json``.
 
     Returns ``{"per_seed": {metric: [S]}, "aggregate": {...}, "protocol": ...}``."""
@@ -356,7 +371,9 @@ def evaluate_run(run_dir: Path, *, num_envs: int | None, num_rounds: int | None,
     return report
 
 
-def render_run(run_dir: Path, out: Path | None = None, *, seed_index: int = 0, key: int = 0, fps: float = 10.0) -> list[Path]:
+def render_run(
+    run_dir: Path, out: Path | None = None, *, seed_index: int = 0, key: int = 0, fps: float = 10.0
+) -> list[Path]:
     """``episode.gif`` (one recorded episode) and ``curves.png`` of ``run_dir``."""
     import jax
 
@@ -366,8 +383,10 @@ def render_run(run_dir: Path, out: Path | None = None, *, seed_index: int = 0, k
 
     meta, _ = runs.read_run_dir(run_dir)  # a missing or damaged run directory: before any tracing
     if not 0 <= seed_index < len(meta["seeds"]):
-        raise UsageError(f"--seed-index must be in [0, {len(meta['seeds'])}) for the {len(meta['seeds'])} "
-                         f"seed(s) of {run_dir}, got {seed_index}")
+        raise UsageError(
+            f"--seed-index must be in [0, {len(meta['seeds'])}) for the {len(meta['seeds'])} "
+            f"seed(s) of {run_dir}, got {seed_index}"
+        )
     gif = Path(out) if out is not None else Path(run_dir) / "episode.gif"
     if gif.is_dir():
         raise UsageError(f"--out {gif} is a directory; pass a file name such as {gif / 'episode.gif'}")
@@ -383,7 +402,9 @@ def render_run(run_dir: Path, out: Path | None = None, *, seed_index: int = 0, k
     written = [render_episode(env, env_params, traj, gif, attention_teams=teams, fps=fps, title=label)]
     rows = runs.read_metrics(run_dir)
     if rows:
-        written.append(plot_curves(rows, loaded.algo.curve_keys(loaded.config), Path(run_dir) / "curves.png", title=label))
+        written.append(
+            plot_curves(rows, loaded.algo.curve_keys(loaded.config), Path(run_dir) / "curves.png", title=label)
+        )
     return written
 
 
@@ -403,11 +424,19 @@ def cmd_train(args: argparse.Namespace) -> int:
     runs.check_run_dir_usable(run_dir, "--run-dir")
     done = runs.checkpoint_steps(run_dir)
     if args.segments is not None and done and args.segments < done[-1]:
-        raise UsageError(f"--segments {args.segments} is below the {done[-1]} segments {run_dir} already holds; "
-                         f"pass --segments {done[-1]} or more, or another --run-dir")
+        raise UsageError(
+            f"--segments {args.segments} is below the {done[-1]} segments {run_dir} already holds; "
+            f"pass --segments {done[-1]} or more, or another --run-dir"
+        )
     print(f"training {name} ({runs.algo_of(config).name}) in {run_dir}, seeds {list(seeds)}")
-    outcome = runs.train(config, run_dir, seeds=seeds, progress=not args.no_progress,
-                         checkpoint_every=args.checkpoint_every, num_segments=args.segments)
+    outcome = runs.train(
+        config,
+        run_dir,
+        seeds=seeds,
+        progress=not args.no_progress,
+        checkpoint_every=args.checkpoint_every,
+        num_segments=args.segments,
+    )
     print(f"trained {outcome.result.segments_done} segments in {outcome.wall_time:.0f} s")
     if not args.no_eval:
         report = evaluate_run(run_dir, num_envs=args.eval_envs, num_rounds=args.eval_rounds, truncate=False)
@@ -452,25 +481,32 @@ def print_reference_comparison(report: Mapping[str, Any], preset: str = "quickst
 
 def _print_report(report: Mapping[str, Any]) -> None:
     protocol = report["protocol"]
-    title = (f"evaluation of checkpoint {report['checkpoint_step']} ({protocol['num_rounds']} x "
-             f"{protocol['num_envs']} episodes, acting {sorted(set(report['acting'].values()))})")
+    title = (
+        f"evaluation of checkpoint {report['checkpoint_step']} ({protocol['num_rounds']} x "
+        f"{protocol['num_envs']} episodes, acting {sorted(set(report['acting'].values()))})"
+    )
     if len(report["seeds"]) == 1:
         print_metrics({k: v[0] for k, v in report["per_seed"].items()}, title)
     else:
         print_metrics({k: v for k, v in report["aggregate"].items() if not k.endswith("_std")}, title)
     if any(k.startswith("return/") for k in report["per_seed"]):
-        print("  return/<team> is the training reward summed over the team and the episode (with any shaping "
-              "term); the other metrics are the paper's benchmark, per agent and episode")
+        print(
+            "  return/<team> is the training reward summed over the team and the episode (with any shaping "
+            "term); the other metrics are the paper's benchmark, per agent and episode"
+        )
 
 
 def _check_key(key: int, num_seeds: int, option: str) -> None:
     if not 0 <= key <= INT32_MAX - (num_seeds - 1):
-        raise UsageError(f"{option} must be in [0, {INT32_MAX - (num_seeds - 1)}] (seed i uses {option[2:]} + i), got {key}")
+        raise UsageError(
+            f"{option} must be in [0, {INT32_MAX - (num_seeds - 1)}] (seed i uses {option[2:]} + i), got {key}"
+        )
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    report = evaluate_run(args.run, num_envs=args.envs, num_rounds=args.rounds, truncate=args.truncated,
-                          greedy=args.greedy, key=args.key)
+    report = evaluate_run(
+        args.run, num_envs=args.envs, num_rounds=args.rounds, truncate=args.truncated, greedy=args.greedy, key=args.key
+    )
     _print_report(report)
     print(f"wrote {Path(args.run) / 'eval.json'}")
     return 0
@@ -518,23 +554,44 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="sarnet-jax", description=__doc__.split("\n\n")[0])
     sub = p.add_subparsers(dest="command", metavar="{train,eval,render,table,sweep,bench}")
 
-    t = sub.add_parser("train", help="train a preset or environment x model, then evaluate and render",
-                       description="Train, then evaluate (paper protocol) and write curves.png / episode.gif.")
-    t.add_argument("--preset", default=None, help="quickstart (default; PPO), quickstart_td3 or <table>/<cell>; see --list-presets")
+    t = sub.add_parser(
+        "train",
+        help="train a preset or environment x model, then evaluate and render",
+        description="Train, then evaluate (paper protocol) and write curves.png / episode.gif.",
+    )
+    t.add_argument(
+        "--preset", default=None, help="quickstart (default; PPO), quickstart_td3 or <table>/<cell>; see --list-presets"
+    )
     t.add_argument("--list-presets", action="store_true", help="print the preset names and exit")
     t.add_argument("--env", default=None, help="registered environment (instead of a preset)")
-    t.add_argument("--env-kwargs", type=json_object_arg, default=None,
-                   help="JSON object of environment factory arguments (merged into the preset's)")
+    t.add_argument(
+        "--env-kwargs",
+        type=json_object_arg,
+        default=None,
+        help="JSON object of environment factory arguments (merged into the preset's)",
+    )
     t.add_argument("--model", default=None, help="sarnet, tarmac, commnet, ic3net or rmaddpg (instead of a preset)")
-    t.add_argument("--budget", type=int_arg(1), default=None, help="environment steps per seed (default: the preset's; 50000 with --env/--model)")
-    t.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="override a trainer config field (typed; repeatable; applied last)")
+    t.add_argument(
+        "--budget",
+        type=int_arg(1),
+        default=None,
+        help="environment steps per seed (default: the preset's; 50000 with --env/--model)",
+    )
+    t.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override a trainer config field (typed; repeatable; applied last)",
+    )
     t.add_argument("--seed", type=int_arg(0), default=0, help="first seed (default 0)")
     t.add_argument("--seeds", type=int_arg(1), default=1, help="number of seeds, trained vmapped (default 1)")
     t.add_argument("--run-dir", type=Path, default=None, help="run directory (default runs/<preset>)")
     t.add_argument("--segments", type=int_arg(1), default=None, help="stop after this many segments in total")
     t.add_argument("--checkpoint-every", type=int_arg(1), default=10, help="segments between checkpoints (default 10)")
-    t.add_argument("--eval-envs", type=int_arg(1), default=None, help="evaluation environments (default: the protocol's)")
+    t.add_argument(
+        "--eval-envs", type=int_arg(1), default=None, help="evaluation environments (default: the protocol's)"
+    )
     t.add_argument("--eval-rounds", type=int_arg(1), default=None, help="evaluation episodes per environment")
     t.add_argument("--no-eval", action="store_true", help="skip the evaluation")
     t.add_argument("--no-render", action="store_true", help="skip curves.png and episode.gif")
@@ -544,7 +601,9 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("eval", help="evaluate a run directory with the paper's protocol")
     e.add_argument("run", type=Path, help="run directory")
     e.add_argument("--envs", type=int_arg(1), default=None, help="environments per round (default 200; TJ 50)")
-    e.add_argument("--rounds", type=int_arg(1), default=None, help="rounds of one episode per environment (default 4; TJ 80)")
+    e.add_argument(
+        "--rounds", type=int_arg(1), default=None, help="rounds of one episode per environment (default 4; TJ 80)"
+    )
     e.add_argument("--truncated", action="store_true", help="also the publication-time int()-truncated sums (@int)")
     e.add_argument("--greedy", action="store_true", help="argmax instead of sampled actions for discrete envs")
     e.add_argument("--key", type=int_arg(0), default=10_000, help="evaluation key offset (seed i uses key+i)")
@@ -568,8 +627,12 @@ def build_parser() -> argparse.ArgumentParser:
     add_sweep_cli(sub)
 
     b = sub.add_parser("bench", help="run experiments/bench_<name>.py (arguments are passed on; suite = all)")
-    b.add_argument("name", nargs="?", default="suite",
-                   help=f"one of {', '.join(BENCHES)} (those present; default suite: all, side by side)")
+    b.add_argument(
+        "name",
+        nargs="?",
+        default="suite",
+        help=f"one of {', '.join(BENCHES)} (those present; default suite: all, side by side)",
+    )
     b.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark")
     b.set_defaults(func=cmd_bench)
     return p
@@ -604,8 +667,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         if os.environ.get(TRACEBACK_ENV):
             raise
-        message = "interrupted" + ("; rerun the same command to resume from the last checkpoint"
-                                   if args.command == "train" else "")
+        message = "interrupted" + (
+            "; rerun the same command to resume from the last checkpoint" if args.command == "train" else ""
+        )
         print(f"\n{prog}: {message}", file=sys.stderr)
         raise CLIExit(message, 130) from None
     except Exception as err:

@@ -46,13 +46,11 @@ Student-t 95 % confidence interval.
 from __future__ import annotations
 
 import dataclasses
-import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from flax import struct
 
 from envs.spaces import Box, Discrete
@@ -110,9 +108,7 @@ class Policy:
 
     def __post_init__(self) -> None:
         if set(self.models) != set(self.modes):
-            raise ValueError(
-                f"Policy: models teams {sorted(self.models)} != modes teams {sorted(self.modes)}"
-            )
+            raise ValueError(f"Policy: models teams {sorted(self.models)} != modes teams {sorted(self.modes)}")
         for team, mode in self.modes.items():
             if mode not in ACTING_MODES:
                 raise ValueError(f"Policy.modes[{team!r}] must be one of {ACTING_MODES}, got {mode!r}")
@@ -135,8 +131,7 @@ class Policy:
                 )
             if isinstance(space, Box) and mode not in ("softmax", "tanh", "uniform"):
                 raise ValueError(
-                    f"Policy.modes[{team!r}]={mode!r} does not fit {env.name}'s Box actions; "
-                    "use 'softmax' or 'tanh'"
+                    f"Policy.modes[{team!r}]={mode!r} does not fit {env.name}'s Box actions; use 'softmax' or 'tanh'"
                 )
 
     def initial_carry(self, batch_shape: tuple[int, ...], team_sizes: Mapping[str, int]) -> dict[str, Any]:
@@ -159,7 +154,9 @@ class Policy:
         keys = dict(zip(self.teams, jax.random.split(key, len(self.teams))))
         new_carry, actions, outputs = {}, {}, {}
         for team in self.teams:
-            new_carry[team], out = self.models[team].apply(params[team], carry[team], obs[team], alive[team], None, False)
+            new_carry[team], out = self.models[team].apply(
+                params[team], carry[team], obs[team], alive[team], None, False
+            )
             actions[team] = logits_to_action(keys[team], out.logits, self.modes[team])
             outputs[team] = out
         return new_carry, actions, outputs
@@ -189,9 +186,7 @@ def td3_policy(config: Any) -> Policy:
 
     env, _ = envs.make(config.env, **dict(config.env_kwargs))
     mode = "softmax" if config.action_mode == "discrete" else "tanh"
-    team_models = {
-        t: models.make(config.model_for(t).name, **dict(config.model_for(t).kwargs)) for t in env.teams
-    }
+    team_models = {t: models.make(config.model_for(t).name, **dict(config.model_for(t).kwargs)) for t in env.teams}
     return Policy(team_models, {t: mode for t in env.teams})
 
 
@@ -220,7 +215,6 @@ def is_traffic_junction(env: Any) -> bool:
     from envs.traffic_junction import TrafficJunction
 
     return isinstance(env, TrafficJunction)
-
 
 
 # ------------------------------------------------------------------ rollouts
@@ -265,8 +259,13 @@ def _probe_info(env: Any, env_params: Any) -> dict[str, Any]:
 
 
 def _episode_step(
-    env: Any, env_params: Any, policy: Policy, params: Mapping[str, Tree], truncate: bool,
-    carry: _EpisodeCarry, key: jax.Array,
+    env: Any,
+    env_params: Any,
+    policy: Policy,
+    params: Mapping[str, Tree],
+    truncate: bool,
+    carry: _EpisodeCarry,
+    key: jax.Array,
 ) -> tuple[_EpisodeCarry, None]:
     """One vectorised step of an evaluation episode (scan body)."""
     key_act, key_env = jax.random.split(key)
@@ -282,7 +281,8 @@ def _episode_step(
     new_bench = jax.tree.map(lambda acc, v: acc + v.astype(jnp.float32), sums.benchmark, bench)
     new_int = (
         jax.tree.map(lambda acc, v: acc + jnp.trunc(v.astype(jnp.float32)), sums.benchmark_int, bench)
-        if truncate else sums.benchmark_int
+        if truncate
+        else sums.benchmark_int
     )
     has_success = "success" in info
     success = info["success"].astype(jnp.float32) if has_success else sums.success
@@ -410,9 +410,7 @@ class Trajectory:
     attention: dict[str, jax.Array]
 
 
-def record_episode(
-    env: Any, env_params: Any, policy: Policy, params: Mapping[str, Tree], key: jax.Array
-) -> Trajectory:
+def record_episode(env: Any, env_params: Any, policy: Policy, params: Mapping[str, Tree], key: jax.Array) -> Trajectory:
     """Run and record one episode (batch of one, unbatched outputs).
 
     Jittable (``env``, ``policy`` static)."""
@@ -439,8 +437,13 @@ def record_episode(
         body, (obs, state, carry0), jax.random.split(key_steps, int(env_params.max_steps))
     )
     return Trajectory(
-        states=rec["state"], final_state=final_state, obs=rec["obs"], actions=rec["actions"],
-        rewards=rec["rewards"], alive=rec["alive"], attention=rec["attention"],
+        states=rec["state"],
+        final_state=final_state,
+        obs=rec["obs"],
+        actions=rec["actions"],
+        rewards=rec["rewards"],
+        alive=rec["alive"],
+        attention=rec["attention"],
     )
 
 

@@ -119,7 +119,9 @@ def _agent_positions(env: Any, state: Any, t: int) -> dict[str, np.ndarray]:
     return {team: pos[env.team_slices[team]] for team in env.teams}
 
 
-def _attention_edges(ax: Any, pos: np.ndarray, att: np.ndarray, alive: np.ndarray, min_weight: float, colour: str) -> None:
+def _attention_edges(
+    ax: Any, pos: np.ndarray, att: np.ndarray, alive: np.ndarray, min_weight: float, colour: str
+) -> None:
     """Edges sender j → receiver i with opacity ∝ ``att[i, j]`` (self excluded)."""
     n = att.shape[0]
     for i in range(n):
@@ -128,20 +130,27 @@ def _attention_edges(ax: Any, pos: np.ndarray, att: np.ndarray, alive: np.ndarra
             if i == j or w < min_weight or not (alive[i] and alive[j]):
                 continue
             ax.annotate(
-                "", xy=pos[i], xytext=pos[j],
+                "",
+                xy=pos[i],
+                xytext=pos[j],
                 arrowprops=dict(arrowstyle="->", color=colour, alpha=min(1.0, 0.15 + w), lw=0.5 + 3.0 * w),
             )
 
 
-def _mpe_frame(plt: Any, env: Any, params: Any, traj: Any, t: int, attention_teams: Sequence[str], min_weight: float, title: str) -> np.ndarray:
+def _mpe_frame(
+    plt: Any, env: Any, params: Any, traj: Any, t: int, attention_teams: Sequence[str], min_weight: float, title: str
+) -> np.ndarray:
     fig, ax = plt.subplots(figsize=(4, 4), dpi=80)
     size = np.asarray(params.size)
     total = env.total_agents
     pos_all = traj.states.p_pos[t]
     for k in range(env.n_landmarks):
         goal = bool(getattr(env, "has_goal", False)) and int(traj.states.goal[t]) == k
-        ax.add_patch(plt.Circle(pos_all[total + k], size[total + k], color="0.6",
-                                ec="red" if goal else None, lw=2 if goal else 0))
+        ax.add_patch(
+            plt.Circle(
+                pos_all[total + k], size[total + k], color="0.6", ec="red" if goal else None, lw=2 if goal else 0
+            )
+        )
     positions = _agent_positions(env, traj.states, t)
     for c, team in enumerate(env.teams):
         sl = env.team_slices[team]
@@ -157,7 +166,9 @@ def _mpe_frame(plt: Any, env: Any, params: Any, traj: Any, t: int, attention_tea
     return _finish_frame(plt, fig, ax, title, t)
 
 
-def _tj_frame(plt: Any, env: Any, traj: Any, t: int, attention_teams: Sequence[str], min_weight: float, title: str) -> np.ndarray:
+def _tj_frame(
+    plt: Any, env: Any, traj: Any, t: int, attention_teams: Sequence[str], min_weight: float, title: str
+) -> np.ndarray:
     fig, ax = plt.subplots(figsize=(4, 4), dpi=80)
     road = np.zeros((env.size, env.size), bool)
     for r, length in enumerate(env.route_lengths):
@@ -170,8 +181,9 @@ def _tj_frame(plt: Any, env: Any, traj: Any, t: int, attention_teams: Sequence[s
         counts[tuple(loc[i])] = counts.get(tuple(loc[i]), 0) + 1
     for i in np.flatnonzero(alive):
         crashed = counts[tuple(loc[i])] > 1
-        ax.add_patch(plt.Rectangle((loc[i][1] - 0.4, loc[i][0] - 0.4), 0.8, 0.8,
-                                   color="red" if crashed else "tab:blue"))
+        ax.add_patch(
+            plt.Rectangle((loc[i][1] - 0.4, loc[i][0] - 0.4), 0.8, 0.8, color="red" if crashed else "tab:blue")
+        )
         ax.text(loc[i][1], loc[i][0], str(i), ha="center", va="center", color="white", fontsize=6)
     if "agents" in attention_teams:
         xy = np.stack([loc[:, 1], loc[:, 0]], -1).astype(float)
@@ -249,8 +261,9 @@ def plot_curves(
     wall = curve_series(rows, WALL_KEY)
     if wall and np.all(np.isfinite(wall[0])):
         axes_x.append(("wall-clock seconds (compilation included)", wall))
-    fig, axes = plt.subplots(len(axes_x), len(present), figsize=(4.5 * len(present), 3.2 * len(axes_x)), dpi=100,
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        len(axes_x), len(present), figsize=(4.5 * len(present), 3.2 * len(axes_x)), dpi=100, squeeze=False
+    )
     for row_axes, (label, x) in zip(axes, axes_x):
         for ax, key in zip(row_axes, present):
             _curve_panel(ax, curve_series(rows, key), x, label)
@@ -263,8 +276,13 @@ def _curve_panel(ax: Any, series: dict[int, np.ndarray], x: dict[int, np.ndarray
     for i, y in series.items():
         xs = np.asarray(x.get(i, x.get(0, np.arange(1, len(y) + 1))))
         ok = np.isfinite(y)
-        ax.plot(xs[ok], np.asarray(y)[ok], lw=0.8, alpha=0.5 if len(series) > 1 else 1.0,
-                marker="." if ok.sum() < 30 else None)
+        ax.plot(
+            xs[ok],
+            np.asarray(y)[ok],
+            lw=0.8,
+            alpha=0.5 if len(series) > 1 else 1.0,
+            marker="." if ok.sum() < 30 else None,
+        )
     if len(series) > 1:
         stacked = np.stack(list(series.values()))
         with warnings.catch_warnings():  # a segment where every seed is NaN (no episode ended) stays NaN
@@ -290,7 +308,9 @@ def attention_and_distances(env: Any, trajectory: Any, team: str, agent: int = 0
     return att, norm
 
 
-def plot_attention_analysis(env: Any, trajectory: Any, team: str, path: str | os.PathLike, *, agent: int = 0, title: str = "") -> Path:
+def plot_attention_analysis(
+    env: Any, trajectory: Any, team: str, path: str | os.PathLike, *, agent: int = 0, title: str = ""
+) -> Path:
     """Fig. 3 (top): agent ``agent``'s attention to each teammate over an
     episode (top) and its normalised distance to each (bottom)."""
     plt = _plt()

@@ -39,10 +39,11 @@ from jax.sharding import NamedSharding, PartitionSpec
 import envs
 from sarnet_jax.evaluate import TJ_EVAL, EvalConfig, Policy, is_traffic_junction, reinforce_policy, td3_policy
 from sarnet_jax.sharding import env_shard_mesh, run_mesh, run_sharding
-from sarnet_jax.training import Checkpointer, RunResult, run as host_loop
+from sarnet_jax.training import Checkpointer, RunResult
+from sarnet_jax.training import run as host_loop
 from sarnet_jax.training.checkpoint import no_checkpoint_message
-from sarnet_jax.training.loop import prepare_run_dir, resume
 from sarnet_jax.training.config import INT32_MAX, Config, ConfigError, check_int
+from sarnet_jax.training.loop import prepare_run_dir, resume
 
 Tree = Any
 
@@ -220,13 +221,16 @@ def compiled(config: Config, num_seeds: int = 1, devices: int | None = None) -> 
     :func:`seed_devices`; it must divide ``num_seeds``)."""
     if _env_shards(config) > 1:  # the devices hold the environment shards, not seeds
         if devices not in (None, 1):
-            raise ValueError(f"compiled: a config with env_shards={_env_shards(config)} splits its environments, "
-                             f"not its seeds, over the devices; devices={devices} is not 1")
+            raise ValueError(
+                f"compiled: a config with env_shards={_env_shards(config)} splits its environments, "
+                f"not its seeds, over the devices; devices={devices} is not 1"
+            )
         devices = 1
     devices = seed_devices(num_seeds) if devices is None else devices
     if devices < 1 or num_seeds % devices or devices > jax.local_device_count():
-        raise ValueError(f"compiled: {num_seeds} seeds cannot be split evenly over {devices} of "
-                         f"{jax.local_device_count()} devices")
+        raise ValueError(
+            f"compiled: {num_seeds} seeds cannot be split evenly over {devices} of {jax.local_device_count()} devices"
+        )
     return _compiled(algo_of(config).name, config.to_json(), num_seeds > 1, devices)
 
 
@@ -241,8 +245,12 @@ def git_commit() -> str | None:
     """The repository's HEAD commit (None outside a git checkout)."""
     try:
         out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
-            text=True, timeout=10, check=True,
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
         )
         return out.stdout.strip() or None
     except (OSError, subprocess.SubprocessError):
@@ -258,7 +266,9 @@ def _read_run_json(path: Path) -> dict[str, Any]:
     try:
         meta = _read_json(path)
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise RunDirError(f"{path} is unreadable ({type(err).__name__}: {err}); restore it or use a new run directory") from err
+        raise RunDirError(
+            f"{path} is unreadable ({type(err).__name__}: {err}); restore it or use a new run directory"
+        ) from err
     if not isinstance(meta, dict):
         raise RunDirError(f"{path} is not a JSON object; restore it or use a new run directory")
     return meta
@@ -375,7 +385,9 @@ def train(
     if config_path.exists():
         stored = _read_config(config_path, type(config))
         if stored != config:
-            raise ConfigError(f"train: {config_path} holds a different config; resume with that config or use a new run directory")
+            raise ConfigError(
+                f"train: {config_path} holds a different config; resume with that config or use a new run directory"
+            )
     meta = _read_run_json(meta_path) if meta_path.exists() else {}
     if meta.get("seeds", list(seeds)) != list(seeds):
         raise ConfigError(f"train: {meta_path} was trained with seeds {meta['seeds']}, not {list(seeds)}")
@@ -386,13 +398,15 @@ def train(
             f"(checkpoint {done[-1]}); ask for at least {done[-1]} or use a new run directory"
         )
     out = prepare_run_dir(out, config)
-    meta.update({
-        "algo": a.name,
-        "seeds": list(seeds),
-        "command": " ".join(sys.argv),
-        "git_commit": git_commit(),
-        **(extra_meta or {}),
-    })
+    meta.update(
+        {
+            "algo": a.name,
+            "seeds": list(seeds),
+            "command": " ".join(sys.argv),
+            "git_commit": git_commit(),
+            **(extra_meta or {}),
+        }
+    )
     _write_json(meta_path, meta)
 
     comp = compiled(config, len(seeds))
@@ -422,11 +436,13 @@ def train(
         checkpointer.close()
     wall = time.time() - start_time
     env_steps = jax.device_get(result.runner_state.env_steps)
-    meta.update({
-        "wall_time_s": meta.get("wall_time_s", 0.0) + wall,
-        "segments_done": result.segments_done,
-        "env_steps_per_seed": int(jnp.max(jnp.asarray(env_steps))),
-    })
+    meta.update(
+        {
+            "wall_time_s": meta.get("wall_time_s", 0.0) + wall,
+            "segments_done": result.segments_done,
+            "env_steps_per_seed": int(jnp.max(jnp.asarray(env_steps))),
+        }
+    )
     _write_json(meta_path, meta)
     return TrainOutcome(out, config, seeds, result, wall)
 
@@ -502,8 +518,11 @@ def read_run_dir(run_dir: str | os.PathLike) -> tuple[dict[str, Any], Config]:
     if meta.get("algo") not in _ALGOS:
         raise RunDirError(f"{meta_path}: 'algo' must be one of {sorted(_ALGOS)}, got {meta.get('algo')!r}")
     seeds = meta.get("seeds")
-    if (not isinstance(seeds, list) or not seeds
-            or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= INT32_MAX for s in seeds)):
+    if (
+        not isinstance(seeds, list)
+        or not seeds
+        or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= INT32_MAX for s in seeds)
+    ):
         raise RunDirError(f"{meta_path}: 'seeds' must be a non-empty list of seeds, got {seeds!r}")
     return meta, _read_config(config_path, algo(meta["algo"]).config_cls)
 

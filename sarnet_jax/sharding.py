@@ -175,7 +175,8 @@ def run_mesh(devices: Sequence[jax.Device] | None = None) -> Mesh:
 
 
 _ENV_SHARDS_ON_DEVICES: contextvars.ContextVar[bool] = contextvars.ContextVar(
-    "sarnet_jax_env_shards_on_devices", default=True)
+    "sarnet_jax_env_shards_on_devices", default=True
+)
 
 
 @contextlib.contextmanager
@@ -289,8 +290,7 @@ def check_same_on_all_processes(what: str, values: Sequence[int]) -> None:
     if not np.all(gathered == gathered[0]):
         shown = "; ".join(f"process {i}: {tuple(int(v) for v in row)}" for i, row in enumerate(gathered))
         raise ValueError(
-            f"{what} differs between processes ({shown}); run the same command with the same "
-            "arguments on every process"
+            f"{what} differs between processes ({shown}); run the same command with the same arguments on every process"
         )
 
 

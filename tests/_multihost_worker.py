@@ -22,10 +22,10 @@ from sarnet_jax import sharding
 started = sharding.initialize()  # from the SARNET_* variables
 
 import jax  # noqa: E402
+from _sweep_toy import ToyConfig  # noqa: E402
 
 import sarnet_jax  # noqa: E402
 from sarnet_jax import sweep as sweep_mod  # noqa: E402
-from _sweep_toy import ToyConfig  # noqa: E402
 
 SPACE = {"lr": [0.02, 0.05, 0.1]}
 SEEDS = [0, 3]
@@ -66,8 +66,23 @@ def main() -> None:
             "budget": result.timing["memory_budget_bytes"],
         }
     # the documented launch: the same command, the same --out, on every process
-    sweep_mod.main(["--distributed", "--algo", "_sweep_toy:ToyConfig", "--grid", "lr=0.02,0.05,0.1",
-                    "--seeds", "0,3", "--metric", "loss", "--mode", "min", "--out", str(base / "cli")])
+    sweep_mod.main(
+        [
+            "--distributed",
+            "--algo",
+            "_sweep_toy:ToyConfig",
+            "--grid",
+            "lr=0.02,0.05,0.1",
+            "--seeds",
+            "0,3",
+            "--metric",
+            "loss",
+            "--mode",
+            "min",
+            "--out",
+            str(base / "cli"),
+        ]
+    )
     print("RESULT" + json.dumps(out), flush=True)
 
 

@@ -23,21 +23,63 @@ import pytest
 REPO = Path(__file__).resolve().parent.parent
 TIMEOUT = 420
 TINY_RMADDPG = json.dumps({"name": "rmaddpg", "kwargs": {"encoder_units": 8, "lstm_units": 8}})
-TINY_SARNET = json.dumps({"name": "sarnet", "kwargs": {"encoder_units": 8, "lstm_units": 8, "action_units": 8,
-                                                       "query_units": 4, "value_units": 4}})
+TINY_SARNET = json.dumps(
+    {
+        "name": "sarnet",
+        "kwargs": {"encoder_units": 8, "lstm_units": 8, "action_units": 8, "query_units": 4, "value_units": 4},
+    }
+)
 
 CASES = {
     # 9 epochs = 9 segments: the full budget is B's --segments 9
-    "reinforce_tj6": ["--env", "tj6", "--model", "rmaddpg", "--set", f"model={TINY_RMADDPG}",
-                      "--set", "num_envs=2", "--set", "updates_per_epoch=1", "--set", "num_epochs=9",
-                      "--set", "eval_envs=2"],
+    "reinforce_tj6": [
+        "--env",
+        "tj6",
+        "--model",
+        "rmaddpg",
+        "--set",
+        f"model={TINY_RMADDPG}",
+        "--set",
+        "num_envs=2",
+        "--set",
+        "updates_per_epoch=1",
+        "--set",
+        "num_epochs=9",
+        "--set",
+        "eval_envs=2",
+    ],
     # B: --env cooperative_navigation --model sarnet --budget ... --set critic_units=...
     # segments of 2 chunks x 2 steps x 2 envs = 8 env steps
-    "td3_sarnet_cn": ["--env", "cooperative_navigation", "--env-kwargs", '{"max_steps": 4}', "--model", "sarnet",
-                      "--budget", "72", "--set", "critic_units=8", "--set", f"model={TINY_SARNET}",
-                      "--set", "num_envs=2", "--set", "chunk_len=2", "--set", "update_every=2",
-                      "--set", "buffer_capacity=16", "--set", "learning_starts=4", "--set", "batch_size=2",
-                      "--set", "segment_chunks=2", "--set", "eval_envs=2"],
+    "td3_sarnet_cn": [
+        "--env",
+        "cooperative_navigation",
+        "--env-kwargs",
+        '{"max_steps": 4}',
+        "--model",
+        "sarnet",
+        "--budget",
+        "72",
+        "--set",
+        "critic_units=8",
+        "--set",
+        f"model={TINY_SARNET}",
+        "--set",
+        "num_envs=2",
+        "--set",
+        "chunk_len=2",
+        "--set",
+        "update_every=2",
+        "--set",
+        "buffer_capacity=16",
+        "--set",
+        "learning_starts=4",
+        "--set",
+        "batch_size=2",
+        "--set",
+        "segment_chunks=2",
+        "--set",
+        "eval_envs=2",
+    ],
 }
 COMMON = ["--checkpoint-every", "3", "--no-render", "--eval-envs", "2", "--eval-rounds", "1", "--no-progress"]
 
@@ -47,8 +89,9 @@ def cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     env.pop("SARNET_JAX_TRACEBACK", None)
     env.pop("XLA_FLAGS", None)  # one device, as a user's first run
-    return subprocess.run([sys.executable, "-m", "sarnet_jax", *args], cwd=cwd, env=env, capture_output=True,
-                          text=True, timeout=TIMEOUT)
+    return subprocess.run(
+        [sys.executable, "-m", "sarnet_jax", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=TIMEOUT
+    )
 
 
 def ok(result: subprocess.CompletedProcess) -> str:

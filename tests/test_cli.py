@@ -15,17 +15,38 @@ from sarnet_jax.algos.td3 import TD3Config, TeamModel
 from sarnet_jax.cli import main, parse_field_value, preset_names
 
 TINY_MODEL = json.dumps({"name": "rmaddpg", "kwargs": {"encoder_units": 8, "lstm_units": 8}})
-TINY_SARNET = json.dumps({
-    "name": "sarnet",
-    "kwargs": {"encoder_units": 8, "lstm_units": 8, "action_units": 8, "query_units": 4, "value_units": 4},
-})
+TINY_SARNET = json.dumps(
+    {
+        "name": "sarnet",
+        "kwargs": {"encoder_units": 8, "lstm_units": 8, "action_units": 8, "query_units": 4, "value_units": 4},
+    }
+)
 
 
 def _tj_train_args(run_dir: Path) -> list[str]:
     return [
-        "train", "--env", "tj6", "--model", "rmaddpg", "--run-dir", str(run_dir), "--no-progress",
-        "--set", "num_envs=3", "--set", "updates_per_epoch=2", "--set", "num_epochs=2", "--set", "eval_envs=2",
-        "--set", f"model={TINY_MODEL}", "--eval-envs", "3", "--eval-rounds", "2",
+        "train",
+        "--env",
+        "tj6",
+        "--model",
+        "rmaddpg",
+        "--run-dir",
+        str(run_dir),
+        "--no-progress",
+        "--set",
+        "num_envs=3",
+        "--set",
+        "updates_per_epoch=2",
+        "--set",
+        "num_epochs=2",
+        "--set",
+        "eval_envs=2",
+        "--set",
+        f"model={TINY_MODEL}",
+        "--eval-envs",
+        "3",
+        "--eval-rounds",
+        "2",
     ]
 
 
@@ -108,7 +129,9 @@ def test_help_presets_and_dispatch_errors(capsys):
     assert exc.value.code == 0
     assert "--preset" in capsys.readouterr().out
     names = preset_names()
-    assert names[:2] == ["quickstart", "quickstart_td3"] and "table1/cn6/sarnet" in names and "table2/tj20/ic3net" in names
+    assert (
+        names[:2] == ["quickstart", "quickstart_td3"] and "table1/cn6/sarnet" in names and "table2/tj20/ic3net" in names
+    )
     assert main(["train", "--list-presets"]) == 0
     assert "table2/pp12v4/sarnet" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="unknown table"):
@@ -123,10 +146,33 @@ def test_help_presets_and_dispatch_errors(capsys):
 def test_td3_train_eval_render_end_to_end(tmp_path, capsys):
     run_dir = tmp_path / "cn3"
     args = [
-        "train", "--env", "cooperative_navigation", "--env-kwargs", '{"num_agents": 3}', "--run-dir", str(run_dir),
-        "--set", "total_env_steps=160", "--set", "num_envs=4", "--set", "buffer_capacity=64",
-        "--set", "learning_starts=8", "--set", "batch_size=8", "--set", "segment_chunks=1",
-        "--set", "critic_units=16", "--set", f"model={TINY_SARNET}", "--eval-envs", "4", "--eval-rounds", "1",
+        "train",
+        "--env",
+        "cooperative_navigation",
+        "--env-kwargs",
+        '{"num_agents": 3}',
+        "--run-dir",
+        str(run_dir),
+        "--set",
+        "total_env_steps=160",
+        "--set",
+        "num_envs=4",
+        "--set",
+        "buffer_capacity=64",
+        "--set",
+        "learning_starts=8",
+        "--set",
+        "batch_size=8",
+        "--set",
+        "segment_chunks=1",
+        "--set",
+        "critic_units=16",
+        "--set",
+        f"model={TINY_SARNET}",
+        "--eval-envs",
+        "4",
+        "--eval-rounds",
+        "1",
         "--no-progress",
     ]
     assert main(args) == 0

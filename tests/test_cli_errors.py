@@ -34,8 +34,9 @@ def _env() -> dict[str, str]:
 def cli(*args: str, cwd: Path, code: str | None = None) -> subprocess.CompletedProcess:
     """``python -m sarnet_jax ARGS`` (or ``python -c CODE ARGS``) in ``cwd``."""
     head = ["-c", code] if code is not None else ["-m", "sarnet_jax"]
-    return subprocess.run([sys.executable, *head, *args], cwd=cwd, env=_env(), capture_output=True, text=True,
-                          timeout=TIMEOUT)
+    return subprocess.run(
+        [sys.executable, *head, *args], cwd=cwd, env=_env(), capture_output=True, text=True, timeout=TIMEOUT
+    )
 
 
 def assert_error(result: subprocess.CompletedProcess, status: int, *fragments: str, only_line: bool = True) -> str:
@@ -73,8 +74,14 @@ def _tiny_reinforce_run_dir(path: Path, *, checkpoints: tuple[int, ...] = ()) ->
     from sarnet_jax.algos.reinforce import ReinforceConfig
     from sarnet_jax.algos.td3 import TeamModel
 
-    config = ReinforceConfig(env="tj6", model=TeamModel.from_dict(json.loads(TINY_MODEL)), num_envs=3,
-                             updates_per_epoch=2, num_epochs=2, eval_envs=2)
+    config = ReinforceConfig(
+        env="tj6",
+        model=TeamModel.from_dict(json.loads(TINY_MODEL)),
+        num_envs=3,
+        updates_per_epoch=2,
+        num_epochs=2,
+        eval_envs=2,
+    )
     path.mkdir(parents=True)
     (path / "config.json").write_text(config.to_json())
     (path / "run.json").write_text(json.dumps({"algo": "reinforce", "seeds": [0]}))
@@ -97,7 +104,9 @@ def test_budget_zero_is_rejected_not_replaced_by_the_default(cwd):
 
 def test_env_kwargs_reach_a_preset(cwd):
     # num_agents=4 is not a size cooperative navigation accepts: the error proves it was applied
-    result = cli("train", "--preset", "table1/cn6/sarnet", "--env-kwargs", '{"num_agents": 4}', "--run-dir", "r", cwd=cwd)
+    result = cli(
+        "train", "--preset", "table1/cn6/sarnet", "--env-kwargs", '{"num_agents": 4}', "--run-dir", "r", cwd=cwd
+    )
     assert_error(result, 2, "invalid configuration", "num_agents")
     assert_not_trained(result)
     assert not (cwd / "r").exists()
@@ -107,18 +116,35 @@ def test_env_kwargs_are_merged_into_the_preset_config():
     from sarnet_jax.cli import build_config, build_parser
 
     parser = build_parser()
-    config, name = build_config(parser.parse_args(
-        ["train", "--preset", "table1/cn6/sarnet", "--env-kwargs", '{"num_agents": 10}']))
+    config, name = build_config(
+        parser.parse_args(["train", "--preset", "table1/cn6/sarnet", "--env-kwargs", '{"num_agents": 10}'])
+    )
     assert name == "table1_cn6_sarnet" and dict(config.env_kwargs) == {"num_agents": 10}
     config, _ = build_config(parser.parse_args(["train", "--env-kwargs", '{"num_agents": 6}']))
     # merged into the quickstart's
-    assert dict(config.env_kwargs) == {"num_agents": 6, "occupancy_penalty": 0.0, "discrete_actions": True,
-                                       "coverage_weight": 1.0}
-    config, _ = build_config(parser.parse_args(["train", "--preset", "table2/tj6/sarnet",
-                                                "--env-kwargs", '{"max_steps": 30}']))
+    assert dict(config.env_kwargs) == {
+        "num_agents": 6,
+        "occupancy_penalty": 0.0,
+        "discrete_actions": True,
+        "coverage_weight": 1.0,
+    }
+    config, _ = build_config(
+        parser.parse_args(["train", "--preset", "table2/tj6/sarnet", "--env-kwargs", '{"max_steps": 30}'])
+    )
     assert dict(config.env_kwargs) == {"max_steps": 30}
-    config, _ = build_config(parser.parse_args(["train", "--preset", "quickstart_td3", "--env-kwargs", '{"num_agents": 6}',
-                                                "--set", 'env_kwargs={"num_agents": 10}']))
+    config, _ = build_config(
+        parser.parse_args(
+            [
+                "train",
+                "--preset",
+                "quickstart_td3",
+                "--env-kwargs",
+                '{"num_agents": 6}',
+                "--set",
+                'env_kwargs={"num_agents": 10}',
+            ]
+        )
+    )
     assert dict(config.env_kwargs) == {"num_agents": 10}  # --set applies last
 
 
@@ -210,8 +236,9 @@ def test_a_run_directory_without_checkpoints(cwd):
 def test_all_checkpoints_unreadable_is_a_run_failure(cwd):
     _tiny_reinforce_run_dir(cwd / "run", checkpoints=(2,))
     # orbax and the fallback warn about the damaged step on stderr; the error itself is one line
-    assert_error(cli("eval", "run", "--envs", "2", "--rounds", "1", cwd=cwd), 1, "no readable checkpoint",
-                 only_line=False)
+    assert_error(
+        cli("eval", "run", "--envs", "2", "--rounds", "1", cwd=cwd), 1, "no readable checkpoint", only_line=False
+    )
 
 
 _PATCHED_TRAIN = """
@@ -227,7 +254,9 @@ def failing_train(*args, **kwargs):
         raise NonFiniteMetricError("non-finite metrics in segment 3: loss/critic=nan. Training stopped; "
                                    "this segment's state was not checkpointed, the last good checkpoint is kept.")
     if KIND == "checkpoint":
-        raise CheckpointError("no readable checkpoint in /x/checkpoints; tried steps [9, 6]:\\n  step 9: bad\\n  step 6: bad")
+        raise CheckpointError(
+            "no readable checkpoint in /x/checkpoints; tried steps [9, 6]:\\n  step 9: bad\\n  step 6: bad"
+        )
     raise OSError(28, "No space left on device")
 
 runs.train = failing_train
@@ -236,11 +265,14 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
-@pytest.mark.parametrize("kind, fragment", [
-    ("nan", "non-finite metrics in segment 3"),
-    ("checkpoint", "no readable checkpoint"),
-    ("oserror", "No space left on device"),
-])
+@pytest.mark.parametrize(
+    "kind, fragment",
+    [
+        ("nan", "non-finite metrics in segment 3"),
+        ("checkpoint", "no readable checkpoint"),
+        ("oserror", "No space left on device"),
+    ],
+)
 def test_run_failures_during_training_exit_1_with_one_line(cwd, kind, fragment):
     """The NaN guard's stop, unreadable checkpoints on resume and I/O errors
     (``runs.train`` replaced by one that raises, so nothing is compiled)."""
@@ -252,15 +284,46 @@ def test_run_failures_during_training_exit_1_with_one_line(cwd, kind, fragment):
 @pytest.mark.slow
 def test_the_nan_guard_stop_end_to_end(cwd):
     """A real REINFORCE run whose learning rate overflows the loss (about 30 s)."""
-    result = cli("train", "--env", "tj6", "--model", "rmaddpg", "--run-dir", "r", "--no-progress", "--no-eval",
-                 "--no-render", "--set", "num_envs=3", "--set", "updates_per_epoch=2", "--set", "num_epochs=2",
-                 "--set", "eval_envs=2", "--set", f"model={TINY_MODEL}", "--set", "learning_rate=1e30", cwd=cwd)
+    result = cli(
+        "train",
+        "--env",
+        "tj6",
+        "--model",
+        "rmaddpg",
+        "--run-dir",
+        "r",
+        "--no-progress",
+        "--no-eval",
+        "--no-render",
+        "--set",
+        "num_envs=3",
+        "--set",
+        "updates_per_epoch=2",
+        "--set",
+        "num_epochs=2",
+        "--set",
+        "eval_envs=2",
+        "--set",
+        f"model={TINY_MODEL}",
+        "--set",
+        "learning_rate=1e30",
+        cwd=cwd,
+    )
     assert_error(result, 1, "non-finite metrics", "Training stopped")
 
 
 # ----------------------------------------------- item 4: validated before compiling
-@pytest.mark.parametrize("option, value", [("--checkpoint-every", "0"), ("--segments", "-1"), ("--segments", "0"),
-                                           ("--eval-envs", "0"), ("--eval-rounds", "-2"), ("--seed", "-1")])
+@pytest.mark.parametrize(
+    "option, value",
+    [
+        ("--checkpoint-every", "0"),
+        ("--segments", "-1"),
+        ("--segments", "0"),
+        ("--eval-envs", "0"),
+        ("--eval-rounds", "-2"),
+        ("--seed", "-1"),
+    ],
+)
 def test_bad_train_options_are_rejected_before_anything_runs(cwd, option, value):
     result = cli("train", option, value, "--run-dir", "r", cwd=cwd)
     assert_error(result, 2, option, f"got {value}")
@@ -283,11 +346,22 @@ def test_runs_train_checks_before_writing(tmp_path):
     from sarnet_jax.algos.td3 import TD3Config
     from sarnet_jax.training.config import ConfigError
 
-    config = TD3Config(num_envs=4, buffer_capacity=64, learning_starts=8, batch_size=8, segment_chunks=1,
-                       total_env_steps=160, critic_units=16)
+    config = TD3Config(
+        num_envs=4,
+        buffer_capacity=64,
+        learning_starts=8,
+        batch_size=8,
+        segment_chunks=1,
+        total_env_steps=160,
+        critic_units=16,
+    )
     run = tmp_path / "r"
-    for kwargs, match in [(dict(seeds=()), "seeds"), (dict(seeds=(-1,)), "seeds"),
-                          (dict(num_segments=0), "num_segments"), (dict(checkpoint_every=0), "checkpoint_every")]:
+    for kwargs, match in [
+        (dict(seeds=()), "seeds"),
+        (dict(seeds=(-1,)), "seeds"),
+        (dict(num_segments=0), "num_segments"),
+        (dict(checkpoint_every=0), "checkpoint_every"),
+    ]:
         with pytest.raises(ConfigError, match=match):
             runs.train(config, run, progress=False, **kwargs)
     assert not run.exists()
@@ -301,12 +375,18 @@ def test_runs_train_checks_before_writing(tmp_path):
 
 
 # ------------------------------------------------------- item 7: int32 and numpy
-@pytest.mark.parametrize("args, fragment", [
-    (["--budget", str(2**31)], "--budget"),
-    (["--set", f"num_envs={2**31}"], "num_envs must be <= 2147483647"),
-    (["--preset", "quickstart_td3", "--set", f"total_env_steps={3 * 10**9}"], "total_env_steps must be <= 2147483647"),
-    (["--seed", str(2**31 - 1), "--seeds", "2"], "--seed"),
-])
+@pytest.mark.parametrize(
+    "args, fragment",
+    [
+        (["--budget", str(2**31)], "--budget"),
+        (["--set", f"num_envs={2**31}"], "num_envs must be <= 2147483647"),
+        (
+            ["--preset", "quickstart_td3", "--set", f"total_env_steps={3 * 10**9}"],
+            "total_env_steps must be <= 2147483647",
+        ),
+        (["--seed", str(2**31 - 1), "--seeds", "2"], "--seed"),
+    ],
+)
 def test_sizes_beyond_int32_are_rejected(cwd, args, fragment):
     result = cli("train", *args, "--run-dir", "r", cwd=cwd)
     assert_error(result, 2, fragment)
@@ -319,9 +399,17 @@ def test_numpy_scalars_are_accepted_and_stored_as_python_scalars():
     from sarnet_jax.evaluate import EvalConfig
     from sarnet_jax.training.config import ConfigError, check_float, check_int
 
-    config = TD3Config(num_envs=np.int64(4), buffer_capacity=np.int32(64), learning_starts=np.uint16(8),
-                       batch_size=8, segment_chunks=1, total_env_steps=np.int64(160), gamma=np.float32(0.5),
-                       prioritized=np.bool_(False), env_kwargs={"num_agents": np.int64(3)})
+    config = TD3Config(
+        num_envs=np.int64(4),
+        buffer_capacity=np.int32(64),
+        learning_starts=np.uint16(8),
+        batch_size=8,
+        segment_chunks=1,
+        total_env_steps=np.int64(160),
+        gamma=np.float32(0.5),
+        prioritized=np.bool_(False),
+        env_kwargs={"num_agents": np.int64(3)},
+    )
     assert type(config.num_envs) is int and type(config.gamma) is float and type(config.prioritized) is bool
     assert type(config.env_kwargs["num_agents"]) is int
     assert TD3Config.from_json(config.to_json()) == config
@@ -329,8 +417,13 @@ def test_numpy_scalars_are_accepted_and_stored_as_python_scalars():
     assert EvalConfig(num_envs=np.int64(3), num_rounds=np.int32(1)).num_episodes == 3
     assert check_int(np.int64(3), "n") == 3 and type(check_int(np.int64(3), "n")) is int
     assert check_float(np.float32(0.5), "x") == 0.5
-    for bad, match in [(2**31, "<= 2147483647"), (np.int64(2**40), "<= 2147483647"), (3.0, "must be an int"),
-                       (np.bool_(True), "must be an int"), (np.float64(3.0), "must be an int")]:
+    for bad, match in [
+        (2**31, "<= 2147483647"),
+        (np.int64(2**40), "<= 2147483647"),
+        (3.0, "must be an int"),
+        (np.bool_(True), "must be an int"),
+        (np.float64(3.0), "must be an int"),
+    ]:
         with pytest.raises(ConfigError, match=match):
             check_int(bad, "n")
     with pytest.raises(ConfigError, match="finite"):
@@ -357,8 +450,9 @@ def test_overrides_apply_before_one_validation():
 
     with deferred_validation():
         config = TD3Config(num_envs=0)  # invalid on its own
-        config = config.replace(num_envs=4, buffer_capacity=64, learning_starts=8, batch_size=8, segment_chunks=1,
-                                total_env_steps=160)
+        config = config.replace(
+            num_envs=4, buffer_capacity=64, learning_starts=8, batch_size=8, segment_chunks=1, total_env_steps=160
+        )
     assert validate_all(config) is config
     with deferred_validation():
         bad = TD3Config(chunk_len=7)
@@ -390,6 +484,18 @@ def test_jaxmarl_readme_command_passes_validation(cwd):
     what then stops it, before compiling (a bad chunk_len is checked in process
     above)."""
     (cwd / "a_file").write_text("")
-    result = cli("train", "--env", "jaxmarl", "--env-kwargs", JAXMARL_KWARGS, "--model", "rmaddpg",
-                 "--set", "chunk_len=5", "--run-dir", "a_file/r", cwd=cwd)
+    result = cli(
+        "train",
+        "--env",
+        "jaxmarl",
+        "--env-kwargs",
+        JAXMARL_KWARGS,
+        "--model",
+        "rmaddpg",
+        "--set",
+        "chunk_len=5",
+        "--run-dir",
+        "a_file/r",
+        cwd=cwd,
+    )
     assert_error(result, 2, "--run-dir")

@@ -25,8 +25,8 @@ from sarnet_jax.evaluate import (
     record_episode,
     run_episodes,
 )
-from sarnet_jax.seed_stats import aggregate_seeds, format_ci, t_quantile_975
 from sarnet_jax.models.base import Model, ModelOutput
+from sarnet_jax.seed_stats import aggregate_seeds, format_ci, t_quantile_975
 
 
 # ----------------------------------------------------------- probe setup
@@ -215,7 +215,8 @@ def test_cooperative_navigation_reward_identity_and_seed_vmap(cn3):
     # benchmark reward = -(min_dist + collisions) exactly, per sample
     np.testing.assert_allclose(
         np.asarray(both["agents/reward"]),
-        -(np.asarray(both["agents/min_dist"]) + np.asarray(both["agents/collisions"])), rtol=1e-5,
+        -(np.asarray(both["agents/min_dist"]) + np.asarray(both["agents/collisions"])),
+        rtol=1e-5,
     )
     # truncation toward zero can only shrink the magnitude of a non-positive sum
     assert np.all(np.asarray(both["agents/reward@int"]) >= np.asarray(both["agents/reward"]) - 1e-4)

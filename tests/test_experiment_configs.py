@@ -68,7 +68,8 @@ def test_ppo_cells_are_the_quickstart_preset_next_to_table1():
     assert c == configs.fast_ppo_config({"num_agents": 10}, "tarmac", budget=configs.DEFAULT_BUDGETS["ppo"])
     # the quickstart is this table's preset on N = 3, its environments in one shard per core
     assert configs.quickstart_config() == configs.fast_ppo_config(
-        configs.QUICKSTART_ENV, "sarnet", budget=configs.QUICKSTART_BUDGET).replace(env_shards=2)
+        configs.QUICKSTART_ENV, "sarnet", budget=configs.QUICKSTART_BUDGET
+    ).replace(env_shards=2)
     quick = configs.cells("ppo", quick=True, models=("commnet",))
     assert all(q.config.num_envs == 4 and q.config.num_epochs == 2 for q in quick)
 
@@ -93,8 +94,11 @@ def test_memory_ablation_and_quick_mode():
     assert "memory" not in full.config.model.kwargs and ablated.config.model.kwargs["memory"] is False
     # the full model is table1's cn6/sarnet exactly (the memory unit is SARNet's default)
     assert full.config == next(c for c in configs.cells("table1") if c.name == "cn6/sarnet").config.replace(
-        total_env_steps=full.config.total_env_steps, segment_chunks=full.config.segment_chunks,
-        learning_starts=full.config.learning_starts, buffer_capacity=full.config.buffer_capacity)
+        total_env_steps=full.config.total_env_steps,
+        segment_chunks=full.config.segment_chunks,
+        learning_starts=full.config.learning_starts,
+        buffer_capacity=full.config.buffer_capacity,
+    )
     quick = configs.cells("table1", quick=True, models=("sarnet",))
     assert [c.name for c in quick] == ["cn6/sarnet", "cn10/sarnet"]
     assert quick[0].eval.num_episodes == 4
@@ -114,8 +118,12 @@ def test_markdown_marks_unknown_paper_numbers():
     cells = configs.cells("memory")
     agg = {key: {"mean": -1.5, "std": 0.1, "ci95": 0.2, "n": 3} for _, key in cells[0].columns}
     results = {
-        "table": "memory", "command": "python -m experiments.memory", "git_commit": "abc", "date": "d",
-        "seeds": [0, 1, 2], "quick": False,
+        "table": "memory",
+        "command": "python -m experiments.memory",
+        "git_commit": "abc",
+        "date": "d",
+        "seeds": [0, 1, 2],
+        "quick": False,
         "cells": {cells[0].name: {"aggregate": agg, "train_wall_time_s": 60.0}},
     }
     text = markdown(results, cells)
@@ -129,8 +137,15 @@ def test_markdown_puts_int_truncated_columns_next_to_the_paper():
     for i, (_, key) in enumerate(cells[0].columns):
         agg[key] = {"mean": -100.0 - i, "std": 1.0, "ci95": 2.0, "n": 2}
         agg[f"{key}@int"] = {"mean": -10.0 - i, "std": 1.0, "ci95": 2.0, "n": 2}
-    results = {"table": "table1", "command": "c", "git_commit": "abc", "date": "d", "seeds": [0, 1],
-               "quick": False, "cells": {"cn6/sarnet": {"aggregate": agg, "train_wall_time_s": 1.0}}}
+    results = {
+        "table": "table1",
+        "command": "c",
+        "git_commit": "abc",
+        "date": "d",
+        "seeds": [0, 1],
+        "quick": False,
+        "cells": {"cn6/sarnet": {"aggregate": agg, "train_wall_time_s": 1.0}},
+    }
     text = markdown(results, cells)
     header = next(line for line in text.splitlines() if line.startswith("| cell |"))
     assert "| Reward (int) | Reward (paper) | Reward | Coll. (int) |" in header
@@ -155,8 +170,15 @@ def test_render_rewrites_the_table_and_keeps_hand_written_notes(tmp_path):
 
     cells = configs.cells("memory")
     agg = {key: {"mean": -1.5, "std": 0.1, "ci95": 0.2, "n": 3} for _, key in cells[0].columns}
-    results = {"table": "memory", "command": "c", "git_commit": "abc", "date": "d", "seeds": [0], "quick": False,
-               "cells": {cells[0].name: {"aggregate": agg, "train_wall_time_s": 60.0}}}
+    results = {
+        "table": "memory",
+        "command": "c",
+        "git_commit": "abc",
+        "date": "d",
+        "seeds": [0],
+        "quick": False,
+        "cells": {cells[0].name: {"aggregate": agg, "train_wall_time_s": 60.0}},
+    }
     (tmp_path / "results.json").write_text(json.dumps(results))
     (tmp_path / "README.md").write_text("# old\n\nNotes:\n- generated\nHow it was made: by hand.\n")
     render(tmp_path)
@@ -173,13 +195,25 @@ def _fake_run(path, table, cell_names, *, budget, command, quick=False):
     from experiments.tables import _provenance
 
     cells = {c.name: c for c in configs.cells(table, budget=budget)}
-    results = {"table": table, "command": command, "git_commit": "abc", "date": "d", "seeds": [0, 1],
-               "quick": quick, "cells": {}}
+    results = {
+        "table": table,
+        "command": command,
+        "git_commit": "abc",
+        "date": "d",
+        "seeds": [0, 1],
+        "quick": quick,
+        "cells": {},
+    }
     for i, name in enumerate(cell_names):
         agg = {key: {"mean": -float(i + 1), "std": 0.1, "ci95": 0.2, "n": 2} for _, key in cells[name].columns}
-        results["cells"][name] = {"aggregate": agg, "train_wall_time_s": 60.0, "budget_env_steps": budget,
-                                  "config": cells[name].config.to_dict(), "label": cells[name].label,
-                                  "algo": cells[name].algo}
+        results["cells"][name] = {
+            "aggregate": agg,
+            "train_wall_time_s": 60.0,
+            "budget_env_steps": budget,
+            "config": cells[name].config.to_dict(),
+            "label": cells[name].label,
+            "algo": cells[name].algo,
+        }
     results["parts"] = [_provenance(results) | {"cells": list(cell_names)}]
     path.mkdir(parents=True)
     (path / "results.json").write_text(json.dumps(results))
@@ -190,7 +224,8 @@ def _fake_run(path, table, cell_names, *, budget, command, quick=False):
         (path / "runs" / slug / "checkpoints").mkdir(parents=True)
         (path / "runs" / slug / "metrics.csv").write_text(
             "segment,env_steps,return/agents,loss/critic,loss/actor\n"
-            + "".join(f"{i},{100 * i},{'nan' if i % 2 else -i},{1 / i},{i}\n" for i in range(1, 6)))
+            + "".join(f"{i},{100 * i},{'nan' if i % 2 else -i},{1 / i},{i}\n" for i in range(1, 6))
+        )
     return path
 
 
@@ -223,7 +258,10 @@ def test_merge_combines_parts_keeps_provenance_and_reuses_shared_cells(tmp_path)
     # a later source replaces a cell: the earlier part no longer claims it
     a2 = _fake_run(tmp_path / "a2", "table1", ["cn6/sarnet"], budget=50_000, command="cmd-a2")
     again = merge(tmp_path / "again", [a, b, a2])
-    assert [(p["command"], p["cells"]) for p in again["parts"]] == [("cmd-b", ["cn10/tarmac"]), ("cmd-a2", ["cn6/sarnet"])]
+    assert [(p["command"], p["cells"]) for p in again["parts"]] == [
+        ("cmd-b", ["cn10/tarmac"]),
+        ("cmd-a2", ["cn6/sarnet"]),
+    ]
     assert again["cells"]["cn6/sarnet"]["budget_env_steps"] == 50_000
     q = _fake_run(tmp_path / "q", "table1", ["cn6/tarmac"], budget=20_000, command="q", quick=True)
     with pytest.raises(ValueError, match="quick"):
@@ -233,8 +271,15 @@ def test_merge_combines_parts_keeps_provenance_and_reuses_shared_cells(tmp_path)
 def test_markdown_of_a_partial_table_has_no_empty_group_and_only_its_cells_notes():
     cells = configs.cells("fast")
     agg = {key: {"mean": -2.0, "std": 0.1, "ci95": 0.2, "n": 2} for _, key in cells[0].columns}
-    results = {"table": "fast", "command": "c", "git_commit": "abc", "date": "d", "seeds": [0, 1],
-               "quick": False, "cells": {"cn6/sarnet": {"aggregate": agg, "train_wall_time_s": 1.0}}}
+    results = {
+        "table": "fast",
+        "command": "c",
+        "git_commit": "abc",
+        "date": "d",
+        "seeds": [0, 1],
+        "quick": False,
+        "cells": {"cn6/sarnet": {"aggregate": agg, "train_wall_time_s": 1.0}},
+    }
     text = markdown(results, cells)
     assert "| CN N=6 SARNet (fast) |" in text and "# captures" not in text  # no predator-prey table
     assert "trained on the benchmark reward" in text and "prey: CommNet" not in text
@@ -243,8 +288,12 @@ def test_markdown_of_a_partial_table_has_no_empty_group_and_only_its_cells_notes
 def test_quickstart_is_the_fast_ppo_preset_on_discrete_cn3():
     q = configs.quickstart_config()
     assert q.update == "ppo" and q.env == "cooperative_navigation"
-    assert dict(q.env_kwargs) == {"discrete_actions": True, "occupancy_penalty": 0.0, "coverage_weight": 1.0,
-                                  "num_agents": 3}
+    assert dict(q.env_kwargs) == {
+        "discrete_actions": True,
+        "occupancy_penalty": 0.0,
+        "coverage_weight": 1.0,
+        "num_agents": 3,
+    }
     assert dict(q.model.kwargs) == configs.QUICKSTART_MODEL
     assert configs.QUICKSTART_MODEL == {**configs.FAST_MODEL, "memory_keep": 1.0, "read_keep": 1.0, "memory_clip": 10.0}
     assert "memory_clip" not in configs.fast_ppo_config({"num_agents": 3}, "tarmac", budget=64_000).model.kwargs

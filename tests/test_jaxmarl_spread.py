@@ -11,12 +11,11 @@ import math
 import textwrap
 
 import numpy as np
-
 import pytest
 
 from experiments import configs, jaxmarl_mappo, jaxmarl_spread
 
-FAKE_BASELINE = '''
+FAKE_BASELINE = """
 import hydra, wandb
 import jax, jax.numpy as jnp
 from omegaconf import OmegaConf
@@ -33,7 +32,7 @@ def make_train(config):
             return count + 1, None
         return jax.lax.scan(step, 0, None, updates)[0]
     return train
-'''
+"""
 
 
 @pytest.fixture
@@ -76,10 +75,20 @@ def test_returns_at_equal_wall_clock_and_the_report(tmp_path):
     curve = jaxmarl_spread.our_curve(ours_rows)
     assert jaxmarl_spread.at_time(curve, 35.0) == pytest.approx(-48.0)  # the points at 10, 20, 30 s
     assert math.isnan(jaxmarl_spread.at_time(curve, 5.0))
-    mappo = {"config": {"SEED": 0, "NUM_ENVS": 2, "NUM_STEPS": 5}, "jaxmarl_commit": "abc", "wall_time_s": 50.0,
-             "curve": [{"env_steps": 10.0 * i, "wall_s": 12.0 * i, "returns": -60.0 + i} for i in range(1, 5)]}
-    results = {"command": "cmd", "git_commit": "def", "date": "today", "machine": "test",
-               "ours": [{"seed": 0, "wall_time_s": 60.0, "curve": curve}], "mappo": [mappo]}
+    mappo = {
+        "config": {"SEED": 0, "NUM_ENVS": 2, "NUM_STEPS": 5},
+        "jaxmarl_commit": "abc",
+        "wall_time_s": 50.0,
+        "curve": [{"env_steps": 10.0 * i, "wall_s": 12.0 * i, "returns": -60.0 + i} for i in range(1, 5)],
+    }
+    results = {
+        "command": "cmd",
+        "git_commit": "def",
+        "date": "today",
+        "machine": "test",
+        "ours": [{"seed": 0, "wall_time_s": 60.0, "curve": curve}],
+        "mappo": [mappo],
+    }
     text = jaxmarl_spread.markdown(results)
     assert "| 50 | -46.00 | -57.00 |" in text  # the last 3 points up to the shorter run's end
     jaxmarl_spread.plot(results, tmp_path / "curves.png")
@@ -107,10 +116,11 @@ def test_mappo_actor_evaluation_is_the_per_agent_episode_return():
     no-op for the others (its logits read the agent from the observation
     batch layout): the evaluation equals a plain step loop with those actions."""
     jaxmarl = pytest.importorskip("jaxmarl")
+    import types
+
     import distrax
     import jax
     import jax.numpy as jnp
-    import types
 
     episodes = 4
 
@@ -126,8 +136,9 @@ def test_mappo_actor_evaluation_is_the_per_agent_episode_return():
 
     config = {"ENV_NAME": "MPE_simple_spread_v3", "ENV_KWARGS": {}, "GRU_HIDDEN_DIM": 8}
     key = jax.random.PRNGKey(7)
-    got = jaxmarl_mappo.evaluate_actor(types.SimpleNamespace(ActorRNN=FixedActor), config, None, key,
-                                       episodes=episodes, greedy=True)
+    got = jaxmarl_mappo.evaluate_actor(
+        types.SimpleNamespace(ActorRNN=FixedActor), config, None, key, episodes=episodes, greedy=True
+    )
     env = jaxmarl.make("MPE_simple_spread_v3")
     key_reset, key_run = jax.random.split(key)
     _, state = jax.vmap(env.reset)(jax.random.split(key_reset, episodes))

@@ -38,23 +38,31 @@ def _launch(scratch: Path) -> list[tuple[int, str, str]]:
     port = _free_port()
     base = dict(os.environ)
     base.pop("XLA_FLAGS", None)  # exactly two devices per process, whatever the suite runs with
-    base.update({
-        "JAX_PLATFORMS": "cpu",
-        "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
-        "JAX_CPU_COLLECTIVES_IMPLEMENTATION": "gloo",
-        "SARNET_COORDINATOR": f"127.0.0.1:{port}",
-        "SARNET_NUM_PROCESSES": str(NUM_PROCESSES),
-        "PYTHONPATH": os.pathsep.join([str(TESTS), str(TESTS.parent), base.get("PYTHONPATH", "")]),
-    })
+    base.update(
+        {
+            "JAX_PLATFORMS": "cpu",
+            "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+            "JAX_CPU_COLLECTIVES_IMPLEMENTATION": "gloo",
+            "SARNET_COORDINATOR": f"127.0.0.1:{port}",
+            "SARNET_NUM_PROCESSES": str(NUM_PROCESSES),
+            "PYTHONPATH": os.pathsep.join([str(TESTS), str(TESTS.parent), base.get("PYTHONPATH", "")]),
+        }
+    )
     procs = []
     try:
         for pid in range(NUM_PROCESSES):
             env = dict(base, SARNET_PROCESS_ID=str(pid))
-            procs.append(subprocess.Popen(
-                [sys.executable, str(TESTS / "_multihost_worker.py"), str(scratch)],
-                env=env, cwd=scratch, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                start_new_session=True,  # its own process group: a timeout kills it and its children only
-            ))
+            procs.append(
+                subprocess.Popen(
+                    [sys.executable, str(TESTS / "_multihost_worker.py"), str(scratch)],
+                    env=env,
+                    cwd=scratch,
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                    start_new_session=True,  # its own process group: a timeout kills it and its children only
+                )
+            )
         deadline = time.monotonic() + TIMEOUT_S
         results = []
         for p in procs:
@@ -80,7 +88,7 @@ def two_processes(tmp_path_factory):
     parsed = []
     for _, stdout, _ in results:
         line = next(ln for ln in stdout.splitlines() if ln.startswith("RESULT"))
-        parsed.append(json.loads(line[len("RESULT"):]))
+        parsed.append(json.loads(line[len("RESULT") :]))
     return scratch, results, parsed
 
 
@@ -88,10 +96,10 @@ def two_processes(tmp_path_factory):
 def single_process():
     """The same sweep in this (single) process, on one device."""
     import jax
-
-    import sarnet_jax
     from _multihost_worker import SEEDS, SPACE
     from _sweep_toy import ToyConfig
+
+    import sarnet_jax
 
     return sarnet_jax.sweep.sweep(ToyConfig(), SPACE, SEEDS, metric="loss", mode="min", devices=jax.devices()[:1])
 
@@ -121,7 +129,9 @@ def test_different_arguments_per_process_are_an_error_not_a_hang(two_processes):
     _, _, parsed = two_processes
     for r in parsed:
         assert r["mismatch_error"] is not None
-        assert r["mismatch_error"].startswith("sweep: the plan (") and "differs between processes" in r["mismatch_error"]
+        assert (
+            r["mismatch_error"].startswith("sweep: the plan (") and "differs between processes" in r["mismatch_error"]
+        )
         assert "same arguments on every process" in r["mismatch_error"]
 
 
@@ -130,8 +140,13 @@ def test_gathered_result_equals_the_single_process_sweep(two_processes, single_p
     for r in parsed:  # every process holds the whole result
         for name in ("one_call", "split", "uneven_budget"):
             for metric in ("loss", "w_err"):
-                np.testing.assert_allclose(r[name][metric], single_process.metrics[metric], rtol=1e-6, atol=1e-7,
-                                           err_msg=f"process {r['process_index']} {name} {metric}")
+                np.testing.assert_allclose(
+                    r[name][metric],
+                    single_process.metrics[metric],
+                    rtol=1e-6,
+                    atol=1e-7,
+                    err_msg=f"process {r['process_index']} {name} {metric}",
+                )
             assert r[name]["order"] == single_process.order
 
 

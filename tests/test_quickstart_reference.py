@@ -39,8 +39,14 @@ def test_quickstart_script_writes_results_and_the_cli_compares_with_them(tmp_pat
 
 def test_cli_comparison_reads_the_committed_layout(tmp_path, capsys, monkeypatch):
     agg = lambda m: {k: {"mean": m, "std": 0.0, "ci95": 0.0, "n": 3} for k in quickstart.COMPARED}  # noqa: E731
-    (tmp_path / "results.json").write_text(json.dumps(
-        {"random": {"aggregate": agg(-300.0)}, "reference": {"aggregate": agg(-20.0), "env_steps_per_seed": 400_000}}))
+    (tmp_path / "results.json").write_text(
+        json.dumps(
+            {
+                "random": {"aggregate": agg(-300.0)},
+                "reference": {"aggregate": agg(-20.0), "env_steps_per_seed": 400_000},
+            }
+        )
+    )
     monkeypatch.setattr(quickstart, "reference_path", lambda algo="ppo": tmp_path / "results.json")
     cli.print_reference_comparison({"per_seed": {k: [-40.0, -50.0] for k in quickstart.COMPARED}})
     line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.strip().startswith("agents/reward"))
@@ -89,8 +95,14 @@ def test_reused_reference_must_match_config_seeds_and_protocol(tmp_path):
     reference run would be identical, and says where it came from."""
     config = quickstart.preset_config("ppo", 3_840_000)
     entry = {"config": json.loads(json.dumps(config.to_dict())), "aggregate": {"agents/reward": {"mean": -13.2}}}
-    earlier = {"command": "python -m experiments.quickstart --seeds 3", "git_commit": "abc", "date": "d",
-               "seeds": [0, 1, 2], "protocol": quickstart.PROTOCOL.to_dict(), "reference": entry}
+    earlier = {
+        "command": "python -m experiments.quickstart --seeds 3",
+        "git_commit": "abc",
+        "date": "d",
+        "seeds": [0, 1, 2],
+        "protocol": quickstart.PROTOCOL.to_dict(),
+        "reference": entry,
+    }
     path = tmp_path / "results.json"
     path.write_text(json.dumps(earlier))
     got = quickstart.reused_reference(path, config, [0, 1, 2], quickstart.PROTOCOL)

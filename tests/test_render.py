@@ -22,9 +22,17 @@ def test_curves_join_the_reported_points_across_nan_segments(tmp_path, monkeypat
     rows = []
     for seg in range(1, 21):
         ret = [-100.0 + seg, -90.0 + seg] if seg % 5 == 0 else [np.nan, np.nan]
-        rows.append({"segment": seg, "env_steps[0]": 500 * seg, "env_steps[1]": 500 * seg,
-                     "return/agents[0]": ret[0], "return/agents[1]": ret[1],
-                     "loss/critic[0]": 1.0 / seg, "loss/critic[1]": 2.0 / seg})
+        rows.append(
+            {
+                "segment": seg,
+                "env_steps[0]": 500 * seg,
+                "env_steps[1]": 500 * seg,
+                "return/agents[0]": ret[0],
+                "return/agents[1]": ret[1],
+                "loss/critic[0]": 1.0 / seg,
+                "loss/critic[1]": 2.0 / seg,
+            }
+        )
     path = render.plot_curves(rows, ("return/agents", "loss/critic", "absent"), tmp_path / "c.png", title="t")
     assert path.stat().st_size > 0
     returns, losses = captured["lines"]

@@ -63,7 +63,7 @@ def four_devices():
     )
     assert proc.returncode == 0, proc.stderr[-4000:]
     line = next(line for line in proc.stdout.splitlines() if line.startswith("RESULT"))
-    return json.loads(line[len("RESULT"):])
+    return json.loads(line[len("RESULT") :])
 
 
 def test_sharded_sweep_equals_unsharded(four_devices):
@@ -170,10 +170,16 @@ def test_seeds_of_a_run_are_split_over_the_cpu_cores(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", sharding.ENV_CPU_DEVICES)}
     env.update(JAX_PLATFORMS="cpu", PYTHONPATH=os.pathsep.join([str(TESTS.parent), env.get("PYTHONPATH", "")]))
     env[sharding.ENV_CPU_DEVICES] = "3"
-    proc = subprocess.run([sys.executable, "-c", _SEEDS_SCRIPT, str(tmp_path)], env=env, capture_output=True,
-                          text=True, timeout=600, cwd=TESTS.parent)
+    proc = subprocess.run(
+        [sys.executable, "-c", _SEEDS_SCRIPT, str(tmp_path)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=TESTS.parent,
+    )
     assert proc.returncode == 0, proc.stderr[-4000:]
-    out = json.loads(next(line for line in proc.stdout.splitlines() if line.startswith("RESULT"))[len("RESULT"):])
+    out = json.loads(next(line for line in proc.stdout.splitlines() if line.startswith("RESULT"))[len("RESULT") :])
     assert out["layout"] == {"1": 1, "2": 1, "3": 3, "6": 3}
     assert out["state_devices"] == 3
     drop = ("wall_s", "time_s", "steps_per_s")  # timings

@@ -59,7 +59,9 @@ def test_grid_points_are_the_product_in_field_order():
 
 
 def test_random_space_is_reproducible_and_in_bounds():
-    space = Random({"lr": LogUniform(1e-4, 1e-1), "noise": Uniform(0.0, 0.5), "momentum": Choice((0.0, 0.9))}, 64, seed=3)
+    space = Random(
+        {"lr": LogUniform(1e-4, 1e-1), "noise": Uniform(0.0, 0.5), "momentum": Choice((0.0, 0.9))}, 64, seed=3
+    )
     points = space.points()
     assert points == space.points() and len(points) == 64
     assert points != Random(space.distributions, 64, seed=4).points()
@@ -187,12 +189,20 @@ def test_memory_budget_triggers_chunking(full, capsys):
 def test_format_bytes_picks_a_readable_unit():
     fmt = sweep_mod.format_bytes
     assert [fmt(0), fmt(512), fmt(6328), fmt(3 * 2**20), fmt(1.5 * 2**30)] == [
-        "0 B", "512 B", "6.18 KiB", "3 MiB", "1.5 GiB"]
+        "0 B",
+        "512 B",
+        "6.18 KiB",
+        "3 MiB",
+        "1.5 GiB",
+    ]
 
 
 def test_unknown_metric_fails_before_running(full):
-    with pytest.raises(ValueError, match=r"metric 'return' is not among the trainer's metrics "
-                       r"\['loss', 'stats/w_norm', 'w_err'\]"):
+    with pytest.raises(
+        ValueError,
+        match=r"metric 'return' is not among the trainer's metrics "
+        r"\['loss', 'stats/w_norm', 'w_err'\]",
+    ):
         sarnet_jax.sweep.sweep(CONFIG, SPACE, SEEDS, metric="return")
 
 
@@ -216,8 +226,20 @@ def test_write_json_markdown_and_reproducible_configs(full, tmp_path):
 
 def test_cli_main(tmp_path, capsys):
     argv = [
-        "--algo", "_sweep_toy:ToyConfig", "--set", "num_segments=2", "--grid", "lr=0.05,0.1",
-        "--seeds", "2", "--metric", "loss", "--mode", "min", "--out", str(tmp_path),
+        "--algo",
+        "_sweep_toy:ToyConfig",
+        "--set",
+        "num_segments=2",
+        "--grid",
+        "lr=0.05,0.1",
+        "--seeds",
+        "2",
+        "--metric",
+        "loss",
+        "--mode",
+        "min",
+        "--out",
+        str(tmp_path),
     ]
     assert sweep_mod.main(argv) == 0
     data = json.loads((tmp_path / "sweep.json").read_text())
@@ -233,12 +255,26 @@ def test_add_cli_registers_a_sweep_subcommand():
 
     parser = argparse.ArgumentParser(prog="sarnet-jax")
     sweep_mod.add_cli(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(["sweep", "--grid", "actor_lr=1e-3,3e-4", "--seeds", "0,2", "--metric", "return/agents",
-                              "--out", "runs/x"])
+    args = parser.parse_args(
+        ["sweep", "--grid", "actor_lr=1e-3,3e-4", "--seeds", "0,2", "--metric", "return/agents", "--out", "runs/x"]
+    )
     assert args.command == "sweep" and callable(args.func)
     assert sweep_mod.build_space(args) == Grid({"actor_lr": [1e-3, 3e-4]})
-    args = parser.parse_args(["sweep", "--random", "actor_lr=loguniform:1e-4:1e-2", "--random", "tau=0.01,0.05",
-                              "--num-points", "3", "--metric", "m", "--out", "x"])
+    args = parser.parse_args(
+        [
+            "sweep",
+            "--random",
+            "actor_lr=loguniform:1e-4:1e-2",
+            "--random",
+            "tau=0.01,0.05",
+            "--num-points",
+            "3",
+            "--metric",
+            "m",
+            "--out",
+            "x",
+        ]
+    )
     space = sweep_mod.build_space(args)
     assert space == Random({"actor_lr": LogUniform(1e-4, 1e-2), "tau": Choice((0.01, 0.05))}, 3, 0)
 
@@ -251,10 +287,19 @@ def test_td3_swept_point_equals_individual_run():
     from sarnet_jax.algos.td3 import make_trainer as make_td3
 
     config = TD3Config(
-        env="cooperative_navigation", env_kwargs={"num_agents": 3, "max_steps": 4},
+        env="cooperative_navigation",
+        env_kwargs={"num_agents": 3, "max_steps": 4},
         model=TeamModel("rmaddpg", {"encoder_units": 8, "lstm_units": 8}),
-        num_envs=2, chunk_len=2, update_every=2, buffer_capacity=16, learning_starts=4, batch_size=2,
-        critic_units=8, segment_chunks=2, total_env_steps=24, eval_envs=2,
+        num_envs=2,
+        chunk_len=2,
+        update_every=2,
+        buffer_capacity=16,
+        learning_starts=4,
+        batch_size=2,
+        critic_units=8,
+        segment_chunks=2,
+        total_env_steps=24,
+        eval_envs=2,
     )
     result = sarnet_jax.sweep.sweep(config, {"actor_lr": [1e-3, 3e-3]}, [0, 1], metric="return/agents")
     point = result.configs[1]

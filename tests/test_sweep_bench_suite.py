@@ -36,25 +36,58 @@ def test_missing_or_failing_components_do_not_stop_the_suite(tmp_path):
 def test_report_has_a_column_per_backend(tj_component):
     # Two backends with made-up timings: the layout, not the numbers, is tested.
     scaling = {
-        "config": "tiny", "segment_env_steps_per_seed": 160, "target": "8 seeds <= 4x one seed",
+        "config": "tiny",
+        "segment_env_steps_per_seed": 160,
+        "target": "8 seeds <= 4x one seed",
         "rows": [
             {"seeds": 1, "segment_s": 1.0, "vs_one_seed": 1.0, "env_steps_per_s": 160.0, "first_call_s": 2.0},
-            {"seeds": 8, "devices": 1, "segment_s": 5.0, "vs_one_seed": 5.0, "env_steps_per_s": 256.0,
-             "first_call_s": 5.0},
-            {"seeds": 8, "devices": 2, "segment_s": 3.0, "vs_one_seed": 3.0, "env_steps_per_s": 426.7,
-             "first_call_s": 5.0},
+            {
+                "seeds": 8,
+                "devices": 1,
+                "segment_s": 5.0,
+                "vs_one_seed": 5.0,
+                "env_steps_per_s": 256.0,
+                "first_call_s": 5.0,
+            },
+            {
+                "seeds": 8,
+                "devices": 2,
+                "segment_s": 3.0,
+                "vs_one_seed": 3.0,
+                "env_steps_per_s": 426.7,
+                "first_call_s": 5.0,
+            },
         ],
-        "eight_vs_one": 3.0, "meets_target": True,
+        "eight_vs_one": 3.0,
+        "meets_target": True,
     }
-    compile_rows = {"rows": [{"trainer": "td3", "config": "tiny", "lower_s": 1.0, "compile_s": 2.0, "total_s": 3.0,
-                              "process_cpu_s": 4.0, "meets_target": True}], "target_s": 60.0}
+    compile_rows = {
+        "rows": [
+            {
+                "trainer": "td3",
+                "config": "tiny",
+                "lower_s": 1.0,
+                "compile_s": 2.0,
+                "total_s": 3.0,
+                "process_cpu_s": 4.0,
+                "meets_target": True,
+            }
+        ],
+        "target_s": 60.0,
+    }
     report = {
-        "quick": True, "machine": bench_suite.machine_info(), "load_before": [1.0, 1.0, 1.0],
-        "load_after": [1.0, 1.0, 1.0], "wall_s": 10.0,
+        "quick": True,
+        "machine": bench_suite.machine_info(),
+        "load_before": [1.0, 1.0, 1.0],
+        "load_after": [1.0, 1.0, 1.0],
+        "wall_s": 10.0,
         "backends": {
             "cpu": {"components": {"tj": tj_component}, "sweep_scaling": scaling, "first_compile": compile_rows},
-            "gpu": {"components": {}, "sweep_scaling": {**scaling, "rows": scaling["rows"][:1], "eight_vs_one": None,
-                                                        "meets_target": None}, "first_compile": compile_rows},
+            "gpu": {
+                "components": {},
+                "sweep_scaling": {**scaling, "rows": scaling["rows"][:1], "eight_vs_one": None, "meets_target": None},
+                "first_compile": compile_rows,
+            },
         },
     }
     md = bench_suite.to_markdown(report)

@@ -7,6 +7,16 @@ simple_adversary). Importing this package registers them with ``envs.make``.
 """
 
 from envs.mpe.core import MPEEnv, MPEParams, MPEState
+from envs.mpe.mpe2 import (
+    SimpleAdversary,
+    SimpleSpread,
+    SimpleSpreadParams,
+    SimpleTag,
+    SimpleTagParams,
+    make_simple_adversary,
+    make_simple_spread,
+    make_simple_tag,
+)
 from envs.mpe.sarnet import (
     CooperativeNavigation,
     CooperativeNavigationParams,
@@ -17,16 +27,6 @@ from envs.mpe.sarnet import (
     make_cooperative_navigation,
     make_physical_deception,
     make_predator_prey,
-)
-from envs.mpe.mpe2 import (
-    SimpleAdversary,
-    SimpleSpread,
-    SimpleSpreadParams,
-    SimpleTag,
-    SimpleTagParams,
-    make_simple_adversary,
-    make_simple_spread,
-    make_simple_tag,
 )
 from envs.registry import register
 

@@ -124,9 +124,7 @@ def physics_arrays(
 
 
 # --------------------------------------------------------------------- physics
-def decode_actions(
-    actions: jax.Array, accel: jax.Array, sign: ActionSign, discrete: bool
-) -> jax.Array:
+def decode_actions(actions: jax.Array, accel: jax.Array, sign: ActionSign, discrete: bool) -> jax.Array:
     """Movement force ``u: float32[N, 2]`` from actions.
 
     ``actions`` is ``float[N, 5]`` soft/continuous vectors or, when
@@ -332,9 +330,7 @@ class MPEEnv(MultiAgentEnv[MPEState, MPEParams]):
         has_goal: bool,
     ) -> None:
         if integration not in _INTEGRATIONS:
-            raise ValueError(
-                f"{self.name}: integration must be one of {_INTEGRATIONS}, got {integration!r}"
-            )
+            raise ValueError(f"{self.name}: integration must be one of {_INTEGRATIONS}, got {integration!r}")
         self.teams = teams
         self._team_sizes = dict(zip(teams, team_sizes))
         self._obs_dims = dict(zip(teams, obs_dims))
@@ -405,10 +401,12 @@ class MPEEnv(MultiAgentEnv[MPEState, MPEParams]):
         # one draw for everything: each jax.random call is a separate threefry
         # kernel, and reset runs on every auto-resetting step
         u = jax.random.uniform(key, (2 * self.n_entities + 1,), jnp.float32)
-        spawn = jnp.concatenate([
-            jnp.full((self.total_agents, 1), params.agent_spawn, jnp.float32),
-            jnp.full((self.n_landmarks, 1), params.landmark_spawn, jnp.float32),
-        ])
+        spawn = jnp.concatenate(
+            [
+                jnp.full((self.total_agents, 1), params.agent_spawn, jnp.float32),
+                jnp.full((self.n_landmarks, 1), params.landmark_spawn, jnp.float32),
+            ]
+        )
         p_pos = (2.0 * u[:-1].reshape(self.n_entities, 2) - 1.0) * spawn
         if self.has_goal:
             goal = jnp.minimum(jnp.floor(u[-1] * self.n_landmarks), self.n_landmarks - 1).astype(jnp.int32)

@@ -128,7 +128,6 @@ class SimpleSpread(MPEEnv):
             **core.physics_arrays(np.full(n, 0.15), np.full(n, 0.05), np.full(n, 5.0), np.full(n, np.inf)),
         )
 
-
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
         n = self.total_agents
         p = state.p_pos[:n]
@@ -195,8 +194,11 @@ class SimpleTag(MPEEnv):
     def __init__(
         self, num_good: int = 1, num_adversaries: int = 3, num_obstacles: int = 2, continuous_actions: bool = False
     ) -> None:
-        for arg, v, lo in (("num_good", num_good, 1), ("num_adversaries", num_adversaries, 1),
-                           ("num_obstacles", num_obstacles, 0)):
+        for arg, v, lo in (
+            ("num_good", num_good, 1),
+            ("num_adversaries", num_adversaries, 1),
+            ("num_obstacles", num_obstacles, 0),
+        ):
             if not isinstance(v, int) or v < lo:
                 raise ValueError(f"{self.name}: {arg} must be an int >= {lo}, got {v!r}")
         n = num_good + num_adversaries
@@ -230,7 +232,6 @@ class SimpleTag(MPEEnv):
                 np.array([1.0] * p + [1.3] * q),
             ),
         )
-
 
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
         n = self.total_agents
@@ -314,7 +315,6 @@ class SimpleAdversary(MPEEnv):
                 np.full(n, 0.15), np.full(self.n_landmarks, 0.08), np.full(n, 5.0), np.full(n, np.inf)
             ),
         )
-
 
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
         n = self.total_agents

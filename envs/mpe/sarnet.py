@@ -135,7 +135,10 @@ class CooperativeNavigation(MPEEnv):
         self._self = np.eye(num_agents, dtype=bool)
 
     def make_params(
-        self, occupancy: str = "paper", max_steps: int = 100, occupancy_penalty: float = 1.0,
+        self,
+        occupancy: str = "paper",
+        max_steps: int = 100,
+        occupancy_penalty: float = 1.0,
         coverage_weight: float = 0.0,
     ) -> CooperativeNavigationParams:
         """Default params; ``occupancy`` is ``"paper"`` (``r_a + r_l``) or ``"head"`` (``r_a - r_l``)."""
@@ -148,11 +151,8 @@ class CooperativeNavigation(MPEEnv):
             occupancy_dist=occ,
             occupancy_penalty=occupancy_penalty,
             coverage_weight=coverage_weight,
-            **core.physics_arrays(
-                np.full(n, r_a), np.full(n, r_l), np.full(n, 5.0), np.full(n, np.inf)
-            ),
+            **core.physics_arrays(np.full(n, r_a), np.full(n, r_l), np.full(n, 5.0), np.full(n, np.inf)),
         )
-
 
     def _geometry(self, state: MPEState) -> tuple[jax.Array, ...]:
         """Landmark and agent offsets ``(dx, dy)`` and distances, all ``[N, L]`` / ``[N, N]``."""
@@ -227,7 +227,9 @@ def make_cooperative_navigation(
         discrete_actions=discrete_actions,
     )
     return env, env.make_params(
-        occupancy=occupancy, max_steps=max_steps, occupancy_penalty=float(occupancy_penalty),
+        occupancy=occupancy,
+        max_steps=max_steps,
+        occupancy_penalty=float(occupancy_penalty),
         coverage_weight=float(coverage_weight),
     )
 
@@ -253,7 +255,11 @@ PP_CONFIGS = {
     (3, 1): dict(landmarks=2, k_l=1, k_adv=1, k_good=1, shared=True, sizes=(0.075, 0.05)),
     (6, 2): dict(landmarks=2, k_l=1, k_adv=3, k_good=1, shared=False, sizes=(0.075, 0.05)),
     (12, 4): dict(
-        landmarks=4, k_l=2, k_adv=3, k_good=3, shared=False,
+        landmarks=4,
+        k_l=2,
+        k_adv=3,
+        k_good=3,
+        shared=False,
         sizes=(0.056249999999999994, 0.037500000000000006),
     ),
     (15, 5): dict(landmarks=4, k_l=2, k_adv=2, k_good=2, shared=False, sizes=(0.04875, 0.0325)),
@@ -263,9 +269,7 @@ PP_CONFIGS = {
 def boundary_penalty(x: jax.Array) -> jax.Array:
     """The prey's soft arena wall per coordinate magnitude ``x = |p_d|``:
     0 below 0.9, ``10 (x - 0.9)`` below 1, then ``min(exp(2x - 2), 10)``."""
-    return jnp.where(
-        x < 0.9, 0.0, jnp.where(x < 1.0, (x - 0.9) * 10.0, jnp.minimum(jnp.exp(2.0 * x - 2.0), 10.0))
-    )
+    return jnp.where(x < 0.9, 0.0, jnp.where(x < 1.0, (x - 0.9) * 10.0, jnp.minimum(jnp.exp(2.0 * x - 2.0), 10.0)))
 
 
 class PredatorPrey(MPEEnv):
@@ -330,7 +334,6 @@ class PredatorPrey(MPEEnv):
             ),
         )
 
-
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
         n = self.total_agents
         p, v = state.p_pos[:n], state.p_vel[:n]
@@ -338,12 +341,16 @@ class PredatorPrey(MPEEnv):
         ax, ay = core.rel_xy(p, p)
         d_a = jnp.where(self._not_self, core.dist_xy(ax, ay), jnp.inf)
         lm = core.gather_slots(core.nearest_index_order(core.dist_xy(lx, ly), self.k_landmarks), lx, ly)
-        adv, good = core.adv_good_lists(
-            d_a, self._is_adv, self._not_self, self.k_adv, self.k_good, self.original_obs
-        )
+        adv, good = core.adv_good_lists(d_a, self._is_adv, self._not_self, self.k_adv, self.k_good, self.original_obs)
         vx, vy = (jnp.broadcast_to(v[None, :, i], (n, n)) for i in range(2))
-        parts = [v, p, lm, core.gather_slots(adv, ax, ay), core.gather_slots(good, ax, ay),
-                 core.gather_slots(good, vx, vy)]
+        parts = [
+            v,
+            p,
+            lm,
+            core.gather_slots(adv, ax, ay),
+            core.gather_slots(good, ax, ay),
+            core.gather_slots(good, vx, vy),
+        ]
         return self.split_teams(jnp.concatenate(parts, axis=-1))
 
     def _touching(self, state: MPEState, params: MPEParams) -> jax.Array:
@@ -360,9 +367,7 @@ class PredatorPrey(MPEEnv):
             params.shared_capture_reward > 0.5, jnp.full_like(captures, total), captures
         )
         p_prey = state.p_pos[self.team_slices["prey"]]
-        prey = -params.capture_reward * jnp.sum(touch, axis=0) - jnp.sum(
-            boundary_penalty(jnp.abs(p_prey)), axis=-1
-        )
+        prey = -params.capture_reward * jnp.sum(touch, axis=0) - jnp.sum(boundary_penalty(jnp.abs(p_prey)), axis=-1)
         bench = {"predators": {"captures": captures}, "prey": {"captures": jnp.zeros_like(prey)}}
         return {"predators": pred, "prey": prey}, bench
 
@@ -454,7 +459,6 @@ class PhysicalDeception(MPEEnv):
             ),
         )
 
-
     def observe(self, state: MPEState, params: MPEParams) -> dict[str, jax.Array]:
         n, st, sa = self.total_agents, self.team_slices["agents"], self.team_slices["adversaries"]
         p = state.p_pos[:n]
@@ -466,9 +470,7 @@ class PhysicalDeception(MPEEnv):
         ax, ay = core.rel_xy(p_t, p)  # [n_team, N]
         not_self = self._not_self[st]
         d_a = jnp.where(not_self, core.dist_xy(ax, ay), jnp.inf)
-        adv, good = core.adv_good_lists(
-            d_a, self._is_team, not_self, self.k_adv, self.k_good, self.original_obs
-        )
+        adv, good = core.adv_good_lists(d_a, self._is_team, not_self, self.k_adv, self.k_good, self.original_obs)
         nt = p_t.shape[0]
         parts = [g[None] - p_t, lm[st], core.gather_slots(adv, ax, ay), core.gather_slots(good, ax, ay)]
         if self.config["pad"]:

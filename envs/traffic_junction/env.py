@@ -46,9 +46,7 @@ class TrafficJunctionParams(EnvParams):
     """
 
     max_steps: Any = 20
-    add_rate_schedule: jax.Array = field(
-        default_factory=lambda: jnp.asarray([0.3], jnp.float32)
-    )
+    add_rate_schedule: jax.Array = field(default_factory=lambda: jnp.asarray([0.3], jnp.float32))
     epoch: jax.Array = field(default_factory=lambda: jnp.asarray(0, jnp.int32))
 
     def add_rate(self) -> jax.Array:
@@ -157,15 +155,13 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
         table = np.zeros((self.npath, max_len, 2), np.int32)
         for i, p in enumerate(flat):
             table[i, : len(p)] = p
-            table[i, len(p):] = p[-1]  # padding, never read
+            table[i, len(p) :] = p[-1]  # padding, never read
         #: ``int32[npath, max_len, 2]`` route cells, padded with the exit cell
         self.route_cells = table
         #: ``int32[size, size]`` unpadded label grid
         self.label_grid = build_label_grid(difficulty, self.size, self.outside_class)
         #: ``int32[size+2v, size+2v]`` label grid padded with OUTSIDE
-        self.padded_labels = np.pad(
-            self.label_grid, vision, constant_values=self.outside_class
-        )
+        self.padded_labels = np.pad(self.label_grid, vision, constant_values=self.outside_class)
         # Observation tables. A car's observation is the row of its cell in
         # `obs_table` (the one-hot window, with zeros in the two scalar slots
         # and the car-count channels) plus the scalars and the car counts,
@@ -277,9 +273,7 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
         )
         return new, exited
 
-    def sample_arrivals(
-        self, key: jax.Array, state: TrafficJunctionState, params: TrafficJunctionParams
-    ) -> Arrivals:
+    def sample_arrivals(self, key: jax.Array, state: TrafficJunctionState, params: TrafficJunctionParams) -> Arrivals:
         """Draw this step's arrivals against ``state``, the state **after the
         action phase** (``move_cars``), whose dead slots and alive count they
         depend on; ``state.add_rate`` is the rate (``params`` is unused, the
@@ -377,9 +371,7 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
         same = (flat[:, None] == flat[None, :]) & state.alive[:, None] & state.alive[None, :]
         same = same & ~jnp.eye(n, dtype=bool)
         crash = jnp.any(same, axis=1)
-        reward = TIMESTEP_PENALTY * state.wait.astype(jnp.float32) + jnp.where(
-            crash, CRASH_PENALTY, 0.0
-        )
+        reward = TIMESTEP_PENALTY * state.wait.astype(jnp.float32) + jnp.where(crash, CRASH_PENALTY, 0.0)
         reward = jnp.where(state.alive, reward, 0.0).astype(jnp.float32)
         has_failed = state.has_failed | jnp.any(crash)
         state = state.replace(has_failed=has_failed, step=state.step + 1)

@@ -31,14 +31,10 @@ DEFAULTS = {
 def _check_sizes(difficulty: str, num_cars: Any, dim: Any, vision: Any) -> None:
     for name, value, low in (("num_cars", num_cars, 1), ("dim", dim, 1), ("vision", vision, 0)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-            raise ValueError(
-                f"traffic_junction: {name} must be an integer >= {low}, got {value!r}"
-            )
+            raise ValueError(f"traffic_junction: {name} must be an integer >= {low}, got {value!r}")
     if difficulty in ("easy", "medium"):
         if dim % 2 != 0:
-            raise ValueError(
-                f"traffic_junction: dim must be even for difficulty {difficulty!r}, got {dim}"
-            )
+            raise ValueError(f"traffic_junction: dim must be even for difficulty {difficulty!r}, got {dim}")
         if dim < 4 + vision:
             raise ValueError(
                 f"traffic_junction: dim must be >= 4 + vision = {4 + vision} for difficulty "
@@ -46,10 +42,7 @@ def _check_sizes(difficulty: str, num_cars: Any, dim: Any, vision: Any) -> None:
             )
     else:
         if dim < 9 or dim % 3 != 0:
-            raise ValueError(
-                f"traffic_junction: dim must be a multiple of 3 and >= 9 for difficulty "
-                f"'hard', got {dim}"
-            )
+            raise ValueError(f"traffic_junction: dim must be a multiple of 3 and >= 9 for difficulty 'hard', got {dim}")
 
 
 def resolve_structure(difficulty: Any, num_cars: Any = None, dim: Any = None, vision: Any = 0) -> tuple[int, int, int]:
@@ -146,8 +139,14 @@ def build_routes(difficulty: str, dim: int) -> list[list[list[tuple[int, int]]]]
         entries = [(south, 0), (north, 0), (east, 0), (west, 0)]
     else:
         entries = [
-            (south, 0), (south, 1), (east, 0), (east, 1),
-            (north, 0), (north, 1), (west, 0), (west, 1),
+            (south, 0),
+            (south, 1),
+            (east, 0),
+            (east, 1),
+            (north, 0),
+            (north, 1),
+            (west, 0),
+            (west, 1),
         ]
 
     def entry_cell(heading: tuple[int, int], road: int) -> tuple[int, int]:
@@ -202,9 +201,7 @@ def build_routes(difficulty: str, dim: int) -> list[list[list[tuple[int, int]]]]
     return routes
 
 
-def add_rate_schedule(
-    add_rate_min: float, add_rate_max: float, curr_start: int, curr_end: int
-) -> np.ndarray:
+def add_rate_schedule(add_rate_min: float, add_rate_max: float, curr_start: int, curr_end: int) -> np.ndarray:
     """``float64[K]``: the add rate after ``reset(epoch=e)`` for ``e = 0..K−1``.
 
     Replicates IC3Net's ``curriculum``: applied only when

@@ -13,10 +13,10 @@ from envs.registry import register
 from envs.traffic_junction.env import TrafficJunction, TrafficJunctionParams
 from envs.traffic_junction.layout import DEFAULTS, add_rate_schedule, resolve_structure
 
-
 # --------------------------------------------------------------------------- #
 # Validation and factory
 # --------------------------------------------------------------------------- #
+
 
 def _check_rate(name: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
@@ -60,30 +60,23 @@ def make_traffic_junction(
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
             raise ValueError(f"traffic_junction: {name} must be an integer >= 0, got {value!r}")
     if curr_end < curr_start:
-        raise ValueError(
-            f"traffic_junction: curr_end ({curr_end}) must be >= curr_start ({curr_start})"
-        )
+        raise ValueError(f"traffic_junction: curr_end ({curr_end}) must be >= curr_start ({curr_start})")
 
     if add_rate is not None:
         if add_rate_min is not None or add_rate_max is not None:
             raise ValueError(
-                "traffic_junction: give either add_rate (fixed) or add_rate_min/add_rate_max "
-                "(curriculum), not both"
+                "traffic_junction: give either add_rate (fixed) or add_rate_min/add_rate_max (curriculum), not both"
             )
         schedule = np.asarray([_check_rate("add_rate", add_rate)])
     elif add_rate_min is None and add_rate_max is None:
         schedule = np.asarray([defaults["add_rate"]])
     else:
         if add_rate_min is None or add_rate_max is None:
-            raise ValueError(
-                "traffic_junction: a curriculum needs both add_rate_min and add_rate_max"
-            )
+            raise ValueError("traffic_junction: a curriculum needs both add_rate_min and add_rate_max")
         lo = _check_rate("add_rate_min", add_rate_min)
         hi = _check_rate("add_rate_max", add_rate_max)
         if hi < lo:
-            raise ValueError(
-                f"traffic_junction: add_rate_max ({hi}) must be >= add_rate_min ({lo})"
-            )
+            raise ValueError(f"traffic_junction: add_rate_max ({hi}) must be >= add_rate_min ({lo})")
         schedule = add_rate_schedule(lo, hi, curr_start, curr_end)
 
     params = TrafficJunctionParams(
@@ -97,9 +90,7 @@ def make_traffic_junction(
 
 def _preset(difficulty: str, num_cars: int, add_rate: float):
     def factory(**overrides: Any):
-        kwargs: dict[str, Any] = dict(
-            difficulty=difficulty, num_cars=num_cars, vision=0, add_rate=add_rate
-        )
+        kwargs: dict[str, Any] = dict(difficulty=difficulty, num_cars=num_cars, vision=0, add_rate=add_rate)
         if "add_rate_min" in overrides or "add_rate_max" in overrides:
             kwargs.pop("add_rate")
         kwargs.update(overrides)

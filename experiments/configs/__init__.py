@@ -83,8 +83,13 @@ PAPER_TJ_BUDGET = 10_000_000
 #: is the quickstart reference's budget and not sized to that time (CN N = 6 SARNet, 2 seeds vmapped,
 #: trained 1.28M steps in 7.7 min: ``experiments/results/ppo``; N = 10 is slower)
 DEFAULT_BUDGETS = {
-    "table1": 50_000, "table2": 50_000, "deception": 100_000, "memory": 100_000, "attention": 200_000,
-    "fast": 160_000, "ppo": 3_840_000,
+    "table1": 50_000,
+    "table2": 50_000,
+    "deception": 100_000,
+    "memory": 100_000,
+    "attention": 200_000,
+    "fast": 160_000,
+    "ppo": 3_840_000,
 }
 
 #: the paper's numbers per (table, cell name, column), from
@@ -101,10 +106,19 @@ _TABLE1 = {  # model: (CN6 reward, coll., avg. dist.), (CN10 ...)
     "ic3net": ((-16.97, 13.62, 3.35), (-27.67, 27.35, 0.28)),
     "rmaddpg": ((-13.12, 12.11, 1.01), (-20.97, 20.82, 0.14)),
 }
-_TABLE2_PP = {"sarnet": (17.51, 25.34), "tarmac": (16.18, 23.33), "commnet": (13.14, 18.83),
-              "ic3net": (13.22, 17.16), "rmaddpg": (13.52, 15.33)}
-_TABLE2_TJ = {"sarnet": (74.27, 94.81, 65.65), "tarmac": (76.35, 85.94, 59.36),
-              "commnet": (77.08, 83.58, 53.71), "ic3net": (76.40, 89.82, 56.95)}
+_TABLE2_PP = {
+    "sarnet": (17.51, 25.34),
+    "tarmac": (16.18, 23.33),
+    "commnet": (13.14, 18.83),
+    "ic3net": (13.22, 17.16),
+    "rmaddpg": (13.52, 15.33),
+}
+_TABLE2_TJ = {
+    "sarnet": (74.27, 94.81, 65.65),
+    "tarmac": (76.35, 85.94, 59.36),
+    "commnet": (77.08, 83.58, 53.71),
+    "ic3net": (76.40, 89.82, 56.95),
+}
 for _m, _rows in _TABLE1.items():
     for _n, _row in zip((6, 10), _rows):
         for (_label, _), _v in zip(CN_COLUMNS, _row):
@@ -167,8 +181,15 @@ def td3_config(
         return TD3Config(**common, total_env_steps=budget, prioritized=True)
     if quick:
         return TD3Config(
-            **common, num_envs=4, buffer_capacity=64, learning_starts=8, batch_size=8,
-            segment_chunks=1, total_env_steps=4 * 10 * 4, eval_envs=4, critic_units=32,
+            **common,
+            num_envs=4,
+            buffer_capacity=64,
+            learning_starts=8,
+            batch_size=8,
+            segment_chunks=1,
+            total_env_steps=4 * 10 * 4,
+            eval_envs=4,
+            critic_units=32,
         )
     num_envs, chunk = 50, 10
     total_chunks = max(1, budget // chunk)
@@ -177,9 +198,16 @@ def td3_config(
     warm = math.ceil(learning_starts / num_envs)
     segment_chunks = max(1, (rounds - warm) // 20)
     return TD3Config(
-        **common, num_envs=num_envs, chunk_len=chunk, buffer_capacity=max(learning_starts, min(100_000, total_chunks)),
-        learning_starts=learning_starts, batch_size=64, update_every=5, segment_chunks=segment_chunks,
-        total_env_steps=budget, eval_envs=num_envs,
+        **common,
+        num_envs=num_envs,
+        chunk_len=chunk,
+        buffer_capacity=max(learning_starts, min(100_000, total_chunks)),
+        learning_starts=learning_starts,
+        batch_size=64,
+        update_every=5,
+        segment_chunks=segment_chunks,
+        total_env_steps=budget,
+        eval_envs=num_envs,
     )
 
 
@@ -245,8 +273,10 @@ def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[
 #: what every ``fast`` cell's note says
 FAST_NOTE = "fast TD3 preset (fast_td3_config: 32 envs, update every step, batch 32, widths 64, critic 64)"
 #: what every ``ppo`` cell's note says
-PPO_NOTE = ("PPO, not the paper's TD3 (fast_ppo_config: discrete actions, 64 envs, widths 64; "
-            "trained on the benchmark reward plus the coverage term)")
+PPO_NOTE = (
+    "PPO, not the paper's TD3 (fast_ppo_config: discrete actions, 64 envs, widths 64; "
+    "trained on the benchmark reward plus the coverage term)"
+)
 
 
 #: the particle-environment protocol: 800 episodes, also the publication-time
@@ -284,74 +314,173 @@ def cells(
     td3 = lambda env, kw, m, **more: td3_config(env, kw, m, budget=budget, quick=quick, paper_scale=paper_scale, **more)
     out: list[Cell] = []
 
-    def add(name: str, label: str, algo: str, config: Config, ev: EvalConfig, columns, paper_budget: int | None,
-            note: str = "") -> None:
+    def add(
+        name: str,
+        label: str,
+        algo: str,
+        config: Config,
+        ev: EvalConfig,
+        columns,
+        paper_budget: int | None,
+        note: str = "",
+    ) -> None:
         # quick mode ignores the budget: record the steps its tiny config really takes
         steps = env_steps_of(config) if quick else budget
-        out.append(Cell(table, name, label, algo, config, _eval(quick, ev), columns, steps, paper_budget,
-                        _paper(table, name, columns), note))
+        out.append(
+            Cell(
+                table,
+                name,
+                label,
+                algo,
+                config,
+                _eval(quick, ev),
+                columns,
+                steps,
+                paper_budget,
+                _paper(table, name, columns),
+                note,
+            )
+        )
 
     if table == "table1":
         for n in (6, 10):
             for m in chosen:
-                add(f"cn{n}/{m}", f"CN N={n} {MODELS[m]}", "td3", td3("cooperative_navigation", {"num_agents": n}, m),
-                    MPE_EVAL, CN_COLUMNS, PAPER_BUDGET)
+                add(
+                    f"cn{n}/{m}",
+                    f"CN N={n} {MODELS[m]}",
+                    "td3",
+                    td3("cooperative_navigation", {"num_agents": n}, m),
+                    MPE_EVAL,
+                    CN_COLUMNS,
+                    PAPER_BUDGET,
+                )
     elif table == "table2":
         prey = _prey_model()
         for p, q in ((6, 2), (12, 4)):
             for m in chosen:
-                add(f"pp{p}v{q}/{m}", f"PP {p}v{q} {MODELS[m]}", "td3",
+                add(
+                    f"pp{p}v{q}/{m}",
+                    f"PP {p}v{q} {MODELS[m]}",
+                    "td3",
                     td3("predator_prey", {"num_predators": p, "num_prey": q}, m, team_models={"prey": prey}),
-                    MPE_EVAL, PP_COLUMNS, PAPER_BUDGET, "prey: CommNet, trained alongside")
+                    MPE_EVAL,
+                    PP_COLUMNS,
+                    PAPER_BUDGET,
+                    "prey: CommNet, trained alongside",
+                )
         tj_note = "categorical actions at evaluation (as the original); the paper's TJ10/TJ20 budgets are unknown"
         for n in (6, 10, 20):
             for m in chosen:
                 # IC3Net's traffic-junction runs force the gate on (its ``comm_action_one``)
-                add(f"tj{n}/{m}", f"TJ N={n} {MODELS[m]}", "reinforce",
+                add(
+                    f"tj{n}/{m}",
+                    f"TJ N={n} {MODELS[m]}",
+                    "reinforce",
                     reinforce_config(f"tj{n}", m, budget=budget, quick=quick, paper_scale=paper_scale),
-                    TJ_EVAL, TJ_COLUMNS, PAPER_TJ_BUDGET if n == 6 else None,
-                    tj_note + ("; IC3Net's gate forced on, as IC3Net's own junction runs" if m == "ic3net" else ""))
+                    TJ_EVAL,
+                    TJ_COLUMNS,
+                    PAPER_TJ_BUDGET if n == 6 else None,
+                    tj_note + ("; IC3Net's gate forced on, as IC3Net's own junction runs" if m == "ic3net" else ""),
+                )
                 if m == "ic3net":
-                    add(f"tj{n}/ic3net-learned-gate", f"TJ N={n} IC3Net (learned gate)", "reinforce",
-                        reinforce_config(f"tj{n}", m, budget=budget, quick=quick, paper_scale=paper_scale,
-                                         gate="learned"),
-                        TJ_EVAL, TJ_COLUMNS, PAPER_TJ_BUDGET if n == 6 else None,
-                        tj_note + "; the gate sampled as an action (not how the paper's numbers were made)")
+                    add(
+                        f"tj{n}/ic3net-learned-gate",
+                        f"TJ N={n} IC3Net (learned gate)",
+                        "reinforce",
+                        reinforce_config(
+                            f"tj{n}", m, budget=budget, quick=quick, paper_scale=paper_scale, gate="learned"
+                        ),
+                        TJ_EVAL,
+                        TJ_COLUMNS,
+                        PAPER_TJ_BUDGET if n == 6 else None,
+                        tj_note + "; the gate sampled as an action (not how the paper's numbers were made)",
+                    )
     elif table == "deception":
         for m in chosen:
-            add(f"pd4v2/{m}", f"PD 4v2 {MODELS[m]}", "td3",
-                td3("physical_deception", {"num_agents": 4, "num_adversaries": 2}, m,
-                    team_models={"adversaries": _prey_model()}),
-                MPE_EVAL, PD_COLUMNS, PAPER_BUDGET, "adversaries: CommNet, trained alongside")
+            add(
+                f"pd4v2/{m}",
+                f"PD 4v2 {MODELS[m]}",
+                "td3",
+                td3(
+                    "physical_deception",
+                    {"num_agents": 4, "num_adversaries": 2},
+                    m,
+                    team_models={"adversaries": _prey_model()},
+                ),
+                MPE_EVAL,
+                PD_COLUMNS,
+                PAPER_BUDGET,
+                "adversaries: CommNet, trained alongside",
+            )
     elif table == "memory":
         for memory in (True, False):
             name = "sarnet" if memory else "sarnet-no-memory"
-            add(f"cn6/{name}", f"CN N=6 SARNet{'' if memory else ' (no memory)'}", "td3",
+            add(
+                f"cn6/{name}",
+                f"CN N=6 SARNet{'' if memory else ' (no memory)'}",
+                "td3",
                 # the full model keeps SARNet's default kwargs, so this cell's config is table1's
                 # cn6/sarnet exactly and ``experiments.tables.merge`` can reuse a run of either
-                td3("cooperative_navigation", {"num_agents": 6}, "sarnet", model_kwargs={} if memory else {"memory": False}),
-                MPE_EVAL, CN_COLUMNS, PAPER_BUDGET)
+                td3(
+                    "cooperative_navigation",
+                    {"num_agents": 6},
+                    "sarnet",
+                    model_kwargs={} if memory else {"memory": False},
+                ),
+                MPE_EVAL,
+                CN_COLUMNS,
+                PAPER_BUDGET,
+            )
     elif table == "fast":  # the fast presets of Table 1 and of Table 2's predator-prey
         fast = lambda env, kw, m, **more: fast_td3_config(env, kw, m, budget=budget, quick=quick, **more)
         for n in (6, 10):
             for m in chosen:
-                add(f"cn{n}/{m}", f"CN N={n} {MODELS[m]} (fast)", "td3", fast("cooperative_navigation", {"num_agents": n}, m),
-                    MPE_EVAL, CN_COLUMNS, PAPER_BUDGET, FAST_NOTE + "; trained on the benchmark reward")
+                add(
+                    f"cn{n}/{m}",
+                    f"CN N={n} {MODELS[m]} (fast)",
+                    "td3",
+                    fast("cooperative_navigation", {"num_agents": n}, m),
+                    MPE_EVAL,
+                    CN_COLUMNS,
+                    PAPER_BUDGET,
+                    FAST_NOTE + "; trained on the benchmark reward",
+                )
         prey = _prey_model()
         for p, q in ((6, 2), (12, 4)):
             for m in chosen:
-                add(f"pp{p}v{q}/{m}", f"PP {p}v{q} {MODELS[m]} (fast)", "td3",
+                add(
+                    f"pp{p}v{q}/{m}",
+                    f"PP {p}v{q} {MODELS[m]} (fast)",
+                    "td3",
                     fast("predator_prey", {"num_predators": p, "num_prey": q}, m, team_models={"prey": prey}),
-                    MPE_EVAL, PP_COLUMNS, PAPER_BUDGET, FAST_NOTE + "; prey: CommNet, trained alongside")
+                    MPE_EVAL,
+                    PP_COLUMNS,
+                    PAPER_BUDGET,
+                    FAST_NOTE + "; prey: CommNet, trained alongside",
+                )
     elif table == "ppo":  # Table 1's cells with the fast PPO preset
         for n in (6, 10):
             for m in chosen:
-                add(f"cn{n}/{m}", f"CN N={n} {MODELS[m]} (PPO)", "reinforce",
+                add(
+                    f"cn{n}/{m}",
+                    f"CN N={n} {MODELS[m]} (PPO)",
+                    "reinforce",
                     fast_ppo_config({"num_agents": n}, m, budget=budget, quick=quick),
-                    MPE_EVAL, CN_COLUMNS, PAPER_BUDGET, PPO_NOTE)
+                    MPE_EVAL,
+                    CN_COLUMNS,
+                    PAPER_BUDGET,
+                    PPO_NOTE,
+                )
     else:  # attention
-        add("cn6/sarnet", "CN N=6 SARNet", "td3", td3("cooperative_navigation", {"num_agents": 6}, "sarnet"),
-            MPE_EVAL, CN_COLUMNS, PAPER_BUDGET)
+        add(
+            "cn6/sarnet",
+            "CN N=6 SARNet",
+            "td3",
+            td3("cooperative_navigation", {"num_agents": 6}, "sarnet"),
+            MPE_EVAL,
+            CN_COLUMNS,
+            PAPER_BUDGET,
+        )
     return out
 
 
@@ -431,21 +560,45 @@ def fast_td3_config(
     rounds = budget // (num_envs * chunk)
     warm = math.ceil(learning_starts / num_envs)
     return TD3Config(
-        env=env, env_kwargs=env_kwargs, model=spec, team_models=dict(team_models or {}),
-        num_envs=num_envs, chunk_len=chunk, buffer_capacity=max(learning_starts, min(100_000, budget // chunk)),
-        learning_starts=learning_starts, batch_size=32, update_every=1, critic_units=64,
-        segment_chunks=max(1, (rounds - warm) // 20), total_env_steps=budget, eval_envs=num_envs,
+        env=env,
+        env_kwargs=env_kwargs,
+        model=spec,
+        team_models=dict(team_models or {}),
+        num_envs=num_envs,
+        chunk_len=chunk,
+        buffer_capacity=max(learning_starts, min(100_000, budget // chunk)),
+        learning_starts=learning_starts,
+        batch_size=32,
+        update_every=1,
+        critic_units=64,
+        segment_chunks=max(1, (rounds - warm) // 20),
+        total_env_steps=budget,
+        eval_envs=num_envs,
     )
 
 
 #: the fast PPO preset's update (found with the project's sweep tool:
 #: ``experiments/results/sweeps/ppo_cn3``)
 FAST_PPO = {
-    "update": "ppo", "num_envs": 64, "episodes_per_update": 1, "updates_per_epoch": 10, "detach_gap": 20,
-    "ppo_epochs": 4, "num_minibatches": 4, "normalize_advantages": True, "entropy_coeff": 0.01,
-    "value_coeff": 0.5, "gamma": 0.95, "gae_lambda": 0.95, "learning_rate": 2e-3, "learning_rate_final": 1e-3,
+    "update": "ppo",
+    "num_envs": 64,
+    "episodes_per_update": 1,
+    "updates_per_epoch": 10,
+    "detach_gap": 20,
+    "ppo_epochs": 4,
+    "num_minibatches": 4,
+    "normalize_advantages": True,
+    "entropy_coeff": 0.01,
+    "value_coeff": 0.5,
+    "gamma": 0.95,
+    "gae_lambda": 0.95,
+    "learning_rate": 2e-3,
+    "learning_rate_final": 1e-3,
     "max_grad_norm": 0.5,
-    "mean_ratio": 0.0, "reward_scale": 0.05, "value_clip_eps": 1e6, "optimizer": "adam",
+    "mean_ratio": 0.0,
+    "reward_scale": 0.05,
+    "value_clip_eps": 1e6,
+    "optimizer": "adam",
 }
 
 
@@ -462,7 +615,9 @@ def _fast_ppo_model(model: str) -> Any:
     return TeamModel(model, kwargs)
 
 
-def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, budget: int, quick: bool = False) -> Config:
+def fast_ppo_config(
+    env_kwargs: Mapping[str, Any], model: str = "sarnet", *, budget: int, quick: bool = False
+) -> Config:
     """The fast on-policy preset for cooperative navigation: PPO (the on-policy
     trainer's ``update="ppo"``) with :data:`FAST_PPO`, the actor at the fast
     widths (:data:`FAST_MODEL`), for about ``budget`` environment steps
@@ -511,8 +666,11 @@ def fast_ppo_config(env_kwargs: Mapping[str, Any], model: str = "sarnet", *, bud
 
     env_kwargs = {"discrete_actions": True, "occupancy_penalty": 0.0, "coverage_weight": 1.0, **dict(env_kwargs)}
     base = ReinforceConfig(
-        env="cooperative_navigation", env_kwargs=env_kwargs, model=_fast_ppo_model(model),
-        eval_envs=FAST_PPO["num_envs"], **FAST_PPO,
+        env="cooperative_navigation",
+        env_kwargs=env_kwargs,
+        model=_fast_ppo_model(model),
+        eval_envs=FAST_PPO["num_envs"],
+        **FAST_PPO,
     )
     return _sized_ppo(base, budget, quick)
 
@@ -525,8 +683,9 @@ def _sized_ppo(base: Config, budget: int, quick: bool = False) -> Config:
     if quick:
         base = base.replace(num_envs=4, eval_envs=4, num_minibatches=2, updates_per_epoch=2)
     epochs = 2 if quick else _epochs_for(base, budget)
-    return base.replace(num_epochs=epochs, epochs_per_segment=_segment_epochs(epochs),
-                        lr_anneal_updates=epochs * base.updates_per_epoch)
+    return base.replace(
+        num_epochs=epochs, epochs_per_segment=_segment_epochs(epochs), lr_anneal_updates=epochs * base.updates_per_epoch
+    )
 
 
 def _segment_epochs(epochs: int, segments: int = 20) -> int:
@@ -553,8 +712,11 @@ def spread_v3_ppo_config(model: str = "sarnet", *, budget: int, quick: bool = Fa
     from sarnet_jax.algos.reinforce import ReinforceConfig
 
     base = ReinforceConfig(
-        env="jaxmarl", env_kwargs=dict(SPREAD_V3_ENV), model=_fast_ppo_model(model),
-        eval_envs=FAST_PPO["num_envs"], **{**FAST_PPO, "episodes_per_update": 2, "detach_gap": 25, "gamma": 0.99},
+        env="jaxmarl",
+        env_kwargs=dict(SPREAD_V3_ENV),
+        model=_fast_ppo_model(model),
+        eval_envs=FAST_PPO["num_envs"],
+        **{**FAST_PPO, "episodes_per_update": 2, "detach_gap": 25, "gamma": 0.99},
     )
     return _sized_ppo(base, budget, quick)
 

@@ -201,7 +201,9 @@ def build_model(
             keys = dict(zip(rng_streams, jax.random.split(key, len(rng_streams))))
             rngs = {s: keys[s] for s in streams}
         cell = make_cell(action_dim_of(params))
-        return cell.apply({"params": params}, carry, obs.astype(jnp.float32), alive.astype(bool), train, gate_action, rngs=rngs)
+        return cell.apply(
+            {"params": params}, carry, obs.astype(jnp.float32), alive.astype(bool), train, gate_action, rngs=rngs
+        )
 
     return Model(name=name, init=init, initial_carry=initial_carry, apply=apply, config=config)
 

@@ -202,7 +202,12 @@ class SARNetCell(nn.Module):
             q, k, pair_mask(alive, include_self=True)
         )
         memory = MemoryUnit(
-            cfg.value_units, cfg.memory_keep, cfg.read_keep, cfg.feed_interactions, cfg.memory, cfg.memory_clip,
+            cfg.value_units,
+            cfg.memory_keep,
+            cfg.read_keep,
+            cfg.feed_interactions,
+            cfg.memory,
+            cfg.memory_clip,
             name="memory",
         )(carry.memory, v, attention, train)
         z = ActionUnit(cfg.action_units, name="action")(h, memory)

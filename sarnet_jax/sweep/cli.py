@@ -29,7 +29,8 @@ def _config_class(algo: str) -> type[Config]:
         found = [
             getattr(module, name)
             for name in getattr(module, "__all__", dir(module))
-            if name.endswith("Config") and isinstance(getattr(module, name), type)
+            if name.endswith("Config")
+            and isinstance(getattr(module, name), type)
             and issubclass(getattr(module, name), Config)
         ]
         if len(found) != 1:
@@ -44,12 +45,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The ``sweep`` command's arguments (shared by :func:`add_cli` and :func:`main`)."""
     parser.add_argument("--algo", default="td3", help="trainer: td3, reinforce, or package.module:ConfigClass")
     parser.add_argument("--config", type=Path, help="base config JSON (default: the trainer's defaults)")
-    parser.add_argument("--set", action="append", default=[], metavar="FIELD=JSON",
-                        help="override a base config field, e.g. --set num_envs=64 --set 'env_kwargs={\"num_agents\": 3}'")
-    parser.add_argument("--grid", action="append", default=[], metavar="FIELD=V1,V2",
-                        help="grid axis, e.g. --grid actor_lr=1e-3,3e-4")
-    parser.add_argument("--random", action="append", default=[], metavar="FIELD=DIST",
-                        help="random axis: uniform:LO:HI, loguniform:LO:HI or choice:V1,V2")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=JSON",
+        help="override a base config field, e.g. --set num_envs=64 --set 'env_kwargs={\"num_agents\": 3}'",
+    )
+    parser.add_argument(
+        "--grid", action="append", default=[], metavar="FIELD=V1,V2", help="grid axis, e.g. --grid actor_lr=1e-3,3e-4"
+    )
+    parser.add_argument(
+        "--random",
+        action="append",
+        default=[],
+        metavar="FIELD=DIST",
+        help="random axis: uniform:LO:HI, loguniform:LO:HI or choice:V1,V2",
+    )
     parser.add_argument("--num-points", type=int, default=8, help="points drawn for --random")
     parser.add_argument("--space-seed", type=int, default=0, help="seed of the --random draws")
     parser.add_argument("--seeds", default="4", help="a count (0..n-1) or a comma list of seeds")
@@ -59,16 +71,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-parallel", type=int, help="most runs vmapped together on one device")
     parser.add_argument("--memory-budget-gib", type=float, help="device memory a sweep may use (GiB)")
     parser.add_argument("--out", type=Path, required=True, help="output directory (sweep.json, sweep.md, configs/)")
-    parser.add_argument("--distributed", action="store_true",
-                        help="multi-host: call jax.distributed.initialize (SARNET_* env vars or auto-detection)")
+    parser.add_argument(
+        "--distributed",
+        action="store_true",
+        help="multi-host: call jax.distributed.initialize (SARNET_* env vars or auto-detection)",
+    )
     parser.set_defaults(func=_cmd_sweep)
 
 
 def add_cli(subparsers: Any) -> argparse.ArgumentParser:
     """Register ``sweep`` on an ``argparse`` subparsers object; the parsed
     namespace's ``func(args)`` runs it."""
-    parser = subparsers.add_parser("sweep", help="hyperparameter sweep: points × seeds in one jit",
-                                   description=__doc__.split("\n\n")[0])
+    parser = subparsers.add_parser(
+        "sweep", help="hyperparameter sweep: points × seeds in one jit", description=__doc__.split("\n\n")[0]
+    )
     add_arguments(parser)
     return parser
 

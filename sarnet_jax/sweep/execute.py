@@ -105,10 +105,13 @@ def sweep(
         raise ValueError(f"sweep: last must be an int >= 1, got {last!r}")
     if mode not in ("max", "min"):
         raise ValueError(f"sweep: mode must be 'max' or 'min', got {mode!r}")
-    if memory_budget is not None and (isinstance(memory_budget, bool) or not isinstance(memory_budget, int)
-                                      or memory_budget < 1):
+    if memory_budget is not None and (
+        isinstance(memory_budget, bool) or not isinstance(memory_budget, int) or memory_budget < 1
+    ):
         raise ValueError(f"sweep: memory_budget must be a positive int of bytes, got {memory_budget!r}")
-    if max_parallel is not None and (isinstance(max_parallel, bool) or not isinstance(max_parallel, int) or max_parallel < 1):
+    if max_parallel is not None and (
+        isinstance(max_parallel, bool) or not isinstance(max_parallel, int) or max_parallel < 1
+    ):
         raise ValueError(f"sweep: max_parallel must be an int >= 1, got {max_parallel!r}")
 
     # Host-side inputs: one HParams per point, one key per seed (identical on every process).
@@ -129,7 +132,9 @@ def sweep(
     say = verbose and sharding.is_main_process()
 
     def compile_plan(plan: Plan):
-        keys_shape = jax.ShapeDtypeStruct((plan.groups_per_call, plan.seeds_per_group, *key_data.shape[1:]), key_data.dtype, sharding=shard)
+        keys_shape = jax.ShapeDtypeStruct(
+            (plan.groups_per_call, plan.seeds_per_group, *key_data.shape[1:]), key_data.dtype, sharding=shard
+        )
         hp_shape = jax.tree.map(
             lambda x: jax.ShapeDtypeStruct((plan.groups_per_call, *x.shape[1:]), x.dtype, sharding=shard), hparams
         )
@@ -160,22 +165,36 @@ def sweep(
         per_run = needed / plan.runs_per_device
         capacity = max(1, min(plan.runs_per_device - 1, int(budget // per_run)))
         if say:
-            print(f"sweep: {plan.runs_per_device} runs/device need {format_bytes(needed)} > budget "
-                  f"{format_bytes(budget)}; retrying with {capacity}", file=sys.stderr)
+            print(
+                f"sweep: {plan.runs_per_device} runs/device need {format_bytes(needed)} > budget "
+                f"{format_bytes(budget)}; retrying with {capacity}",
+                file=sys.stderr,
+            )
         plan = make_plan(len(points), len(seed_list), num_devices, capacity)
     # Multi-host: every process must run this very plan (else the first call hangs).
     fingerprint = json.dumps([points, seed_list, metric, type(config).__qualname__], sort_keys=True, default=str)
     sharding.check_same_on_all_processes(
         "sweep: the plan (points, seeds, seeds per group, groups per call, calls, space)",
-        (plan.num_points, plan.num_seeds, plan.seeds_per_group, plan.groups_per_call, plan.num_calls,
-         zlib.crc32(fingerprint.encode()) & 0x7FFFFFFF),
+        (
+            plan.num_points,
+            plan.num_seeds,
+            plan.seeds_per_group,
+            plan.groups_per_call,
+            plan.num_calls,
+            zlib.crc32(fingerprint.encode()) & 0x7FFFFFFF,
+        ),
     )
     if needed is not None and needed > budget and max_parallel is None and sharding.is_main_process():
-        print(f"sweep: warning: one run per device needs {format_bytes(needed)}, over the budget "
-              f"{format_bytes(budget)}; running anyway", file=sys.stderr)
+        print(
+            f"sweep: warning: one run per device needs {format_bytes(needed)}, over the budget "
+            f"{format_bytes(budget)}; running anyway",
+            file=sys.stderr,
+        )
     if say:
-        print(f"sweep: {plan}, {plan.num_calls} call(s), "
-              f"{'?' if needed is None else format_bytes(needed)}/device", file=sys.stderr)
+        print(
+            f"sweep: {plan}, {plan.num_calls} call(s), {'?' if needed is None else format_bytes(needed)}/device",
+            file=sys.stderr,
+        )
 
     # ---- run the calls
     outputs = []

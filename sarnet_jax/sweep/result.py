@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -107,8 +107,11 @@ class SweepResult:
             f"{self.plan.seeds_per_group} seed(s) over {self.plan.num_devices} device(s); "
             f"compile {self.timing['compile_s']:.1f} s, run {self.timing['run_s']:.1f} s.",
             "",
-            "| rank | point | " + " | ".join(names) + " | mean | std | "
-            + " | ".join(f"seed {s}" for s in self.seeds) + " |",
+            "| rank | point | "
+            + " | ".join(names)
+            + " | mean | std | "
+            + " | ".join(f"seed {s}" for s in self.seeds)
+            + " |",
             "|" + "---|" * (4 + len(names) + len(self.seeds)),
         ]
         for row in self.rows():

@@ -104,9 +104,7 @@ class Random:
             raise ValueError("Random.distributions must be a non-empty mapping field -> distribution")
         for name, dist in self.distributions.items():
             if not isinstance(dist, (Uniform, LogUniform, Choice)):
-                raise ValueError(
-                    f"Random.distributions[{name!r}] must be Uniform, LogUniform or Choice, got {dist!r}"
-                )
+                raise ValueError(f"Random.distributions[{name!r}] must be Uniform, LogUniform or Choice, got {dist!r}")
         if isinstance(self.num_points, bool) or not isinstance(self.num_points, int) or self.num_points < 1:
             raise ValueError(f"Random.num_points must be an int >= 1, got {self.num_points!r}")
 

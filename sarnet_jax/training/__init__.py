@@ -17,7 +17,7 @@ from sarnet_jax.training.actions import (
     gumbel_softmax,
     policy_action,
 )
-from sarnet_jax.training.checkpoint import CheckpointError, Checkpointer
+from sarnet_jax.training.checkpoint import Checkpointer, CheckpointError
 from sarnet_jax.training.config import (
     Config,
     ConfigError,

@@ -29,7 +29,9 @@ def gumbel_softmax(key: jax.Array, logits: jax.Array, temperature: float | jax.A
     return jax.nn.softmax((logits + gumbel) / temperature, axis=-1)
 
 
-def clipped_gaussian(key: jax.Array, shape: tuple[int, ...], sigma: float | jax.Array, clip: float | jax.Array) -> jax.Array:
+def clipped_gaussian(
+    key: jax.Array, shape: tuple[int, ...], sigma: float | jax.Array, clip: float | jax.Array
+) -> jax.Array:
     """``clip(N(0, σ²), -clip, clip)`` noise of ``shape`` (TD3 target smoothing)."""
     return jnp.clip(sigma * jax.random.normal(key, shape), -clip, clip)
 

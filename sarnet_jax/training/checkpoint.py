@@ -21,8 +21,8 @@ skipped step, the error and the step used. With ``set_aside=True`` (what
 directories are renamed ``<step>.unreadable`` (``.unreadable-2``, ... if that
 exists): nothing is deleted, and the resumed run can write that step again.
 Entries of the directory that are neither checkpoints nor set-aside ones (a
-stray file, an unfinished step directory) are reported in one line too. (A step written again by :meth:`Checkpointer.save` sets the
-old directory aside as ``<step>.superseded``.)
+stray file, an unfinished step directory) are reported in one line too. (A step written again by
+:meth:`Checkpointer.save` sets the old directory aside as ``<step>.superseded``.)
 
 Saving is synchronous on purpose: the host loop donates the runner state to
 the next segment, so the arrays must be on disk before ``save`` returns.
@@ -168,7 +168,9 @@ def _stored_spec(leaf: Any) -> jax.ShapeDtypeStruct:
     """Shape and dtype a template leaf (array or ShapeDtypeStruct) is stored as."""
     if _is_key(leaf):
         return jax.eval_shape(jax.random.key_data, leaf)
-    return jax.ShapeDtypeStruct(np.shape(leaf), np.dtype(leaf.dtype) if hasattr(leaf, "dtype") else np.asarray(leaf).dtype)
+    return jax.ShapeDtypeStruct(
+        np.shape(leaf), np.dtype(leaf.dtype) if hasattr(leaf, "dtype") else np.asarray(leaf).dtype
+    )
 
 
 def _flatten(state: Any) -> dict[str, np.ndarray]:
@@ -226,9 +228,7 @@ class Checkpointer:
             create=True,
             enable_async_checkpointing=False,
         )
-        self._manager = ocp.CheckpointManager(
-            self.directory, options=options, item_names=("state", "config")
-        )
+        self._manager = ocp.CheckpointManager(self.directory, options=options, item_names=("state", "config"))
 
     # ---------------------------------------------------------------- query
     def all_steps(self) -> list[int]:
@@ -253,8 +253,10 @@ class Checkpointer:
         config_json = {"config": json.loads(json.dumps(config))}
         if (self.directory / str(step)).exists():
             moved = self._set_aside(step, SUPERSEDED_SUFFIX)
-            log.warning(f"checkpoint {step} already exists in {self.directory} and is written again; "
-                        f"the old one was set aside as {moved.name}")
+            log.warning(
+                f"checkpoint {step} already exists in {self.directory} and is written again; "
+                f"the old one was set aside as {moved.name}"
+            )
         self._manager.save(
             step,
             args=ocp.args.Composite(
@@ -307,9 +309,11 @@ class Checkpointer:
         steps = self.all_steps()
         _, _, other = directory_entries(self.directory)
         if other:
-            log.warning(f"{self.directory}: ignoring {len(other)} "
-                        f"{'entry that is not a checkpoint' if len(other) == 1 else 'entries that are not checkpoints'}"
-                        f": {', '.join(other)}")
+            log.warning(
+                f"{self.directory}: ignoring {len(other)} "
+                f"{'entry that is not a checkpoint' if len(other) == 1 else 'entries that are not checkpoints'}"
+                f": {', '.join(other)}"
+            )
         self.skipped = []
         if not steps:
             return None
@@ -364,7 +368,4 @@ class Checkpointer:
 
 def _flatten_abstract(template: Any) -> dict[str, Any]:
     """``{key path: leaf}`` of the template without copying device buffers."""
-    return {
-        jax.tree_util.keystr(path): leaf
-        for path, leaf in jax.tree_util.tree_flatten_with_path(template)[0]
-    }
+    return {jax.tree_util.keystr(path): leaf for path, leaf in jax.tree_util.tree_flatten_with_path(template)[0]}

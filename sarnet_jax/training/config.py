@@ -125,15 +125,11 @@ def check_choice(value: Any, field: str, choices: Iterable[Any], *, owner: str =
     """``value`` is one of ``choices``."""
     choices = list(choices)
     if value not in choices:
-        raise ConfigError(
-            f"{_where(owner, field)} must be one of {choices}, got {value!r}"
-        )
+        raise ConfigError(f"{_where(owner, field)} must be one of {choices}, got {value!r}")
     return value
 
 
-def check_divides(
-    divisor: int, divisor_field: str, value: int, value_field: str, *, owner: str = ""
-) -> None:
+def check_divides(divisor: int, divisor_field: str, value: int, value_field: str, *, owner: str = "") -> None:
     """``divisor`` divides ``value`` exactly."""
     if value % divisor != 0:
         raise ConfigError(
@@ -223,9 +219,7 @@ class Config:
         fields = {f.name: f for f in dataclasses.fields(cls)}
         unknown = set(data) - set(fields)
         if unknown:
-            raise ConfigError(
-                f"{cls.__name__}: unknown field(s) {sorted(unknown)}; known: {sorted(fields)}"
-            )
+            raise ConfigError(f"{cls.__name__}: unknown field(s) {sorted(unknown)}; known: {sorted(fields)}")
         hints = typing.get_type_hints(cls)
         kwargs = {name: _from_plain(hints[name], value) for name, value in data.items()}
         return cls(**kwargs)

@@ -189,9 +189,7 @@ def prepare_run_dir(out_dir: str | os.PathLike, config: Any) -> Path:
     if path.exists():
         stored = type(config).from_json(path.read_text())
         if stored != config:
-            raise ConfigError(
-                f"{path} holds a different config; resume with that config or use a new out_dir"
-            )
+            raise ConfigError(f"{path} holds a different config; resume with that config or use a new out_dir")
     else:
         path.write_text(config.to_json())
     return out

@@ -19,8 +19,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sarnet_jax.algos.reinforce import HParams, discounted_returns, gae_advantages, make_trainer, ppo_loss, sarnet_preset
-from sarnet_jax.algos.reinforce import ppo
+from sarnet_jax.algos.reinforce import (
+    HParams,
+    discounted_returns,
+    gae_advantages,
+    make_trainer,
+    ppo,
+    ppo_loss,
+    sarnet_preset,
+)
 from sarnet_jax.algos.reinforce.train import coefficients, curriculum_params
 from sarnet_jax.algos.td3.config import TeamModel
 from sarnet_jax.training import ConfigError, optimizer_step
@@ -29,14 +36,27 @@ RNG = np.random.default_rng(11)
 
 # 4x4 easy junction, 2 slots, 5-step episodes: with detach_gap 2 the last chunk
 # of each episode is padded (chunks of 2, 2, 1 steps)
-TJ_ENV = dict(difficulty="easy", num_cars=2, dim=4, max_steps=5,
-              add_rate_min=0.3, add_rate_max=0.5, curr_start=1, curr_end=3)
+TJ_ENV = dict(
+    difficulty="easy", num_cars=2, dim=4, max_steps=5, add_rate_min=0.3, add_rate_max=0.5, curr_start=1, curr_end=3
+)
 SMALL = {"encoder_units": 8, "lstm_units": 8}
 TJ_PPO = sarnet_preset(
-    env="traffic_junction", env_kwargs=TJ_ENV, model=TeamModel("commnet", SMALL),
-    num_envs=4, episodes_per_update=2, updates_per_epoch=1, num_epochs=3, detach_gap=2, eval_envs=2,
-    update="ppo", ppo_epochs=2, num_minibatches=2, normalize_advantages=True,
-    entropy_coeff=0.05, value_coeff=0.5, mean_ratio=0.5,
+    env="traffic_junction",
+    env_kwargs=TJ_ENV,
+    model=TeamModel("commnet", SMALL),
+    num_envs=4,
+    episodes_per_update=2,
+    updates_per_epoch=1,
+    num_epochs=3,
+    detach_gap=2,
+    eval_envs=2,
+    update="ppo",
+    ppo_epochs=2,
+    num_minibatches=2,
+    normalize_advantages=True,
+    entropy_coeff=0.05,
+    value_coeff=0.5,
+    mean_ratio=0.5,
 )
 # discrete cooperative navigation: mpe2's simple_spread (cooperative_navigation
 # itself has continuous actions only), shortened to 8 steps
@@ -115,8 +135,24 @@ def test_clipped_surrogate_and_value_clipping_against_numpy():
     emask = np.maximum(mask, RNG.uniform(size=shape) < 0.5).astype(np.float32)
     eps, veps, cv, ce, cp, norm = 0.2, 0.3, 0.5, 0.01, 0.7, 9.0
     for normalize in (False, True):
-        terms = ppo_loss(lp, old_lp, v, old_v, adv, target, mask, ent, eps, veps, cv, ce, norm,
-                         policy_coeff=cp, entropy_mask=emask, normalize_advantages=normalize)
+        terms = ppo_loss(
+            lp,
+            old_lp,
+            v,
+            old_v,
+            adv,
+            target,
+            mask,
+            ent,
+            eps,
+            veps,
+            cv,
+            ce,
+            norm,
+            policy_coeff=cp,
+            entropy_mask=emask,
+            normalize_advantages=normalize,
+        )
         a = adv
         if normalize:
             sel = adv[mask > 0]
@@ -141,8 +177,9 @@ def test_clipped_surrogate_and_value_clipping_against_numpy():
 # --------------------------------------------------------- re-evaluation
 MODELS = {
     "commnet": TeamModel("commnet", SMALL),
-    "sarnet_dropout": TeamModel("sarnet", {**SMALL, "query_units": 4, "value_units": 4, "action_units": 8,
-                                           "memory_keep": 0.5, "read_keep": 0.5}),
+    "sarnet_dropout": TeamModel(
+        "sarnet", {**SMALL, "query_units": 4, "value_units": 4, "action_units": 8, "memory_keep": 0.5, "read_keep": 0.5}
+    ),
     "ic3net_learned": TeamModel("ic3net", {**SMALL, "gate": "learned", "gate_mode": "sample"}),
     "ic3net_always": TeamModel("ic3net", {**SMALL, "gate": "always"}),
 }
@@ -169,14 +206,21 @@ def test_reevaluation_from_stored_carries_and_keys_reproduces_the_rollout(name):
     envs = jnp.array([3, 1])
     minibatch = ppo.select_envs(batch, envs)
     new = jax.jit(functools.partial(ppo.reevaluate, ctx))(runner.train.params, minibatch)
-    real = np.broadcast_to(np.asarray(ppo._real_steps(ctx.episode_len, cfg.detach_gap, 2))[:, :, None, None],
-                           minibatch.mask.shape) > 0
+    real = (
+        np.broadcast_to(
+            np.asarray(ppo._real_steps(ctx.episode_len, cfg.detach_gap, 2))[:, :, None, None], minibatch.mask.shape
+        )
+        > 0
+    )
     for field in ("log_prob", "value"):
-        np.testing.assert_array_equal(np.asarray(getattr(new, field))[real], np.asarray(getattr(minibatch, field))[real])
+        np.testing.assert_array_equal(
+            np.asarray(getattr(new, field))[real], np.asarray(getattr(minibatch, field))[real]
+        )
     if name == "sarnet_dropout":
         # the keys matter: other keys draw other dropout masks, other log-probabilities
-        other = minibatch.replace(act_key=jax.random.split(jax.random.key(99), minibatch.act_key.size).reshape(
-            minibatch.act_key.shape))
+        other = minibatch.replace(
+            act_key=jax.random.split(jax.random.key(99), minibatch.act_key.size).reshape(minibatch.act_key.shape)
+        )
         redrawn = jax.jit(functools.partial(ppo.reevaluate, ctx))(runner.train.params, other)
         assert not np.allclose(np.asarray(redrawn.log_prob)[real], np.asarray(minibatch.log_prob)[real])
     if name == "ic3net_learned":
@@ -200,8 +244,11 @@ def test_one_epoch_one_minibatch_gradient_is_the_unclipped_surrogate_gradient():
         std = jnp.sqrt(jnp.sum(mask * (adv - mean) ** 2) / jnp.sum(mask))
         adv = (adv - mean) / (std + 1e-8)
         ratio = jnp.exp(new.log_prob - jax.lax.stop_gradient(new.log_prob))
-        loss = (jnp.sum(mask * -ratio * adv) + hparams.value_coeff * jnp.sum(mask * (new.value - batch.target) ** 2)
-                - coeffs.entropy * jnp.sum(batch.entropy_mask * new.entropy))
+        loss = (
+            jnp.sum(mask * -ratio * adv)
+            + hparams.value_coeff * jnp.sum(mask * (new.value - batch.target) ** 2)
+            - coeffs.entropy * jnp.sum(batch.entropy_mask * new.entropy)
+        )
         return loss / jnp.sum(mask)
 
     params = runner.train.params
@@ -234,7 +281,10 @@ def test_one_epoch_one_minibatch_gradient_is_the_unclipped_surrogate_gradient():
     "changes, match",
     [
         (dict(update="a2c"), r"ReinforceConfig\.update must be one of \['reinforce', 'ppo', 'mc_control'\]"),
-        (dict(update="ppo", num_minibatches=3), r"ReinforceConfig\.num_minibatches=3 must divide ReinforceConfig\.num_envs=50"),
+        (
+            dict(update="ppo", num_minibatches=3),
+            r"ReinforceConfig\.num_minibatches=3 must divide ReinforceConfig\.num_envs=50",
+        ),
         (dict(update="ppo", ppo_epochs=0), r"ReinforceConfig\.ppo_epochs must be >= 1"),
         (dict(update="ppo", num_minibatches=2.0), r"ReinforceConfig\.num_minibatches must be an int"),
         (dict(update="ppo", gae_lambda=1.5), r"ReinforceConfig\.gae_lambda must be in \[0\.0, 1\.0\]"),
@@ -264,7 +314,9 @@ RUNS = {
     "tj_ppo_ic3net_gate": TJ_PPO.replace(model=MODELS["ic3net_learned"], num_epochs=2),
     "cn_ppo": CN_PPO,
     "cn_reinforce": CN_PPO.replace(update="reinforce"),
-    "jaxmarl_ppo": CN_PPO.replace(env="jaxmarl", env_kwargs={"env_id": "MPE_simple_spread_v3", "action_type": "Discrete"}),
+    "jaxmarl_ppo": CN_PPO.replace(
+        env="jaxmarl", env_kwargs={"env_id": "MPE_simple_spread_v3", "action_type": "Discrete"}
+    ),
 }
 
 
@@ -284,9 +336,7 @@ def compiled_train():
 SLOW_RUNS = ("tj_ppo_ic3net_gate", "cn_reinforce", "jaxmarl_ppo")
 
 
-@pytest.mark.parametrize(
-    "name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_RUNS else n for n in RUNS]
-)
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW_RUNS else n for n in RUNS])
 def test_tiny_runs_are_finite_and_deterministic(name, compiled_train):
     if name.startswith("jaxmarl"):
         pytest.importorskip("jaxmarl")

@@ -25,14 +25,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from test_ppo import CN_PPO, TJ_PPO, _rollout_batch  # tests/algos is on sys.path (pytest's rootdir import)
 
 from sarnet_jax import runs
 from sarnet_jax.algos.reinforce import make_trainer, ppo, sarnet_preset
 from sarnet_jax.algos.reinforce.train import coefficients
 from sarnet_jax.sharding import ENV_SHARD_AXIS, env_shards_vmapped
 from sarnet_jax.training import ConfigError
-
-from test_ppo import CN_PPO, TJ_PPO, _rollout_batch  # tests/algos is on sys.path (pytest's rootdir import)
 
 # 4 environments in 2 shards of 2, one environment per shard in each of the 2 minibatches
 TJ_SHARDED = TJ_PPO.replace(env_shards=2)
@@ -41,6 +40,7 @@ TJ_SHARDED = TJ_PPO.replace(env_shards=2)
 def _split_envs(tree, num_shards):
     """``[..., E, ...] → [S, ..., E / S, ...]`` on the batch's environment axes
     (axis 2 of the step fields, axis 1 of the chunk-start carries)."""
+
     def split(x, axis):
         parts = jnp.split(x, num_shards, axis=axis)
         return jnp.stack(parts)
@@ -75,13 +75,15 @@ def test_sharded_minibatch_gradient_is_the_whole_minibatch_gradient(normalizer):
         np.testing.assert_allclose(g[0], h, rtol=2e-4, atol=1e-6)
         np.testing.assert_allclose(g[1], h, rtol=2e-4, atol=1e-6)
     for name in ("loss", "entropy", "mean_advantage", "mask_count", "approx_kl", "clip_fraction"):
-        np.testing.assert_allclose(getattr(terms, name), [getattr(want_terms, name)] * 2, rtol=2e-4, atol=1e-6,
-                                   err_msg=name)
+        np.testing.assert_allclose(
+            getattr(terms, name), [getattr(want_terms, name)] * 2, rtol=2e-4, atol=1e-6, err_msg=name
+        )
     assert float(want_terms.approx_kl) > 0.0
 
 
-@pytest.mark.parametrize("cfg", [TJ_SHARDED, pytest.param(CN_PPO.replace(env_shards=2), marks=pytest.mark.slow)],
-                         ids=["tj", "cn"])
+@pytest.mark.parametrize(
+    "cfg", [TJ_SHARDED, pytest.param(CN_PPO.replace(env_shards=2), marks=pytest.mark.slow)], ids=["tj", "cn"]
+)
 def test_every_shard_ends_an_update_with_the_same_state_and_metrics(cfg):
     trainer = make_trainer(cfg)
     ctx = trainer.context
@@ -94,12 +96,15 @@ def test_every_shard_ends_an_update_with_the_same_state_and_metrics(cfg):
             leaf = jax.random.key_data(leaf)
         np.testing.assert_array_equal(leaf[0], leaf[1], err_msg=jax.tree_util.keystr(path))
     # the update moved the parameters, and the two shards rolled out different episodes
-    moved = [float(jnp.max(jnp.abs(a[0] - b))) for a, b in zip(jax.tree.leaves(new_runner.train.params),
-                                                                 jax.tree.leaves(runner.train.params))]
+    moved = [
+        float(jnp.max(jnp.abs(a[0] - b)))
+        for a, b in zip(jax.tree.leaves(new_runner.train.params), jax.tree.leaves(runner.train.params))
+    ]
     assert max(moved) > 0.0
     _, key_roll, _ = jax.random.split(runner.key, 3)
-    per_shard = [ppo.collect_rollout(ctx, runner.train.params, ctx.env_params, jax.random.fold_in(key_roll, i))
-                 for i in range(2)]
+    per_shard = [
+        ppo.collect_rollout(ctx, runner.train.params, ctx.env_params, jax.random.fold_in(key_roll, i)) for i in range(2)
+    ]
     assert not np.array_equal(per_shard[0].reward, per_shard[1].reward)
     assert per_shard[0].reward.shape[1] == cfg.num_envs // 2
     assert int(new_runner.env_steps[0]) == ctx.steps_per_update
@@ -119,8 +124,11 @@ def test_one_shard_is_the_unsharded_update():
         (dict(env_shards=3), r"ReinforceConfig\.env_shards=3 must divide ReinforceConfig\.num_envs=4"),
         (dict(env_shards=0), r"ReinforceConfig\.env_shards must be >= 1"),
         (dict(env_shards=2.0), r"ReinforceConfig\.env_shards must be an int"),
-        (dict(env_shards=4), r"num_minibatches=2 must divide the environments of one shard, "
-                             r"num_envs / env_shards = 4 / 4 = 1"),
+        (
+            dict(env_shards=4),
+            r"num_minibatches=2 must divide the environments of one shard, "
+            r"num_envs / env_shards = 4 / 4 = 1",
+        ),
         (dict(env_shards=2, update="reinforce"), r"ReinforceConfig\.env_shards=2 needs update='ppo'"),
     ],
 )
@@ -137,7 +145,8 @@ def test_a_sharded_config_splits_its_environments_not_its_seeds():
 # shard_map needs two devices: the default suite runs on one (skipped there), and
 # .ci/run runs this file again under 4 forced host devices
 needs_two_devices = pytest.mark.skipif(
-    jax.device_count() < 2, reason="shard_map needs 2 devices (.ci/run runs this file under 4 forced host devices)")
+    jax.device_count() < 2, reason="shard_map needs 2 devices (.ci/run runs this file under 4 forced host devices)"
+)
 
 
 @needs_two_devices

@@ -88,11 +88,17 @@ def _records(value: float, log_prob: float) -> StepRecord:
     shape = (6, 1, 2)
     full = lambda v: jnp.full(shape, v, jnp.float32)
     return StepRecord(
-        log_prob=full(log_prob), value=full(value), entropy=full(0.0),
-        action=jnp.zeros(shape, jnp.int32), gate=None,
-        reward=jnp.asarray(R)[:, None], alive=jnp.asarray(PRE)[:, None],
-        next_alive=jnp.asarray(POST)[:, None], completed=jnp.asarray(DONE)[:, None],
-        success=jnp.ones((6, 1), bool), crashes=jnp.zeros((6, 1), jnp.int32),
+        log_prob=full(log_prob),
+        value=full(value),
+        entropy=full(0.0),
+        action=jnp.zeros(shape, jnp.int32),
+        gate=None,
+        reward=jnp.asarray(R)[:, None],
+        alive=jnp.asarray(PRE)[:, None],
+        next_alive=jnp.asarray(POST)[:, None],
+        completed=jnp.asarray(DONE)[:, None],
+        success=jnp.ones((6, 1), bool),
+        crashes=jnp.zeros((6, 1), jnp.int32),
     )
 
 
@@ -100,8 +106,12 @@ def _records(value: float, log_prob: float) -> StepRecord:
 @pytest.mark.parametrize("loss_mask, normalizer", [("post", "steps"), ("pre", "alive")])
 def test_update_loss_from_hand_records(mean_ratio, want_returns, loss_mask, normalizer):
     cfg = sarnet_preset(loss_mask=loss_mask, normalizer=normalizer)
-    hp = HParams.from_config(cfg).replace(gamma=jnp.float32(0.5), mean_ratio=jnp.float32(mean_ratio),
-                                          value_coeff=jnp.float32(0.01), entropy_coeff=jnp.float32(0.0))
+    hp = HParams.from_config(cfg).replace(
+        gamma=jnp.float32(0.5),
+        mean_ratio=jnp.float32(mean_ratio),
+        value_coeff=jnp.float32(0.01),
+        entropy_coeff=jnp.float32(0.0),
+    )
     terms, returns, mask = records_loss(cfg, _records(value=-1.0, log_prob=-0.5), hp, episode_len=3)
     np.testing.assert_allclose(np.asarray(returns)[:, 0], want_returns, atol=1e-6)
     want_mask = POST if loss_mask == "post" else PRE
@@ -137,8 +147,9 @@ def test_mc_control_bootstrapped_targets_from_hand_records(lam):
     # Q(λ): the regression targets are λ-returns of the recorded state values;
     # λ = 1 gives the Monte-Carlo returns back, λ = 0 one-step targets
     cfg = sarnet_preset(update="mc_control", q_bootstrap="max", loss_mask="pre")
-    hp = HParams.from_config(cfg).replace(gamma=jnp.float32(0.5), mean_ratio=jnp.float32(0.0),
-                                          gae_lambda=jnp.float32(lam))
+    hp = HParams.from_config(cfg).replace(
+        gamma=jnp.float32(0.5), mean_ratio=jnp.float32(0.0), gae_lambda=jnp.float32(lam)
+    )
     v = RNG_V.normal(-3.0, 2.0, (6, 2)).astype(np.float32)
     records = _records(value=-1.0, log_prob=-0.5).replace(bootstrap=jnp.asarray(v)[:, None])
     _, targets, mask = records_loss(cfg, records, hp, episode_len=3)
@@ -159,8 +170,9 @@ def test_mc_control_bootstrap_options():
     q = jnp.asarray(np.random.default_rng(3).normal(size=(5, 3, 2)), jnp.float32)
     b = behaviour_logits(q, jnp.float32(0.3), jnp.float32(0.1))
     np.testing.assert_allclose(state_value(q, b, "max"), np.max(np.asarray(q), -1))
-    np.testing.assert_allclose(state_value(q, b, "expected"), np.sum(np.exp(np.asarray(b)) * np.asarray(q), -1),
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        state_value(q, b, "expected"), np.sum(np.exp(np.asarray(b)) * np.asarray(q), -1), rtol=1e-6
+    )
     assert state_value(q, b, "none") is None
     with pytest.raises(ConfigError, match=r"ReinforceConfig\.q_bootstrap='max' needs update='mc_control'"):
         sarnet_preset(q_bootstrap="max")

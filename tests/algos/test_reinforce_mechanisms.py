@@ -42,15 +42,25 @@ def test_normalized_advantages_use_only_the_trained_entries():
     assert out[mask > 0].std() == pytest.approx(1.0, rel=1e-4)
     # a masked-out outlier does not move the statistics
     spiked = np.where(mask > 0, adv, 1e6).astype(np.float32)
-    np.testing.assert_allclose(np.asarray(normalized_advantages(jnp.asarray(spiked), jnp.asarray(mask)))[mask > 0],
-                               out[mask > 0], rtol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(normalized_advantages(jnp.asarray(spiked), jnp.asarray(mask)))[mask > 0], out[mask > 0], rtol=1e-5
+    )
 
 
 def test_loss_with_policy_weight_entropy_mask_and_normalisation_against_numpy():
     logp, value, returns, entropy, mask, pre = _batch()
     terms = reinforce_loss(
-        jnp.asarray(logp), jnp.asarray(value), jnp.asarray(returns), jnp.asarray(mask), jnp.asarray(entropy),
-        0.5, 0.1, 7.0, policy_coeff=0.25, entropy_mask=jnp.asarray(pre), normalize_advantages=True,
+        jnp.asarray(logp),
+        jnp.asarray(value),
+        jnp.asarray(returns),
+        jnp.asarray(mask),
+        jnp.asarray(entropy),
+        0.5,
+        0.1,
+        7.0,
+        policy_coeff=0.25,
+        entropy_mask=jnp.asarray(pre),
+        normalize_advantages=True,
     )
     adv = returns - value
     sel = adv[mask > 0]
@@ -65,8 +75,14 @@ def test_loss_with_policy_weight_entropy_mask_and_normalisation_against_numpy():
 
 
 def test_schedules_value_warmup_entropy_anneal_and_lr_warmup():
-    cfg = sarnet_preset(value_warmup_updates=3, entropy_coeff=0.2, entropy_final=0.02, entropy_anneal_updates=4,
-                        lr_warmup_updates=2, learning_rate=1e-3)
+    cfg = sarnet_preset(
+        value_warmup_updates=3,
+        entropy_coeff=0.2,
+        entropy_final=0.02,
+        entropy_anneal_updates=4,
+        lr_warmup_updates=2,
+        learning_rate=1e-3,
+    )
     hp = HParams.from_config(cfg)
     got = [coefficients(cfg, hp, u) for u in range(10)]
     policy = [float(c.policy) for c in got]
@@ -76,8 +92,9 @@ def test_schedules_value_warmup_entropy_anneal_and_lr_warmup():
     np.testing.assert_allclose(entropy, [0, 0, 0, 0.2, 0.155, 0.11, 0.065, 0.02, 0.02, 0.02], rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(lr, [1e-3, 1e-3, 1e-3, 5e-4, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3], rtol=1e-6)
     # the learning-rate anneal counts from the end of the warm-up and the ramp multiplies it
-    cfg = sarnet_preset(value_warmup_updates=2, lr_warmup_updates=2, lr_anneal_updates=4, learning_rate=1e-3,
-                        learning_rate_final=2e-4)
+    cfg = sarnet_preset(
+        value_warmup_updates=2, lr_warmup_updates=2, lr_anneal_updates=4, learning_rate=1e-3, learning_rate_final=2e-4
+    )
     lr = [float(coefficients(cfg, HParams.from_config(cfg), u).learning_rate) for u in range(9)]
     np.testing.assert_allclose(lr, [1e-3, 1e-3, 5e-4, 8e-4, 6e-4, 4e-4, 2e-4, 2e-4, 2e-4], rtol=1e-5)
     with pytest.raises(ConfigError, match="learning_rate_final"):
@@ -138,8 +155,10 @@ def test_adaptive_entropy_weight_moves_towards_the_target_and_is_bounded():
         (dict(entropy_anneal_updates=2.0), r"ReinforceConfig\.entropy_anneal_updates must be an int"),
         (dict(entropy_final=-0.1), r"ReinforceConfig\.entropy_final must be in"),
         (dict(rms_bias_correction="yes"), r"ReinforceConfig\.rms_bias_correction must be a bool"),
-        (dict(adaptive_entropy=True, entropy_coeff=0.1, entropy_anneal_updates=5),
-         r"adaptive_entropy and ReinforceConfig\.entropy_anneal_updates=5 both set"),
+        (
+            dict(adaptive_entropy=True, entropy_coeff=0.1, entropy_anneal_updates=5),
+            r"adaptive_entropy and ReinforceConfig\.entropy_anneal_updates=5 both set",
+        ),
         (dict(adaptive_entropy=True, entropy_coeff=0.0), r"adaptive_entropy needs entropy_coeff > 0"),
         (dict(entropy_target=0.0), r"ReinforceConfig\.entropy_target must be"),
     ],
@@ -155,9 +174,18 @@ def test_adaptive_entropy_weight_is_carried_through_a_tiny_run():
     from sarnet_jax.algos.reinforce import make_trainer
     from sarnet_jax.algos.td3 import TeamModel
 
-    cfg = sarnet_preset(model=TeamModel("commnet", {"encoder_units": 8, "lstm_units": 8}), num_envs=4,
-                        updates_per_epoch=3, num_epochs=1, eval_envs=0, adaptive_entropy=True,
-                        entropy_coeff=0.01, entropy_target=2.0, entropy_coeff_lr=0.5, normalize_advantages=True)
+    cfg = sarnet_preset(
+        model=TeamModel("commnet", {"encoder_units": 8, "lstm_units": 8}),
+        num_envs=4,
+        updates_per_epoch=3,
+        num_epochs=1,
+        eval_envs=0,
+        adaptive_entropy=True,
+        entropy_coeff=0.01,
+        entropy_target=2.0,
+        entropy_coeff_lr=0.5,
+        normalize_advantages=True,
+    )
     trainer = make_trainer(cfg)
     runner, metrics = jax.jit(trainer.train_segment)(trainer.init(jax.random.key(0)))
     # the 2-action policy's entropy (≤ ln 2) is below the target: the weight grows every update
@@ -187,8 +215,15 @@ def test_mc_control_regresses_q_of_the_taken_action_only():
     from sarnet_jax.algos.reinforce.train import act_mc_control, rollout_episodes
     from sarnet_jax.algos.td3 import TeamModel
 
-    cfg = sarnet_preset(model=TeamModel("commnet", {"encoder_units": 8, "lstm_units": 8}), num_envs=3,
-                        updates_per_epoch=2, num_epochs=1, eval_envs=0, update="mc_control", explore_eps=0.2)
+    cfg = sarnet_preset(
+        model=TeamModel("commnet", {"encoder_units": 8, "lstm_units": 8}),
+        num_envs=3,
+        updates_per_epoch=2,
+        num_epochs=1,
+        eval_envs=0,
+        update="mc_control",
+        explore_eps=0.2,
+    )
     hp = HParams.from_config(cfg)
     c = coefficients(cfg, hp, 7)
     assert (float(c.policy), float(c.entropy)) == (0.0, 0.0)  # no policy-gradient or entropy term
@@ -206,7 +241,9 @@ def test_mc_control_regresses_q_of_the_taken_action_only():
     action, q_taken = out.action, out.value
     assert out.bootstrap is None  # q_bootstrap="none": Monte-Carlo returns
     _, out = ctx.model.apply(runner.train.params, carry, obs, alive, jax.random.split(key)[0], True)
-    np.testing.assert_allclose(np.asarray(q_taken), np.take_along_axis(np.asarray(out.logits), np.asarray(action)[..., None], -1)[..., 0])
+    np.testing.assert_allclose(
+        np.asarray(q_taken), np.take_along_axis(np.asarray(out.logits), np.asarray(action)[..., None], -1)[..., 0]
+    )
     assert records.value.shape == records.reward.shape
     runner, metrics = jax.jit(trainer.train_segment)(runner)
     # the loss is the regression alone (the policy term, still reported, has weight 0)
@@ -226,8 +263,7 @@ def test_mc_control_exploration_anneal():
 
 
 def test_mc_control_temperature_anneal():
-    cfg = sarnet_preset(update="mc_control", q_temperature=1.0, q_temperature_final=0.2,
-                        q_temperature_anneal_updates=8)
+    cfg = sarnet_preset(update="mc_control", q_temperature=1.0, q_temperature_final=0.2, q_temperature_anneal_updates=8)
     hp = HParams.from_config(cfg)
     temps = [float(coefficients(cfg, hp, u).q_temperature) for u in (0, 2, 8, 40)]
     np.testing.assert_allclose(temps, [1.0, 0.8, 0.2, 0.2], rtol=1e-6)

@@ -17,8 +17,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sarnet_jax.algos.reinforce import make_trainer, run, sarnet_preset
 from sarnet_jax import runs
+from sarnet_jax.algos.reinforce import make_trainer, run, sarnet_preset
 from sarnet_jax.algos.reinforce.train import act_policy, curriculum_params, records_loss, rollout_episodes
 from sarnet_jax.algos.td3.config import TeamModel
 from sarnet_jax.training import ConfigError
@@ -27,19 +27,34 @@ from sarnet_jax.training import ConfigError
 # (0.3, 0.4, then 0.49 from the original's flooring). Always-GAS crashes when the
 # two entries fill in the same step (success ≈ 0.64 at 0.49); avoiding that takes
 # a car that knows where the other one is, i.e. communication (vision 0).
-LEARN_ENV = dict(difficulty="easy", num_cars=2, dim=4, max_steps=10,
-                 add_rate_min=0.3, add_rate_max=0.5, curr_start=1, curr_end=3)
+LEARN_ENV = dict(
+    difficulty="easy", num_cars=2, dim=4, max_steps=10, add_rate_min=0.3, add_rate_max=0.5, curr_start=1, curr_end=3
+)
 LEARN = sarnet_preset(
-    env="traffic_junction", env_kwargs=LEARN_ENV,
+    env="traffic_junction",
+    env_kwargs=LEARN_ENV,
     model=TeamModel("commnet", {"encoder_units": 32, "lstm_units": 32}),
-    num_envs=128, updates_per_epoch=10, num_epochs=100, detach_gap=10, eval_envs=256,
-    learning_rate=3e-3, entropy_coeff=0.05, mean_ratio=1.0, value_coeff=0.5,
+    num_envs=128,
+    updates_per_epoch=10,
+    num_epochs=100,
+    detach_gap=10,
+    eval_envs=256,
+    learning_rate=3e-3,
+    entropy_coeff=0.05,
+    mean_ratio=1.0,
+    value_coeff=0.5,
 )
 # the smaller program of the gradient test: 2 slots, 4-step episodes, 2 per update
 TINY_ENV = dict(LEARN_ENV, max_steps=4)
 TINY = LEARN.replace(
-    env_kwargs=TINY_ENV, model=TeamModel("commnet", {"encoder_units": 8, "lstm_units": 8}),
-    num_envs=2, episodes_per_update=2, updates_per_epoch=1, num_epochs=4, detach_gap=2, eval_envs=0,
+    env_kwargs=TINY_ENV,
+    model=TeamModel("commnet", {"encoder_units": 8, "lstm_units": 8}),
+    num_envs=2,
+    episodes_per_update=2,
+    updates_per_epoch=1,
+    num_epochs=4,
+    detach_gap=2,
+    eval_envs=0,
 )
 
 
@@ -161,9 +176,7 @@ def test_gradient_through_the_rollout_equals_a_rerun_over_stored_observations():
             log_probs.append(jnp.take_along_axis(log_pi, records.action[t][..., None], -1)[..., 0])
             values.append(out.value)
             entropies.append(-jnp.sum(jnp.exp(log_pi) * log_pi, -1))
-        rerun = records.replace(
-            log_prob=jnp.stack(log_probs), value=jnp.stack(values), entropy=jnp.stack(entropies)
-        )
+        rerun = records.replace(log_prob=jnp.stack(log_probs), value=jnp.stack(values), entropy=jnp.stack(entropies))
         return records_loss(cfg, rerun, hparams, ctx.episode_len)[0].loss
 
     (loss, (records, obs)), grad = jax.jit(jax.value_and_grad(rollout_loss, has_aux=True))(
@@ -179,9 +192,7 @@ def test_gradient_through_the_rollout_equals_a_rerun_over_stored_observations():
         np.testing.assert_allclose(g, h, rtol=1e-4, atol=1e-6)
     # without the detach the gradient differs: the truncation is really applied
     _, grad_untruncated = rerun(ctx.episode_len)(runner.train.params, records, obs)
-    assert any(
-        not np.allclose(g, h, rtol=1e-3, atol=1e-5) for g, h in zip(flat, jax.tree.leaves(grad_untruncated))
-    )
+    assert any(not np.allclose(g, h, rtol=1e-3, atol=1e-5) for g, h in zip(flat, jax.tree.leaves(grad_untruncated)))
 
 
 def test_ic3net_gate_log_prob_joins_the_action_log_prob():

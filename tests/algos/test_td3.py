@@ -7,13 +7,12 @@ Compiled functions are module-scoped so the file compiles each program once:
 
 from __future__ import annotations
 
-
+import _td3_probe
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import _td3_probe
 from sarnet_jax.algos.td3 import TD3Config, TeamModel, make_trainer
 from sarnet_jax.algos.td3 import train as td3
 from sarnet_jax.algos.td3.critic import critic_input, critic_unroll_one
@@ -129,11 +128,19 @@ def test_replayed_chunk_reproduces_the_rollout_states(setup, warm):
         for team in ctx.teams:
             alive = tm(chunk.alive[team])
             _, carries = td3.unroll_actor(
-                ctx.models[team], runner.train.actor[team], chunk.actor_carry[team], tm(chunk.obs[team]), alive, None, False
+                ctx.models[team],
+                runner.train.actor[team],
+                chunk.actor_carry[team],
+                tm(chunk.obs[team]),
+                alive,
+                None,
+                False,
             )
             for a, b in zip(jax.tree.leaves(carries), jax.tree.leaves(records.actor_carry_after[team])):
                 np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
-            for a, b in zip(jax.tree.leaves(chunk.actor_carry_next[team]), jax.tree.leaves(records.actor_carry_after[team])):
+            for a, b in zip(
+                jax.tree.leaves(chunk.actor_carry_next[team]), jax.tree.leaves(records.actor_carry_after[team])
+            ):
                 np.testing.assert_array_equal(a, b[0])
         x = critic_input(jax.tree.map(tm, chunk.obs), jax.tree.map(tm, chunk.actions), ctx.teams)  # [T, E, D]
         for p in range(ctx.num_agents):
@@ -218,8 +225,15 @@ def test_killed_run_resumes_with_identical_metrics(setup, warm, tmp_path):
 
     ck = Checkpointer(tmp_path / "ck")
     with pytest.raises(Killed):
-        run(fns["segment"], jax.tree.map(jnp.copy, warm), segments, checkpointer=ck, config=cfg,
-            progress=False, on_segment=kill)
+        run(
+            fns["segment"],
+            jax.tree.map(jnp.copy, warm),
+            segments,
+            checkpointer=ck,
+            config=cfg,
+            progress=False,
+            on_segment=kill,
+        )
     start, state = resume(ck, fns["init"](jax.random.key(123)))
     assert start == 2
     rest = run(fns["segment"], state, segments, start_segment=start, checkpointer=ck, config=cfg, progress=False)
@@ -236,8 +250,7 @@ def test_nan_in_a_loss_stops_and_keeps_the_last_good_checkpoint(setup, warm, tmp
     # poison the traced critic learning rate: the next update overflows
     bad = good.runner_state.replace(hparams=good.runner_state.hparams.replace(critic_lr=jnp.float32(jnp.inf)))
     with pytest.raises(NonFiniteMetricError, match="loss"):
-        run(fns["segment"], bad, 3, start_segment=1, checkpointer=ck, progress=False,
-            finite_keys=("loss", "q/"))
+        run(fns["segment"], bad, 3, start_segment=1, checkpointer=ck, progress=False, finite_keys=("loss", "q/"))
     assert ck.latest_step() == 1
     step, restored, _ = ck.restore_latest(warm)
     assert step == 1 and np.isfinite(np.asarray(restored.train.critic["w_in"])).all()
@@ -270,8 +283,10 @@ def test_vmapped_train_equals_single_runs():
 
 
 # the continuous probe (~30 s) is slow; the discrete one keeps a learning run in the default suite
-@pytest.mark.parametrize("mode,before_max,after_min", [
-    ("discrete", -1.0, -0.3), pytest.param("continuous", -0.7, -0.1, marks=pytest.mark.slow)])
+@pytest.mark.parametrize(
+    "mode,before_max,after_min",
+    [("discrete", -1.0, -0.3), pytest.param("continuous", -0.7, -0.1, marks=pytest.mark.slow)],
+)
 def test_probe_learning_in_both_action_modes(mode, before_max, after_min):
     """Both action modes learn the probe bandit (optimum: return 0) in 400
     updates. Measured (seed 0): discrete −1.221 → −0.151, continuous −0.852 →
@@ -279,8 +294,17 @@ def test_probe_learning_in_both_action_modes(mode, before_max, after_min):
     mode moves in this budget (the critic's readout must first travel to
     Q ≈ −2 at Adam's ~lr per step), which is why an earlier version of this
     test recorded the continuous mode as not learning."""
-    cfg = tiny_config(action_mode=mode, num_envs=16, batch_size=32, learning_starts=32, buffer_capacity=256,
-                      critic_units=32, critic_lr=1e-2, actor_lr=3e-3, total_env_steps=16 * 2 * (2 + 200 * 2))
+    cfg = tiny_config(
+        action_mode=mode,
+        num_envs=16,
+        batch_size=32,
+        learning_starts=32,
+        buffer_capacity=256,
+        critic_units=32,
+        critic_lr=1e-2,
+        actor_lr=3e-3,
+        total_env_steps=16 * 2 * (2 + 200 * 2),
+    )
     trainer = make_trainer(cfg)
     runner = jax.jit(trainer.init)(jax.random.key(0))
     ev = jax.jit(trainer.evaluate)

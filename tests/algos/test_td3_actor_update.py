@@ -3,13 +3,13 @@ references on the two-team probe (team ``red``: 2 agents, ``blue``: 1)."""
 
 from __future__ import annotations
 
+import _td3_probe
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
 
-import _td3_probe
 from sarnet_jax.algos.td3 import TD3Config, TeamModel, make_trainer
 from sarnet_jax.algos.td3 import train as td3
 from sarnet_jax.algos.td3.replay import replay_gather
@@ -22,9 +22,19 @@ TINY = {"encoder_units": 8, "lstm_units": 8}
 
 def _config(**changes) -> TD3Config:
     base = dict(
-        env="td3_probe", model=TeamModel("commnet", TINY), team_models={"blue": TeamModel("rmaddpg", TINY)},
-        num_envs=4, chunk_len=2, buffer_capacity=64, learning_starts=8, batch_size=4, update_every=1,
-        critic_units=8, segment_chunks=2, total_env_steps=4 * 2 * 6, eval_envs=4,
+        env="td3_probe",
+        model=TeamModel("commnet", TINY),
+        team_models={"blue": TeamModel("rmaddpg", TINY)},
+        num_envs=4,
+        chunk_len=2,
+        buffer_capacity=64,
+        learning_starts=8,
+        batch_size=4,
+        update_every=1,
+        critic_units=8,
+        segment_chunks=2,
+        total_env_steps=4 * 2 * 6,
+        eval_envs=4,
         actor_lr=3e-2,  # large steps, so the order of the agents' steps matters measurably
     )
     base.update(changes)
@@ -53,9 +63,19 @@ def test_per_agent_schedule_matches_a_sequential_loop(probe):
     team, key = "red", jax.random.key(3)
     train = runner.train
     assert jax.tree.leaves(train.actor_opt[team])[0].shape[0] == 2  # one Adam state per agent
-    got = jax.jit(lambda: td3.team_actor_update(
-        ctx, team, train.actor[team], train.actor_target[team], train.actor_opt[team], train.critic,
-        runner.hparams, batch, key))()
+    got = jax.jit(
+        lambda: td3.team_actor_update(
+            ctx,
+            team,
+            train.actor[team],
+            train.actor_target[team],
+            train.actor_opt[team],
+            train.critic,
+            runner.hparams,
+            batch,
+            key,
+        )
+    )()
 
     # reference: a Python loop, agent p's gradient at the parameters after p - 1's step
     per_agent = td3._team_actor_batches(ctx, team, train.critic, batch, key)
@@ -86,21 +106,33 @@ def test_mean_schedule_is_one_step_on_the_mean_loss(probe):
     train = runner.train
     params = train.actor[team]
     state = ctx.actor_optimizer.init(params)
-    got = jax.jit(lambda: td3.team_actor_update(
-        ctx, team, params, train.actor_target[team], state, train.critic, runner.hparams, batch, key))()
+    got = jax.jit(
+        lambda: td3.team_actor_update(
+            ctx, team, params, train.actor_target[team], state, train.critic, runner.hparams, batch, key
+        )
+    )()
     per_agent = td3._team_actor_batches(ctx, team, train.critic, batch, key)
 
     def mean_loss(w):
-        return sum(td3.agent_actor_loss(ctx, team, w, runner.hparams, jax.tree.map(lambda x: x[p], per_agent))
-                   for p in range(2)) / 2
+        return (
+            sum(
+                td3.agent_actor_loss(ctx, team, w, runner.hparams, jax.tree.map(lambda x: x[p], per_agent))
+                for p in range(2)
+            )
+            / 2
+        )
 
     loss, grads = jax.value_and_grad(mean_loss)(params)
     direction, _ = ctx.actor_optimizer.update(grads, state, params)
     lr, tau = float(runner.hparams.actor_lr), float(runner.hparams.tau)
     expected = jax.tree.map(lambda w, d: w - lr * d, params, direction)
     _tree_close(got[0], expected, rtol=2e-5, atol=1e-6)
-    _tree_close(got[1], jax.tree.map(lambda t, w: (1 - tau) * t + tau * w, train.actor_target[team], expected),
-                rtol=2e-5, atol=1e-6)
+    _tree_close(
+        got[1],
+        jax.tree.map(lambda t, w: (1 - tau) * t + tau * w, train.actor_target[team], expected),
+        rtol=2e-5,
+        atol=1e-6,
+    )
     np.testing.assert_allclose(float(got[3]), float(loss), rtol=1e-5)
 
 
@@ -109,11 +141,28 @@ def test_schedules_agree_for_a_one_agent_team(probe):
     ctx_pa, ctx_mean, runner, batch = probe
     team, key = "blue", jax.random.key(4)
     train = runner.train
-    pa = td3.team_actor_update(ctx_pa, team, train.actor[team], train.actor_target[team], train.actor_opt[team],
-                               train.critic, runner.hparams, batch, key)
-    mean = td3.team_actor_update(ctx_mean, team, train.actor[team], train.actor_target[team],
-                                 ctx_mean.actor_optimizer.init(train.actor[team]), train.critic, runner.hparams,
-                                 batch, key)
+    pa = td3.team_actor_update(
+        ctx_pa,
+        team,
+        train.actor[team],
+        train.actor_target[team],
+        train.actor_opt[team],
+        train.critic,
+        runner.hparams,
+        batch,
+        key,
+    )
+    mean = td3.team_actor_update(
+        ctx_mean,
+        team,
+        train.actor[team],
+        train.actor_target[team],
+        ctx_mean.actor_optimizer.init(train.actor[team]),
+        train.critic,
+        runner.hparams,
+        batch,
+        key,
+    )
     _tree_close(pa[0], mean[0], rtol=1e-5, atol=1e-7)
     _tree_close(pa[1], mean[1], rtol=1e-5, atol=1e-7)
 
@@ -239,6 +288,7 @@ def test_static_delay_schedule_equals_the_counter_schedule(probe):
     np.testing.assert_array_equal(np.asarray(static[1]["actor_step"]), np.asarray(counter[1]["actor_step"]))
     jaxpr = str(jax.make_jaxpr(lambda s: td3.update_rounds(ctx, runner.hparams, s, key))(state))
     assert " cond[" not in jaxpr
-    counter_jaxpr = str(jax.make_jaxpr(
-        lambda s: jax.lax.scan(lambda c, k: td3.update_round(ctx, runner.hparams, c, k), s, keys))(state))
+    counter_jaxpr = str(
+        jax.make_jaxpr(lambda s: jax.lax.scan(lambda c, k: td3.update_round(ctx, runner.hparams, c, k), s, keys))(state)
+    )
     assert " cond[" in counter_jaxpr  # the check above can see a cond

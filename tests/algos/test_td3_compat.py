@@ -21,9 +21,20 @@ def _small(name: str) -> TeamModel:
 
 def _trace(env: str, env_kwargs: dict, model: TeamModel, team_models: dict | None = None, **changes):
     cfg = TD3Config(
-        env=env, env_kwargs={**env_kwargs, "max_steps": 4}, model=model, team_models=team_models or {},
-        num_envs=2, chunk_len=2, buffer_capacity=8, learning_starts=4, batch_size=2, update_every=1,
-        critic_units=8, segment_chunks=1, total_env_steps=2 * 2 * 3, **changes,
+        env=env,
+        env_kwargs={**env_kwargs, "max_steps": 4},
+        model=model,
+        team_models=team_models or {},
+        num_envs=2,
+        chunk_len=2,
+        buffer_capacity=8,
+        learning_starts=4,
+        batch_size=2,
+        update_every=1,
+        critic_units=8,
+        segment_chunks=1,
+        total_env_steps=2 * 2 * 3,
+        **changes,
     )
     trainer = make_trainer(cfg)
     runner = jax.eval_shape(trainer.init, jax.random.key(0))

@@ -49,8 +49,12 @@ def train_and_evaluate(cfg: TD3Config, seed: int = 0) -> dict[str, float]:
     jax.block_until_ready(runner)
     seconds = time.perf_counter() - start
     after = float(evaluate(runner.train.actor, jax.random.key(7))["return/agents"])
-    return {"before": before, "after": after, "seconds_incl_compile": seconds,
-            "env_steps": float(metrics["env_steps"][-1])}
+    return {
+        "before": before,
+        "after": after,
+        "seconds_incl_compile": seconds,
+        "env_steps": float(metrics["env_steps"][-1]),
+    }
 
 
 @pytest.mark.slow

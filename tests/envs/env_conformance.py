@@ -46,8 +46,15 @@ def random_episode(env, params, key, num_steps: int = ROLLOUT_STEPS) -> dict[str
         k_act, k_step = jax.random.split(k)
         a = env.sample_actions(k_act)
         obs, s, r, term, trunc, info = env.step(k_step, s, a, params)
-        out = dict(actions=a, obs=obs, rewards=r, terminated=term, truncated=trunc,
-                   final_obs=info["final_observation"], step=s.step)
+        out = dict(
+            actions=a,
+            obs=obs,
+            rewards=r,
+            terminated=term,
+            truncated=trunc,
+            final_obs=info["final_observation"],
+            step=s.step,
+        )
         return s, out
 
     _, out = jax.lax.scan(body, state0, jax.random.split(k_run, num_steps))
@@ -85,9 +92,7 @@ def check_spaces(env, obs, actions, rewards) -> None:
 
 def trees_equal(a, b) -> bool:
     la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
-    return len(la) == len(lb) and all(
-        np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb)
-    )
+    return len(la) == len(lb) and all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(la, lb))
 
 
 def assert_trees_equal(a, b) -> None:

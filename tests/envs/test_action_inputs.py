@@ -32,11 +32,14 @@ def _same(a, b):
     jax.tree.map(lambda x, y: np.testing.assert_array_equal(np.asarray(x), np.asarray(y)), a, b)
 
 
-@pytest.mark.parametrize("name, kwargs", [
-    ("cooperative_navigation", {"num_agents": 3}),  # the SARNet scenarios
-    ("predator_prey", {}),  # two teams
-    ("simple_spread", {"continuous_actions": True}),  # the mpe2 scenarios
-])
+@pytest.mark.parametrize(
+    "name, kwargs",
+    [
+        ("cooperative_navigation", {"num_agents": 3}),  # the SARNet scenarios
+        ("predator_prey", {}),  # two teams
+        ("simple_spread", {"continuous_actions": True}),  # the mpe2 scenarios
+    ],
+)
 def test_non_finite_particle_actions_count_as_zero(name, kwargs):
     env, params = envs.make(name, **kwargs)
     step = _step_fn(env, params)

@@ -16,8 +16,9 @@ def test_bench_config_validation():
 
 
 def test_bench_tiny_run_and_table():
-    cfg = BenchConfig(envs=(("simple_spread", ()),), batch_sizes=(2,), steps=3, min_time=1e-3, min_reps=1,
-                      jaxmarl=False, mpe2=False)
+    cfg = BenchConfig(
+        envs=(("simple_spread", ()),), batch_sizes=(2,), steps=3, min_time=1e-3, min_reps=1, jaxmarl=False, mpe2=False
+    )
     result = run_bench(cfg, log=lambda *_: None)
     (row,) = result["rows"]
     r = row["simple_spread"]

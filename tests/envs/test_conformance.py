@@ -37,8 +37,12 @@ def test_jit_spaces_and_raw_api(name):
     env, params = c.env, c.params
     out = c.run(params, jax.random.key(0))
     check_spaces(env, out["obs"], out["actions"], out["rewards"])
-    check_spaces(env, jax.tree.map(lambda x: x[None], out["obs0"]), tree_index(out["actions"], slice(0, 1)),
-                 tree_index(out["rewards"], slice(0, 1)))
+    check_spaces(
+        env,
+        jax.tree.map(lambda x: x[None], out["obs0"]),
+        tree_index(out["actions"], slice(0, 1)),
+        tree_index(out["rewards"], slice(0, 1)),
+    )
     for flag in ("terminated", "truncated"):
         assert out[flag].shape == (ROLLOUT_STEPS,) and out[flag].dtype == jnp.bool_
     assert int(out["state0"].step) == 0

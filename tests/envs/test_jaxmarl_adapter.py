@@ -55,9 +55,7 @@ def _rollout_jaxmarl(wrapped, actions, key):
     return obs0, out
 
 
-@pytest.mark.parametrize(
-    "name,kwargs", [("predator_prey", {"num_predators": 3, "num_prey": 1}), ("tj6", {})]
-)
+@pytest.mark.parametrize("name,kwargs", [("predator_prey", {"num_predators": 3, "num_prey": 1}), ("tj6", {})])
 def test_ours_through_jaxmarl_matches_our_api_and_logs_returns(name, kwargs):
     env, params = envs.make(name, **kwargs)
     params = params.replace(max_steps=3)  # the rollout crosses two episode ends
@@ -131,10 +129,19 @@ def test_td3_trains_and_evaluates_on_a_jaxmarl_environment():
     from sarnet_jax.algos.td3 import TD3Config, TeamModel, make_trainer
 
     cfg = TD3Config(
-        env="jaxmarl", env_kwargs={"env_id": "MPE_simple_spread_v3", "max_steps": 4, "action_type": "Continuous"},
+        env="jaxmarl",
+        env_kwargs={"env_id": "MPE_simple_spread_v3", "max_steps": 4, "action_type": "Continuous"},
         model=TeamModel("sarnet", {"encoder_units": 8, "lstm_units": 8}),
-        num_envs=2, chunk_len=2, buffer_capacity=16, learning_starts=4, batch_size=2, update_every=1,
-        critic_units=8, segment_chunks=2, total_env_steps=2 * 2 * (2 + 2), eval_envs=2,  # a segment ends an episode
+        num_envs=2,
+        chunk_len=2,
+        buffer_capacity=16,
+        learning_starts=4,
+        batch_size=2,
+        update_every=1,
+        critic_units=8,
+        segment_chunks=2,
+        total_env_steps=2 * 2 * (2 + 2),
+        eval_envs=2,  # a segment ends an episode
     )
     trainer = make_trainer(cfg)
     runner = jax.jit(trainer.warmup)(jax.jit(trainer.init)(jax.random.key(0)))

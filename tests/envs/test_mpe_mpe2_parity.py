@@ -23,9 +23,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from mpe_fixture_utils import mpe_state
 
 import envs
-from mpe_fixture_utils import mpe_state
 
 pytest.importorskip("mpe2")
 from mpe2 import simple_adversary_v3, simple_spread_v3, simple_tag_v3  # noqa: E402
@@ -142,8 +142,12 @@ def test_parity_with_mpe2(name, kwargs, continuous):
             np.testing.assert_allclose(np.asarray(obs[team]), want_obs, atol=ATOL, err_msg=f"obs {team}")
             np.testing.assert_allclose(np.asarray(rew[team]), want_rew, atol=ATOL, err_msg=f"rewards {team}")
             # open loop, no re-sync
-            np.testing.assert_allclose(np.asarray(ol_obs[team]), want_obs, atol=OPEN_LOOP_ATOL, err_msg=f"open-loop obs {team}")
-            np.testing.assert_allclose(np.asarray(ol_rew[team]), want_rew, atol=OPEN_LOOP_ATOL, err_msg=f"open-loop rewards {team}")
+            np.testing.assert_allclose(
+                np.asarray(ol_obs[team]), want_obs, atol=OPEN_LOOP_ATOL, err_msg=f"open-loop obs {team}"
+            )
+            np.testing.assert_allclose(
+                np.asarray(ol_rew[team]), want_rew, atol=OPEN_LOOP_ATOL, err_msg=f"open-loop rewards {team}"
+            )
         np.testing.assert_allclose(np.asarray(ol_pos), pos[1:], atol=OPEN_LOOP_ATOL, err_msg="open-loop p_pos")
         np.testing.assert_allclose(np.asarray(ol_vel), vel[1:], atol=OPEN_LOOP_ATOL, err_msg="open-loop p_vel")
         # same episode length: truncation exactly on the last of max_cycles steps

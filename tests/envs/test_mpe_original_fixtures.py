@@ -96,8 +96,12 @@ def _expected_benchmark(name: str, team: str, bench_i: list[dict], ep_arr, i: in
     if name == "cooperative_navigation":
         rew = np.array([b["rew"][0] for b in bench_i], np.float64)
         # the original CN3 benchmark writes min_dists = 0 (bug); r_b = -m - c holds everywhere
-        return {"reward": rew, "collisions": col, "min_dist": -rew - col,
-                "occupied": np.array([b["occ_land"][0] for b in bench_i], np.float64)}
+        return {
+            "reward": rew,
+            "collisions": col,
+            "min_dist": -rew - col,
+            "occupied": np.array([b["occ_land"][0] for b in bench_i], np.float64),
+        }
     if name == "predator_prey":
         return {"captures": col}
     n = ep["num_agents"]
@@ -124,7 +128,8 @@ def test_replay_original_trace(fixture):
         goal = ep["goal_index"] or 0
         assert ep["num_agents"] == env.total_agents and ep["num_landmarks"] == env.n_landmarks
         np.testing.assert_allclose(
-            np.asarray(params.size), [a["size"] for a in ep["agents"]] + [lm["size"] for lm in ep["landmarks"]],
+            np.asarray(params.size),
+            [a["size"] for a in ep["agents"]] + [lm["size"] for lm in ep["landmarks"]],
             rtol=1e-6,
         )
         if name == "cooperative_navigation":

@@ -57,8 +57,14 @@ def test_reset_distribution(name, kwargs, landmark_bound):
 def test_cooperative_navigation_rewards_and_benchmark_by_hand():
     env, params = envs.make("cooperative_navigation", num_agents=3, occupancy="paper")
     r = 0.15  # agent radius; landmark radius 0.05 -> paper threshold 0.2, head 0.1
-    pos = [[0.0, 0.0], [0.25, 0.0], [-0.9, -0.9],  # agents 0 and 1 overlap (0.25 < 0.3)
-           [0.0, 0.15], [0.9, 0.9], [-0.9, -0.75]]  # landmarks
+    pos = [
+        [0.0, 0.0],
+        [0.25, 0.0],
+        [-0.9, -0.9],  # agents 0 and 1 overlap (0.25 < 0.3)
+        [0.0, 0.15],
+        [0.9, 0.9],
+        [-0.9, -0.75],
+    ]  # landmarks
     rew, bench = jax.jit(env.rewards_and_benchmark)(_state(pos), params)
     d0, d1, d2 = 0.15, np.hypot(0.25, 0.15), 0.15
     m = np.array([d0, d1, d2])
@@ -75,9 +81,7 @@ def test_cooperative_navigation_rewards_and_benchmark_by_hand():
     np.testing.assert_allclose(rew_h["agents"], -m - 1.0 - c, atol=1e-6)  # all >= 0.1
 
 
-@pytest.mark.parametrize(
-    "n,paper,head", [(3, 0.2, 0.1), (6, 0.2, 0.1), (10, 0.12, 0.06), (20, 0.06, 0.03)]
-)
+@pytest.mark.parametrize("n,paper,head", [(3, 0.2, 0.1), (6, 0.2, 0.1), (10, 0.12, 0.06), (20, 0.06, 0.03)])
 def test_occupancy_thresholds(n, paper, head):
     env, p = envs.make("cooperative_navigation", num_agents=n)
     assert p.occupancy_dist == pytest.approx(paper)
@@ -87,8 +91,14 @@ def test_occupancy_thresholds(n, paper, head):
 
 def test_predator_prey_rewards_shared_and_individual():
     # two predators touch the prey; the prey sits in the boundary band
-    pos_31 = [[0.9, 0.0], [1.0, 0.1], [-0.5, -0.5], [0.95, 0.05],  # 3 predators, 1 prey
-              [0.0, 0.5], [0.5, -0.5]]  # 2 obstacles
+    pos_31 = [
+        [0.9, 0.0],
+        [1.0, 0.1],
+        [-0.5, -0.5],
+        [0.95, 0.05],  # 3 predators, 1 prey
+        [0.0, 0.5],
+        [0.5, -0.5],
+    ]  # 2 obstacles
     env, params = envs.make("predator_prey", num_predators=3, num_prey=1)
     rew, bench = jax.jit(env.rewards_and_benchmark)(_state(pos_31), params)
     np.testing.assert_array_equal(bench["predators"]["captures"], [1.0, 1.0, 0.0])
@@ -227,7 +237,9 @@ def test_cooperative_navigation_discrete_actions_are_the_original_discrete_input
     the openai sign and the direction pairs swapped; obs/rewards/benchmark equal."""
     env_c, p = envs.make("cooperative_navigation", num_agents=3)
     env_d, p_d = envs.make("cooperative_navigation", num_agents=3, discrete_actions=True)
-    assert env_d.action_space("agents").n == 5 and env_d.observation_space("agents") == env_c.observation_space("agents")
+    assert env_d.action_space("agents").n == 5 and env_d.observation_space("agents") == env_c.observation_space(
+        "agents"
+    )
     obs_c, s_c = env_c.reset(jax.random.key(3), p)
     obs_d, s_d = env_d.reset(jax.random.key(3), p_d)
     np.testing.assert_array_equal(obs_c["agents"], obs_d["agents"])

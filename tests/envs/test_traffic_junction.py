@@ -51,11 +51,8 @@ def replay_fn(env: TrafficJunction):
 
     def body(state, xs):
         actions, arrivals = xs
-        obs, state, rew, term, trunc, info = env.step_with_arrivals(
-            state, {"agents": actions}, arrivals
-        )
-        out = dict(state=state, obs=obs["agents"], rew=rew["agents"], term=term,
-                   trunc=trunc, **info)
+        obs, state, rew, term, trunc, info = env.step_with_arrivals(state, {"agents": actions}, arrivals)
+        out = dict(state=state, obs=obs["agents"], rew=rew["agents"], term=term, trunc=trunc, **info)
         return state, out
 
     return jax.jit(lambda state, actions, arrivals: jax.lax.scan(body, state, (actions, arrivals)))
@@ -115,8 +112,7 @@ def test_static_structure_matches_fixture(name):
     p = static["pad_width"]
     assert p == env.vision
     np.testing.assert_array_equal(env.padded_labels[:p, :], static["pad_value"])
-    np.testing.assert_array_equal(env.padded_labels[p : p + env.size, p : p + env.size],
-                                  env.label_grid)
+    np.testing.assert_array_equal(env.padded_labels[p : p + env.size, p : p + env.size], env.label_grid)
 
 
 def test_obs_dims_at_vision_0_and_easy_label_quirk():
@@ -160,9 +156,14 @@ def test_replay_fixture_exactly(name):
     assert T == static["max_steps"]
 
     # reset gives the recorded initial state and the all-zero observation
-    _, params = make_traffic_junction(static["difficulty"], num_cars=static["ncar"],
-                                      dim=static["dim_arg"], vision=static["vision"],
-                                      add_rate=static["add_rate"], max_steps=T)
+    _, params = make_traffic_junction(
+        static["difficulty"],
+        num_cars=static["ncar"],
+        dim=static["dim_arg"],
+        vision=static["vision"],
+        add_rate=static["add_rate"],
+        max_steps=T,
+    )
     obs0, s0 = env.reset(jax.random.key(0), params)
     ref0 = state_from_fixture(episode["initial_state"], 0, static["add_rate"])
     for field in ("car_loc", "alive", "wait", "route_id", "route_pos", "last_act", "has_failed"):
@@ -218,12 +219,8 @@ def test_replay_from_injected_mid_episode_state():
     actions = jnp.asarray([st["actions"] for st in steps[t0:]], jnp.int32)
     arrivals = arrivals_from_fixture(steps[t0:], env.n_entries)
     _, out = replay_fn(env)(s, actions, arrivals)
-    np.testing.assert_array_equal(
-        np.asarray(out["state"].car_loc), [st["state_after"]["car_loc"] for st in steps[t0:]]
-    )
-    np.testing.assert_allclose(
-        np.asarray(out["obs"]), np.asarray([st["obs"] for st in steps[t0:]]), rtol=0, atol=1e-7
-    )
+    np.testing.assert_array_equal(np.asarray(out["state"].car_loc), [st["state_after"]["car_loc"] for st in steps[t0:]])
+    np.testing.assert_allclose(np.asarray(out["obs"]), np.asarray([st["obs"] for st in steps[t0:]]), rtol=0, atol=1e-7)
 
 
 def test_fixtures_cover_the_subtle_cases():
@@ -324,8 +321,9 @@ def test_full_system_adds_nothing():
     arr = sampler(env)(jax.random.split(jax.random.key(3), 64), state, params)
     assert not np.asarray(arr.added).any()
     # one free slot with add rate 1: exactly entry 0 adds, into that slot
-    arr = sampler(env)(jax.random.split(jax.random.key(3), 64),
-                       state.replace(alive=state.alive.at[2].set(False)), params)
+    arr = sampler(env)(
+        jax.random.split(jax.random.key(3), 64), state.replace(alive=state.alive.at[2].set(False)), params
+    )
     np.testing.assert_array_equal(np.asarray(arr.added), np.eye(8, dtype=bool)[[0] * 64])
     np.testing.assert_array_equal(np.asarray(arr.slot)[:, 0], 2)
 
@@ -381,15 +379,13 @@ def test_alive_hook_and_spaces():
 
 
 def test_presets():
-    cases = {"tj6": ("easy", 6, 17, 20, 0.3), "tj10": ("medium", 10, 61, 40, 0.2),
-             "tj20": ("hard", 20, 149, 80, 0.05)}
+    cases = {"tj6": ("easy", 6, 17, 20, 0.3), "tj10": ("medium", 10, 61, 40, 0.2), "tj20": ("hard", 20, 149, 80, 0.05)}
     for name, (diff, n, obs_dim, T, rate) in cases.items():
         env, params = envs.make(name)
         assert (env.difficulty, env.num_cars, env.obs_dim, env.vision) == (diff, n, obs_dim, 0)
         assert params.max_steps == T
         assert float(params.add_rate()) == pytest.approx(rate)
-    env, params = envs.make("tj6", add_rate_min=0.1, add_rate_max=0.3,
-                            curr_start=250, curr_end=1250)
+    env, params = envs.make("tj6", add_rate_min=0.1, add_rate_max=0.3, curr_start=250, curr_end=1250)
     assert float(params.replace(epoch=jnp.int32(2000)).add_rate()) == pytest.approx(0.29)
 
 
@@ -418,17 +414,18 @@ def test_curriculum_schedule_values():
 
 
 def test_epoch_in_params_is_traced_and_latched_at_reset():
-    env, params = make_traffic_junction("easy", add_rate_min=0.1, add_rate_max=0.3,
-                                        curr_start=250, curr_end=1250)
+    env, params = make_traffic_junction("easy", add_rate_min=0.1, add_rate_max=0.3, curr_start=250, curr_end=1250)
     reset = jax.jit(env.reset)
-    rates = [float(reset(jax.random.key(0), params.replace(epoch=jnp.int32(e)))[1].add_rate)
-             for e in (0, 251, 750, 5000)]
+    rates = [
+        float(reset(jax.random.key(0), params.replace(epoch=jnp.int32(e)))[1].add_rate) for e in (0, 251, 750, 5000)
+    ]
     sched = add_rate_schedule(0.1, 0.3, 250, 1250)
     np.testing.assert_allclose(rates, [sched[0], sched[251], sched[750], sched[-1]], rtol=1e-6)
     # the latched rate drives sampling, whatever params.epoch says mid-episode
     _, state = reset(jax.random.key(0), params.replace(epoch=jnp.int32(0)))
-    arr = env.sample_arrivals(jax.random.key(0), state.replace(add_rate=jnp.float32(0.0)),
-                              params.replace(epoch=jnp.int32(5000)))
+    arr = env.sample_arrivals(
+        jax.random.key(0), state.replace(add_rate=jnp.float32(0.0)), params.replace(epoch=jnp.int32(5000))
+    )
     assert not bool(arr.added.any())
 
 
@@ -481,8 +478,7 @@ def _numpy_observation(env: TrafficJunction, state: TrafficJunctionState) -> np.
         if state.alive[i]:
             r, c = loc[i]
             win = grid[r : r + 2 * v + 1, c : c + 2 * v + 1]
-            out[i] = np.concatenate([[int(state.last_act[i]), int(state.route_id[i]) / (env.npath - 1)],
-                                     win.ravel()])
+            out[i] = np.concatenate([[int(state.last_act[i]), int(state.route_id[i]) / (env.npath - 1)], win.ravel()])
     return out
 
 
@@ -512,8 +508,11 @@ def test_wide_vision_window_counts_dead_slots_at_origin():
 
 
 def test_direct_constructor_defaults_per_difficulty():
-    for diff, (n, dim, T, rate) in {"easy": (5, 6, 20, 0.3), "medium": (10, 14, 40, 0.2),
-                                    "hard": (20, 18, 80, 0.05)}.items():
+    for diff, (n, dim, T, rate) in {
+        "easy": (5, 6, 20, 0.3),
+        "medium": (10, 14, 40, 0.2),
+        "hard": (20, 18, 80, 0.05),
+    }.items():
         env = TrafficJunction(diff)
         assert (env.num_cars, env.dim) == (n, dim)
         assert env.default_params.max_steps == T

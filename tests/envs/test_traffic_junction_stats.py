@@ -57,9 +57,7 @@ def _episode(env, T, key, params, p_brake):
         alive = alive + jnp.sum(info["alive"].astype(jnp.float32))
         return (state, ret, alive), None
 
-    (state, ret, alive), _ = jax.lax.scan(
-        body, (state, jnp.float32(0.0), jnp.float32(0.0)), jax.random.split(key, T)
-    )
+    (state, ret, alive), _ = jax.lax.scan(body, (state, jnp.float32(0.0), jnp.float32(0.0)), jax.random.split(key, T))
     return ~state.has_failed, ret, alive / T
 
 
@@ -72,8 +70,7 @@ def group_results(difficulty: str, n: int, T: int, seed: int = 2024) -> dict:
     over the rows' (add rate, policy), then over ``N_EPISODES`` episodes."""
     rows = [k for k in REFERENCE if k[:3] == (difficulty, n, T)]
     env, _ = make_traffic_junction(difficulty, num_cars=n)
-    params = [make_traffic_junction(difficulty, num_cars=n, add_rate=k[3], max_steps=T)[1]
-              for k in rows]
+    params = [make_traffic_junction(difficulty, num_cars=n, add_rate=k[3], max_steps=T)[1] for k in rows]
     stacked = jax.tree.map(lambda *x: jnp.stack(x), *params)
     p_brake = jnp.asarray([POLICY_P_BRAKE[k[4]] for k in rows], jnp.float32)
 
@@ -96,13 +93,9 @@ def test_statistics_match_original(case):
     # success: pooled Bernoulli SE; means: our sample std for both samples
     p = (success.sum() + ref[0] * N_REFERENCE) / (N_EPISODES + N_REFERENCE)
     inv = 1 / N_EPISODES + 1 / N_REFERENCE
-    ses = (np.sqrt(p * (1 - p) * inv), ret.std(ddof=1) * np.sqrt(inv),
-           alive.std(ddof=1) * np.sqrt(inv))
-    for name, o, r, se, rnd in zip(("success", "team return", "mean alive"), ours, ref, ses,
-                                   ROUNDING):
-        assert abs(o - r) <= 3 * se + rnd, (
-            f"{case} {name}: ours {o:.4f} vs reference {r} (3 SE = {3 * se:.4f})"
-        )
+    ses = (np.sqrt(p * (1 - p) * inv), ret.std(ddof=1) * np.sqrt(inv), alive.std(ddof=1) * np.sqrt(inv))
+    for name, o, r, se, rnd in zip(("success", "team return", "mean alive"), ours, ref, ses, ROUNDING):
+        assert abs(o - r) <= 3 * se + rnd, f"{case} {name}: ours {o:.4f} vs reference {r} (3 SE = {3 * se:.4f})"
 
 
 def test_statistics_detect_a_wrong_add_rate():

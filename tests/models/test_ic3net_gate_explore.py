@@ -70,7 +70,9 @@ def test_a_closed_gate_opens_when_communication_pays():
     def loss_fn(p, key):
         k_bit, k0, k1 = jax.random.split(key, 3)
         bit = jax.random.bernoulli(k_bit, 0.5, (batch,)).astype(jnp.float32)
-        obs = jnp.stack([jnp.stack([2 * bit - 1, jnp.ones(batch)], -1), jnp.stack([jnp.zeros(batch), jnp.ones(batch)], -1)], 1)
+        obs = jnp.stack(
+            [jnp.stack([2 * bit - 1, jnp.ones(batch)], -1), jnp.stack([jnp.zeros(batch), jnp.ones(batch)], -1)], 1
+        )
         alive = jnp.ones((batch, N), bool)
         carry = model.initial_carry((batch,), N)
         carry, _ = model.apply(p, carry, obs, alive, k0, True)

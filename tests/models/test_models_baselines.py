@@ -29,7 +29,7 @@ def _lstm(p, x, h, c):
     h_new, c_new = np.zeros_like(h), np.zeros_like(c)
     for i in range(x.shape[0]):
         z = _linear(p, np.concatenate([x[i], h[i]]))
-        gi, gj, gf, go = (z[k * units:(k + 1) * units] for k in range(4))
+        gi, gj, gf, go = (z[k * units : (k + 1) * units] for k in range(4))
         c_new[i] = _sigmoid(gf + 1.0) * c[i] + _sigmoid(gi) * np.tanh(gj)
         h_new[i] = _sigmoid(go) * np.tanh(c_new[i])
     return h_new, c_new
@@ -104,7 +104,9 @@ def test_message_models_match_numpy(harness, key):
             np.testing.assert_array_equal(out.gate, np.ones(N))
         assert set(got) == set(ref), (sorted(got), sorted(ref))
         for name, value in got.items():
-            np.testing.assert_allclose(np.asarray(value), ref[name], atol=1e-5, rtol=1e-5, err_msg=f"step {step} {name}")
+            np.testing.assert_allclose(
+                np.asarray(value), ref[name], atol=1e-5, rtol=1e-5, err_msg=f"step {step} {name}"
+            )
 
 
 def test_ic3net_always_equals_commnet(harness):
@@ -112,8 +114,9 @@ def test_ic3net_always_equals_commnet(harness):
     obs = jnp.asarray(np.random.default_rng(0).normal(size=(2, N, OBS)), jnp.float32)
     alive = jnp.array([[1, 1, 0, 1], [1, 1, 1, 1]], bool)
     carry = commnet.random_carry((2,), 1)
-    _, a = always.step(always.params, always.model.initial_carry((2,), N).replace(h=carry.h, c=carry.c),
-                       obs, alive, None, train=False)
+    _, a = always.step(
+        always.params, always.model.initial_carry((2,), N).replace(h=carry.h, c=carry.c), obs, alive, None, train=False
+    )
     _, b = commnet.step(commnet.params, carry, obs, alive, None, train=False)
     np.testing.assert_allclose(a.logits, b.logits, atol=1e-6)
     np.testing.assert_allclose(a.value, b.value, atol=1e-6)

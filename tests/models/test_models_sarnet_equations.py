@@ -30,8 +30,9 @@ def _linear(p, x):
     return x @ p["kernel"] + p["bias"]
 
 
-def numpy_sarnet_step(p, h_prev, c_prev, m_prev, obs, alive, attention_mode, feed_interactions, use_memory,
-                      memory_clip=None):
+def numpy_sarnet_step(
+    p, h_prev, c_prev, m_prev, obs, alive, attention_mode, feed_interactions, use_memory, memory_clip=None
+):
     """One SARNet step for one team, ``obs: [N, obs]``; returns a dict of every quantity."""
     n = obs.shape[0]
     d_q = p["thought"]["query"]["kernel"].shape[1]
@@ -41,7 +42,7 @@ def numpy_sarnet_step(p, h_prev, c_prev, m_prev, obs, alive, attention_mode, fee
     h, c = np.zeros_like(h_prev), np.zeros_like(c_prev)
     for i in range(n):
         z = _linear(p["core"]["lstm"]["gates"], np.concatenate([x[i], h_prev[i]]))
-        gi, gj, gf, go = (z[k * units:(k + 1) * units] for k in range(4))
+        gi, gj, gf, go = (z[k * units : (k + 1) * units] for k in range(4))
         c[i] = _sigmoid(gf + 1.0) * c_prev[i] + _sigmoid(gi) * np.tanh(gj)
         h[i] = _sigmoid(go) * np.tanh(c[i])
     q = _linear(p["thought"]["query"], h)
@@ -53,10 +54,12 @@ def numpy_sarnet_step(p, h_prev, c_prev, m_prev, obs, alive, attention_mode, fee
         if not alive[i]:
             continue
         senders = [j for j in range(n) if alive[j]]
-        s = np.array([
-            (p["question"]["w"] @ (q[i] * k[j]) + p["question"]["b"]) if attention_mode == "lin" else q[i] @ k[j]
-            for j in senders
-        ]) / np.sqrt(d_q)
+        s = np.array(
+            [
+                (p["question"]["w"] @ (q[i] * k[j]) + p["question"]["b"]) if attention_mode == "lin" else q[i] @ k[j]
+                for j in senders
+            ]
+        ) / np.sqrt(d_q)
         e = np.exp(s - s.max())
         alpha[i, senders] = e / e.sum()
     # (3) memory unit: u_ij = W_r(m ⊙ v_j + v_j) + b_r (or W_r(m ⊙ v_j) + b_r + v_j); r_i = Σ α_ij u_ij; m = W_m r + b_m
@@ -92,19 +95,31 @@ def _variant(harness, **changes):
 
 @pytest.mark.parametrize(
     "attention,feed_interactions,memory,memory_clip",
-    [("lin", True, True, None), ("dot", True, True, None), ("lin", False, True, None), ("lin", True, False, None),
-     ("lin", True, True, 0.05)],
+    [
+        ("lin", True, True, None),
+        ("dot", True, True, None),
+        ("lin", False, True, None),
+        ("lin", True, False, None),
+        ("lin", True, True, 0.05),
+    ],
 )
 def test_sarnet_matches_numpy_equations(harness, attention, feed_interactions, memory, memory_clip):
-    config, params = _variant(harness, attention=attention, feed_interactions=feed_interactions, memory=memory,
-                              memory_clip=memory_clip)
+    config, params = _variant(
+        harness, attention=attention, feed_interactions=feed_interactions, memory=memory, memory_clip=memory_clip
+    )
     cell = SARNetCell(config, ACT)
 
     @jax.jit
     def step(carry, obs, alive):
         (carry, out), state = cell.apply(
-            {"params": params}, carry, obs, alive, False, None,
-            capture_intermediates=True, mutable=["intermediates"],
+            {"params": params},
+            carry,
+            obs,
+            alive,
+            False,
+            None,
+            capture_intermediates=True,
+            mutable=["intermediates"],
         )
         q, k, v = state["intermediates"]["thought"]["__call__"][0]
         return carry, out, (q, k, v)
@@ -125,8 +140,17 @@ def test_sarnet_matches_numpy_equations(harness, attention, feed_interactions, m
         if memory_clip is not None:  # the bound binds on this input
             assert np.max(np.abs(ref["memory"])) == pytest.approx(memory_clip)
         carry, out, (q, k, v) = step(carry, jnp.asarray(obs, jnp.float32), jnp.asarray(alive))
-        got = dict(h=carry.h, c=carry.c, q=q, k=k, v=v, attention=out.attention, memory=out.memory,
-                   logits=out.logits, value=out.value)
+        got = dict(
+            h=carry.h,
+            c=carry.c,
+            q=q,
+            k=k,
+            v=v,
+            attention=out.attention,
+            memory=out.memory,
+            logits=out.logits,
+            value=out.value,
+        )
         for name, value in got.items():
             np.testing.assert_allclose(np.asarray(value), ref[name], atol=1e-5, rtol=1e-5, err_msg=name)
         np.testing.assert_array_equal(np.asarray(carry.memory), np.asarray(out.memory))
@@ -149,8 +173,10 @@ def test_sarnet_dropout_only_in_training(harness):
     alive = jnp.ones((2, N), bool)
     memory = lambda key, train: hz.step(hz.params, carry, obs, alive, key, train=train)[1].memory  # noqa: E731
     eval_a, eval_b = memory(jax.random.key(0), False), memory(jax.random.key(1), False)
-    train_a, train_a2, train_b = memory(jax.random.key(0), True), memory(jax.random.key(0), True), memory(
-        jax.random.key(1), True
+    train_a, train_a2, train_b = (
+        memory(jax.random.key(0), True),
+        memory(jax.random.key(0), True),
+        memory(jax.random.key(1), True),
     )
     np.testing.assert_array_equal(eval_a, eval_b)
     np.testing.assert_array_equal(train_a, train_a2)

@@ -14,8 +14,8 @@ from _checkpoint_toy import Toy
 from _checkpoint_toy import fresh as fresh_toy
 
 from sarnet_jax.training import (
-    CheckpointError,
     Checkpointer,
+    CheckpointError,
     NonFiniteMetricError,
     resume,
     run,
@@ -105,8 +105,16 @@ def test_killed_run_resumes_exactly(tmp_path):
     ck = Checkpointer(tmp_path / "ck")
     log = tmp_path / "log.csv"
     with pytest.raises(Killed):
-        run(toy_segment, fresh(), 5, checkpointer=ck, checkpoint_every=2, csv_path=log,
-            progress=False, on_segment=kill_after_3)
+        run(
+            toy_segment,
+            fresh(),
+            5,
+            checkpointer=ck,
+            checkpoint_every=2,
+            csv_path=log,
+            progress=False,
+            on_segment=kill_after_3,
+        )
     assert ck.latest_step() == 2
     assert len(_rows(log)) == 3  # segment 3 was logged but not checkpointed
     start, state = resume(ck, fresh())
@@ -153,8 +161,8 @@ def _tb_events(log_dir):
         data = path.read_bytes()
         pos = 0
         while pos < len(data):  # TFRecord: u64 length, u32 crc, payload, u32 crc
-            (n,) = struct.unpack("<Q", data[pos:pos + 8])
-            event = event_pb2.Event.FromString(data[pos + 12:pos + 12 + n])
+            (n,) = struct.unpack("<Q", data[pos : pos + 8])
+            event = event_pb2.Event.FromString(data[pos + 12 : pos + 12 + n])
             pos += 16 + n
             for v in event.summary.value:
                 scalars.append((event.step, v.tag, v.simple_value))
@@ -170,8 +178,7 @@ def test_tensorboard_scalars_mirror_the_csv_and_mark_the_resume(tmp_path):
     first = run(toy_segment, fresh(), 2, checkpointer=ck, csv_path=log, progress=False)
     scalars, starts = _tb_events(tmp_path / "tb")
     assert [(s, t) for s, t, _ in scalars if t == "loss"] == [(1, "loss"), (2, "loss")]
-    np.testing.assert_allclose([v for _, t, v in scalars if t == "loss"],
-                               [r["loss"] for r in first.history], rtol=1e-6)
+    np.testing.assert_allclose([v for _, t, v in scalars if t == "loss"], [r["loss"] for r in first.history], rtol=1e-6)
     assert starts == []
     start, state = resume(ck, fresh())
     run(toy_segment, state, 4, start_segment=start, checkpointer=ck, csv_path=log, progress=False)

@@ -14,7 +14,6 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-import pytest
 from _checkpoint_toy import Toy
 from _checkpoint_toy import fresh as fresh_toy
 
@@ -95,19 +94,25 @@ def test_a_stray_file_is_reported_and_the_empty_message_is_accurate(tmp_path, ca
     (root / "notes.txt").write_text("x")
     assert ckpt_mod.directory_entries(root)[2] == ["'notes.txt' (a file, not a checkpoint step directory)"]
     assert ckpt_mod.no_checkpoint_message(root) == (
-        f"{root} holds no checkpoint, only 'notes.txt' (a file, not a checkpoint step directory)")
+        f"{root} holds no checkpoint, only 'notes.txt' (a file, not a checkpoint step directory)"
+    )
     with Checkpointer(root) as ck:
         assert ck.restore_latest(fresh()) is None
         err = capsys.readouterr().err.splitlines()
-        assert err == [f"warning: {root}: ignoring 1 entry that is not a checkpoint: "
-                       "'notes.txt' (a file, not a checkpoint step directory)"]
+        assert err == [
+            f"warning: {root}: ignoring 1 entry that is not a checkpoint: "
+            "'notes.txt' (a file, not a checkpoint step directory)"
+        ]
         ck.save(2, fresh())
         assert ck.restore_latest(fresh())[0] == 2  # still reported, still ignored
         assert "notes.txt" in capsys.readouterr().err
     (root / "notes.txt").unlink()
     (root / "2").rename(root / "2.unreadable")  # set-aside steps are expected, not stray
     assert ckpt_mod.directory_entries(root) == ([], ["2.unreadable"], [])
-    assert ckpt_mod.no_checkpoint_message(root) == f"{root} holds no checkpoint, only '2.unreadable' (a checkpoint set aside)"
+    assert (
+        ckpt_mod.no_checkpoint_message(root)
+        == f"{root} holds no checkpoint, only '2.unreadable' (a checkpoint set aside)"
+    )
     assert ckpt_mod.no_checkpoint_message(tmp_path / "nowhere").endswith("does not exist (no checkpoint)")
 
 
@@ -124,11 +129,13 @@ def test_orphaned_event_loop_callbacks_are_silenced_and_nothing_else(monkeypatch
     try:  # what a tensorstore read finishing after orbax gave up does
         loop.call_soon_threadsafe(lambda: None)
     except RuntimeError as err:
-        orphan = types.SimpleNamespace(exc_type=RuntimeError, exc_value=err, exc_traceback=err.__traceback__,
-                                       err_msg=None, object=None)
+        orphan = types.SimpleNamespace(
+            exc_type=RuntimeError, exc_value=err, exc_traceback=err.__traceback__, err_msg=None, object=None
+        )
     other_err = RuntimeError("Event loop is closed")  # same text, not from call_soon_threadsafe
-    other = types.SimpleNamespace(exc_type=RuntimeError, exc_value=other_err, exc_traceback=None,
-                                  err_msg=None, object=None)
+    other = types.SimpleNamespace(
+        exc_type=RuntimeError, exc_value=other_err, exc_traceback=None, err_msg=None, object=None
+    )
     hook(orphan)
     hook(other)
     assert seen == [other_err]

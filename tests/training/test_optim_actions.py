@@ -60,5 +60,5 @@ def test_action_modes():
     assert np.all(np.abs(a - jnp.tanh(logits)) <= 0.5 + 1e-6) and np.all(np.abs(a) <= 1)
     np.testing.assert_allclose(env_action(jnp.array([-1.0, 0.0, 1.0]), "continuous"), [0.0, 0.5, 1.0])
     # the sample is differentiable in the logits (reparameterised)
-    g = jax.grad(lambda l: gumbel_softmax(key, l)[0, 0])(logits)
+    g = jax.grad(lambda z: gumbel_softmax(key, z)[0, 0])(logits)
     assert np.any(g != 0)

@@ -7,9 +7,9 @@ settings; every field can be overridden. Static sizes (``num_envs``,
 ...) are Python ints baked into the compiled program; the float
 hyperparameters (``gamma``, ``reward_scale``, ``mean_ratio``, ``value_coeff``, ``entropy_coeff``,
 ``learning_rate``, ``learning_rate_final``, PPO's ``gae_lambda``, ``clip_eps``, ``value_clip_eps``,
-Monte-Carlo control's temperatures and ε) are copied into a traced :class:`~sarnet_jax.algos.reinforce.train.HParams` pytree
-in the runner state, so they can be vmapped for sweeps and are saved with every
-checkpoint.
+Monte-Carlo control's temperatures and ε) are copied into a traced
+:class:`~sarnet_jax.algos.reinforce.train.HParams` pytree in the runner state, so
+they can be vmapped for sweeps and are saved with every checkpoint.
 """
 
 from __future__ import annotations
@@ -188,11 +188,27 @@ class ReinforceConfig(Config):
     # ------------------------------------------------------------ validation
     def validate(self) -> None:
         own = "ReinforceConfig"
-        for name in ("num_envs", "episodes_per_update", "updates_per_epoch", "num_epochs",
-                     "epochs_per_segment", "detach_gap", "ppo_epochs", "num_minibatches", "env_shards"):
+        for name in (
+            "num_envs",
+            "episodes_per_update",
+            "updates_per_epoch",
+            "num_epochs",
+            "epochs_per_segment",
+            "detach_gap",
+            "ppo_epochs",
+            "num_minibatches",
+            "env_shards",
+        ):
             check_int(getattr(self, name), name, owner=own)
-        for name in ("eval_envs", "entropy_anneal_updates", "value_warmup_updates", "lr_warmup_updates",
-                     "lr_anneal_updates", "explore_anneal_updates", "q_temperature_anneal_updates"):
+        for name in (
+            "eval_envs",
+            "entropy_anneal_updates",
+            "value_warmup_updates",
+            "lr_warmup_updates",
+            "lr_anneal_updates",
+            "explore_anneal_updates",
+            "q_temperature_anneal_updates",
+        ):
             check_int(getattr(self, name), name, minimum=0, owner=own)
         check_divides(self.epochs_per_segment, "epochs_per_segment", self.num_epochs, "num_epochs", owner=own)
         for name in ("eval_greedy", "normalize_advantages", "rms_bias_correction", "adaptive_entropy"):
@@ -209,8 +225,10 @@ class ReinforceConfig(Config):
                     f"num_envs / env_shards = {self.num_envs} / {self.env_shards} = {self.num_envs // self.env_shards}"
                 )
         elif self.env_shards != 1:
-            raise ConfigError(f"{own}.env_shards={self.env_shards} needs update='ppo' "
-                              f"(the {self.update!r} update is not sharded); use env_shards=1")
+            raise ConfigError(
+                f"{own}.env_shards={self.env_shards} needs update='ppo' "
+                f"(the {self.update!r} update is not sharded); use env_shards=1"
+            )
         check_choice(self.entropy_mask, "entropy_mask", ENTROPY_MASKS, owner=own)
         check_choice(self.loss_mask, "loss_mask", LOSS_MASKS, owner=own)
         check_choice(self.normalizer, "normalizer", NORMALIZERS, owner=own)
@@ -228,8 +246,10 @@ class ReinforceConfig(Config):
         check_positive(self.q_temperature_final, "q_temperature_final", owner=own)
         check_choice(self.q_bootstrap, "q_bootstrap", Q_BOOTSTRAPS, owner=own)
         if self.q_bootstrap != "none" and self.update != "mc_control":
-            raise ConfigError(f"{own}.q_bootstrap={self.q_bootstrap!r} needs update='mc_control' "
-                              f"(got update={self.update!r}); use q_bootstrap='none'")
+            raise ConfigError(
+                f"{own}.q_bootstrap={self.q_bootstrap!r} needs update='mc_control' "
+                f"(got update={self.update!r}); use q_bootstrap='none'"
+            )
         check_float(self.explore_eps, "explore_eps", low=0.0, high=1.0, owner=own)
         check_float(self.explore_eps_final, "explore_eps_final", low=0.0, high=1.0, owner=own)
         if self.adaptive_entropy and self.entropy_anneal_updates:
@@ -238,8 +258,9 @@ class ReinforceConfig(Config):
                 "both set the entropy weight; use one (entropy_anneal_updates=0 with the adaptive weight)"
             )
         if self.adaptive_entropy and not self.entropy_coeff > 0:
-            raise ConfigError(f"{own}.adaptive_entropy needs entropy_coeff > 0 (its starting weight), "
-                              f"got {self.entropy_coeff}")
+            raise ConfigError(
+                f"{own}.adaptive_entropy needs entropy_coeff > 0 (its starting weight), got {self.entropy_coeff}"
+            )
         check_positive(self.learning_rate, "learning_rate", owner=own)
         check_float(self.gae_lambda, "gae_lambda", low=0.0, high=1.0, owner=own)
         check_positive(self.clip_eps, "clip_eps", owner=own)
@@ -255,7 +276,6 @@ class ReinforceConfig(Config):
     def _validate_env_and_model(self) -> None:
         import envs
         from envs.spaces import Discrete
-
         from sarnet_jax import models
 
         own = "ReinforceConfig"
@@ -317,8 +337,16 @@ def _env_max_steps(env: str, env_kwargs: Mapping[str, Any]) -> int:
 
 
 #: IC3Net README's easy command: 5 cars, dim 6, 20 steps, add rate 0.1 → 0.3 over epochs 250 → 1250
-IC3NET_EASY = {"difficulty": "easy", "num_cars": 5, "dim": 6, "max_steps": 20,
-               "add_rate_min": 0.1, "add_rate_max": 0.3, "curr_start": 250, "curr_end": 1250}
+IC3NET_EASY = {
+    "difficulty": "easy",
+    "num_cars": 5,
+    "dim": 6,
+    "max_steps": 20,
+    "add_rate_min": 0.1,
+    "add_rate_max": 0.3,
+    "curr_start": 250,
+    "curr_end": 1250,
+}
 
 
 def ic3net_preset(

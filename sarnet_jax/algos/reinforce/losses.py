@@ -159,8 +159,9 @@ def reinforce_loss(
         the model saw even when the loss uses the post-step mask.
       normalize_advantages: standardise ``A`` over the trained entries first.
     """
-    mask, emask, adv = _trained_entries(mask, entropy_mask, returns - jax.lax.stop_gradient(value),
-                                        normalize_advantages)
+    mask, emask, adv = _trained_entries(
+        mask, entropy_mask, returns - jax.lax.stop_gradient(value), normalize_advantages
+    )
     policy = jnp.sum(mask * (-adv * log_prob))
     value_l = jnp.sum(mask * jnp.square(value - returns))
     ent = jnp.sum(emask * entropy)
@@ -322,8 +323,9 @@ def ppo_loss(
         this shard's share (``normalizer`` is the whole minibatch's), so the
         whole minibatch's loss and gradient are their sums over the shards.
     """
-    mask, emask, adv = _trained_entries(mask, entropy_mask, jax.lax.stop_gradient(advantages), normalize_advantages,
-                                        axis_name)
+    mask, emask, adv = _trained_entries(
+        mask, entropy_mask, jax.lax.stop_gradient(advantages), normalize_advantages, axis_name
+    )
     log_ratio = log_prob - jax.lax.stop_gradient(old_log_prob)
     ratio = jnp.exp(log_ratio)
     clipped_ratio = jnp.clip(ratio, 1.0 - clip_eps, 1.0 + clip_eps)

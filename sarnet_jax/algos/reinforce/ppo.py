@@ -156,8 +156,9 @@ def collect_rollout(ctx: Context, params: Tree, env_params: Any, key: jax.Array)
     per-step start ``carry`` stored (:func:`~.train.rollout_step`)."""
     act = functools.partial(act_replayable, ctx)
     params = jax.lax.stop_gradient(params)
-    return rollout_episodes(ctx, act, params, env_params, key, shard_envs(ctx), ctx.config.episodes_per_update,
-                            replayable=True)
+    return rollout_episodes(
+        ctx, act, params, env_params, key, shard_envs(ctx), ctx.config.episodes_per_update, replayable=True
+    )
 
 
 # --------------------------------------------------------------------- batch
@@ -219,8 +220,14 @@ def prepare_batch(ctx: Context, records: StepRecord, hparams: HParams) -> PPOBat
     em = episode_mask(episode_len, steps // episode_len, num_envs)
     mask, entropy_mask = loss_masks(cfg, records)
     advantage, target = gae_advantages(
-        hparams.reward_scale * records.reward, records.value, em, records.completed, mask,
-        hparams.gamma, hparams.gae_lambda, hparams.mean_ratio,
+        hparams.reward_scale * records.reward,
+        records.value,
+        em,
+        records.completed,
+        mask,
+        hparams.gamma,
+        hparams.gae_lambda,
+        hparams.mean_ratio,
     )
     chunks = functools.partial(to_chunks, episode_len=episode_len, gap=gap)
     # [G, K·C, 1, 1]: 1 on the real steps, 0 on the padding of each episode's last chunk
@@ -285,9 +292,7 @@ class ReplayOutputs:
     entropy: jax.Array
 
 
-def replay_step(
-    ctx: Context, params: Tree, carry: ReplayCarry, xs: ReplayInputs
-) -> tuple[ReplayCarry, ReplayOutputs]:
+def replay_step(ctx: Context, params: Tree, carry: ReplayCarry, xs: ReplayInputs) -> tuple[ReplayCarry, ReplayOutputs]:
     """One step of every chunk (scan body of :func:`reevaluate`)."""
     evaluate = jax.vmap(functools.partial(evaluate_actions, ctx, params))
     model_carry, log_prob, value, entropy = evaluate(
@@ -338,11 +343,23 @@ def minibatch_loss(
     env_steps = cfg.episodes_per_update * ctx.episode_len * batch.action.shape[2] * cfg.env_shards
     normalizer = loss_normalizer(cfg, batch.mask, env_steps, axis)
     terms = ppo_loss(
-        new.log_prob, batch.log_prob, new.value, batch.value, batch.advantage, batch.target,
-        batch.mask, new.entropy, hparams.clip_eps, hparams.value_clip_eps,
-        hparams.value_coeff, coeffs.entropy, normalizer,
-        policy_coeff=coeffs.policy, entropy_mask=batch.entropy_mask,
-        normalize_advantages=cfg.normalize_advantages, axis_name=axis,
+        new.log_prob,
+        batch.log_prob,
+        new.value,
+        batch.value,
+        batch.advantage,
+        batch.target,
+        batch.mask,
+        new.entropy,
+        hparams.clip_eps,
+        hparams.value_clip_eps,
+        hparams.value_coeff,
+        coeffs.entropy,
+        normalizer,
+        policy_coeff=coeffs.policy,
+        entropy_mask=batch.entropy_mask,
+        normalize_advantages=cfg.normalize_advantages,
+        axis_name=axis,
     )
     return terms.loss, terms
 
@@ -380,8 +397,9 @@ def minibatch_step(
     (_, terms), grads = jax.value_and_grad(loss_fn, has_aux=True)(carry.params)
     grads = shard_sum(ctx, grads)  # unchanged unsharded
     # sharded, the loss terms are this shard's share; the means are over all shards already
-    terms = terms.replace(**shard_sum(ctx, {"loss": terms.loss, "policy_loss": terms.policy_loss,
-                                            "value_loss": terms.value_loss}))
+    terms = terms.replace(
+        **shard_sum(ctx, {"loss": terms.loss, "policy_loss": terms.policy_loss, "value_loss": terms.value_loss})
+    )
     params, opt_state = optimizer_step(ctx.optimizer, carry.params, grads, carry.opt_state, coeffs.learning_rate)
     grad_norm = optax.global_norm(grads)
     return carry.replace(params=params, opt_state=opt_state), MinibatchMetrics(terms=terms, grad_norm=grad_norm)
@@ -416,8 +434,9 @@ def ppo_update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[R
         # its outputs per shard, which the checker would have cast at every
         # scan; that the outputs are the same on every shard is tested instead
         # (tests/algos/test_ppo_shards.py, on the vmapped shards)
-        return jax.shard_map(update, mesh=mesh, in_specs=PartitionSpec(), out_specs=PartitionSpec(),
-                             check_vma=False)(runner)
+        return jax.shard_map(update, mesh=mesh, in_specs=PartitionSpec(), out_specs=PartitionSpec(), check_vma=False)(
+            runner
+        )
     stacked = jax.vmap(update, in_axes=None, out_axes=0, axis_name=ENV_SHARD_AXIS, axis_size=num_shards)(runner)
     return jax.tree.map(lambda x: x[0], stacked)
 

@@ -38,8 +38,16 @@ def run(
 
     if not isinstance(config, ReinforceConfig):
         raise TypeError(f"run: config must be a ReinforceConfig, got {type(config).__name__}")
-    return runs.train(config, out_dir, seeds=(seed,), num_segments=num_segments, checkpoint_every=checkpoint_every,
-                      max_to_keep=max_to_keep, progress=progress, on_segment=on_segment).result
+    return runs.train(
+        config,
+        out_dir,
+        seeds=(seed,),
+        num_segments=num_segments,
+        checkpoint_every=checkpoint_every,
+        max_to_keep=max_to_keep,
+        progress=progress,
+        on_segment=on_segment,
+    ).result
 
 
 def load_config(out_dir: str | os.PathLike) -> ReinforceConfig:

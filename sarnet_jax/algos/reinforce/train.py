@@ -216,7 +216,9 @@ def make_context(config: ReinforceConfig) -> Context:
     )
     out_s = jax.eval_shape(
         lambda p, o, k: model.apply(p, model.initial_carry((), n), o, jnp.ones((n,), bool), k, True)[1],
-        params_s, obs_s[team], jax.random.key(0),
+        params_s,
+        obs_s[team],
+        jax.random.key(0),
     )
     if out_s.value is None:
         raise ConfigError(
@@ -375,8 +377,11 @@ def act_mc_control(
     q_taken = jnp.take_along_axis(out.logits, action[..., None], axis=-1)[..., 0]
     log_prob, entropy = _head_terms(logits, action)
     return carry, Act(
-        action=action, log_prob=jax.lax.stop_gradient(log_prob), value=q_taken,
-        entropy=jax.lax.stop_gradient(entropy), gate=out.gate,
+        action=action,
+        log_prob=jax.lax.stop_gradient(log_prob),
+        value=q_taken,
+        entropy=jax.lax.stop_gradient(entropy),
+        gate=out.gate,
         bootstrap=state_value(out.logits, logits, ctx.config.q_bootstrap),
     )
 
@@ -626,8 +631,11 @@ def coefficients(
     lr = _anneal(hparams.learning_rate, hparams.learning_rate_final, after, config.lr_anneal_updates)
     temperature = _anneal(hparams.q_temperature, hparams.q_temperature_final, u, config.q_temperature_anneal_updates)
     return Coefficients(
-        policy=policy_on, entropy=policy_on * entropy, learning_rate=lr * lr_scale,
-        explore_eps=eps, q_temperature=temperature,
+        policy=policy_on,
+        entropy=policy_on * entropy,
+        learning_rate=lr * lr_scale,
+        explore_eps=eps,
+        q_temperature=temperature,
     )
 
 
@@ -684,14 +692,27 @@ def records_loss(
         # state values the rollout recorded (λ = gae_lambda), each slot's own
         # value bootstrapping both return streams where it is trained
         _, returns = gae_advantages(
-            hparams.reward_scale * records.reward, records.bootstrap, em, records.completed, mask,
-            hparams.gamma, hparams.gae_lambda, hparams.mean_ratio,
+            hparams.reward_scale * records.reward,
+            records.bootstrap,
+            em,
+            records.completed,
+            mask,
+            hparams.gamma,
+            hparams.gae_lambda,
+            hparams.mean_ratio,
         )
     normalizer = loss_normalizer(config, mask, steps * num_envs)
     terms = reinforce_loss(
-        records.log_prob, records.value, returns, mask, records.entropy,
-        hparams.value_coeff, coeffs.entropy, normalizer,
-        policy_coeff=coeffs.policy, entropy_mask=entropy_mask,
+        records.log_prob,
+        records.value,
+        returns,
+        mask,
+        records.entropy,
+        hparams.value_coeff,
+        coeffs.entropy,
+        normalizer,
+        policy_coeff=coeffs.policy,
+        entropy_mask=entropy_mask,
         normalize_advantages=config.normalize_advantages,
     )
     return terms, returns, mask
@@ -718,9 +739,9 @@ def update_step(ctx: Context, runner: RunnerState, _: Any = None) -> tuple[Runne
     key, key_roll = jax.random.split(runner.key)
     env_params = curriculum_params(ctx, train.updates)
     coeffs = coefficients(ctx.config, runner.hparams, train.updates, train.log_entropy_coeff)
-    (_, (terms, records)), grads = jax.value_and_grad(
-        functools.partial(update_loss, ctx), has_aux=True
-    )(train.params, runner.hparams, coeffs, env_params, key_roll)
+    (_, (terms, records)), grads = jax.value_and_grad(functools.partial(update_loss, ctx), has_aux=True)(
+        train.params, runner.hparams, coeffs, env_params, key_roll
+    )
     params, opt_state = optimizer_step(ctx.optimizer, train.params, grads, train.opt_state, coeffs.learning_rate)
     grad_norm = optax.global_norm(grads)
     metrics = update_metrics(ctx, records, terms, grad_norm, coeffs, env_params)
@@ -802,7 +823,9 @@ def init_runner(ctx: Context, key: jax.Array, hparams: HParams | None = None) ->
     key, key_model = jax.random.split(key)
     params = ctx.model.init(key_model, ctx.obs_dim, ctx.num_actions, ctx.num_agents)
     train = TrainState(
-        params=params, opt_state=ctx.optimizer.init(params), updates=jnp.int32(0),
+        params=params,
+        opt_state=ctx.optimizer.init(params),
+        updates=jnp.int32(0),
         log_entropy_coeff=initial_log_entropy_coeff(hparams),
     )
     return RunnerState(train=train, hparams=hparams, key=key, env_steps=jnp.int32(0))
@@ -887,12 +910,14 @@ def make_trainer(config: ReinforceConfig) -> Trainer:
     def train(key: jax.Array, hparams: HParams | None = None):
         return jax.lax.scan(lambda r, _: train_segment(r), init(key, hparams), None, config.num_segments)
 
-    def evaluate_fn(
-        params: Tree, key: jax.Array, num_envs: int | None = None, greedy: bool | None = None, epoch=None
-    ):
+    def evaluate_fn(params: Tree, key: jax.Array, num_envs: int | None = None, greedy: bool | None = None, epoch=None):
         return evaluate(
-            ctx, params, key, config.eval_envs if num_envs is None else num_envs,
-            config.eval_greedy if greedy is None else greedy, epoch_params(ctx, epoch),
+            ctx,
+            params,
+            key,
+            config.eval_envs if num_envs is None else num_envs,
+            config.eval_greedy if greedy is None else greedy,
+            epoch_params(ctx, epoch),
         )
 
     def evaluate_fixed_fn(action: int, key: jax.Array, num_envs: int | None = None, epoch=None):
@@ -907,4 +932,3 @@ def make_train(config: ReinforceConfig) -> Callable[..., tuple[RunnerState, dict
     """``train(key, hparams=None) -> (runner_state, metrics)``: the whole run as
     one pure, jittable, vmappable function (metrics stacked per segment)."""
     return make_trainer(config).train
-

@@ -117,8 +117,16 @@ class TD3Config(Config):
     def validate(self) -> None:
         own = "TD3Config"
         for name in (
-            "num_envs", "chunk_len", "buffer_capacity", "learning_starts", "update_every",
-            "batch_size", "policy_delay", "critic_units", "total_env_steps", "segment_chunks",
+            "num_envs",
+            "chunk_len",
+            "buffer_capacity",
+            "learning_starts",
+            "update_every",
+            "batch_size",
+            "policy_delay",
+            "critic_units",
+            "total_env_steps",
+            "segment_chunks",
             "eval_envs",
         ):
             check_int(getattr(self, name), name, owner=own)
@@ -144,7 +152,15 @@ class TD3Config(Config):
         check_float(self.tau, "tau", low=0.0, high=1.0, low_inclusive=False, owner=own)
         for name in ("actor_lr", "critic_lr", "max_grad_norm", "gumbel_temperature"):
             check_positive(getattr(self, name), name, owner=own)
-        for name in ("q_reg", "logit_reg", "explore_noise", "target_noise", "target_noise_clip", "per_alpha", "per_beta"):
+        for name in (
+            "q_reg",
+            "logit_reg",
+            "explore_noise",
+            "target_noise",
+            "target_noise_clip",
+            "per_alpha",
+            "per_beta",
+        ):
             check_float(getattr(self, name), name, low=0.0, owner=own)
         check_float(self.per_eta, "per_eta", low=0.0, high=1.0, owner=own)
         if not isinstance(self.prioritized, bool):

@@ -55,9 +55,7 @@ def critic_init(key: jax.Array, input_dim: int, units: int, num_agents: int) -> 
     return jax.vmap(jax.vmap(lambda k: critic_init_one(k, input_dim, units)))(keys)
 
 
-def critic_input(
-    obs: Mapping[str, jax.Array], actions: Mapping[str, jax.Array], teams: Sequence[str]
-) -> jax.Array:
+def critic_input(obs: Mapping[str, jax.Array], actions: Mapping[str, jax.Array], teams: Sequence[str]) -> jax.Array:
     """``[..., D]``: for each team in order and each of its agents, ``[o_j; a_j]``.
 
     ``obs[team]: [..., n, obs_dim]``, ``actions[team]: [..., n, A]``;
@@ -89,9 +87,7 @@ def critic_step_one(params: CriticParams, h: jax.Array, x: jax.Array) -> jax.Arr
     return _gru(params, h, gx, cx)
 
 
-def critic_unroll_one(
-    params: CriticParams, h0: jax.Array, x: jax.Array
-) -> tuple[jax.Array, jax.Array]:
+def critic_unroll_one(params: CriticParams, h0: jax.Array, x: jax.Array) -> tuple[jax.Array, jax.Array]:
     """One critic over a sequence from ``h0: [B, U]``, ``x: [T, B, D]``.
 
     Returns ``(q [T, B], h [T, B, U])``, ``h[t]`` the state after step t."""

@@ -54,24 +54,20 @@ def critic_loss(
     weights, ones without prioritisation). Returns ``(loss, |δ| [2, T, B])``."""
     err = q - target[None]
     sq = weights[None, None, :] * jnp.square(err)
-    per_critic = jax.vmap(masked_mean, in_axes=(0, None))(sq, valid) + q_reg * jax.vmap(
-        masked_mean, in_axes=(0, None)
-    )(jnp.square(q), valid)
+    per_critic = jax.vmap(masked_mean, in_axes=(0, None))(sq, valid) + q_reg * jax.vmap(masked_mean, in_axes=(0, None))(
+        jnp.square(q), valid
+    )
     return jnp.sum(per_critic), jnp.abs(err)
 
 
-def actor_loss(
-    q1: jax.Array, own_logits: jax.Array, valid: jax.Array, logit_reg: jax.Array | float
-) -> jax.Array:
+def actor_loss(q1: jax.Array, own_logits: jax.Array, valid: jax.Array, logit_reg: jax.Array | float) -> jax.Array:
     """``−mean Q1(o, a_{−p}, a_p^π) + logit_reg · mean Σ_a ℓ_p²``.
 
     ``q1, valid: [T, B]``, ``own_logits: [T, B, A]``."""
     return -masked_mean(q1, valid) + logit_reg * masked_mean(jnp.sum(jnp.square(own_logits), -1), valid)
 
 
-def chunk_priority(
-    abs_err: jax.Array, valid: jax.Array, eta: jax.Array | float, alpha: jax.Array | float
-) -> jax.Array:
+def chunk_priority(abs_err: jax.Array, valid: jax.Array, eta: jax.Array | float, alpha: jax.Array | float) -> jax.Array:
     """Per-item priority ``clip(η max_t δ + (1−η) mean_t δ, 0.01, 2)^α`` with
     ``δ = min(|δ1|, |δ2|)``. ``abs_err: [2, T, B]``, ``valid: [T, B]`` → ``[B]``."""
     delta = jnp.min(abs_err, axis=0) * valid

@@ -90,9 +90,7 @@ def importance_weights(buffer: ReplayState, indices: jax.Array, beta: jax.Array 
     return (size * picked) ** (-beta) / (size * min_prob) ** (-beta)
 
 
-def replay_sample_indices(
-    buffer: ReplayState, key: jax.Array, batch_size: int, prioritized: bool
-) -> jax.Array:
+def replay_sample_indices(buffer: ReplayState, key: jax.Array, batch_size: int, prioritized: bool) -> jax.Array:
     """``int32[N, batch_size]``: each agent's own minibatch, with replacement.
 
     Uniform over the filled slots, or proportional to the priorities."""
@@ -111,13 +109,9 @@ def replay_gather(buffer: ReplayState, indices: jax.Array) -> Any:
     return jax.tree.map(lambda d: d[indices], buffer.data)
 
 
-def replay_update_priorities(
-    buffer: ReplayState, indices: jax.Array, priorities: jax.Array
-) -> ReplayState:
+def replay_update_priorities(buffer: ReplayState, indices: jax.Array, priorities: jax.Array) -> ReplayState:
     """Set agent ``p``'s priority of ``indices[p]`` to ``priorities[p]``
     (both ``[N, B]``, already raised to α); tracks the running maximum."""
     rows = jnp.arange(indices.shape[0])[:, None]
     new = buffer.priorities.at[rows, indices].set(priorities)
-    return buffer.replace(
-        priorities=new, max_priority=jnp.maximum(buffer.max_priority, jnp.max(priorities, axis=-1))
-    )
+    return buffer.replace(priorities=new, max_priority=jnp.maximum(buffer.max_priority, jnp.max(priorities, axis=-1)))

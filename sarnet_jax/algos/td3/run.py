@@ -51,8 +51,15 @@ def run(
             eval_log[0].log({"segment": done, "env_steps": row["env_steps"], **metrics})
 
     try:
-        outcome = runs.train(config, out, seeds=(seed,), checkpoint_every=checkpoint_every,
-                             max_to_keep=max_to_keep, progress=progress, on_segment=on_segment)
+        outcome = runs.train(
+            config,
+            out,
+            seeds=(seed,),
+            checkpoint_every=checkpoint_every,
+            max_to_keep=max_to_keep,
+            progress=progress,
+            on_segment=on_segment,
+        )
     finally:
         for log in eval_log:
             log.close()

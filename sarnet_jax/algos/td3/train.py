@@ -213,9 +213,7 @@ def make_context(config: TD3Config) -> Context:
     # Probe one step for the benchmark keys each team reports (trace only).
     obs_shape = jax.eval_shape(lambda k: env.reset(k, env_params), jax.random.key(0))
     zero_actions = {t: jnp.zeros((sizes[t], *env.action_space(t).shape)) for t in teams}
-    step_shape = jax.eval_shape(
-        lambda k, s: env.step(k, s, zero_actions, env_params), jax.random.key(0), obs_shape[1]
-    )
+    step_shape = jax.eval_shape(lambda k, s: env.step(k, s, zero_actions, env_params), jax.random.key(0), obs_shape[1])
     bench = step_shape[5].get("benchmark", {})
     return Context(
         config=config,
@@ -287,21 +285,29 @@ def _env_step(
     for team in ctx.teams:
         key_model, key_action = jax.random.split(act_keys[team])
         carry_after[team], out = ctx.models[team].apply(
-            train.actor[team], rollout.actor_carry[team], rollout.obs[team], alive[team], key_model, False,
+            train.actor[team],
+            rollout.actor_carry[team],
+            rollout.obs[team],
+            alive[team],
+            key_model,
+            False,
             explore=True,
         )
         actions[team] = policy_action(
-            key_action, out.logits, cfg.action_mode,
-            temperature=hparams.gumbel_temperature, noise=hparams.explore_noise,
+            key_action,
+            out.logits,
+            cfg.action_mode,
+            temperature=hparams.gumbel_temperature,
+            noise=hparams.explore_noise,
         )
     # --- the online critics' states follow the executed (o_t, a_t)
     critic_after = critic_step_all(train.critic, rollout.critic_carry, critic_input(rollout.obs, actions, ctx.teams))
 
     # --- environment step (auto-reset inside)
     env_keys = jax.random.split(key_env, cfg.num_envs)
-    obs, env_state, rewards, terminated, truncated, info = jax.vmap(
-        ctx.env.step, in_axes=(0, 0, 0, None)
-    )(env_keys, rollout.env_state, {t: env_action(actions[t], cfg.action_mode) for t in ctx.teams}, ctx.env_params)
+    obs, env_state, rewards, terminated, truncated, info = jax.vmap(ctx.env.step, in_axes=(0, 0, 0, None))(
+        env_keys, rollout.env_state, {t: env_action(actions[t], cfg.action_mode) for t in ctx.teams}, ctx.env_params
+    )
     done = jnp.logical_or(terminated, truncated)
 
     # --- episode statistics
@@ -443,7 +449,7 @@ def _per_agent(x: jax.Array, num_agents: int, axis: int = 1) -> jax.Array:
     (a per-agent batch passes through)."""
     if x.shape[axis] == num_agents:
         return x
-    return jnp.broadcast_to(x, x.shape[:axis] + (num_agents,) + x.shape[axis + 1:])
+    return jnp.broadcast_to(x, x.shape[:axis] + (num_agents,) + x.shape[axis + 1 :])
 
 
 def _own_critic_carry(carry: jax.Array, twin: int | None = None) -> jax.Array:
@@ -457,7 +463,9 @@ def _own_critic_carry(carry: jax.Array, twin: int | None = None) -> jax.Array:
     return out if twin is None else out[..., twin, :]
 
 
-def target_actions(ctx: Context, train: TrainState, hparams: HParams, batch: Batch, key: jax.Array) -> dict[str, jax.Array]:
+def target_actions(
+    ctx: Context, train: TrainState, hparams: HParams, batch: Batch, key: jax.Array
+) -> dict[str, jax.Array]:
     """Target-actor actions on the next observations of every agent's batch,
     ``[T, N, B, n, A]`` per team, with fresh exploration noise (Gumbel for
     discrete, TD3's clipped Gaussian for continuous)."""
@@ -466,12 +474,22 @@ def target_actions(ctx: Context, train: TrainState, hparams: HParams, batch: Bat
     for team, k in zip(ctx.teams, jax.random.split(key, len(ctx.teams))):
         key_model, key_action = jax.random.split(k)
         logits, _ = unroll_actor(
-            ctx.models[team], train.actor_target[team], batch.actor_carry_next[team],
-            batch.next_obs[team], batch.next_alive[team], key_model, False, explore=True,
+            ctx.models[team],
+            train.actor_target[team],
+            batch.actor_carry_next[team],
+            batch.next_obs[team],
+            batch.next_alive[team],
+            key_model,
+            False,
+            explore=True,
         )
         out[team] = policy_action(
-            key_action, logits, cfg.action_mode, temperature=hparams.gumbel_temperature,
-            noise=hparams.target_noise, noise_clip=hparams.target_noise_clip,
+            key_action,
+            logits,
+            cfg.action_mode,
+            temperature=hparams.gumbel_temperature,
+            noise=hparams.target_noise,
+            noise_clip=hparams.target_noise_clip,
         )
     return out
 
@@ -485,8 +503,11 @@ def critic_targets(ctx: Context, train: TrainState, hparams: HParams, batch: Bat
     q_next, _ = jax.vmap(twin_unroll, in_axes=(0, 0, 1))(train.critic_target, h0, x_next)  # [N, 2, T, B]
     swap = lambda x: jnp.moveaxis(x, 1, 0)  # [T, N, B] -> [N, T, B]
     return jax.vmap(td_target, in_axes=(0, 0, 0, 0, None))(
-        swap(batch.rewards), swap(_per_agent(batch.terminated, ctx.num_agents)), q_next[:, 0], q_next[:, 1],
-        hparams.gamma
+        swap(batch.rewards),
+        swap(_per_agent(batch.terminated, ctx.num_agents)),
+        q_next[:, 0],
+        q_next[:, 1],
+        hparams.gamma,
     )
 
 
@@ -497,9 +518,7 @@ def _agent_critic_loss(params, h0, x, y, valid, weights, q_reg):
     return loss, (q, abs_err)
 
 
-def critic_optimizer_step(
-    ctx: Context, critic: Tree, grads: Tree, opt_state: Tree, lr: jax.Array
-) -> tuple[Tree, Tree]:
+def critic_optimizer_step(ctx: Context, critic: Tree, grads: Tree, opt_state: Tree, lr: jax.Array) -> tuple[Tree, Tree]:
     """Adam step of all ``[N, 2]`` critics, vmapped over agents *and* twins so
     the per-variable clip sees each twin's own variables (the original's
     separate Q1 and Q2 steps); Adam itself is elementwise."""
@@ -574,7 +593,11 @@ def team_actor_logits(ctx: Context, team: str, actor_params: Tree, ab: AgentActo
 
 
 def agent_actor_loss(
-    ctx: Context, team: str, actor_params: Tree, hparams: HParams, ab: AgentActorBatch,
+    ctx: Context,
+    team: str,
+    actor_params: Tree,
+    hparams: HParams,
+    ab: AgentActorBatch,
     logits: jax.Array | None = None,
 ) -> jax.Array:
     """Agent p's actor loss on its own batch (one element of
@@ -589,7 +612,10 @@ def agent_actor_loss(
         logits = team_actor_logits(ctx, team, actor_params, ab)  # [T, B, n, A]
     own_logits = jnp.take(logits, ab.agent, axis=2)  # [T, B, A]
     own_action = policy_action(
-        key_act, own_logits, cfg.action_mode, temperature=hparams.gumbel_temperature,
+        key_act,
+        own_logits,
+        cfg.action_mode,
+        temperature=hparams.gumbel_temperature,
         explore=cfg.action_mode == "discrete",
     )
     is_own = (jnp.arange(n) == ab.agent)[None, None, :, None]
@@ -629,8 +655,15 @@ def _agent_actor_step(
 
 
 def team_actor_update(
-    ctx: Context, team: str, params: Tree, target: Tree, opt_state: Tree, critic: Tree, hparams: HParams,
-    batch: Batch, key: jax.Array,
+    ctx: Context,
+    team: str,
+    params: Tree,
+    target: Tree,
+    opt_state: Tree,
+    critic: Tree,
+    hparams: HParams,
+    batch: Batch,
+    key: jax.Array,
 ) -> tuple[Tree, Tree, Tree, jax.Array]:
     """One actor update of ``team``'s shared actor; returns ``(params, target,
     opt_state, mean loss)``.
@@ -665,8 +698,15 @@ def actor_update(
     actor, actor_opt, target, losses = {}, {}, {}, []
     for team, k in zip(ctx.teams, jax.random.split(key, len(ctx.teams))):
         actor[team], target[team], actor_opt[team], loss = team_actor_update(
-            ctx, team, train.actor[team], train.actor_target[team], train.actor_opt[team], train.critic,
-            hparams, batch, k,
+            ctx,
+            team,
+            train.actor[team],
+            train.actor_target[team],
+            train.actor_opt[team],
+            train.critic,
+            hparams,
+            batch,
+            k,
         )
         losses.append(loss)
     new = train.replace(actor=actor, actor_opt=actor_opt, actor_target=target, actor_updates=train.actor_updates + 1)
@@ -674,7 +714,10 @@ def actor_update(
 
 
 def update_round(
-    ctx: Context, hparams: HParams, state: tuple[TrainState, ReplayState], key: jax.Array,
+    ctx: Context,
+    hparams: HParams,
+    state: tuple[TrainState, ReplayState],
+    key: jax.Array,
     actor: bool | None = None,
 ) -> tuple[tuple[TrainState, ReplayState], dict[str, jax.Array]]:
     """One update round (scan body): sample, critic step, delayed actor step,
