@@ -33,7 +33,7 @@ import numpy as np
 import envs
 from experiments import configs
 from sarnet_jax import runs
-from sarnet_jax.evaluate import make_evaluate
+from sarnet_jax.evaluate import make_evaluate, protocol_env_params
 from sarnet_jax.seed_stats import aggregate_metrics, format_ci
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -152,7 +152,8 @@ def evaluate_seeds(
     ``params`` (stacked over seeds when there are several; evaluation key
     ``10_000 + seed``): ``{metric: [per-seed value]}``."""
     env, env_params = envs.make(config.env, **dict(config.env_kwargs))
-    evaluate = make_evaluate(env, env_params, policy, protocol, seeds=len(seeds) > 1)
+    # a curriculum is evaluated at its final stage (e.g. the junction's final add rate)
+    evaluate = make_evaluate(env, protocol_env_params(env_params), policy, protocol, seeds=len(seeds) > 1)
     metrics = jax.device_get(evaluate(params, runs.seed_keys([10_000 + s for s in seeds])))
     return {k: np.atleast_1d(np.asarray(v, np.float64)).tolist() for k, v in sorted(metrics.items())}
 

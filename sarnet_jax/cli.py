@@ -342,7 +342,7 @@ def evaluate_run(
     import numpy as np
 
     from sarnet_jax import runs
-    from sarnet_jax.evaluate import Policy, make_evaluate
+    from sarnet_jax.evaluate import Policy, make_evaluate, protocol_env_params
     from sarnet_jax.seed_stats import aggregate_metrics
 
     meta, _ = runs.read_run_dir(run_dir)  # a missing or damaged run directory: before any tracing
@@ -355,7 +355,7 @@ def evaluate_run(
     if greedy:
         policy = Policy(policy.models, {t: "greedy" if m == "categorical" else m for t, m in policy.modes.items()})
     env, env_params = loaded.env
-    fn = make_evaluate(env, env_params, policy, protocol, seeds=len(loaded.seeds) > 1)
+    fn = make_evaluate(env, protocol_env_params(env_params), policy, protocol, seeds=len(loaded.seeds) > 1)
     metrics = jax.device_get(fn(loaded.params, runs.seed_keys([key + s for s in loaded.seeds])))
     per_seed = {k: np.atleast_1d(np.asarray(v, np.float64)).tolist() for k, v in sorted(metrics.items())}
     report = {

@@ -198,16 +198,33 @@ def reinforce_policy(config: Any, sample: bool | None = None) -> Policy:
     By default (``None``) the traffic junction samples (the original
     benchmark does), and the particle environments follow the config's
     ``eval_greedy``: the argmax is the deterministic policy, as the TD3
-    protocol's softmax without Gumbel noise is."""
+    protocol's softmax without Gumbel noise is. Monte-Carlo control
+    (``update="mc_control"``) always acts greedily: its logits are action
+    values, and the policy they define is their argmax (a softmax of them at
+    temperature 1 is neither the learned nor the exploring policy)."""
     import envs
     from sarnet_jax import models
 
     env, _ = envs.make(config.env, **dict(config.env_kwargs))
-    if sample is None:
+    if getattr(config, "update", None) == "mc_control":
+        if sample:
+            raise ValueError("reinforce_policy: a Monte-Carlo control run acts greedily on its action values; "
+                             "sampling softmax(Q) is not its policy")
+        sample = False
+    elif sample is None:
         sample = is_traffic_junction(env) or not config.eval_greedy
     model = models.make(config.model.name, **dict(config.model.kwargs))
     mode = "categorical" if sample else "greedy"
     return Policy({t: model for t in env.teams}, {t: mode for t in env.teams})
+
+
+def protocol_env_params(env_params: Any) -> Any:
+    """The environment parameters the protocol evaluates a trained policy in:
+    an environment with a curriculum (the traffic junction's add rate) at its
+    final stage, the setting it was trained toward (its ``epoch`` 0 would be
+    the curriculum's easiest stage); any other unchanged."""
+    final = getattr(env_params, "final_stage", None)
+    return final() if callable(final) else env_params
 
 
 def is_traffic_junction(env: Any) -> bool:
@@ -464,6 +481,7 @@ __all__ = [
     "is_traffic_junction",
     "logits_to_action",
     "make_evaluate",
+    "protocol_env_params",
     "protocol_metrics",
     "record_episode",
     "reinforce_policy",

@@ -10,7 +10,7 @@ from experiments.tables import markdown
 from sarnet_jax.algos.reinforce import ReinforceConfig
 from sarnet_jax.algos.td3 import TD3Config
 
-EXPECTED_CELLS = {"table1": 10, "table2": 28, "deception": 5, "memory": 2, "attention": 1, "fast": 20, "ppo": 10}
+EXPECTED_CELLS = {"table1": 10, "table2": 28, "deception": 5, "memory": 2, "attention": 1, "fast": 20, "ppo": 10, "tj_fast": 10}
 # table2: 10 predator-prey cells, 15 junction cells and IC3Net's learned-gate row for each junction size
 
 

@@ -54,6 +54,11 @@ class TrafficJunctionParams(EnvParams):
         k = self.add_rate_schedule.shape[-1]
         return self.add_rate_schedule[..., jnp.clip(self.epoch, 0, k - 1)]
 
+    def final_stage(self) -> TrafficJunctionParams:
+        """These params at the curriculum's last epoch (its final add rate;
+        unchanged for a fixed rate): the setting a curriculum trains toward."""
+        return self.replace(epoch=jnp.asarray(self.add_rate_schedule.shape[-1] - 1, jnp.int32))
+
 
 @struct.dataclass
 class TrafficJunctionState(EnvState):

@@ -27,7 +27,13 @@ Tables (:data:`TABLES`, :func:`cells`):
   for the same cell (``fast/cn6/sarnet``, ...);
 - ``ppo``: Table 1's cells with the fast PPO preset (:func:`fast_ppo_config`,
   the quickstart's algorithm: PPO with discrete actions, not the paper's TD3),
-  next to the paper's numbers for the same cell (``ppo/cn6/sarnet``, ...).
+  next to the paper's numbers for the same cell (``ppo/cn6/sarnet``, ...);
+- ``tj_fast``: the traffic junction with the Monte-Carlo control preset
+  (:func:`fast_tj_config`: action values regressed on Q(λ) targets, not the
+  paper's REINFORCE, which collapses to always-GAS): IC3Net's easy junction
+  (5 cars, ``easy/<model>``) and the paper's TJ N = 6 (``tj6/<model>``, next to
+  the paper's Table 2 numbers), both with IC3Net's add-rate curriculum 0.1 → 0.3
+  and evaluated at its final rate.
 
 Budgets. The paper trains every particle run for 5e6 environment steps
 (200 environments; :data:`PAPER_BUDGET`) and TJ6 for 500k episodes (1e7
@@ -90,6 +96,7 @@ DEFAULT_BUDGETS = {
     "attention": 200_000,
     "fast": 160_000,
     "ppo": 3_840_000,
+    "tj_fast": 18_000_000,
 }
 
 #: the paper's numbers per (table, cell name, column), from
@@ -259,7 +266,7 @@ def env_steps_of(config: Config) -> int:
 
 
 # ------------------------------------------------------------------ tables
-TABLES = ("table1", "table2", "deception", "memory", "attention", "fast", "ppo")
+TABLES = ("table1", "table2", "deception", "memory", "attention", "fast", "ppo", "tj_fast")
 #: which paper table a ``fast`` or ``ppo`` cell's numbers come from
 _FAST_PAPER = {"cn": "table1", "pp": "table2"}
 
@@ -267,6 +274,8 @@ _FAST_PAPER = {"cn": "table1", "pp": "table2"}
 def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[str, float | None]:
     if table in ("fast", "ppo"):  # a fast preset stands next to the paper's number for its cell
         table = _FAST_PAPER[name[:2]]
+    elif table == "tj_fast":  # the junction cells' paper numbers are Table 2's (none for easy)
+        table = "table2"
     return {label: PAPER_NUMBERS.get((table, name, label)) for label, _ in columns}
 
 
@@ -471,6 +480,20 @@ def cells(
                     PAPER_BUDGET,
                     PPO_NOTE,
                 )
+    elif table == "tj_fast":  # the traffic junction with the Monte-Carlo control preset
+        for env_name, n, kwargs in (("traffic_junction", 5, EASY_JUNCTION), ("tj6", 6, {})):
+            for m in chosen:
+                cell = "easy" if env_name == "traffic_junction" else "tj6"
+                add(
+                    f"{cell}/{m}",
+                    f"TJ {'easy ' if cell == 'easy' else ''}N={n} {MODELS[m]} (MC control)",
+                    "reinforce",
+                    fast_tj_config(env_name, kwargs, m, budget=budget, quick=quick),
+                    TJ_EVAL,
+                    TJ_COLUMNS,
+                    PAPER_TJ_BUDGET if cell == "tj6" else None,
+                    TJ_FAST_NOTE + ("; IC3Net's gate forced on" if m == "ic3net" else ""),
+                )
     else:  # attention
         add(
             "cn6/sarnet",
@@ -482,6 +505,84 @@ def cells(
             PAPER_BUDGET,
         )
     return out
+
+
+#: IC3Net's README junction: easy (7×7 grid), 5 cars, 20 steps (its add rate: the curriculum of
+#: :data:`FAST_TJ_CURRICULUM`)
+EASY_JUNCTION = {"difficulty": "easy", "num_cars": 5, "dim": 6, "max_steps": 20}
+#: the fast junction preset's add-rate curriculum: IC3Net's 0.1 → 0.3 (its floor to 0.01 ends it at
+#: 0.29), over epochs 10 → 100 instead of IC3Net's 250 → 1250 of 2000
+FAST_TJ_CURRICULUM = {"add_rate_min": 0.1, "add_rate_max": 0.3, "curr_start": 10, "curr_end": 100}
+#: what every ``tj_fast`` cell's note says
+TJ_FAST_NOTE = (
+    "Monte-Carlo control with Q(λ) targets, not the paper's REINFORCE (fast_tj_config: 400 envs, "
+    "Boltzmann 0.3, add-rate curriculum 0.1 → 0.3 over epochs 10-100); greedy actions at evaluation, "
+    "at the curriculum's final add rate"
+)
+#: the fast junction preset (:func:`fast_tj_config`) over the trainer's defaults
+FAST_TJ = dict(
+    update="mc_control",
+    q_bootstrap="max",
+    gae_lambda=0.8,
+    q_temperature=0.3,
+    explore_eps=0.1,
+    explore_eps_final=0.02,
+    explore_anneal_updates=1000,
+    num_envs=400,
+    eval_envs=400,
+    entropy_mask="pre",
+)
+
+
+def fast_tj_config(
+    env: str, env_kwargs: Mapping[str, Any], model: str = "commnet", *, budget: int, quick: bool = False
+) -> Config:
+    """The fast traffic-junction preset: Monte-Carlo control with Q(λ) targets.
+
+    The trainer is the on-policy one with ``update="mc_control"``
+    (:mod:`sarnet_jax.algos.reinforce`) on SARNet's REINFORCE setting
+    (:func:`~sarnet_jax.algos.reinforce.sarnet_preset`: γ 0.96, Adam 1e-3,
+    individual returns cut at the car's exit, the loss over the cars the
+    model saw, 10-step truncated backpropagation). Deviations from the paper,
+    each measured in ``experiments/results/tj_diagnosis/``:
+
+    - the action logits are action values ``Q(s, ·)`` regressed on λ-returns
+      bootstrapped from ``max_a Q`` (Peng's Q(λ), λ = 0.8), instead of a
+      policy gradient: REINFORCE and PPO drive P(brake) to 0 in every state
+      before the states separate, and the policy collapses to always-GAS;
+    - the cars act ε-soft Boltzmann on Q at temperature 0.3, ε 0.1 → 0.02
+      over the first 1000 updates; evaluation is greedy (argmax Q);
+    - 400 environments per update (SARNet: 50);
+    - IC3Net's add-rate curriculum 0.1 → 0.3 (:data:`FAST_TJ_CURRICULUM`)
+      over epochs 10 → 100, where the paper's TJ6 runs at 0.3 from the start;
+      the protocol evaluates at the curriculum's final rate (0.29).
+
+    ``budget``: environment steps (whole epochs of 10 updates × 400
+    environments × the episode length)."""
+    from sarnet_jax.algos.reinforce import sarnet_preset
+    from sarnet_jax.algos.td3 import TeamModel
+
+    spec = TeamModel(model, {"gate": "always"} if model == "ic3net" else {})
+    kwargs = {**dict(env_kwargs), **FAST_TJ_CURRICULUM}
+    if quick:
+        kwargs.update(curr_start=0, curr_end=2)
+        return sarnet_preset(
+            env=env,
+            env_kwargs=kwargs,
+            model=spec,
+            **{**FAST_TJ, "num_envs": 4, "eval_envs": 4},
+            updates_per_epoch=2,
+            num_epochs=2,
+        )
+    base = sarnet_preset(env=env, env_kwargs=kwargs, model=spec, **FAST_TJ)
+    epochs = _epochs_for(base, budget)
+    if epochs < FAST_TJ_CURRICULUM["curr_end"]:
+        raise ValueError(
+            f"fast_tj_config: budget {budget} gives {epochs} epochs, fewer than the curriculum's "
+            f"{FAST_TJ_CURRICULUM['curr_end']} (at least "
+            f"{FAST_TJ_CURRICULUM['curr_end'] * _steps_per_update(base) * base.updates_per_epoch} env steps)"
+        )
+    return base.replace(num_epochs=epochs, epochs_per_segment=_segment_epochs(epochs, 45))
 
 
 def _prey_model() -> Any:
