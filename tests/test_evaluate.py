@@ -179,6 +179,26 @@ def test_policy_and_config_validation():
     assert EvalConfig().num_episodes == 800  # the paper's 4 x 200
 
 
+def test_protocol_evaluates_a_curriculum_at_its_final_stage_and_mc_control_greedily():
+    from sarnet_jax.algos.reinforce import sarnet_preset
+    from sarnet_jax.evaluate import protocol_env_params, reinforce_policy
+
+    _, params = envs.make("tj6", add_rate_min=0.1, add_rate_max=0.3, curr_start=2, curr_end=6)
+    assert float(params.add_rate()) == pytest.approx(0.1)
+    final = protocol_env_params(params)
+    assert int(final.epoch) == params.add_rate_schedule.shape[0] - 1 and float(final.add_rate()) == pytest.approx(0.29)
+    _, fixed = envs.make("tj6")
+    assert float(protocol_env_params(fixed).add_rate()) == pytest.approx(0.3)
+    _, cn = envs.make("cooperative_navigation", num_agents=3)
+    assert protocol_env_params(cn) is cn  # no curriculum: unchanged
+    # the junction's protocol samples actions, except for Monte-Carlo control, whose logits are Q-values
+    assert reinforce_policy(sarnet_preset()).modes == {"agents": "categorical"}
+    mc = sarnet_preset(update="mc_control")
+    assert reinforce_policy(mc).modes == {"agents": "greedy"}
+    with pytest.raises(ValueError, match="acts greedily on its action values"):
+        reinforce_policy(mc, sample=True)
+
+
 def test_aggregate_seeds_student_t():
     assert t_quantile_975(1) == pytest.approx(12.7062, abs=1e-4)
     assert t_quantile_975(4) == pytest.approx(2.7764, abs=1e-4)

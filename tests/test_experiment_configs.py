@@ -10,7 +10,16 @@ from experiments.tables import markdown
 from sarnet_jax.algos.reinforce import ReinforceConfig
 from sarnet_jax.algos.td3 import TD3Config
 
-EXPECTED_CELLS = {"table1": 10, "table2": 28, "deception": 5, "memory": 2, "attention": 1, "fast": 20, "ppo": 10, "tj_fast": 10}
+EXPECTED_CELLS = {
+    "table1": 10,
+    "table2": 28,
+    "deception": 5,
+    "memory": 2,
+    "attention": 1,
+    "fast": 20,
+    "ppo": 10,
+    "tj_fast": 10,
+}
 # table2: 10 predator-prey cells, 15 junction cells and IC3Net's learned-gate row for each junction size
 
 
@@ -72,6 +81,23 @@ def test_ppo_cells_are_the_quickstart_preset_next_to_table1():
     ).replace(env_shards=2)
     quick = configs.cells("ppo", quick=True, models=("commnet",))
     assert all(q.config.num_envs == 4 and q.config.num_epochs == 2 for q in quick)
+
+
+def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
+    cells = {c.name: c for c in configs.cells("tj_fast")}
+    table2 = {c.name: c for c in configs.cells("table2")}
+    assert sorted(cells) == sorted(f"{e}/{m}" for e in ("easy", "tj6") for m in configs.MODELS)
+    assert all(cells[f"tj6/{m}"].paper == table2[f"tj6/{m}"].paper for m in configs.MODELS)
+    assert all(v is None for v in cells["easy/commnet"].paper.values())  # no paper number for IC3Net's easy junction
+    c = cells["easy/sarnet"].config
+    assert (c.update, c.q_bootstrap, c.gae_lambda, c.q_temperature, c.num_envs) == ("mc_control", "max", 0.8, 0.3, 400)
+    assert dict(c.env_kwargs) == {**configs.EASY_JUNCTION, **configs.FAST_TJ_CURRICULUM}
+    assert c.num_epochs == 225 and configs.env_steps_of(c) == configs.DEFAULT_BUDGETS["tj_fast"]
+    assert cells["tj6/ic3net"].config.model.kwargs == {"gate": "always"}
+    with pytest.raises(ValueError, match="fewer than the curriculum's 100"):
+        configs.fast_tj_config("tj6", {}, "sarnet", budget=1_000_000)
+    quick = configs.cells("tj_fast", quick=True, models=("commnet",))
+    assert all(q.config.num_envs == 4 and q.config.update == "mc_control" for q in quick)
 
 
 def test_table2_teams_and_tj_budget():
