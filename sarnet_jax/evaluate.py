@@ -208,8 +208,10 @@ def reinforce_policy(config: Any, sample: bool | None = None) -> Policy:
     env, _ = envs.make(config.env, **dict(config.env_kwargs))
     if getattr(config, "update", None) == "mc_control":
         if sample:
-            raise ValueError("reinforce_policy: a Monte-Carlo control run acts greedily on its action values; "
-                             "sampling softmax(Q) is not its policy")
+            raise ValueError(
+                "reinforce_policy: a Monte-Carlo control run acts greedily on its action values; "
+                "sampling softmax(Q) is not its policy"
+            )
         sample = False
     elif sample is None:
         sample = is_traffic_junction(env) or not config.eval_greedy
