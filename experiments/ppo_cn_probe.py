@@ -16,8 +16,8 @@ import jax
 
 import envs
 from sarnet_jax import evaluate as ev
+from sarnet_jax.algos.reinforce import make_trainer
 from sarnet_jax.algos.reinforce.config import sarnet_preset
-from sarnet_jax.algos.reinforce.train import make_trainer
 from sarnet_jax.algos.td3.config import TeamModel
 from sarnet_jax.evaluate import reinforce_policy
 

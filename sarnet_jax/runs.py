@@ -1,9 +1,10 @@
-"""Run directories and the algorithm adapters behind the CLI and the table scripts.
+"""Run directories: the host layer behind the CLI and the table scripts.
 
-An :class:`Algo` adapts a trainer package (TD3, REINFORCE) to one interface:
-its config class, its trainer factory, the acting :class:`~sarnet_jax.evaluate.Policy`
-of a config, where the trained actor parameters sit in its runner state, and
-its default evaluation protocol.
+The trainers are found through the algorithm registry
+(:mod:`sarnet_jax.algos.registry`: :func:`algo`, :func:`algo_of` and the
+:class:`~sarnet_jax.algos.registry.AlgoSpec`, also named :data:`Algo` here):
+its config class, trainer factory, acting policy, where the trained actor
+parameters sit in its runner state, and its default evaluation protocol.
 
 A *run directory* holds one training run (one or several vmapped seeds):
 
@@ -37,7 +38,9 @@ import jax.numpy as jnp
 from jax.sharding import NamedSharding, PartitionSpec
 
 import envs
-from sarnet_jax.evaluate import TJ_EVAL, EvalConfig, Policy, is_traffic_junction, reinforce_policy, td3_policy
+from sarnet_jax.algos import registry
+from sarnet_jax.algos.registry import AlgoSpec, algo, algo_of
+from sarnet_jax.evaluate import Policy
 from sarnet_jax.sharding import env_shard_mesh, run_mesh, run_sharding
 from sarnet_jax.training import Checkpointer, RunResult
 from sarnet_jax.training import run as host_loop
@@ -53,103 +56,9 @@ class RunDirError(ValueError):
     no ``config.json`` / ``run.json``, one of them unreadable, no checkpoint)."""
 
 
-# ----------------------------------------------------------------- adapters
-@dataclasses.dataclass(frozen=True)
-class Algo:
-    """One trainer behind a common interface.
-
-    - ``config_cls``: its frozen :class:`~sarnet_jax.training.Config` class;
-    - ``make_trainer(config)``: object with ``init``, ``train_segment``,
-      ``num_segments`` and (TD3) ``warmup``;
-    - ``policy(config) -> Policy``: the deterministic acting policy;
-    - ``actor_params(runner_state) -> {team: params}``;
-    - ``eval_config(config) -> EvalConfig``: the paper's protocol for its env;
-    - ``postfix_keys``: metrics shown on the progress bar;
-    - ``curve_keys``: metrics plotted as learning curves;
-    - ``finite_keys``: metric prefixes the NaN guard checks.
-    """
-
-    name: str
-    config_cls: type
-    make_trainer: Callable[[Any], Any]
-    policy: Callable[[Any], Policy]
-    actor_params: Callable[[Any, Any], dict[str, Tree]]
-    eval_config: Callable[[Any], EvalConfig]
-    postfix_keys: Callable[[Any], tuple[str, ...]]
-    curve_keys: Callable[[Any], tuple[str, ...]]
-    finite_keys: tuple[str, ...] = ("loss/",)
-
-
-def _env_teams(config: Any) -> tuple[str, ...]:
-    env, _ = envs.make(config.env, **dict(config.env_kwargs))
-    return tuple(env.teams)
-
-
-def _td3() -> Algo:
-    from sarnet_jax.algos.td3 import TD3Config, make_trainer
-
-    def returns(c: Any) -> tuple[str, ...]:
-        return tuple(f"return/{t}" for t in _env_teams(c))
-
-    return Algo(
-        name="td3",
-        config_cls=TD3Config,
-        make_trainer=make_trainer,
-        policy=td3_policy,
-        actor_params=lambda config, runner: runner.train.actor,
-        eval_config=lambda c: EvalConfig(),
-        postfix_keys=lambda c: (*returns(c)[:1], "loss/actor"),
-        curve_keys=lambda c: (*returns(c), "loss/critic", "loss/actor"),
-        finite_keys=("loss/", "q/"),
-    )
-
-
-def _config_is_traffic_junction(config: Any) -> bool:
-    return is_traffic_junction(envs.make(config.env, **dict(config.env_kwargs))[0])
-
-
-def _reinforce() -> Algo:
-    from sarnet_jax.algos.reinforce import ReinforceConfig, make_trainer
-
-    def params(config: Any, runner: Any) -> dict[str, Tree]:
-        return {t: runner.train.params for t in _env_teams(config)}
-
-    def keys(config: Any) -> tuple[str, ...]:
-        # the traffic junction logs its success rate; the particle environments
-        # (discrete actions) an agent's episode return
-        name = "success" if _config_is_traffic_junction(config) else "return"
-        return (f"train/{name}", f"eval/{name}", "loss/total")
-
-    return Algo(
-        name="reinforce",
-        config_cls=ReinforceConfig,
-        make_trainer=make_trainer,
-        policy=reinforce_policy,
-        actor_params=params,
-        # the traffic junction's protocol, or the paper's particle protocol (800 episodes)
-        eval_config=lambda c: TJ_EVAL if _config_is_traffic_junction(c) else EvalConfig(),
-        postfix_keys=keys,
-        curve_keys=keys,
-    )
-
-
-_ALGOS: dict[str, Callable[[], Algo]] = {"td3": _td3, "reinforce": _reinforce}
-
-
-def algo(name: str) -> Algo:
-    """The adapter of a registered algorithm (``td3``, ``reinforce``)."""
-    if name not in _ALGOS:
-        raise ValueError(f"unknown algorithm {name!r}; expected one of {sorted(_ALGOS)}")
-    return _ALGOS[name]()
-
-
-def algo_of(config: Config) -> Algo:
-    """The adapter whose config class ``config`` is an instance of."""
-    for name in _ALGOS:
-        a = algo(name)
-        if isinstance(config, a.config_cls):
-            return a
-    raise TypeError(f"no algorithm takes a {type(config).__name__}")
+# ---------------------------------------------------------------- registry
+#: the algorithm specs (:mod:`sarnet_jax.algos.registry`), under the names the host layer has always used
+Algo = AlgoSpec
 
 
 # ------------------------------------------------------------- compilation
@@ -190,7 +99,7 @@ def _compiled(algo_name: str, config_json: str, vmapped: bool, devices: int = 1)
     config = a.config_cls.from_json(config_json)
     trainer = a.make_trainer(config)
     wrap = jax.vmap if vmapped else (lambda f: f)
-    warmup = getattr(trainer, "warmup", None)
+    warmup = trainer.warmup if trainer.has_warmup else None
     # CPU buffers cannot be donated (jax warns and copies), so donate elsewhere only
     donate = (0,) if jax.default_backend() != "cpu" else ()
     shard_mesh = env_shard_mesh(_env_shards(config))
@@ -447,6 +356,71 @@ def train(
     return TrainOutcome(out, config, seeds, result, wall)
 
 
+def run(
+    config: Config,
+    run_dir: str | os.PathLike,
+    *,
+    seed: int = 0,
+    num_segments: int | None = None,
+    checkpoint_every: int = 1,
+    eval_every: int | None = None,
+    max_to_keep: int | None = 3,
+    progress: bool = True,
+    on_segment: Callable[[int, dict[str, float], Any], None] | None = None,
+) -> RunResult:
+    """One seed of any registered trainer through :func:`train`; returns the
+    host loop's :class:`~sarnet_jax.training.loop.RunResult`.
+
+    ``eval_every``: also run the trainer's own evaluation (``trainer.evaluate``
+    of the acting parameters, key ``fold_in(key(seed + 1), done)``) every that
+    many segments and at the end, one row per evaluation in ``eval.csv``.
+    ``checkpoint_every`` defaults to every segment, so a resumed run can
+    restart from any segment."""
+    from sarnet_jax.training.loop import CSVLogger, flatten_metrics
+
+    spec = algo_of(config)
+    hooks = [] if on_segment is None else [on_segment]
+    eval_log: list[CSVLogger] = []  # opened at the first hook call, when the resume point is known
+    if eval_every is not None:
+        eval_every = check_int(eval_every, "eval_every", owner="run")
+        evaluate = jax.jit(compiled(config).trainer.evaluate)
+        total = config.num_segments if num_segments is None else num_segments
+
+        def log_eval(done: int, row: dict[str, float], state: Any) -> None:
+            if not eval_log:
+                eval_log.append(CSVLogger(Path(run_dir) / "eval.csv", resume_segment=done - 1 if done > 1 else None))
+            if done % eval_every == 0 or done == total:
+                key = jax.random.fold_in(jax.random.key(seed + 1), done)
+                metrics = flatten_metrics(evaluate(spec.eval_params(state), key))
+                eval_log[0].log({"segment": done, "env_steps": row["env_steps"], **metrics})
+
+        hooks.append(log_eval)
+
+    def hook(done: int, row: dict[str, float], state: Any) -> None:
+        for h in hooks:
+            h(done, row, state)
+
+    try:
+        return train(
+            config,
+            run_dir,
+            seeds=(seed,),
+            num_segments=num_segments,
+            checkpoint_every=checkpoint_every,
+            max_to_keep=max_to_keep,
+            progress=progress,
+            on_segment=hook if hooks else None,
+        ).result
+    finally:
+        for log in eval_log:
+            log.close()
+
+
+def load_config(run_dir: str | os.PathLike) -> Config:
+    """The trainer config saved in a run directory (its class from ``run.json``'s ``algo``)."""
+    return read_run_dir(run_dir)[1]
+
+
 def _postfix(keys: Sequence[str], num_seeds: int) -> tuple[str, ...]:
     return tuple(keys) if num_seeds == 1 else tuple(f"{k}[0]" for k in keys)
 
@@ -515,8 +489,8 @@ def read_run_dir(run_dir: str | os.PathLike) -> tuple[dict[str, Any], Config]:
         if not p.is_file():
             raise RunDirError(f"{out} is not a run directory (no {p.name}); pass a run directory written by training")
     meta = _read_run_json(meta_path)
-    if meta.get("algo") not in _ALGOS:
-        raise RunDirError(f"{meta_path}: 'algo' must be one of {sorted(_ALGOS)}, got {meta.get('algo')!r}")
+    if meta.get("algo") not in registry.names():
+        raise RunDirError(f"{meta_path}: 'algo' must be one of {sorted(registry.names())}, got {meta.get('algo')!r}")
     seeds = meta.get("seeds")
     if (
         not isinstance(seeds, list)
@@ -542,6 +516,8 @@ def read_metrics(run_dir: str | os.PathLike) -> list[dict[str, float]]:
 
 
 __all__ = [
+    "load_config",
+    "run",
     "Algo",
     "Compiled",
     "LoadedRun",

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from sarnet_jax.algos import registry
 from sarnet_jax.sweep.execute import sweep
 from sarnet_jax.sweep.result import SweepResult
 from sarnet_jax.sweep.space import Choice, Grid, Random, Space, literal, parse_space_arg
@@ -16,26 +17,18 @@ from sarnet_jax.training.config import Config, ConfigError
 
 
 def _config_class(algo: str) -> type[Config]:
-    """``td3`` → the Config class exported by ``sarnet_jax.algos.td3``;
-    ``package.module:Class`` → that class."""
+    """A registered algorithm's name (``td3``, ``reinforce``: its config class
+    from :mod:`sarnet_jax.algos.registry`), or ``package.module:Class`` (a
+    trainer of the user's own)."""
     if ":" in algo:
         module_name, cls_name = algo.split(":", 1)
         cls = getattr(importlib.import_module(module_name), cls_name)
+    elif algo in registry.names():
+        cls = registry.algo(algo).config_cls
     else:
-        try:
-            module = importlib.import_module(f"sarnet_jax.algos.{algo}")
-        except ModuleNotFoundError as err:
-            raise ValueError(f"--algo {algo!r}: no module sarnet_jax.algos.{algo}") from err
-        found = [
-            getattr(module, name)
-            for name in getattr(module, "__all__", dir(module))
-            if name.endswith("Config")
-            and isinstance(getattr(module, name), type)
-            and issubclass(getattr(module, name), Config)
-        ]
-        if len(found) != 1:
-            raise ValueError(f"--algo {algo!r}: expected one *Config class in sarnet_jax.algos.{algo}, found {found}")
-        cls = found[0]
+        raise ValueError(
+            f"--algo {algo!r}: not a registered algorithm {list(registry.names())} nor package.module:ConfigClass"
+        )
     if not (isinstance(cls, type) and issubclass(cls, Config)):
         raise ValueError(f"--algo {algo!r} is not a Config class")
     return cls

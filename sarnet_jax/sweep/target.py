@@ -8,6 +8,7 @@ import importlib
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+from sarnet_jax.algos import registry
 from sarnet_jax.training.config import Config, ConfigError
 
 
@@ -27,19 +28,27 @@ def resolve_target(
     hparams_from_config: Callable[[Config], Any] | None = None,
 ) -> Target:
     """Find ``make_trainer`` and ``HParams.from_config`` for ``config``: the
-    given callables, else the attributes of that name in the config class's
-    module or its parent package (``sarnet_jax.algos.td3.config`` →
-    ``sarnet_jax.algos.td3``)."""
+    given callables, else the registered algorithm's
+    (:mod:`sarnet_jax.algos.registry`) for a TD3 or on-policy config, else —
+    a trainer of the user's own — the attributes of that name in the config
+    class's module or its parent package (``mypkg.config`` → ``mypkg``)."""
     if not isinstance(config, Config):
         raise TypeError(f"sweep: config must be a sarnet_jax Config dataclass, got {type(config).__name__}")
+    if make_trainer is None or hparams_from_config is None:
+        try:
+            spec = registry.algo_of(config)
+        except TypeError:
+            spec = None
+        if spec is not None:
+            make_trainer = make_trainer or spec.make_trainer
+            hparams_from_config = hparams_from_config or spec.hparams_cls.from_config
     module_name = type(config).__module__
     candidates = [module_name]
     if "." in module_name:
         candidates.append(module_name.rsplit(".", 1)[0])
-    modules = [importlib.import_module(name) for name in candidates]
 
     def find(attr: str) -> Any:
-        for module in modules:
+        for module in (importlib.import_module(name) for name in candidates):
             if hasattr(module, attr):
                 return getattr(module, attr)
         raise ValueError(

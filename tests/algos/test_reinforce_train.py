@@ -18,9 +18,10 @@ import numpy as np
 import pytest
 
 from sarnet_jax import runs
-from sarnet_jax.algos.reinforce import make_trainer, run, sarnet_preset
+from sarnet_jax.algos.reinforce import make_trainer, sarnet_preset
 from sarnet_jax.algos.reinforce.train import act_policy, curriculum_params, records_loss, rollout_episodes
 from sarnet_jax.algos.td3.config import TeamModel
+from sarnet_jax.runs import run
 from sarnet_jax.training import ConfigError
 
 # 5x5 easy junction, 2 slots, 10-step episodes; add rate 0.3 -> 0.5 over epochs 1 -> 3

@@ -316,8 +316,8 @@ def test_probe_learning_in_both_action_modes(mode, before_max, after_min):
 
 @pytest.mark.slow
 def test_run_entry_writes_logs_checkpoints_and_resumes(tmp_path):
-    from sarnet_jax.algos.td3 import load_config
-    from sarnet_jax.algos.td3 import run as td3_run
+    from sarnet_jax.runs import load_config
+    from sarnet_jax.runs import run as td3_run
 
     cfg = tiny_config()
     first = td3_run(cfg, tmp_path, checkpoint_every=2, eval_every=2, progress=False)

@@ -115,9 +115,10 @@ PPO adds ``ppo/approx_kl``, ``ppo/clip_fraction`` and
 ``ppo/value_clip_fraction`` (means over its minibatches, as its losses).
 
 Public API: :class:`ReinforceConfig`, the presets, :func:`make_train`,
-:func:`make_trainer` (init / train_segment / train / evaluate /
-evaluate_fixed), :func:`run` (host loop with checkpoints and logs, resuming)
-and :func:`load_config`; the losses (:func:`discounted_returns`,
+:func:`make_trainer` (a :class:`~sarnet_jax.training.trainer.Trainer`: init /
+train_segment / train / evaluate / evaluate_fixed) and its registry entry
+(``spec.SPEC``; the host loop with checkpoints and logs is
+:func:`sarnet_jax.runs.run` / :func:`sarnet_jax.runs.train`); the losses (:func:`discounted_returns`,
 :func:`reinforce_loss`, :func:`gae_advantages`, :func:`ppo_loss`) and PPO's
 update (:func:`ppo_update_step`, :class:`PPOBatch`).
 """
@@ -138,16 +139,14 @@ from sarnet_jax.algos.reinforce.losses import (
     reinforce_loss,
 )
 from sarnet_jax.algos.reinforce.ppo import PPOBatch, ppo_update_step
-from sarnet_jax.algos.reinforce.run import load_config, run
 from sarnet_jax.algos.reinforce.train import (
     HParams,
     RunnerState,
     StepRecord,
-    Trainer,
     TrainState,
-    make_train,
-    make_trainer,
 )
+from sarnet_jax.algos.reinforce.trainer import make_train, make_trainer
+from sarnet_jax.training.trainer import Trainer
 
 __all__ = [
     "IC3NET_EASY",
@@ -164,12 +163,10 @@ __all__ = [
     "discounted_returns",
     "gae_advantages",
     "ic3net_preset",
-    "load_config",
     "make_train",
     "make_trainer",
     "ppo_loss",
     "ppo_update_step",
     "reinforce_loss",
-    "run",
     "sarnet_preset",
 ]

@@ -47,6 +47,7 @@ from sarnet_jax.algos.reinforce.config import JUNCTION_INFO, ReinforceConfig
 from sarnet_jax.algos.reinforce.losses import LossTerms, discounted_returns, gae_advantages, reinforce_loss, total
 from sarnet_jax.training.config import ConfigError
 from sarnet_jax.training.optim import make_optimizer, make_rmsprop, optimizer_step
+from sarnet_jax.training.trainer import traced_from_config
 
 Tree = Any
 
@@ -78,7 +79,7 @@ class HParams:
 
     @classmethod
     def from_config(cls, config: ReinforceConfig) -> HParams:
-        return cls(**{f: jnp.float32(getattr(config, f)) for f in cls.__dataclass_fields__})
+        return traced_from_config(cls, config)
 
 
 @struct.dataclass
@@ -846,89 +847,3 @@ def summarize_segment(
     if evaluation is not None:
         out.update({f"eval/{k}": v for k, v in evaluation.items()})
     return out
-
-
-# ----------------------------------------------------------------- trainer
-@dataclass(frozen=True)
-class Trainer:
-    """The pure functions of one configured run, REINFORCE or PPO (none is jitted here).
-
-    - ``init(key, hparams=None) -> RunnerState``
-    - ``train_segment(runner) -> (runner, metrics)``: ``updates_per_segment``
-      updates, then ``eval_envs`` evaluation episodes; scalar metrics
-    - ``train(key, hparams=None) -> (runner, metrics)``: the whole run,
-      metrics stacked ``[num_segments]``
-    - ``evaluate(params, key, num_envs=None, greedy=None, epoch=None) -> metrics``
-      (``epoch``: the curriculum epoch of the env params; None: the factory's)
-    - ``evaluate_fixed(action, key, num_envs=None, epoch=None) -> metrics``:
-      constant-action baseline (0 = always GAS)
-    """
-
-    context: Context
-    init: Callable[..., RunnerState]
-    train_segment: Callable[[RunnerState], tuple[RunnerState, dict[str, jax.Array]]]
-    train: Callable[..., tuple[RunnerState, dict[str, jax.Array]]]
-    evaluate: Callable[..., dict[str, jax.Array]]
-    evaluate_fixed: Callable[..., dict[str, jax.Array]]
-
-    @property
-    def config(self) -> ReinforceConfig:
-        return self.context.config
-
-    @property
-    def num_segments(self) -> int:
-        return self.context.config.num_segments
-
-
-def make_trainer(config: ReinforceConfig) -> Trainer:
-    """Build the pure training functions for ``config`` (validated already);
-    ``config.update`` picks the update step (REINFORCE's :func:`update_step`
-    or PPO's :func:`~.ppo.ppo_update_step`)."""
-    if not isinstance(config, ReinforceConfig):
-        raise TypeError(f"make_trainer: config must be a ReinforceConfig, got {type(config).__name__}")
-    ctx = make_context(config)
-    if config.update == "ppo":
-        from sarnet_jax.algos.reinforce.ppo import ppo_update_step  # ppo builds on this module
-
-        step_fn = ppo_update_step
-    else:
-        step_fn = update_step
-
-    def init(key: jax.Array, hparams: HParams | None = None) -> RunnerState:
-        return init_runner(ctx, key, hparams)
-
-    def train_segment(runner: RunnerState) -> tuple[RunnerState, dict[str, jax.Array]]:
-        runner, updates = jax.lax.scan(functools.partial(step_fn, ctx), runner, None, config.updates_per_segment)
-        evaluation = None
-        if config.eval_envs > 0:
-            key, key_eval = jax.random.split(runner.key)
-            env_params = curriculum_params(ctx, runner.train.updates - 1)
-            evaluation = evaluate(ctx, runner.train.params, key_eval, config.eval_envs, config.eval_greedy, env_params)
-            runner = runner.replace(key=key)
-        return runner, summarize_segment(ctx, runner, updates, evaluation)
-
-    def train(key: jax.Array, hparams: HParams | None = None):
-        return jax.lax.scan(lambda r, _: train_segment(r), init(key, hparams), None, config.num_segments)
-
-    def evaluate_fn(params: Tree, key: jax.Array, num_envs: int | None = None, greedy: bool | None = None, epoch=None):
-        return evaluate(
-            ctx,
-            params,
-            key,
-            config.eval_envs if num_envs is None else num_envs,
-            config.eval_greedy if greedy is None else greedy,
-            epoch_params(ctx, epoch),
-        )
-
-    def evaluate_fixed_fn(action: int, key: jax.Array, num_envs: int | None = None, epoch=None):
-        return evaluate_fixed(
-            ctx, action, key, config.eval_envs if num_envs is None else num_envs, epoch_params(ctx, epoch)
-        )
-
-    return Trainer(ctx, init, train_segment, train, evaluate_fn, evaluate_fixed_fn)
-
-
-def make_train(config: ReinforceConfig) -> Callable[..., tuple[RunnerState, dict[str, jax.Array]]]:
-    """``train(key, hparams=None) -> (runner_state, metrics)``: the whole run as
-    one pure, jittable, vmappable function (metrics stacked per segment)."""
-    return make_trainer(config).train

@@ -63,12 +63,12 @@ Deviations from the original code, each deliberate:
    batch. Uniform replay only.
 
 Public API: :class:`TD3Config`, :class:`TeamModel`, :func:`make_train`,
-:func:`make_trainer` (init / warmup / train_segment / train / evaluate) and
-:func:`run` (host loop with checkpoints and logs, used by the CLI).
+:func:`make_trainer` (a :class:`~sarnet_jax.training.trainer.Trainer`: init / warmup /
+train_segment / train / evaluate) and its registry entry (``spec.SPEC``); the host loop
+with checkpoints and logs is :func:`sarnet_jax.runs.run` / :func:`sarnet_jax.runs.train`.
 """
 
 from sarnet_jax.algos.td3.config import TD3Config, TeamModel
-from sarnet_jax.algos.td3.run import load_config, run
 from sarnet_jax.algos.td3.train import (
     Chunk,
     HParams,
@@ -86,7 +86,5 @@ __all__ = [
     "TeamModel",
     "Trainer",
     "make_train",
-    "load_config",
     "make_trainer",
-    "run",
 ]

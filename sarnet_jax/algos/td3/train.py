@@ -51,6 +51,7 @@ from sarnet_jax.algos.td3.replay import (
 )
 from sarnet_jax.training.actions import env_action, policy_action
 from sarnet_jax.training.optim import make_optimizer, optimizer_step, polyak
+from sarnet_jax.training.trainer import Trainer, traced_from_config
 
 Tree = Any
 
@@ -76,7 +77,7 @@ class HParams:
 
     @classmethod
     def from_config(cls, config: TD3Config) -> HParams:
-        return cls(**{f: jnp.float32(getattr(config, f)) for f in cls.__dataclass_fields__})
+        return traced_from_config(cls, config)
 
 
 @struct.dataclass
@@ -963,35 +964,6 @@ def evaluate(ctx: Context, actor: dict[str, Tree], key: jax.Array, num_envs: int
 
 
 # ----------------------------------------------------------------- trainer
-@dataclass(frozen=True)
-class Trainer:
-    """The pure functions of one configured TD3 run (none is jitted here).
-
-    - ``init(key, hparams=None) -> RunnerState``
-    - ``warmup(runner) -> runner``: fill the buffer to ``learning_starts``
-    - ``train_segment(runner) -> (runner, metrics)``: ``segment_chunks`` chunk
-      rounds with updates; ``metrics`` are scalars (see :func:`summarize_segment`)
-    - ``train(key, hparams=None) -> (runner, metrics)``: the whole run,
-      metrics stacked ``[num_segments]``
-    - ``evaluate(actor_params, key) -> metrics``: deterministic evaluation
-    """
-
-    context: Context
-    init: Callable[..., RunnerState]
-    warmup: Callable[[RunnerState], RunnerState]
-    train_segment: Callable[[RunnerState], tuple[RunnerState, dict[str, jax.Array]]]
-    train: Callable[..., tuple[RunnerState, dict[str, jax.Array]]]
-    evaluate: Callable[..., dict[str, jax.Array]]
-
-    @property
-    def config(self) -> TD3Config:
-        return self.context.config
-
-    @property
-    def num_segments(self) -> int:
-        return self.context.config.num_segments
-
-
 def make_trainer(config: TD3Config) -> Trainer:
     """Build the pure training functions for ``config`` (validated already)."""
     if not isinstance(config, TD3Config):
@@ -1016,7 +988,9 @@ def make_trainer(config: TD3Config) -> Trainer:
     def evaluate_fn(actor: dict[str, Tree], key: jax.Array, num_envs: int | None = None):
         return evaluate(ctx, actor, key, config.eval_envs if num_envs is None else num_envs)
 
-    return Trainer(ctx, init, warmup, train_segment, train, evaluate_fn)
+    return Trainer(
+        context=ctx, init=init, train_segment=train_segment, train=train, evaluate=evaluate_fn, warmup=warmup
+    )
 
 
 def make_train(config: TD3Config) -> Callable[..., tuple[RunnerState, dict[str, jax.Array]]]:

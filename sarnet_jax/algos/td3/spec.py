@@ -1,0 +1,31 @@
+"""TD3's entry in the algorithm registry (:mod:`sarnet_jax.algos.registry`)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sarnet_jax.algos.registry import AlgoSpec, config_env
+from sarnet_jax.algos.td3.config import TD3Config
+from sarnet_jax.algos.td3.train import HParams, make_trainer
+from sarnet_jax.evaluate import EvalConfig, td3_policy
+
+
+def _returns(config: Any) -> tuple[str, ...]:
+    return tuple(f"return/{t}" for t in config_env(config)[0].teams)
+
+
+SPEC = AlgoSpec(
+    name="td3",
+    config_cls=TD3Config,
+    hparams_cls=HParams,
+    make_trainer=make_trainer,
+    policy=td3_policy,
+    actor_params=lambda config, runner: runner.train.actor,
+    eval_params=lambda runner: runner.train.actor,
+    eval_config=lambda config: EvalConfig(),
+    postfix_keys=lambda config: (*_returns(config)[:1], "loss/actor"),
+    curve_keys=lambda config: (*_returns(config), "loss/critic", "loss/actor"),
+    finite_keys=("loss/", "q/"),
+)
+
+__all__ = ["SPEC"]
