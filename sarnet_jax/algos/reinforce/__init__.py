@@ -63,7 +63,15 @@ policy gradient moves an action's logit by ``π(1 − π)·A`` in expectation, s
 on the junction, where an unneeded brake is heavily punished, every brake logit
 collapses before the few states where braking pays (a rear-end merge, a
 conflict at the junction) separate; a regression on the taken action's return
-keeps a constant-size step for rare actions.
+keeps a constant-size step for rare actions. With ``q_bootstrap="max"`` the
+regression targets are Peng's Q(λ) returns, bootstrapped from ``max_a Q`` of
+the next state the rollout recorded (λ = ``gae_lambda``; ``"expected"``: the
+behaviour policy's ``E_a Q``, expected SARSA(λ)): the targets follow the
+greedy policy the evaluation runs instead of the exploring one, whose random
+brakes cause rear-end crashes, and carry less noise than whole-episode returns
+(measured: the easy junction learns about twice as fast,
+``experiments/results/tj_diagnosis/``). ``q_temperature`` can be annealed to
+``q_temperature_final`` over ``q_temperature_anneal_updates``.
 
 Switchable pieces against the collapse, each tested by itself (all off in the
 presets): ``normalize_advantages`` (per batch over trained entries),
