@@ -62,7 +62,7 @@ import optax
 from flax import struct
 from jax.sharding import PartitionSpec
 
-from sarnet_jax.algos.reinforce.losses import PPOLossTerms, gae_advantages, ppo_loss
+from sarnet_jax.algos.reinforce.losses import PPOLossTerms, ppo_loss
 from sarnet_jax.algos.reinforce.train import (
     Coefficients,
     Context,
@@ -73,6 +73,7 @@ from sarnet_jax.algos.reinforce.train import (
     coefficients,
     curriculum_params,
     episode_mask,
+    lambda_returns,
     loss_masks,
     loss_normalizer,
     next_train_state,
@@ -219,16 +220,7 @@ def prepare_batch(ctx: Context, records: StepRecord, hparams: HParams) -> PPOBat
     steps, num_envs = records.reward.shape[:2]
     em = episode_mask(episode_len, steps // episode_len, num_envs)
     mask, entropy_mask = loss_masks(cfg, records)
-    advantage, target = gae_advantages(
-        hparams.reward_scale * records.reward,
-        records.value,
-        em,
-        records.completed,
-        mask,
-        hparams.gamma,
-        hparams.gae_lambda,
-        hparams.mean_ratio,
-    )
+    advantage, target = lambda_returns(records, records.value, em, mask, hparams)
     chunks = functools.partial(to_chunks, episode_len=episode_len, gap=gap)
     # [G, K·C, 1, 1]: 1 on the real steps, 0 on the padding of each episode's last chunk
     real = _real_steps(episode_len, gap, steps // episode_len)[:, :, None, None]

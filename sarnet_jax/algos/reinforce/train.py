@@ -663,6 +663,26 @@ def loss_normalizer(
     return jnp.maximum(total(mask, axis_name), 1.0)
 
 
+def lambda_returns(
+    records: StepRecord, values: jax.Array, em: jax.Array, mask: jax.Array, hparams: HParams
+) -> tuple[jax.Array, jax.Array]:
+    """``(advantages, targets)`` ``[K·T, E, N]`` of :func:`~.losses.gae_advantages`
+    on the records' scaled rewards and exits, ``values`` bootstrapping where
+    ``mask`` trains them (γ, λ = ``gae_lambda``, ``mean_ratio`` from
+    ``hparams``; ``em``: the episode mask). PPO's GAE (``values`` = V) and
+    Monte-Carlo control's Q(λ) targets (``values`` = the recorded state values)."""
+    return gae_advantages(
+        hparams.reward_scale * records.reward,
+        values,
+        em,
+        records.completed,
+        mask,
+        hparams.gamma,
+        hparams.gae_lambda,
+        hparams.mean_ratio,
+    )
+
+
 def records_loss(
     config: ReinforceConfig,
     records: StepRecord,
@@ -692,16 +712,7 @@ def records_loss(
         # Monte-Carlo control with bootstrapped targets: the λ-returns of the
         # state values the rollout recorded (λ = gae_lambda), each slot's own
         # value bootstrapping both return streams where it is trained
-        _, returns = gae_advantages(
-            hparams.reward_scale * records.reward,
-            records.bootstrap,
-            em,
-            records.completed,
-            mask,
-            hparams.gamma,
-            hparams.gae_lambda,
-            hparams.mean_ratio,
-        )
+        _, returns = lambda_returns(records, records.bootstrap, em, mask, hparams)
     normalizer = loss_normalizer(config, mask, steps * num_envs)
     terms = reinforce_loss(
         records.log_prob,
