@@ -481,17 +481,20 @@ def cells(
                     PPO_NOTE,
                 )
     elif table == "tj_fast":  # the traffic junction with the Monte-Carlo control preset
-        for env_name, n, kwargs in (("traffic_junction", 5, EASY_JUNCTION), ("tj6", 6, {})):
+        junctions = (
+            ("easy", "TJ easy N=5", "traffic_junction", EASY_JUNCTION, None),
+            ("tj6", "TJ N=6", "tj6", {}, PAPER_TJ_BUDGET),
+        )
+        for cell, label, env_name, kwargs, paper_budget in junctions:
             for m in chosen:
-                cell = "easy" if env_name == "traffic_junction" else "tj6"
                 add(
                     f"{cell}/{m}",
-                    f"TJ {'easy ' if cell == 'easy' else ''}N={n} {MODELS[m]} (MC control)",
+                    f"{label} {MODELS[m]} (MC control)",
                     "reinforce",
                     fast_tj_config(env_name, kwargs, m, budget=budget, quick=quick),
                     TJ_EVAL,
                     TJ_COLUMNS,
-                    PAPER_TJ_BUDGET if cell == "tj6" else None,
+                    paper_budget,
                     TJ_FAST_NOTE + ("; IC3Net's gate forced on" if m == "ic3net" else ""),
                 )
     else:  # attention
