@@ -519,7 +519,6 @@ FAST_TJ_CURRICULUM = {"add_rate_min": 0.1, "add_rate_max": 0.3, "curr_start": 10
 #: what every ``tj_fast`` cell's note says
 TJ_FAST_NOTE = (
     "Monte-Carlo control with Q(λ) targets, not the paper's REINFORCE (fast_tj_config: 400 envs, "
-    "actor widths 64, "
     "Boltzmann 0.3, add-rate curriculum 0.1 → 0.3 over epochs 10-100); greedy actions at evaluation, "
     "at the curriculum's final add rate"
 )
@@ -557,8 +556,10 @@ def fast_tj_config(
     - the cars act ε-soft Boltzmann on Q at temperature 0.3, ε 0.1 → 0.02
       over the first 1000 updates; evaluation is greedy (argmax Q);
     - 400 environments per update (SARNet: 50);
-    - the actor at the fast widths :data:`FAST_MODEL` (64 instead of 128:
-      CommNet trains 3× faster here, SARNet 2×);
+    - the actor stays at the paper's widths (128): at the fast widths
+      :data:`FAST_MODEL` (64) CommNet trains 3× faster here (SARNet 2×) but
+      one seed of 3 leaves always-GAS, at about 16M of 18M steps, where two
+      leave it at about 7.6M at 128 (``experiments/results/tj_fast_w64/``);
     - IC3Net's add-rate curriculum 0.1 → 0.3 (:data:`FAST_TJ_CURRICULUM`)
       over epochs 10 → 100, where the paper's TJ6 runs at 0.3 from the start;
       the protocol evaluates at the curriculum's final rate (0.29).
@@ -568,7 +569,7 @@ def fast_tj_config(
     from sarnet_jax.algos.reinforce import sarnet_preset
     from sarnet_jax.algos.td3 import TeamModel
 
-    spec = TeamModel(model, {**_fast_widths(model), **({"gate": "always"} if model == "ic3net" else {})})
+    spec = TeamModel(model, {"gate": "always"} if model == "ic3net" else {})
     kwargs = {**dict(env_kwargs), **FAST_TJ_CURRICULUM}
     if quick:
         kwargs.update(curr_start=0, curr_end=2)
