@@ -36,7 +36,8 @@ from jax.extend import core as jcore
 
 from experiments._timing import time_calls
 from sarnet_jax.algos.td3 import TD3Config, TeamModel, make_trainer
-from sarnet_jax.algos.td3 import train as td3
+from sarnet_jax.algos.td3 import train as td3_train
+from sarnet_jax.algos.td3 import update as td3_update
 from sarnet_jax.algos.td3.replay import replay_gather, replay_sample_indices
 
 
@@ -111,15 +112,15 @@ def profile_update(ctx, runner, peak: float) -> dict[str, dict[str, float]]:
     """Time and FLOPs of the three parts of an update round on one batch."""
     cfg = ctx.config
     indices = replay_sample_indices(runner.buffer, jax.random.key(2), cfg.batch_size, cfg.prioritized)
-    batch = td3.make_batch(ctx, replay_gather(runner.buffer, indices), jnp.ones(indices.shape))
+    batch = td3_update.make_batch(ctx, replay_gather(runner.buffer, indices), jnp.ones(indices.shape))
     train, hp, key = runner.train, runner.hparams, jax.random.key(3)
     # everything is passed as an argument: closed-over parameters would be
     # compile-time constants, which XLA folds and lays out differently
-    y = jax.jit(lambda t, h, b, k: td3.critic_targets(ctx, t, h, b, k))(train, hp, batch, key)
+    y = jax.jit(lambda t, h, b, k: td3_update.critic_targets(ctx, t, h, b, k))(train, hp, batch, key)
     parts = {
-        "critic_targets": lambda t, h, b, k, y: td3.critic_targets(ctx, t, h, b, k),
-        "critic_update": lambda t, h, b, k, y: td3.critic_update(ctx, t, h, b, y)[:2],
-        "actor_update": lambda t, h, b, k, y: td3.actor_update(ctx, t, h, b, k),
+        "critic_targets": lambda t, h, b, k, y: td3_update.critic_targets(ctx, t, h, b, k),
+        "critic_update": lambda t, h, b, k, y: td3_update.critic_update(ctx, t, h, b, y)[:2],
+        "actor_update": lambda t, h, b, k, y: td3_update.actor_update(ctx, t, h, b, k),
     }
     out = {}
     for name, fn in parts.items():
@@ -179,7 +180,7 @@ def main() -> None:
     )
     trainer = make_trainer(cfg)
     ctx = trainer.context
-    item_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(td3._empty_chunk(ctx)))
+    item_bytes = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(td3_train._empty_chunk(ctx)))
     result["config"] = cfg.to_dict()
     result["replay_bytes"] = item_bytes * cfg.buffer_capacity
 
@@ -191,8 +192,8 @@ def main() -> None:
 
     measured_updates = int(runner.train.updates)
     flop_runner = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), runner)
-    collect = jax.jit(functools.partial(td3.collect_round, ctx), donate_argnums=0)
-    update = jax.jit(lambda r, k: td3.update_round(ctx, r.hparams, (r.train, r.buffer), k))
+    collect = jax.jit(functools.partial(td3_train.collect_round, ctx), donate_argnums=0)
+    update = jax.jit(lambda r, k: td3_update.update_round(ctx, r.hparams, (r.train, r.buffer), k))
     segment = jax.jit(trainer.train_segment, donate_argnums=0)
     timings = {}
     for name, fn, fargs in [
@@ -216,8 +217,8 @@ def main() -> None:
     result["timings"] = timings
 
     # update rounds alternate critic-only / critic+actor (policy_delay 2)
-    f_collect = count(functools.partial(td3.collect_round, ctx), flop_runner)
-    upd = lambda r, k: td3.update_round(ctx, r.hparams, (r.train, r.buffer), k)
+    f_collect = count(functools.partial(td3_train.collect_round, ctx), flop_runner)
+    upd = lambda r, k: td3_update.update_round(ctx, r.hparams, (r.train, r.buffer), k)
     f_update_actor = count(upd, flop_runner, jax.random.key(1), cond_branch="max")
     f_update_critic = count(upd, flop_runner, jax.random.key(1), cond_branch="min")
     f_update_mean = 0.5 * (f_update_actor + f_update_critic)

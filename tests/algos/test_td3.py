@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from sarnet_jax.algos.td3 import TD3Config, TeamModel, make_trainer
-from sarnet_jax.algos.td3 import train as td3
+from sarnet_jax.algos.td3 import rollout as td3_rollout
+from sarnet_jax.algos.td3 import update as td3_update
 from sarnet_jax.algos.td3.critic import critic_input, critic_unroll_one
 from sarnet_jax.algos.td3.replay import replay_gather
 from sarnet_jax.training import Checkpointer, ConfigError, NonFiniteMetricError, resume, run
@@ -116,7 +117,7 @@ def test_replayed_chunk_reproduces_the_rollout_states(setup, warm):
     the chunk after an episode end starts from zero states."""
     cfg, trainer, _ = setup
     ctx = trainer.context
-    collect = jax.jit(lambda r, k: td3.collect_chunk(ctx, r.train, r.hparams, r.rollout, k))
+    collect = jax.jit(lambda r, k: td3_rollout.collect_chunk(ctx, r.train, r.hparams, r.rollout, k))
     runner = warm
     chunks = []
     for k in range(2):  # episode of 4 steps = 2 chunks: the second chunk ends the episode
@@ -127,7 +128,7 @@ def test_replayed_chunk_reproduces_the_rollout_states(setup, warm):
         tm = lambda x: jnp.swapaxes(x, 0, 1)  # stored [E, T, ...] -> [T, E, ...]
         for team in ctx.teams:
             alive = tm(chunk.alive[team])
-            _, carries = td3.unroll_actor(
+            _, carries = td3_rollout.unroll_actor(
                 ctx.models[team],
                 runner.train.actor[team],
                 chunk.actor_carry[team],
@@ -163,10 +164,10 @@ def test_critic_targets_match_a_per_agent_loop(setup, warm):
     runner = warm
     idx = jnp.array([[0, 1, 2, 3], [4, 5, 6, 7], [1, 3, 5, 7]])  # [N, B]
     items = replay_gather(runner.buffer, idx)
-    batch = td3.make_batch(ctx, items, jnp.ones(idx.shape))
+    batch = td3_update.make_batch(ctx, items, jnp.ones(idx.shape))
     key = jax.random.key(5)
-    y = jax.jit(lambda b: td3.critic_targets(ctx, runner.train, runner.hparams, b, key))(batch)
-    next_actions = td3.target_actions(ctx, runner.train, runner.hparams, batch, key)
+    y = jax.jit(lambda b: td3_update.critic_targets(ctx, runner.train, runner.hparams, b, key))(batch)
+    next_actions = td3_update.target_actions(ctx, runner.train, runner.hparams, batch, key)
     gamma = float(runner.hparams.gamma)
     teams = ctx.teams
     for p in range(ctx.num_agents):

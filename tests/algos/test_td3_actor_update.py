@@ -11,7 +11,8 @@ import optax
 import pytest
 
 from sarnet_jax.algos.td3 import TD3Config, TeamModel, make_trainer
-from sarnet_jax.algos.td3 import train as td3
+from sarnet_jax.algos.td3 import rollout as td3_rollout
+from sarnet_jax.algos.td3 import update as td3_update
 from sarnet_jax.algos.td3.replay import replay_gather
 from sarnet_jax.training.optim import clip_by_norm_per_variable
 
@@ -49,7 +50,7 @@ def probe():
     mean = make_trainer(_config(actor_update="mean"))
     runner = jax.jit(lambda k: per_agent.warmup(per_agent.init(k)))(jax.random.key(0))
     idx = jnp.array([[0, 1, 2, 3], [4, 5, 6, 7], [1, 3, 5, 7]])  # [N, B]: each agent its own batch
-    batch = td3.make_batch(per_agent.context, replay_gather(runner.buffer, idx), jnp.ones(idx.shape))
+    batch = td3_update.make_batch(per_agent.context, replay_gather(runner.buffer, idx), jnp.ones(idx.shape))
     return per_agent.context, mean.context, runner, batch
 
 
@@ -64,7 +65,7 @@ def test_per_agent_schedule_matches_a_sequential_loop(probe):
     train = runner.train
     assert jax.tree.leaves(train.actor_opt[team])[0].shape[0] == 2  # one Adam state per agent
     got = jax.jit(
-        lambda: td3.team_actor_update(
+        lambda: td3_update.team_actor_update(
             ctx,
             team,
             train.actor[team],
@@ -78,14 +79,16 @@ def test_per_agent_schedule_matches_a_sequential_loop(probe):
     )()
 
     # reference: a Python loop, agent p's gradient at the parameters after p - 1's step
-    per_agent = td3._team_actor_batches(ctx, team, train.critic, batch, key)
+    per_agent = td3_update._team_actor_batches(ctx, team, train.critic, batch, key)
     params, target = train.actor[team], train.actor_target[team]
     lr, tau = float(runner.hparams.actor_lr), float(runner.hparams.tau)
     states, losses = [], []
     for p in range(2):
         ab = jax.tree.map(lambda x: x[p], per_agent)
         state = jax.tree.map(lambda x: x[p], train.actor_opt[team])
-        loss, grads = jax.value_and_grad(lambda w: td3.agent_actor_loss(ctx, team, w, runner.hparams, ab))(params)
+        loss, grads = jax.value_and_grad(lambda w: td3_update.agent_actor_loss(ctx, team, w, runner.hparams, ab))(
+            params
+        )
         direction, state = ctx.actor_optimizer.update(grads, state, params)
         params = jax.tree.map(lambda w, d: w - lr * d, params, direction)
         target = jax.tree.map(lambda t, w: (1 - tau / 2) * t + tau / 2 * w, target, params)
@@ -107,16 +110,16 @@ def test_mean_schedule_is_one_step_on_the_mean_loss(probe):
     params = train.actor[team]
     state = ctx.actor_optimizer.init(params)
     got = jax.jit(
-        lambda: td3.team_actor_update(
+        lambda: td3_update.team_actor_update(
             ctx, team, params, train.actor_target[team], state, train.critic, runner.hparams, batch, key
         )
     )()
-    per_agent = td3._team_actor_batches(ctx, team, train.critic, batch, key)
+    per_agent = td3_update._team_actor_batches(ctx, team, train.critic, batch, key)
 
     def mean_loss(w):
         return (
             sum(
-                td3.agent_actor_loss(ctx, team, w, runner.hparams, jax.tree.map(lambda x: x[p], per_agent))
+                td3_update.agent_actor_loss(ctx, team, w, runner.hparams, jax.tree.map(lambda x: x[p], per_agent))
                 for p in range(2)
             )
             / 2
@@ -141,7 +144,7 @@ def test_schedules_agree_for_a_one_agent_team(probe):
     ctx_pa, ctx_mean, runner, batch = probe
     team, key = "blue", jax.random.key(4)
     train = runner.train
-    pa = td3.team_actor_update(
+    pa = td3_update.team_actor_update(
         ctx_pa,
         team,
         train.actor[team],
@@ -152,7 +155,7 @@ def test_schedules_agree_for_a_one_agent_team(probe):
         batch,
         key,
     )
-    mean = td3.team_actor_update(
+    mean = td3_update.team_actor_update(
         ctx_mean,
         team,
         train.actor[team],
@@ -180,7 +183,7 @@ def test_critic_clip_is_per_twin(probe):
     lr = jnp.float32(1e-3)
     new = critic
     for g in steps:
-        new, opt = td3.critic_optimizer_step(ctx, new, g, opt, lr)
+        new, opt = td3_update.critic_optimizer_step(ctx, new, g, opt, lr)
 
     clip, adam = clip_by_norm_per_variable(0.5), optax.scale_by_adam()
 
@@ -215,7 +218,7 @@ def test_acting_samples_the_ic3net_gate_and_evaluation_does_not():
     actor = runner.train.actor["red"]
     gate = {"kernel": jnp.zeros_like(actor["gate"]["kernel"]), "bias": jnp.array([1.0, -1.0])}  # P(talk) 0.12
     train = runner.train.replace(actor={**runner.train.actor, "red": {**actor, "gate": gate}})
-    collect = jax.jit(lambda r, k: td3.collect_chunk(ctx, train, r.hparams, r.rollout, k))
+    collect = jax.jit(lambda r, k: td3_rollout.collect_chunk(ctx, train, r.hparams, r.rollout, k))
     gates = []
     for k in jax.random.split(jax.random.key(1), 25):
         rollout, records, _ = collect(runner.replace(train=train), k)
@@ -249,10 +252,10 @@ def test_shared_batch_equals_per_agent_batches_drawing_the_same_indices(probe, a
         train = train.replace(actor_opt={t: own_ctx.actor_optimizer.init(train.actor[t]) for t in own_ctx.teams})
 
     def update(ctx, idx):
-        batch = td3.make_batch(ctx, replay_gather(runner.buffer, idx), jnp.ones(idx.shape))
-        y = td3.critic_targets(ctx, train, hparams, batch, jax.random.key(1))
-        new, metrics, _ = td3.critic_update(ctx, train, hparams, batch, y)
-        new, loss = td3.actor_update(ctx, new, hparams, batch, jax.random.key(2))
+        batch = td3_update.make_batch(ctx, replay_gather(runner.buffer, idx), jnp.ones(idx.shape))
+        y = td3_update.critic_targets(ctx, train, hparams, batch, jax.random.key(1))
+        new, metrics, _ = td3_update.critic_update(ctx, train, hparams, batch, y)
+        new, loss = td3_update.actor_update(ctx, new, hparams, batch, jax.random.key(2))
         return y, new, loss
 
     shared = jax.jit(lambda: update(shared_ctx, rows))()
@@ -279,16 +282,20 @@ def test_static_delay_schedule_equals_the_counter_schedule(probe):
     assert ctx.config.updates_per_chunk % ctx.config.policy_delay == 0
     state = (runner.train, runner.buffer)
     key = jax.random.key(11)
-    static = jax.jit(lambda s: td3.update_rounds(ctx, runner.hparams, s, key))(state)
+    static = jax.jit(lambda s: td3_update.update_rounds(ctx, runner.hparams, s, key))(state)
     keys = jax.random.split(key, ctx.config.updates_per_chunk)
-    counter = jax.jit(lambda s: jax.lax.scan(lambda c, k: td3.update_round(ctx, runner.hparams, c, k), s, keys))(state)
+    counter = jax.jit(lambda s: jax.lax.scan(lambda c, k: td3_update.update_round(ctx, runner.hparams, c, k), s, keys))(
+        state
+    )
     _tree_close(static[0][0].actor, counter[0][0].actor, rtol=1e-6, atol=1e-7)
     _tree_close(static[0][0].critic, counter[0][0].critic, rtol=1e-6, atol=1e-7)
     np.testing.assert_array_equal(np.asarray(static[1]["actor_step"]), [0, 1, 0, 1])
     np.testing.assert_array_equal(np.asarray(static[1]["actor_step"]), np.asarray(counter[1]["actor_step"]))
-    jaxpr = str(jax.make_jaxpr(lambda s: td3.update_rounds(ctx, runner.hparams, s, key))(state))
+    jaxpr = str(jax.make_jaxpr(lambda s: td3_update.update_rounds(ctx, runner.hparams, s, key))(state))
     assert " cond[" not in jaxpr
     counter_jaxpr = str(
-        jax.make_jaxpr(lambda s: jax.lax.scan(lambda c, k: td3.update_round(ctx, runner.hparams, c, k), s, keys))(state)
+        jax.make_jaxpr(
+            lambda s: jax.lax.scan(lambda c, k: td3_update.update_round(ctx, runner.hparams, c, k), s, keys)
+        )(state)
     )
     assert " cond[" in counter_jaxpr  # the check above can see a cond

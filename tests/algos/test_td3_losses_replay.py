@@ -23,7 +23,7 @@ from sarnet_jax.algos.td3.replay import (
     replay_update_priorities,
     sample_probabilities,
 )
-from sarnet_jax.algos.td3.train import _next_obs
+from sarnet_jax.algos.td3.update import _next_obs
 
 
 def test_td_target_bootstraps_through_truncation_only():

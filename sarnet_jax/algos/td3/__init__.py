@@ -69,14 +69,9 @@ with checkpoints and logs is :func:`sarnet_jax.runs.run` / :func:`sarnet_jax.run
 """
 
 from sarnet_jax.algos.td3.config import TD3Config, TeamModel
-from sarnet_jax.algos.td3.train import (
-    Chunk,
-    HParams,
-    RunnerState,
-    Trainer,
-    make_train,
-    make_trainer,
-)
+from sarnet_jax.algos.td3.state import Chunk, HParams, RunnerState
+from sarnet_jax.algos.td3.train import make_train, make_trainer
+from sarnet_jax.training.trainer import Trainer
 
 __all__ = [
     "Chunk",

@@ -8,7 +8,7 @@ actor delay 2, regularisers 1e-3, Gumbel temperature 1, 5e6 environment steps.
 
 Static sizes (``num_envs``, ``chunk_len``, widths, ...) are Python ints baked
 into the compiled program; the float hyperparameters are copied into a traced
-:class:`~sarnet_jax.algos.td3.train.HParams` pytree inside the runner state, so
+:class:`~sarnet_jax.algos.td3.state.HParams` pytree inside the runner state, so
 they can be vmapped for sweeps and are saved with every checkpoint.
 """
 

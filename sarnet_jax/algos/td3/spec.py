@@ -6,7 +6,8 @@ from typing import Any
 
 from sarnet_jax.algos.registry import AlgoSpec, config_env
 from sarnet_jax.algos.td3.config import TD3Config
-from sarnet_jax.algos.td3.train import HParams, make_trainer
+from sarnet_jax.algos.td3.state import HParams
+from sarnet_jax.algos.td3.train import make_trainer
 from sarnet_jax.evaluate import EvalConfig, td3_policy
 
 

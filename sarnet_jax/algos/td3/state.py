@@ -1,0 +1,198 @@
+"""TD3 state and static context: the traced hyperparameters, the replay item
+(:class:`Chunk`), the runner state and the :class:`Context` every scan body reads.
+
+Shapes: ``E`` environments, ``T`` chunk length, ``N`` agents over all teams,
+``n`` agents of one team, ``U`` critic width, ``A`` action size.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from sarnet_jax import models
+from sarnet_jax.algos.td3.config import TD3Config
+from sarnet_jax.algos.td3.replay import ReplayState
+from sarnet_jax.training.optim import make_optimizer
+from sarnet_jax.training.resolve import resolve
+from sarnet_jax.training.trainer import traced_from_config
+
+Tree = Any
+
+
+# --------------------------------------------------------------------- state
+@struct.dataclass
+class HParams:
+    """Traced float hyperparameters (scalars; vmappable for sweeps)."""
+
+    gamma: jax.Array
+    tau: jax.Array
+    actor_lr: jax.Array
+    critic_lr: jax.Array
+    q_reg: jax.Array
+    logit_reg: jax.Array
+    gumbel_temperature: jax.Array
+    explore_noise: jax.Array
+    target_noise: jax.Array
+    target_noise_clip: jax.Array
+    per_alpha: jax.Array
+    per_beta: jax.Array
+    per_eta: jax.Array
+
+    @classmethod
+    def from_config(cls, config: TD3Config) -> HParams:
+        return traced_from_config(cls, config)
+
+
+@struct.dataclass
+class Chunk:
+    """One replay item: one environment's ``T``-step chunk.
+
+    - ``obs[team]: [T, n, obs_dim]``, ``actions[team]: [T, n, A]`` (policy
+      actions, what the critics consume), ``rewards[team]: [T, n]``,
+      ``alive[team]: bool[T, n]``;
+    - ``final_obs[team]: [n, obs_dim]``: observation after the chunk's last
+      valid step (its ``final_observation`` if an episode ended there); the
+      next observation of step ``t`` before it is ``obs[t + 1]``;
+    - ``terminated``, ``truncated``: ``bool[T]``;
+    - ``actor_carry[team]`` / ``actor_carry_next[team]``: model carries
+      ``[n, ...]`` before step 0 and after step 0 (before any reset);
+    - ``critic_carry`` / ``critic_carry_next``: ``[N, 2, U]``, likewise.
+    """
+
+    obs: dict[str, jax.Array]
+    actions: dict[str, jax.Array]
+    rewards: dict[str, jax.Array]
+    alive: dict[str, jax.Array]
+    final_obs: dict[str, jax.Array]
+    terminated: jax.Array
+    truncated: jax.Array
+    actor_carry: dict[str, Any]
+    actor_carry_next: dict[str, Any]
+    critic_carry: jax.Array
+    critic_carry_next: jax.Array
+
+
+@struct.dataclass
+class TrainState:
+    """Networks and optimisers. Actor trees are dicts keyed by team; critic
+    leaves and the critic optimiser state are ``[N, 2, ...]``; with
+    ``actor_update="per_agent"`` a team's actor optimiser state is stacked
+    ``[n, ...]`` (one Adam state per agent over the shared parameters)."""
+
+    actor: dict[str, Tree]
+    actor_target: dict[str, Tree]
+    actor_opt: dict[str, Tree]
+    critic: Tree
+    critic_target: Tree
+    critic_opt: Tree
+    #: critic update rounds done so far / actor updates done so far (int32)
+    updates: jax.Array
+    actor_updates: jax.Array
+
+
+@struct.dataclass
+class RolloutState:
+    """The acting side, batched over ``E`` environments.
+
+    ``episode_return[team]: [E]`` (team-summed reward so far),
+    ``episode_benchmark[team][name]: [E, n]`` (benchmark sums so far)."""
+
+    env_state: Any
+    obs: dict[str, jax.Array]
+    actor_carry: dict[str, Any]
+    critic_carry: jax.Array
+    episode_return: dict[str, jax.Array]
+    episode_benchmark: dict[str, dict[str, jax.Array]]
+
+
+@struct.dataclass
+class RunnerState:
+    """Everything a run needs to continue: checkpoint this and resume exactly."""
+
+    train: TrainState
+    rollout: RolloutState
+    buffer: ReplayState
+    hparams: HParams
+    key: jax.Array
+    #: environment steps taken so far (warm-up included), int32
+    env_steps: jax.Array
+
+
+@struct.dataclass
+class StepRecord:
+    """Per-step scan output of :func:`_env_step` (leading ``[E]`` axis)."""
+
+    obs: dict[str, jax.Array]
+    actions: dict[str, jax.Array]
+    rewards: dict[str, jax.Array]
+    alive: dict[str, jax.Array]
+    next_obs: dict[str, jax.Array]
+    terminated: jax.Array
+    truncated: jax.Array
+    actor_carry_after: dict[str, Any]
+    critic_carry_after: jax.Array
+    finished_return: dict[str, jax.Array]
+    finished_benchmark: dict[str, dict[str, jax.Array]]
+
+
+# ------------------------------------------------------------ static context
+@dataclass(frozen=True)
+class Context:
+    """Static structure shared by the scan bodies (never traced)."""
+
+    config: TD3Config
+    env: Any
+    env_params: Any
+    teams: tuple[str, ...]
+    models: dict[str, models.Model]
+    team_sizes: dict[str, int]
+    obs_dims: dict[str, int]
+    action_dims: dict[str, int]
+    offsets: dict[str, int]
+    benchmark_keys: dict[str, tuple[str, ...]]
+    actor_optimizer: Any
+    critic_optimizer: Any
+
+    @property
+    def num_agents(self) -> int:
+        return sum(self.team_sizes.values())
+
+    @property
+    def critic_input_dim(self) -> int:
+        return sum(self.team_sizes[t] * (self.obs_dims[t] + self.action_dims[t]) for t in self.teams)
+
+    def agent_slice(self, team: str) -> slice:
+        return slice(self.offsets[team], self.offsets[team] + self.team_sizes[team])
+
+
+def make_context(config: TD3Config) -> Context:
+    resolved = resolve(config)
+    env, env_params, teams, sizes = resolved.env, resolved.env_params, resolved.teams, resolved.team_sizes
+    offsets, total = {}, 0
+    for t in teams:
+        offsets[t] = total
+        total += sizes[t]
+    # Probe one step for the benchmark keys each team reports (trace only).
+    obs_shape = jax.eval_shape(lambda k: env.reset(k, env_params), jax.random.key(0))
+    zero_actions = {t: jnp.zeros((sizes[t], *env.action_space(t).shape)) for t in teams}
+    step_shape = jax.eval_shape(lambda k, s: env.step(k, s, zero_actions, env_params), jax.random.key(0), obs_shape[1])
+    bench = step_shape[5].get("benchmark", {})
+    return Context(
+        config=config,
+        env=env,
+        env_params=env_params,
+        teams=teams,
+        models=dict(resolved.models),
+        team_sizes=dict(sizes),
+        obs_dims=dict(resolved.obs_dims),
+        action_dims={t: int(resolved.action_spaces[t].shape[0]) for t in teams},
+        offsets=offsets,
+        benchmark_keys={t: tuple(sorted(bench.get(t, {}))) for t in teams},
+        actor_optimizer=make_optimizer(config.max_grad_norm),
+        critic_optimizer=make_optimizer(config.max_grad_norm),
+    )
