@@ -27,6 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from sarnet_jax.models.base import Model, ModelOutput
+from sarnet_jax.validation import check_choice as validate_choice
+from sarnet_jax.validation import check_float, check_int
 
 
 def _as_int(value: Any) -> int | None:
@@ -37,33 +39,24 @@ def _as_int(value: Any) -> int | None:
 
 
 def _positive_int(value: Any, name: str) -> int:
-    as_int = _as_int(value)
-    if as_int is None or as_int <= 0:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return as_int
+    return check_int(value, name, minimum=1, maximum=None)
 
 
 def check_positive_ints(config: Any, *names: str) -> None:
-    """Raise ``ValueError`` naming the config field unless each is a positive int."""
+    """Raise :class:`~sarnet_jax.validation.ConfigError` naming the config field unless each is a positive int."""
     for name in names:
-        _positive_int(getattr(config, name), f"{type(config).__name__}.{name}")
+        check_int(getattr(config, name), name, minimum=1, maximum=None, owner=type(config).__name__)
 
 
 def check_keep_prob(config: Any, *names: str) -> None:
-    """Raise ``ValueError`` unless each named field is a keep probability in (0, 1]."""
+    """Raise :class:`~sarnet_jax.validation.ConfigError` unless each named field is a keep probability in (0, 1]."""
     for name in names:
-        value = getattr(config, name)
-        if not isinstance(value, (int, float)) or not 0.0 < float(value) <= 1.0:
-            raise ValueError(
-                f"{type(config).__name__}.{name} is a dropout keep probability and must lie in (0, 1], got {value!r}"
-            )
+        check_float(getattr(config, name), name, low=0.0, high=1.0, low_inclusive=False, owner=type(config).__name__)
 
 
 def check_choice(config: Any, name: str, choices: tuple[str, ...]) -> None:
-    """Raise ``ValueError`` unless the named field is one of ``choices``."""
-    value = getattr(config, name)
-    if value not in choices:
-        raise ValueError(f"{type(config).__name__}.{name} must be one of {choices}, got {value!r}")
+    """Raise :class:`~sarnet_jax.validation.ConfigError` unless the named field is one of ``choices``."""
+    validate_choice(getattr(config, name), name, choices, owner=type(config).__name__)
 
 
 def obs_dim_of(params: Any) -> int:

@@ -54,6 +54,7 @@ from sarnet_jax.models.layers import (
     vector_glorot,
     zeros,
 )
+from sarnet_jax.validation import check_float
 
 
 @dataclass(frozen=True)
@@ -90,9 +91,8 @@ class SARNetConfig:
         check_positive_ints(self, "encoder_units", "lstm_units", "query_units", "value_units", "action_units")
         check_keep_prob(self, "memory_keep", "read_keep")
         check_choice(self, "attention", ("lin", "dot"))
-        clip = self.memory_clip
-        if clip is not None and (isinstance(clip, bool) or not isinstance(clip, (int, float)) or not clip > 0):
-            raise ValueError(f"SARNetConfig.memory_clip must be None or a number > 0, got {clip!r}")
+        if self.memory_clip is not None:
+            check_float(self.memory_clip, "memory_clip", low=0.0, low_inclusive=False, owner="SARNetConfig")
         for name in ("memory", "feed_interactions"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"SARNetConfig.{name} must be a bool, got {getattr(self, name)!r}")

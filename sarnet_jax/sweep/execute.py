@@ -18,6 +18,7 @@ from sarnet_jax.sweep.result import SweepResult, nan_reduce, rank, run_scores
 from sarnet_jax.sweep.space import Space, space_points
 from sarnet_jax.sweep.target import point_configs, resolve_target
 from sarnet_jax.training.config import Config
+from sarnet_jax.validation import check_int
 
 
 def _train_metrics(trainer: Any, key: Any, hparams: Any) -> Any:
@@ -101,18 +102,13 @@ def sweep(
     points = space_points(space)
     configs = point_configs(config, points, target.traced_fields)
     seed_list = _seed_list(seeds)
-    if isinstance(last, bool) or not isinstance(last, int) or last < 1:
-        raise ValueError(f"sweep: last must be an int >= 1, got {last!r}")
+    check_int(last, "last", maximum=None, owner="sweep")
     if mode not in ("max", "min"):
         raise ValueError(f"sweep: mode must be 'max' or 'min', got {mode!r}")
-    if memory_budget is not None and (
-        isinstance(memory_budget, bool) or not isinstance(memory_budget, int) or memory_budget < 1
-    ):
-        raise ValueError(f"sweep: memory_budget must be a positive int of bytes, got {memory_budget!r}")
-    if max_parallel is not None and (
-        isinstance(max_parallel, bool) or not isinstance(max_parallel, int) or max_parallel < 1
-    ):
-        raise ValueError(f"sweep: max_parallel must be an int >= 1, got {max_parallel!r}")
+    if memory_budget is not None:  # bytes
+        check_int(memory_budget, "memory_budget", maximum=None, owner="sweep")
+    if max_parallel is not None:
+        check_int(max_parallel, "max_parallel", maximum=None, owner="sweep")
 
     # Host-side inputs: one HParams per point, one key per seed (identical on every process).
     hparams = jax.tree.map(

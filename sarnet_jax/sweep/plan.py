@@ -7,6 +7,8 @@ import dataclasses
 import math
 from typing import Any
 
+from sarnet_jax.validation import check_int
+
 
 @dataclasses.dataclass(frozen=True)
 class Plan:
@@ -52,10 +54,9 @@ def make_plan(num_points: int, num_seeds: int, num_devices: int, capacity: int |
     largest seed blocks, such that at most ``capacity`` runs share one device
     in one call (``None``: unlimited)."""
     for name, value in (("num_points", num_points), ("num_seeds", num_seeds), ("num_devices", num_devices)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"make_plan: {name} must be an int >= 1, got {value!r}")
-    if capacity is not None and (isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1):
-        raise ValueError(f"make_plan: capacity must be an int >= 1 or None, got {capacity!r}")
+        check_int(value, name, maximum=None, owner="make_plan")
+    if capacity is not None:
+        check_int(capacity, "capacity", maximum=None, owner="make_plan")
     total = num_points * num_seeds
     # no device needs more than its even share of all runs
     cap = math.ceil(total / num_devices) if capacity is None else min(capacity, math.ceil(total / num_devices))

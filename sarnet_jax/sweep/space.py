@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from sarnet_jax.validation import check_int
+
 
 @dataclasses.dataclass(frozen=True)
 class Uniform:
@@ -105,8 +107,7 @@ class Random:
         for name, dist in self.distributions.items():
             if not isinstance(dist, (Uniform, LogUniform, Choice)):
                 raise ValueError(f"Random.distributions[{name!r}] must be Uniform, LogUniform or Choice, got {dist!r}")
-        if isinstance(self.num_points, bool) or not isinstance(self.num_points, int) or self.num_points < 1:
-            raise ValueError(f"Random.num_points must be an int >= 1, got {self.num_points!r}")
+        check_int(self.num_points, "num_points", maximum=None, owner="Random")
 
     def points(self) -> list[dict[str, Any]]:
         rng = np.random.default_rng(self.seed)

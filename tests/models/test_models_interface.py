@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from sarnet_jax.models import ModelOutput, make, registered
+from sarnet_jax.validation import ConfigError
 
 N, OBS, ACT = 4, 5, 3
 
@@ -233,11 +234,11 @@ def test_bad_inputs_raise_clear_errors(model_key, harness):
         hz.model.apply(hz.params, carry, obs, alive, None, False, gate_action=jnp.zeros(bad_shape))
     with pytest.raises(TypeError, match="no config field"):
         make(name, hidden=3)
-    with pytest.raises(ValueError, match="lstm_units must be a positive int"):
+    with pytest.raises(ValueError, match="lstm_units must be >= 1"):
         make(name, lstm_units=0)
-    with pytest.raises(ValueError, match="num_agents must be a positive int"):
+    with pytest.raises(ValueError, match="num_agents must be >= 1"):
         hz.model.initial_carry((2,), 0)
-    with pytest.raises(ValueError, match="obs_dim must be a positive int"):
+    with pytest.raises(ValueError, match="obs_dim must be >= 1"):
         hz.model.init(jax.random.key(0), 0, ACT, N)
     with pytest.raises(ValueError, match="batch_shape must be ints"):
         hz.model.initial_carry((2.5,), N)
@@ -259,6 +260,13 @@ def test_config_validation():
         make("ic3net", gate="sometimes")
     with pytest.raises(ValueError, match="IC3NetConfig.gate_temperature"):
         make("ic3net", gate_temperature=0.0)
+    # the models share the configs' validators (sarnet_jax.validation): the same error type and wording
+    with pytest.raises(ConfigError, match=r"SARNetConfig\.encoder_units must be an int, got True"):
+        make("sarnet", encoder_units=True)
+    with pytest.raises(ConfigError, match=r"SARNetConfig\.read_keep must be in \(0\.0, 1\.0\], got 1\.5"):
+        make("sarnet", read_keep=1.5)
+    with pytest.raises(ConfigError, match=r"SARNetConfig\.memory_clip must be in \(0\.0, inf\], got -1\.0"):
+        make("sarnet", memory_clip=-1.0)
 
 
 def test_training_step_requires_a_key(harness):
