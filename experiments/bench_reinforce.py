@@ -32,7 +32,7 @@ import jax.numpy as jnp
 
 from experiments._timing import time_calls
 from sarnet_jax.algos.reinforce import make_trainer, sarnet_preset
-from sarnet_jax.algos.reinforce.train import act_policy, rollout_episodes
+from sarnet_jax.algos.reinforce.rollout import act_policy, rollout_episodes
 from sarnet_jax.algos.td3.config import TeamModel
 
 

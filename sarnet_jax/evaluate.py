@@ -181,13 +181,11 @@ def logits_to_action(key: jax.Array, logits: jax.Array, mode: str) -> jax.Array:
 
 def td3_policy(config: Any) -> Policy:
     """The deterministic acting policy of a :class:`~sarnet_jax.algos.td3.TD3Config` run."""
-    import envs
-    from sarnet_jax import models
+    from sarnet_jax.training.resolve import resolve
 
-    env, _ = envs.make(config.env, **dict(config.env_kwargs))
+    resolved = resolve(config)
     mode = "softmax" if config.action_mode == "discrete" else "tanh"
-    team_models = {t: models.make(config.model_for(t).name, **dict(config.model_for(t).kwargs)) for t in env.teams}
-    return Policy(team_models, {t: mode for t in env.teams})
+    return Policy(dict(resolved.models), {t: mode for t in resolved.teams})
 
 
 def reinforce_policy(config: Any, sample: bool | None = None) -> Policy:
@@ -202,10 +200,10 @@ def reinforce_policy(config: Any, sample: bool | None = None) -> Policy:
     (``update="mc_control"``) always acts greedily: its logits are action
     values, and the policy they define is their argmax (a softmax of them at
     temperature 1 is neither the learned nor the exploring policy)."""
-    import envs
-    from sarnet_jax import models
+    from sarnet_jax.training.resolve import resolve
 
-    env, _ = envs.make(config.env, **dict(config.env_kwargs))
+    resolved = resolve(config)
+    env = resolved.env
     if getattr(config, "update", None) == "mc_control":
         if sample:
             raise ValueError(
@@ -215,9 +213,8 @@ def reinforce_policy(config: Any, sample: bool | None = None) -> Policy:
         sample = False
     elif sample is None:
         sample = is_traffic_junction(env) or not config.eval_greedy
-    model = models.make(config.model.name, **dict(config.model.kwargs))
     mode = "categorical" if sample else "greedy"
-    return Policy({t: model for t in env.teams}, {t: mode for t in env.teams})
+    return Policy(dict(resolved.models), {t: mode for t in env.teams})
 
 
 def protocol_env_params(env_params: Any) -> Any:

@@ -37,7 +37,6 @@ import jax
 import jax.numpy as jnp
 from jax.sharding import NamedSharding, PartitionSpec
 
-import envs
 from sarnet_jax.algos import registry
 from sarnet_jax.algos.registry import AlgoSpec, algo, algo_of
 from sarnet_jax.evaluate import Policy
@@ -47,6 +46,7 @@ from sarnet_jax.training import run as host_loop
 from sarnet_jax.training.checkpoint import no_checkpoint_message
 from sarnet_jax.training.config import INT32_MAX, Config, ConfigError, check_int
 from sarnet_jax.training.loop import prepare_run_dir, resume
+from sarnet_jax.training.resolve import resolve
 
 Tree = Any
 
@@ -442,7 +442,8 @@ class LoadedRun:
 
     @property
     def env(self) -> tuple[Any, Any]:
-        return envs.make(self.config.env, **dict(self.config.env_kwargs))
+        resolved = resolve(self.config)
+        return resolved.env, resolved.env_params
 
     def seed_params(self, index: int) -> dict[str, Tree]:
         """Parameters of one seed (the only set when one seed was trained)."""

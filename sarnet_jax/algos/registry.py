@@ -78,10 +78,11 @@ def algo_of(config: Any) -> AlgoSpec:
 
 
 def config_env(config: Any) -> tuple[Any, Any]:
-    """``(env, env_params)`` of a trainer config (``config.env``, ``config.env_kwargs``)."""
-    import envs
+    """``(env, env_params)`` of a trainer config (:func:`~sarnet_jax.training.resolve.resolve`)."""
+    from sarnet_jax.training.resolve import resolve
 
-    return envs.make(config.env, **dict(config.env_kwargs))
+    resolved = resolve(config)
+    return resolved.env, resolved.env_params
 
 
 __all__ = ["ALGORITHMS", "AlgoSpec", "algo", "algo_of", "config_env", "names"]

@@ -28,7 +28,8 @@ from sarnet_jax.algos.reinforce import (
     ppo_loss,
     sarnet_preset,
 )
-from sarnet_jax.algos.reinforce.train import coefficients, curriculum_params
+from sarnet_jax.algos.reinforce.schedules import coefficients
+from sarnet_jax.algos.reinforce.state import curriculum_params
 from sarnet_jax.algos.td3.config import TeamModel
 from sarnet_jax.training import ConfigError, optimizer_step
 

@@ -29,7 +29,7 @@ from test_ppo import CN_PPO, TJ_PPO, _rollout_batch  # tests/algos is on sys.pat
 
 from sarnet_jax import runs
 from sarnet_jax.algos.reinforce import make_trainer, ppo, sarnet_preset
-from sarnet_jax.algos.reinforce.train import coefficients
+from sarnet_jax.algos.reinforce.schedules import coefficients
 from sarnet_jax.sharding import ENV_SHARD_AXIS, env_shards_vmapped
 from sarnet_jax.training import ConfigError
 

@@ -165,7 +165,7 @@ RNG_V = np.random.default_rng(11)
 
 
 def test_mc_control_bootstrap_options():
-    from sarnet_jax.algos.reinforce.train import behaviour_logits, state_value
+    from sarnet_jax.algos.reinforce.rollout import behaviour_logits, state_value
 
     q = jnp.asarray(np.random.default_rng(3).normal(size=(5, 3, 2)), jnp.float32)
     b = behaviour_logits(q, jnp.float32(0.3), jnp.float32(0.1))

@@ -9,13 +9,13 @@ import pytest
 
 from sarnet_jax.algos.reinforce import sarnet_preset
 from sarnet_jax.algos.reinforce.losses import normalized_advantages, reinforce_loss
-from sarnet_jax.algos.reinforce.train import (
+from sarnet_jax.algos.reinforce.schedules import (
     ADAPTIVE_ENTROPY_RANGE,
-    HParams,
     coefficients,
     initial_log_entropy_coeff,
     next_log_entropy_coeff,
 )
+from sarnet_jax.algos.reinforce.state import HParams
 from sarnet_jax.training.config import ConfigError
 from sarnet_jax.training.optim import make_rmsprop, optimizer_step
 
@@ -196,7 +196,7 @@ def test_adaptive_entropy_weight_is_carried_through_a_tiny_run():
 
 
 def test_mc_control_behaviour_policy_is_eps_soft_boltzmann():
-    from sarnet_jax.algos.reinforce.train import behaviour_logits
+    from sarnet_jax.algos.reinforce.rollout import behaviour_logits
 
     q = np.array([[-2.0, -12.0], [0.0, 0.5], [3.0, 3.0]], np.float32)
     got = np.exp(np.asarray(behaviour_logits(jnp.asarray(q), jnp.float32(2.0), jnp.float32(0.1))))
@@ -212,7 +212,7 @@ def test_mc_control_regresses_q_of_the_taken_action_only():
     import jax
 
     from sarnet_jax.algos.reinforce import make_trainer
-    from sarnet_jax.algos.reinforce.train import act_mc_control, rollout_episodes
+    from sarnet_jax.algos.reinforce.rollout import act_mc_control, rollout_episodes
     from sarnet_jax.algos.td3 import TeamModel
 
     cfg = sarnet_preset(

@@ -19,7 +19,9 @@ import pytest
 
 from sarnet_jax import runs
 from sarnet_jax.algos.reinforce import make_trainer, sarnet_preset
-from sarnet_jax.algos.reinforce.train import act_policy, curriculum_params, records_loss, rollout_episodes
+from sarnet_jax.algos.reinforce.rollout import act_policy, rollout_episodes
+from sarnet_jax.algos.reinforce.state import curriculum_params
+from sarnet_jax.algos.reinforce.train import records_loss
 from sarnet_jax.algos.td3.config import TeamModel
 from sarnet_jax.runs import run
 from sarnet_jax.training import ConfigError

@@ -147,12 +147,7 @@ from sarnet_jax.algos.reinforce.losses import (
     reinforce_loss,
 )
 from sarnet_jax.algos.reinforce.ppo import PPOBatch, ppo_update_step
-from sarnet_jax.algos.reinforce.train import (
-    HParams,
-    RunnerState,
-    StepRecord,
-    TrainState,
-)
+from sarnet_jax.algos.reinforce.state import HParams, RunnerState, StepRecord, TrainState
 from sarnet_jax.algos.reinforce.trainer import make_train, make_trainer
 from sarnet_jax.training.trainer import Trainer
 

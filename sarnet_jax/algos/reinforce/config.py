@@ -8,7 +8,7 @@ settings; every field can be overridden. Static sizes (``num_envs``,
 hyperparameters (``gamma``, ``reward_scale``, ``mean_ratio``, ``value_coeff``, ``entropy_coeff``,
 ``learning_rate``, ``learning_rate_final``, PPO's ``gae_lambda``, ``clip_eps``, ``value_clip_eps``,
 Monte-Carlo control's temperatures and ε) are copied into a traced
-:class:`~sarnet_jax.algos.reinforce.train.HParams` pytree in the runner state, so
+:class:`~sarnet_jax.algos.reinforce.state.HParams` pytree in the runner state, so
 they can be vmapped for sweeps and are saved with every checkpoint.
 """
 
@@ -28,6 +28,8 @@ from sarnet_jax.training.config import (
     check_float,
     check_int,
     check_positive,
+    make_env_checked,
+    make_model_checked,
 )
 
 #: which alive mask selects the trained (slot, step) entries
@@ -274,17 +276,10 @@ class ReinforceConfig(Config):
         self._validate_env_and_model()
 
     def _validate_env_and_model(self) -> None:
-        import envs
         from envs.spaces import Discrete
-        from sarnet_jax import models
 
         own = "ReinforceConfig"
-        if self.env not in envs.registered():
-            raise ConfigError(f"{own}.env={self.env!r} is not registered; known: {envs.registered()}")
-        try:
-            env, _ = envs.make(self.env, **dict(self.env_kwargs))
-        except (TypeError, ValueError) as err:
-            raise ConfigError(f"{own}.env_kwargs={dict(self.env_kwargs)} rejected by {self.env!r}: {err}") from err
+        env, _ = make_env_checked(self.env, self.env_kwargs, owner=own)
         if len(env.teams) != 1:
             raise ConfigError(
                 f"{own}.env={self.env!r} has teams {list(env.teams)}; the on-policy trainer trains one team "
@@ -297,12 +292,7 @@ class ReinforceConfig(Config):
                 "samples categorical actions"
             )
         spec = self.model
-        if spec.name not in models.registered():
-            raise ConfigError(f"{own}.model.name={spec.name!r} is not a registered model; known: {models.registered()}")
-        try:
-            model = models.make(spec.name, **dict(spec.kwargs))
-        except (TypeError, ValueError) as err:
-            raise ConfigError(f"{own}.model.kwargs={dict(spec.kwargs)} rejected by model {spec.name!r}: {err}") from err
+        model = make_model_checked(spec, where=f"{own}.model")
         cfg = model.config
         if self.update == "mc_control" and getattr(cfg, "gate", None) == "learned":
             raise ConfigError(

@@ -63,22 +63,14 @@ from flax import struct
 from jax.sharding import PartitionSpec
 
 from sarnet_jax.algos.reinforce.losses import PPOLossTerms, ppo_loss
+from sarnet_jax.algos.reinforce.rollout import act_policy, episode_mask, policy_terms, rollout_episodes
+from sarnet_jax.algos.reinforce.schedules import Coefficients, coefficients
+from sarnet_jax.algos.reinforce.state import Context, HParams, RunnerState, StepRecord, curriculum_params
 from sarnet_jax.algos.reinforce.train import (
-    Coefficients,
-    Context,
-    HParams,
-    RunnerState,
-    StepRecord,
-    act_policy,
-    coefficients,
-    curriculum_params,
-    episode_mask,
     lambda_returns,
     loss_masks,
     loss_normalizer,
     next_train_state,
-    policy_terms,
-    rollout_episodes,
     update_metrics,
 )
 from sarnet_jax.sharding import ENV_SHARD_AXIS, env_shard_mesh

@@ -6,7 +6,7 @@ from typing import Any
 
 from sarnet_jax.algos.registry import AlgoSpec, config_env
 from sarnet_jax.algos.reinforce.config import ReinforceConfig
-from sarnet_jax.algos.reinforce.train import HParams
+from sarnet_jax.algos.reinforce.state import HParams
 from sarnet_jax.algos.reinforce.trainer import make_trainer
 from sarnet_jax.evaluate import TJ_EVAL, EvalConfig, is_traffic_junction, reinforce_policy
 

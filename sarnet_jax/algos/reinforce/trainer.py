@@ -13,18 +13,9 @@ import jax
 
 from sarnet_jax.algos.reinforce.config import ReinforceConfig
 from sarnet_jax.algos.reinforce.ppo import ppo_update_step
-from sarnet_jax.algos.reinforce.train import (
-    HParams,
-    RunnerState,
-    curriculum_params,
-    epoch_params,
-    evaluate,
-    evaluate_fixed,
-    init_runner,
-    make_context,
-    summarize_segment,
-    update_step,
-)
+from sarnet_jax.algos.reinforce.rollout import evaluate, evaluate_fixed
+from sarnet_jax.algos.reinforce.state import HParams, RunnerState, curriculum_params, epoch_params, make_context
+from sarnet_jax.algos.reinforce.train import init_runner, summarize_segment, update_step
 from sarnet_jax.training.trainer import Trainer
 
 Tree = Any
