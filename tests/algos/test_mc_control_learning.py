@@ -11,7 +11,7 @@ environments) and the schedule lengths are scaled down.
 
 Calibrated on the 2-core reference machine (greedy on 4,000 episodes at the
 final add rate 0.3; always-GAS on the same episodes: 0.804): seed 0 reaches
-0.997 and seed 1 1.000, so the threshold 0.95 leaves a margin. About 2 minutes
+0.997 and seed 1 1.000, so the threshold 0.95 leaves a margin. About 35 s
 alone (compile included); much longer when the CPU is shared.
 """
 
