@@ -13,10 +13,10 @@ import typing
 from collections.abc import Mapping
 from typing import Any, Callable
 
+from sarnet_jax.validation import INT32_MAX  # sizes, budgets and seeds are int32 in the compiled programs
+
 BENCHES = ("suite", "envs", "tj", "train", "reinforce", "models")
 TJ_ENVS = ("tj6", "tj10", "tj20", "traffic_junction")
-#: sizes, budgets and seeds are int32 inside the compiled programs
-INT32_MAX = 2**31 - 1
 #: set to show the Python traceback of an error instead of its one-line message
 TRACEBACK_ENV = "SARNET_JAX_TRACEBACK"
 

@@ -11,7 +11,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from sarnet_jax.cli.args import BENCHES, INT32_MAX, UsageError, build_config, experiment_configs, preset_names
+from sarnet_jax.cli.args import BENCHES, UsageError, build_config, experiment_configs, preset_names
+from sarnet_jax.validation import INT32_MAX
 
 
 def print_metrics(metrics: Mapping[str, Any], title: str = "evaluation") -> None:
