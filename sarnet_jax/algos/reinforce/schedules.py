@@ -5,16 +5,12 @@ the update count.
 
 from __future__ import annotations
 
-from typing import Any
-
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from sarnet_jax.algos.reinforce.config import ReinforceConfig
 from sarnet_jax.algos.reinforce.state import HParams
-
-Tree = Any
 
 
 # ---------------------------------------------------------------- schedules
