@@ -35,7 +35,15 @@ def analyse(run_dir: Path, out: Path, *, command: str, team: str = "agents", age
     loaded = runs.load(run_dir)
     env, env_params = loaded.env
     record = jax.jit(lambda p, k: record_episode(env, env_params, loaded.policy, p, k))
-    summary: dict[str, Any] = {"run_dir": str(run_dir), "agent": agent + 1, "team": team, "seeds": {}}
+    model = loaded.policy.models[team].name
+    label = {"sarnet": "SARNet", "tarmac": "TarMAC"}.get(model, model)
+    summary: dict[str, Any] = {
+        "run_dir": str(run_dir),
+        "model": model,
+        "agent": agent + 1,
+        "team": team,
+        "seeds": {},
+    }
     for i, seed in enumerate(loaded.seeds):
         traj = record(loaded.seed_params(i), jax.random.key(20_000 + seed))
         att, dist = attention_and_distances(env, traj, team, agent)
@@ -47,7 +55,7 @@ def analyse(run_dir: Path, out: Path, *, command: str, team: str = "agents", age
             team,
             out / f"attention_seed{seed}.png",
             agent=agent,
-            title=f"SARNet, CN N={env.num_agents(team)}, seed {seed}",
+            title=f"{label}, CN N={env.num_agents(team)}, seed {seed}",
         )
         render_episode(
             env, env_params, traj, out / f"attention_seed{seed}.gif", attention_teams=(team,), title=f"seed {seed}"
@@ -72,7 +80,7 @@ def markdown(summary: dict[str, Any]) -> str:
     """Provenance, the per-seed correlations and the figures of an analysis."""
     train = summary.get("training_run") or {}
     lines = [
-        "# Attention analysis (Fig. 3 top)",
+        f"# Attention analysis (Fig. 3 top): {summary.get('model', 'sarnet')}",
         "",
         f"Command: `{summary['command']}`  ",
         f"Commit: `{summary['git_commit']}`, date {summary['date']}.  ",

@@ -54,7 +54,9 @@ import jax.numpy as jnp
 from flax import struct
 
 from envs.spaces import Box, Discrete
+from sarnet_jax import rollout
 from sarnet_jax.models.base import Model, ModelOutput
+from sarnet_jax.rollout import EpisodeSums
 from sarnet_jax.training.actions import env_action, policy_action
 from sarnet_jax.training.config import Config, check_int
 
@@ -234,82 +236,32 @@ def is_traffic_junction(env: Any) -> bool:
 
 
 # ------------------------------------------------------------------ rollouts
-@struct.dataclass
-class EpisodeSums:
-    """Per-episode sums of one round, leading axis ``[E]`` environments.
-
-    - ``benchmark[team][name]``: ``[E, n]`` Σ_t of the per-agent benchmark value;
-    - ``benchmark_int[team][name]``: ``[E, n]`` Σ_t of ``trunc(value)`` (empty
-      dict unless truncation was requested);
-    - ``returns[team]``: ``[E, n]`` Σ_t of each agent's training reward;
-    - ``success``: ``[E]`` ``info["success"]`` after the last step (traffic
-      junction), or an empty array;
-    - ``success_steps``: ``[E]`` Σ_t ``info["success"]``, or an empty array.
-    """
-
-    benchmark: dict[str, dict[str, jax.Array]]
-    benchmark_int: dict[str, dict[str, jax.Array]]
-    returns: dict[str, jax.Array]
-    success: jax.Array
-    success_steps: jax.Array
-
-
-@struct.dataclass
-class _EpisodeCarry:
-    obs: dict[str, jax.Array]
-    env_state: Any
-    policy_carry: dict[str, Any]
-    sums: EpisodeSums
-
-
 def _team_sizes(env: Any) -> dict[str, int]:
     return {t: int(env.num_agents(t)) for t in env.teams}
 
 
-def _probe_info(env: Any, env_params: Any) -> dict[str, Any]:
-    """Shapes of one step's ``info`` (traced abstractly, nothing runs)."""
-    key = jax.random.key(0)
-    _, state = jax.eval_shape(env.reset, key, env_params)
-    actions = jax.eval_shape(env.sample_actions, key)
-    return jax.eval_shape(lambda s, a: env.step(key, s, a, env_params)[5], state, actions)
-
-
-def _episode_step(
+def episode_sums(
     env: Any,
     env_params: Any,
     policy: Policy,
     params: Mapping[str, Tree],
-    truncate: bool,
-    carry: _EpisodeCarry,
     key: jax.Array,
-) -> tuple[_EpisodeCarry, None]:
-    """One vectorised step of an evaluation episode (scan body)."""
-    key_act, key_env = jax.random.split(key)
-    num_envs = jax.tree.leaves(carry.obs)[0].shape[0]
-    alive = jax.vmap(env.alive)(carry.env_state)
-    policy_carry, actions, _ = policy.act(params, carry.policy_carry, carry.obs, alive, key_act)
-    obs, env_state, rewards, _, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-        jax.random.split(key_env, num_envs), carry.env_state, actions, env_params
+    num_envs: int,
+    truncate: bool = False,
+) -> EpisodeSums:
+    """One episode in each of ``num_envs`` fresh environments
+    (:func:`sarnet_jax.rollout.unroll` over the episode length, the reset
+    keys split from the first half of ``jax.random.split(key)``, the steps'
+    from the second); the completed episodes' sums, leaves ``[E, ...]``.
+
+    Pure and jittable (``env``, ``policy`` static)."""
+    key_reset, key_steps = jax.random.split(key)
+    carry = rollout.start(
+        env, env_params, key_reset, num_envs, policy.initial_carry((num_envs,), _team_sizes(env)), truncate=truncate
     )
-    sums = carry.sums
-    raw = info.get("benchmark", {})
-    bench = {t: {k: raw[t][k] for k in sums.benchmark[t]} for t in sums.benchmark}
-    new_bench = jax.tree.map(lambda acc, v: acc + v.astype(jnp.float32), sums.benchmark, bench)
-    new_int = (
-        jax.tree.map(lambda acc, v: acc + jnp.trunc(v.astype(jnp.float32)), sums.benchmark_int, bench)
-        if truncate
-        else sums.benchmark_int
-    )
-    has_success = "success" in info
-    success = info["success"].astype(jnp.float32) if has_success else sums.success
-    sums = EpisodeSums(
-        benchmark=new_bench,
-        benchmark_int=new_int,
-        returns={t: sums.returns[t] + rewards[t] for t in policy.teams},
-        success=success,
-        success_steps=sums.success_steps + success if has_success else sums.success_steps,
-    )
-    return _EpisodeCarry(obs, env_state, policy_carry, sums), None
+    steps = int(env_params.max_steps)
+    final, _ = rollout.unroll(env, env_params, policy.act, params, carry, key_steps, steps, record=lambda tr: None)
+    return final.stats.completed
 
 
 def run_episodes(
@@ -320,35 +272,14 @@ def run_episodes(
     key: jax.Array,
     config: EvalConfig = EvalConfig(),
 ) -> EpisodeSums:
-    """``config.num_rounds`` rounds of one episode in ``config.num_envs``
-    fresh environments; leaves of the result are ``[R, E, ...]``.
+    """``config.num_rounds`` rounds of :func:`episode_sums` (``config.num_envs``
+    environments each); leaves of the result are ``[R, E, ...]``.
 
     Pure and jittable (``env``, ``policy``, ``config`` static)."""
     policy.check_env(env)
-    sizes = _team_sizes(env)
-    info = _probe_info(env, env_params)
-    bench_keys = {t: sorted(info.get("benchmark", {}).get(t, {})) for t in env.teams}
-    has_success = "success" in info
-    num_envs, steps = config.num_envs, int(env_params.max_steps)
-
-    def zeros_per_agent() -> dict[str, dict[str, jax.Array]]:
-        return {t: {k: jnp.zeros((num_envs, sizes[t])) for k in bench_keys[t]} for t in env.teams if bench_keys[t]}
 
     def one_round(_, round_key):
-        key_reset, key_steps = jax.random.split(round_key)
-        obs, env_state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key_reset, num_envs), env_params)
-        empty = jnp.zeros((num_envs,) if has_success else (0,))
-        sums = EpisodeSums(
-            benchmark=zeros_per_agent(),
-            benchmark_int=zeros_per_agent() if config.truncate else {},
-            returns={t: jnp.zeros((num_envs, sizes[t])) for t in env.teams},
-            success=empty,
-            success_steps=empty,
-        )
-        start = _EpisodeCarry(obs, env_state, policy.initial_carry((num_envs,), sizes), sums)
-        body = lambda c, k: _episode_step(env, env_params, policy, params, config.truncate, c, k)
-        final, _ = jax.lax.scan(body, start, jax.random.split(key_steps, steps))
-        return None, final.sums
+        return None, episode_sums(env, env_params, policy, params, round_key, config.num_envs, config.truncate)
 
     _, sums = jax.lax.scan(one_round, None, jax.random.split(key, config.num_rounds))
     return sums
@@ -372,7 +303,7 @@ def protocol_metrics(sums: EpisodeSums, episode_len: int) -> dict[str, jax.Array
             add(f"{team}/{name}@int", v)
     for team, r in sums.returns.items():
         out[f"return/{team}"] = jnp.mean(jnp.sum(r, -1))  # team-summed episode return
-    if sums.success.size:
+    if sums.success is not None:
         out["crash_free"] = jnp.mean(sums.success)
         out["success_steps"] = jnp.mean(sums.success_steps) / episode_len
     bench = sums.benchmark
@@ -475,6 +406,7 @@ __all__ = [
     "EvalConfig",
     "Policy",
     "Trajectory",
+    "episode_sums",
     "evaluate",
     "has_attention",
     "is_traffic_junction",

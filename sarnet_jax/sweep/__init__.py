@@ -9,6 +9,10 @@ Any trainer works that follows the project's shape:
 - an ``HParams`` pytree (a dataclass of traced scalars) with
   ``HParams.from_config(config)``; its fields are config fields that do not
   change shapes (learning rates, γ, τ, regularisers, temperatures, PER α/β).
+  Both trainers generate it from the fields their config declares with
+  :func:`sarnet_jax.training.hparams.traced`
+  (:func:`~sarnet_jax.training.hparams.hparams_class`); a trainer of your own
+  can do the same.
 
 Both are found next to the config class (its module or package, e.g.
 ``sarnet_jax.algos.td3``) unless passed explicitly.

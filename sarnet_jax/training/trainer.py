@@ -8,10 +8,8 @@ these fields. None of the functions is jitted here.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Any, Callable
-
-import jax.numpy as jnp
 
 
 def _no_warmup(runner: Any) -> Any:
@@ -59,11 +57,4 @@ class Trainer:
         return self.warmup is not _no_warmup
 
 
-def traced_from_config(cls: type, config: Any) -> Any:
-    """``cls(**{field: float32(config.field)})`` for every field of the
-    traced-hyperparameter dataclass ``cls`` (an algorithm's ``HParams``): the
-    config's values as traced scalars, vmappable for sweeps."""
-    return cls(**{f.name: jnp.float32(getattr(config, f.name)) for f in fields(cls)})
-
-
-__all__ = ["Trainer", "traced_from_config"]
+__all__ = ["Trainer"]

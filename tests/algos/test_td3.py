@@ -151,8 +151,8 @@ def test_replayed_chunk_reproduces_the_rollout_states(setup, warm):
                 np.testing.assert_allclose(hs, records.critic_carry_after[:, :, p, k], rtol=1e-5, atol=1e-6)
     # the second chunk ended the episode, so the next rollout state is zeroed
     assert bool(jnp.all(chunks[1][0].truncated[-1]))
-    assert float(jnp.abs(runner.rollout.critic_carry).max()) == 0.0
-    assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree.leaves(runner.rollout.actor_carry))
+    assert float(jnp.abs(runner.rollout.policy_carry.critic).max()) == 0.0
+    assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree.leaves(runner.rollout.policy_carry.actor))
     # ... and the first chunk of an episode starts from zero states
     assert all(float(jnp.abs(x).max()) == 0.0 for x in jax.tree.leaves(chunks[0][1].actor_carry))
 

@@ -31,6 +31,7 @@ from sarnet_jax.training.config import (
     make_env_checked,
     make_model_checked,
 )
+from sarnet_jax.training.hparams import traced
 
 #: which alive mask selects the trained (slot, step) entries
 LOSS_MASKS = ("post", "pre")
@@ -141,40 +142,40 @@ class ReinforceConfig(Config):
     lr_anneal_updates: int = 0
 
     # ------------------------------------------------- traced hyperparameters
-    gamma: float = 0.96
+    gamma: float = traced(0.96)
     #: rewards are multiplied by this before the returns (and GAE) are formed: the
     #: value targets and the value loss scale with it (1: the originals); the logged
     #: returns and rewards stay unscaled
-    reward_scale: float = 1.0
+    reward_scale: float = traced(1.0)
     #: λ: 1 = every slot gets the slot-mean return (CommNet), 0 = individual returns (IC3Net)
-    mean_ratio: float = 0.0
-    value_coeff: float = 1.0
-    entropy_coeff: float = 0.0
+    mean_ratio: float = traced(0.0)
+    value_coeff: float = traced(1.0)
+    entropy_coeff: float = traced(0.0)
     #: the entropy weight at the end of the anneal (``entropy_anneal_updates`` > 0)
-    entropy_final: float = 0.0
+    entropy_final: float = traced(0.0)
     #: the mean entropy (nats per car and step) the adaptive weight holds
-    entropy_target: float = 0.1
+    entropy_target: float = traced(0.1)
     #: step size of the adaptive weight's log per update, per unit relative error
-    entropy_coeff_lr: float = 0.05
-    learning_rate: float = 1e-3
+    entropy_coeff_lr: float = traced(0.05)
+    learning_rate: float = traced(1e-3)
     #: the learning rate at the end of its anneal (``lr_anneal_updates`` > 0)
-    learning_rate_final: float = 0.0
+    learning_rate_final: float = traced(0.0)
     #: PPO's GAE λ (1: Monte-Carlo returns minus the value, as REINFORCE's advantage);
     #: also the λ of Monte-Carlo control's bootstrapped targets (``q_bootstrap``)
-    gae_lambda: float = 0.95
+    gae_lambda: float = traced(0.95)
     #: PPO's ratio clip ε: the surrogate uses ``clip(ratio, 1 − ε, 1 + ε)``
-    clip_eps: float = 0.2
+    clip_eps: float = traced(0.2)
     #: PPO's value clip: the new value may move ``±value_clip_eps`` from the rollout's
     #: before the clipped error counts (a large value switches the clipping off)
-    value_clip_eps: float = 0.2
+    value_clip_eps: float = traced(0.2)
     #: Monte-Carlo control: Boltzmann temperature of the behaviour policy on Q (reward units)
-    q_temperature: float = 1.0
+    q_temperature: float = traced(1.0)
     #: Monte-Carlo control: the temperature at the end of its anneal (``q_temperature_anneal_updates`` > 0)
-    q_temperature_final: float = 1.0
+    q_temperature_final: float = traced(1.0)
     #: Monte-Carlo control: the uniform share of the behaviour policy (every action ≥ ε/A)
-    explore_eps: float = 0.05
+    explore_eps: float = traced(0.05)
     #: Monte-Carlo control: ε at the end of its anneal (``explore_anneal_updates`` > 0)
-    explore_eps_final: float = 0.0
+    explore_eps_final: float = traced(0.0)
 
     # ------------------------------------------------------- optimiser (static)
     optimizer: str = "adam"

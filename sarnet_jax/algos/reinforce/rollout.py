@@ -17,6 +17,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from sarnet_jax import models
+from sarnet_jax import rollout as rollouts
 from sarnet_jax.algos.reinforce.state import Context, StepCarry, StepRecord
 
 Tree = Any
@@ -180,19 +181,19 @@ def rollout_step(
     and the record stores the inputs of the step (``obs``, ``act_key``,
     ``carry``), so that a re-evaluation of any subset of the environments
     redraws the same train-time noise (PPO)."""
-    key_act, key_env = jax.random.split(key)
-    alive = jax.vmap(ctx.env.alive)(carry.env_state)[ctx.team]
     model_carry = _detach_every(carry.model_carry, carry.t, ctx.config.detach_gap)
-    start_carry = model_carry
-    if replayable:
-        key_act = jax.random.split(key_act, alive.shape[0])
-    model_carry, out = act(params, model_carry, carry.obs, alive, key_act)
-    action = out.action
 
-    env_keys = jax.random.split(key_env, alive.shape[0])
-    obs, env_state, rewards, _, _, info = jax.vmap(ctx.env.step, in_axes=(0, 0, 0, None))(
-        env_keys, carry.env_state, {ctx.team: action}, env_params
+    def team_act(params, model_carry, obs, alive, key_act):
+        if replayable:
+            key_act = jax.random.split(key_act, carry.obs.shape[0])
+        model_carry, out = act(params, model_carry, obs[ctx.team], alive[ctx.team], key_act)
+        return model_carry, {ctx.team: out.action}, (out, key_act)
+
+    new_carry, tr = rollouts.act_and_step(
+        ctx.env, env_params, team_act, params, {ctx.team: carry.obs}, carry.env_state, model_carry, key
     )
+    out, key_act = tr.aux
+    alive, action, info, rewards = tr.alive[ctx.team], out.action, tr.step.info, tr.step.rewards
     if ctx.has_success:
         success = info["success"]
         crashes = info["crashes"] if "crashes" in info else jnp.zeros(alive.shape[:1], jnp.int32)
@@ -213,9 +214,10 @@ def rollout_step(
         crashes=crashes,
         obs=carry.obs if replayable else None,
         act_key=key_act if replayable else None,
-        carry=start_carry if replayable else None,
+        carry=model_carry if replayable else None,
     )
-    return StepCarry(env_state=env_state, obs=obs[ctx.team], model_carry=model_carry, t=carry.t + 1), record
+    next_carry = StepCarry(env_state=tr.step.state, obs=tr.step.obs[ctx.team], model_carry=new_carry, t=carry.t + 1)
+    return next_carry, record
 
 
 def rollout_episode(
@@ -225,7 +227,7 @@ def rollout_episode(
     carry starting at zero; returns the records ``[T, E, ...]`` (``replayable``:
     see :func:`rollout_step`)."""
     key_reset, key_steps = jax.random.split(key)
-    obs, env_state = jax.vmap(ctx.env.reset, in_axes=(0, None))(jax.random.split(key_reset, num_envs), env_params)
+    obs, env_state = rollouts.reset_envs(ctx.env, env_params, key_reset, num_envs)
     start = StepCarry(
         env_state=env_state,
         obs=obs[ctx.team],

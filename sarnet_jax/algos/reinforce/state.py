@@ -18,41 +18,19 @@ from flax import struct
 from sarnet_jax import models
 from sarnet_jax.algos.reinforce.config import JUNCTION_INFO, ReinforceConfig
 from sarnet_jax.training.config import ConfigError
+from sarnet_jax.training.hparams import hparams_class
 from sarnet_jax.training.optim import make_optimizer, make_rmsprop
 from sarnet_jax.training.resolve import resolve
-from sarnet_jax.training.trainer import traced_from_config
 
 Tree = Any
 
 
 # --------------------------------------------------------------------- state
-@struct.dataclass
-class HParams:
-    """Traced float hyperparameters (scalars; vmappable for sweeps). The PPO
-    ones (``gae_lambda``, ``clip_eps``, ``value_clip_eps``) are carried but
-    unused under REINFORCE."""
-
-    gamma: jax.Array
-    reward_scale: jax.Array
-    mean_ratio: jax.Array
-    value_coeff: jax.Array
-    entropy_coeff: jax.Array
-    entropy_final: jax.Array
-    entropy_target: jax.Array
-    entropy_coeff_lr: jax.Array
-    learning_rate: jax.Array
-    learning_rate_final: jax.Array
-    gae_lambda: jax.Array
-    clip_eps: jax.Array
-    value_clip_eps: jax.Array
-    q_temperature: jax.Array
-    q_temperature_final: jax.Array
-    explore_eps: jax.Array
-    explore_eps_final: jax.Array
-
-    @classmethod
-    def from_config(cls, config: ReinforceConfig) -> HParams:
-        return traced_from_config(cls, config)
+#: the traced hyperparameters (scalars; vmappable for sweeps): one field per
+#: :func:`~sarnet_jax.training.hparams.traced` field of :class:`ReinforceConfig`;
+#: the PPO ones (``gae_lambda``, ``clip_eps``, ``value_clip_eps``) are carried
+#: but unused under REINFORCE
+HParams = hparams_class(ReinforceConfig, module=__name__, doc="The on-policy trainer's traced hyperparameters.")
 
 
 @struct.dataclass

@@ -32,6 +32,7 @@ from sarnet_jax.training.config import (
     make_env_checked,
     make_model_checked,
 )
+from sarnet_jax.training.hparams import traced
 
 __all__ = ["ACTOR_UPDATES", "TD3Config", "TeamModel"]
 
@@ -89,29 +90,29 @@ class TD3Config(Config):
     eval_envs: int = 200
 
     # ------------------------------------------------- traced hyperparameters
-    gamma: float = 0.96
-    tau: float = 0.05
-    actor_lr: float = 1e-3
-    critic_lr: float = 1e-3
+    gamma: float = traced(0.96)
+    tau: float = traced(0.05)
+    actor_lr: float = traced(1e-3)
+    critic_lr: float = traced(1e-3)
     #: per-variable gradient-norm clip (static: part of the optimiser)
     max_grad_norm: float = 0.5
     #: coefficient of ``mean Q²`` in the critic loss
-    q_reg: float = 1e-3
+    q_reg: float = traced(1e-3)
     #: coefficient of ``mean Σ logits²`` in the actor loss
-    logit_reg: float = 1e-3
-    gumbel_temperature: float = 1.0
+    logit_reg: float = traced(1e-3)
+    gumbel_temperature: float = traced(1.0)
     #: continuous mode: std of the acting noise
-    explore_noise: float = 0.1
+    explore_noise: float = traced(0.1)
     #: continuous mode: std and clip of the target-policy smoothing noise
-    target_noise: float = 0.2
-    target_noise_clip: float = 0.5
+    target_noise: float = traced(0.2)
+    target_noise_clip: float = traced(0.5)
 
     # ---------------------------------------------------------------- replay
     prioritized: bool = False
-    per_alpha: float = 0.8
-    per_beta: float = 0.6
+    per_alpha: float = traced(0.8)
+    per_beta: float = traced(0.6)
     #: priority = η·max_t|δ| + (1 − η)·mean_t|δ| (R2D2's mixture)
-    per_eta: float = 0.8
+    per_eta: float = traced(0.8)
 
     # ------------------------------------------------------------ validation
     def validate(self) -> None:

@@ -15,23 +15,19 @@ import jax
 import jax.numpy as jnp
 
 from sarnet_jax import models
+from sarnet_jax import rollout as rollouts
 from sarnet_jax.algos.td3.critic import (
     critic_input,
     critic_step_all,
 )
-from sarnet_jax.algos.td3.state import Chunk, Context, HParams, RolloutState, StepRecord, TrainState
+from sarnet_jax.algos.td3.state import ActingCarry, Chunk, Context, HParams, RolloutState, StepRecord, TrainState
+from sarnet_jax.evaluate import episode_sums, td3_policy
 from sarnet_jax.training.actions import env_action, policy_action
 
 Tree = Any
 
 
-# ------------------------------------------------------------------- helpers
-def _select(done: jax.Array, fresh: Tree, old: Tree) -> Tree:
-    """Per-environment ``where(done, fresh, old)``; ``done: [E]`` broadcasts
-    over trailing axes."""
-    return jax.tree.map(lambda f, o: jnp.where(done.reshape(done.shape + (1,) * (o.ndim - 1)), f, o), fresh, old)
-
-
+# ------------------------------------------------------------------- actors
 def unroll_actor(
     model: models.Model,
     params: Tree,
@@ -60,77 +56,64 @@ def unroll_actor(
 
 
 # ------------------------------------------------------------------- rollout
+def _act(
+    ctx: Context, train: TrainState, hparams: HParams, _params: None, carry: ActingCarry, obs, alive, key: jax.Array
+) -> tuple[ActingCarry, dict[str, jax.Array], tuple[dict[str, jax.Array], ActingCarry]]:
+    """The exploring policy (a :data:`sarnet_jax.rollout.ActFn`): every team's
+    actor without dropout, with its exploration noise (Gumbel or Gaussian
+    actions, IC3Net's sampled gate), and the online critics stepped on the
+    executed ``(o_t, a_t)``. ``aux`` is ``(policy actions, carry after the
+    step)``: the critics consume the policy actions, and the replay item keeps
+    the carry before any reset."""
+    cfg = ctx.config
+    act_keys = dict(zip(ctx.teams, jax.random.split(key, len(ctx.teams))))
+    actor_after, actions = {}, {}
+    for team in ctx.teams:
+        key_model, key_action = jax.random.split(act_keys[team])
+        actor_after[team], out = ctx.models[team].apply(
+            train.actor[team], carry.actor[team], obs[team], alive[team], key_model, False, explore=True
+        )
+        actions[team] = policy_action(
+            key_action, out.logits, cfg.action_mode, temperature=hparams.gumbel_temperature, noise=hparams.explore_noise
+        )
+    critic_after = critic_step_all(train.critic, carry.critic, critic_input(obs, actions, ctx.teams))
+    after = ActingCarry(actor=actor_after, critic=critic_after)
+    env_actions = {t: env_action(actions[t], cfg.action_mode) for t in ctx.teams}
+    return after, env_actions, (actions, after)
+
+
+def fresh_acting_carry(ctx: Context, num_envs: int) -> ActingCarry:
+    """Zero actor and critic states for ``num_envs`` environments."""
+    return ActingCarry(
+        actor={t: ctx.models[t].initial_carry((num_envs,), ctx.team_sizes[t]) for t in ctx.teams},
+        critic=jnp.zeros((num_envs, ctx.num_agents, 2, ctx.config.critic_units)),
+    )
+
+
 def _env_step(
     ctx: Context, train: TrainState, hparams: HParams, rollout: RolloutState, key: jax.Array
 ) -> tuple[RolloutState, StepRecord]:
-    """One vectorised step of all ``E`` environments (scan body)."""
-    cfg = ctx.config
-    key_act, key_env = jax.random.split(key)
-    act_keys = dict(zip(ctx.teams, jax.random.split(key_act, len(ctx.teams))))
-    alive = jax.vmap(ctx.env.alive)(rollout.env_state)
-
-    # --- act: the network without dropout, with exploration noise (actions; IC3Net's gate)
-    carry_after, actions = {}, {}
-    for team in ctx.teams:
-        key_model, key_action = jax.random.split(act_keys[team])
-        carry_after[team], out = ctx.models[team].apply(
-            train.actor[team],
-            rollout.actor_carry[team],
-            rollout.obs[team],
-            alive[team],
-            key_model,
-            False,
-            explore=True,
-        )
-        actions[team] = policy_action(
-            key_action,
-            out.logits,
-            cfg.action_mode,
-            temperature=hparams.gumbel_temperature,
-            noise=hparams.explore_noise,
-        )
-    # --- the online critics' states follow the executed (o_t, a_t)
-    critic_after = critic_step_all(train.critic, rollout.critic_carry, critic_input(rollout.obs, actions, ctx.teams))
-
-    # --- environment step (auto-reset inside)
-    env_keys = jax.random.split(key_env, cfg.num_envs)
-    obs, env_state, rewards, terminated, truncated, info = jax.vmap(ctx.env.step, in_axes=(0, 0, 0, None))(
-        env_keys, rollout.env_state, {t: env_action(actions[t], cfg.action_mode) for t in ctx.teams}, ctx.env_params
-    )
-    done = jnp.logical_or(terminated, truncated)
-
-    # --- episode statistics
-    ep_return = {t: rollout.episode_return[t] + jnp.sum(rewards[t], -1) for t in ctx.teams}
-    bench = info.get("benchmark", {})
-    ep_bench = {
-        t: {k: rollout.episode_benchmark[t][k] + bench[t][k].astype(jnp.float32) for k in ctx.benchmark_keys[t]}
-        for t in ctx.teams
-    }
-    finished_return = {t: jnp.where(done, ep_return[t], 0.0) for t in ctx.teams}
-    finished_bench = jax.tree.map(lambda v: jnp.where(done[:, None], v, 0.0), ep_bench)
-
-    # --- reset recurrent states and statistics of finished episodes
-    zero_actor = {t: ctx.models[t].initial_carry((cfg.num_envs,), ctx.team_sizes[t]) for t in ctx.teams}
-    new_rollout = RolloutState(
-        env_state=env_state,
-        obs=obs,
-        actor_carry=_select(done, zero_actor, carry_after),
-        critic_carry=_select(done, jnp.zeros_like(critic_after), critic_after),
-        episode_return=_select(done, jax.tree.map(jnp.zeros_like, ep_return), ep_return),
-        episode_benchmark=_select(done, jax.tree.map(jnp.zeros_like, ep_bench), ep_bench),
-    )
+    """One vectorised step of all ``E`` environments (scan body): the shared
+    :func:`sarnet_jax.rollout.rollout_step` with :func:`_act`; the recurrent
+    states of finished episodes restart from zero."""
+    act = functools.partial(_act, ctx, train, hparams)
+    fresh = fresh_acting_carry(ctx, ctx.config.num_envs)
+    new_rollout, tr = rollouts.rollout_step(ctx.env, ctx.env_params, act, None, rollout, key, initial_carry=fresh)
+    actions, after = tr.aux
+    step, done = tr.step, tr.step.done
+    completed = new_rollout.stats.completed
     record = StepRecord(
-        obs=rollout.obs,
+        obs=tr.obs,
         actions=actions,
-        rewards=rewards,
-        alive=alive,
-        next_obs=info["final_observation"],
-        terminated=terminated,
-        truncated=truncated,
-        actor_carry_after=carry_after,
-        critic_carry_after=critic_after,
-        finished_return=finished_return,
-        finished_benchmark=finished_bench,
+        rewards=step.rewards,
+        alive=tr.alive,
+        next_obs=step.info["final_observation"],
+        terminated=step.terminated,
+        truncated=step.truncated,
+        actor_carry_after=after.actor,
+        critic_carry_after=after.critic,
+        finished_return={t: jnp.where(done, completed.team_return(t), 0.0) for t in ctx.teams},
+        finished_benchmark=jax.tree.map(lambda v: jnp.where(done[:, None], v, 0.0), completed.benchmark),
     )
     return new_rollout, record
 
@@ -161,9 +144,9 @@ def records_to_chunk(ctx: Context, start: RolloutState, records: StepRecord) -> 
         final_obs=jax.tree.map(lambda x: x[last, env_idx], records.next_obs),
         terminated=batch_major(records.terminated),
         truncated=batch_major(records.truncated),
-        actor_carry=start.actor_carry,
+        actor_carry=start.policy_carry.actor,
         actor_carry_next=jax.tree.map(lambda x: x[0], records.actor_carry_after),
-        critic_carry=start.critic_carry,
+        critic_carry=start.policy_carry.critic,
         critic_carry_next=records.critic_carry_after[0],
     )
 
@@ -171,38 +154,15 @@ def records_to_chunk(ctx: Context, start: RolloutState, records: StepRecord) -> 
 # -------------------------------------------------------------- evaluation
 def evaluate(ctx: Context, actor: dict[str, Tree], key: jax.Array, num_envs: int) -> dict[str, jax.Array]:
     """One episode in ``num_envs`` fresh environments with the deterministic
-    policy (no dropout, no noise: ``softmax(ℓ)`` or ``tanh(ℓ)``).
+    policy (no dropout, no noise: ``softmax(ℓ)`` or ``tanh(ℓ)``;
+    :func:`sarnet_jax.evaluate.episode_sums` with the run's
+    :func:`~sarnet_jax.evaluate.td3_policy`).
 
     Returns ``return/<team>`` (team-summed episode return) and
     ``benchmark/<team>/<name>`` (per-agent episode sums), averaged over
     environments (and agents)."""
-    cfg = ctx.config
-    key_reset, key_steps = jax.random.split(key)
-    obs, env_state = jax.vmap(ctx.env.reset, in_axes=(0, None))(jax.random.split(key_reset, num_envs), ctx.env_params)
-    carry = {t: ctx.models[t].initial_carry((num_envs,), ctx.team_sizes[t]) for t in ctx.teams}
-
-    def body(state, key_step):
-        obs, env_state, carry = state
-        alive = jax.vmap(ctx.env.alive)(env_state)
-        actions = {}
-        new_carry = {}
-        for t in ctx.teams:
-            new_carry[t], out = ctx.models[t].apply(actor[t], carry[t], obs[t], alive[t], None, False)
-            actions[t] = env_action(policy_action(None, out.logits, cfg.action_mode, explore=False), cfg.action_mode)
-        obs, env_state, rewards, _, _, info = jax.vmap(ctx.env.step, in_axes=(0, 0, 0, None))(
-            jax.random.split(key_step, num_envs), env_state, actions, ctx.env_params
-        )
-        bench = info.get("benchmark", {})
-        out = {
-            "return": {t: jnp.sum(rewards[t], -1) for t in ctx.teams},
-            "benchmark": {t: {k: jnp.mean(bench[t][k], -1) for k in ctx.benchmark_keys[t]} for t in ctx.teams},
-        }
-        return (obs, env_state, new_carry), out
-
-    steps = int(ctx.env_params.max_steps)
-    _, per_step = jax.lax.scan(body, (obs, env_state, carry), jax.random.split(key_steps, steps))
-    episode = jax.tree.map(lambda x: jnp.mean(jnp.sum(x, 0)), per_step)
+    sums = episode_sums(ctx.env, ctx.env_params, td3_policy(ctx.config), actor, key, num_envs)
     return {
-        **{f"return/{t}": episode["return"][t] for t in ctx.teams},
-        **{f"benchmark/{t}/{k}": episode["benchmark"][t][k] for t in ctx.teams for k in ctx.benchmark_keys[t]},
+        **{f"return/{t}": jnp.mean(sums.team_return(t)) for t in ctx.teams},
+        **{f"benchmark/{t}/{k}": jnp.mean(sums.benchmark[t][k]) for t in ctx.teams for k in ctx.benchmark_keys[t]},
     }

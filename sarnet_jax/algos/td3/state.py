@@ -11,41 +11,23 @@ from dataclasses import dataclass
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 from flax import struct
 
 from sarnet_jax import models
 from sarnet_jax.algos.td3.config import TD3Config
 from sarnet_jax.algos.td3.replay import ReplayState
+from sarnet_jax.rollout import RolloutCarry, benchmark_keys
+from sarnet_jax.training.hparams import hparams_class
 from sarnet_jax.training.optim import make_optimizer
 from sarnet_jax.training.resolve import resolve
-from sarnet_jax.training.trainer import traced_from_config
 
 Tree = Any
 
 
 # --------------------------------------------------------------------- state
-@struct.dataclass
-class HParams:
-    """Traced float hyperparameters (scalars; vmappable for sweeps)."""
-
-    gamma: jax.Array
-    tau: jax.Array
-    actor_lr: jax.Array
-    critic_lr: jax.Array
-    q_reg: jax.Array
-    logit_reg: jax.Array
-    gumbel_temperature: jax.Array
-    explore_noise: jax.Array
-    target_noise: jax.Array
-    target_noise_clip: jax.Array
-    per_alpha: jax.Array
-    per_beta: jax.Array
-    per_eta: jax.Array
-
-    @classmethod
-    def from_config(cls, config: TD3Config) -> HParams:
-        return traced_from_config(cls, config)
+#: the traced hyperparameters (scalars; vmappable for sweeps): one field per
+#: :func:`~sarnet_jax.training.hparams.traced` field of :class:`TD3Config`
+HParams = hparams_class(TD3Config, module=__name__, doc="TD3's traced hyperparameters.")
 
 
 @struct.dataclass
@@ -96,18 +78,22 @@ class TrainState:
 
 
 @struct.dataclass
-class RolloutState:
-    """The acting side, batched over ``E`` environments.
+class ActingCarry:
+    """The recurrent states stepped while acting, batched over ``E`` environments
+    (the policy carry of the shared rollout's :class:`~sarnet_jax.rollout.RolloutCarry`,
+    which is TD3's :data:`RolloutState`).
 
-    ``episode_return[team]: [E]`` (team-summed reward so far),
-    ``episode_benchmark[team][name]: [E, n]`` (benchmark sums so far)."""
+    - ``actor[team]``: the team actor's carry ``[E, n, ...]``;
+    - ``critic``: the online critics' GRU states ``[E, N, 2, U]``, following
+      the executed ``(o_t, a_t)``."""
 
-    env_state: Any
-    obs: dict[str, jax.Array]
-    actor_carry: dict[str, Any]
-    critic_carry: jax.Array
-    episode_return: dict[str, jax.Array]
-    episode_benchmark: dict[str, dict[str, jax.Array]]
+    actor: dict[str, Any]
+    critic: jax.Array
+
+
+#: the acting side, batched over ``E`` environments: observations, environment
+#: states, the :class:`ActingCarry` and the episode statistics
+RolloutState = RolloutCarry
 
 
 @struct.dataclass
@@ -177,11 +163,6 @@ def make_context(config: TD3Config) -> Context:
     for t in teams:
         offsets[t] = total
         total += sizes[t]
-    # Probe one step for the benchmark keys each team reports (trace only).
-    obs_shape = jax.eval_shape(lambda k: env.reset(k, env_params), jax.random.key(0))
-    zero_actions = {t: jnp.zeros((sizes[t], *env.action_space(t).shape)) for t in teams}
-    step_shape = jax.eval_shape(lambda k, s: env.step(k, s, zero_actions, env_params), jax.random.key(0), obs_shape[1])
-    bench = step_shape[5].get("benchmark", {})
     return Context(
         config=config,
         env=env,
@@ -192,7 +173,7 @@ def make_context(config: TD3Config) -> Context:
         obs_dims=dict(resolved.obs_dims),
         action_dims={t: int(resolved.action_spaces[t].shape[0]) for t in teams},
         offsets=offsets,
-        benchmark_keys={t: tuple(sorted(bench.get(t, {}))) for t in teams},
+        benchmark_keys=benchmark_keys(env, env_params),
         actor_optimizer=make_optimizer(config.max_grad_norm),
         critic_optimizer=make_optimizer(config.max_grad_norm),
     )

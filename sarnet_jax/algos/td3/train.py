@@ -26,18 +26,18 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
+from sarnet_jax import rollout as rollouts
 from sarnet_jax.algos.td3.config import TD3Config
 from sarnet_jax.algos.td3.critic import critic_init
 from sarnet_jax.algos.td3.replay import (
     replay_add,
     replay_init,
 )
-from sarnet_jax.algos.td3.rollout import collect_chunk, evaluate
+from sarnet_jax.algos.td3.rollout import collect_chunk, evaluate, fresh_acting_carry
 from sarnet_jax.algos.td3.state import (
     Chunk,
     Context,
     HParams,
-    RolloutState,
     RunnerState,
     StepRecord,
     TrainState,
@@ -152,17 +152,7 @@ def init_runner(ctx: Context, key: jax.Array, hparams: HParams | None = None) ->
         updates=jnp.int32(0),
         actor_updates=jnp.int32(0),
     )
-    obs, env_state = jax.vmap(ctx.env.reset, in_axes=(0, None))(jax.random.split(key_env, cfg.num_envs), ctx.env_params)
-    rollout = RolloutState(
-        env_state=env_state,
-        obs=obs,
-        actor_carry={t: ctx.models[t].initial_carry((cfg.num_envs,), ctx.team_sizes[t]) for t in ctx.teams},
-        critic_carry=jnp.zeros((cfg.num_envs, ctx.num_agents, 2, cfg.critic_units)),
-        episode_return={t: jnp.zeros((cfg.num_envs,)) for t in ctx.teams},
-        episode_benchmark={
-            t: {k: jnp.zeros((cfg.num_envs, ctx.team_sizes[t])) for k in ctx.benchmark_keys[t]} for t in ctx.teams
-        },
-    )
+    rollout = rollouts.start(ctx.env, ctx.env_params, key_env, cfg.num_envs, fresh_acting_carry(ctx, cfg.num_envs))
     return RunnerState(
         train=train,
         rollout=rollout,
