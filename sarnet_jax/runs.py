@@ -43,7 +43,8 @@ from sarnet_jax.evaluate import Policy
 from sarnet_jax.sharding import env_shard_mesh, run_mesh, run_sharding
 from sarnet_jax.training import Checkpointer, RunResult
 from sarnet_jax.training import run as host_loop
-from sarnet_jax.training.checkpoint import no_checkpoint_message
+from sarnet_jax.training.checkpoint import CheckpointError, no_checkpoint_message
+from sarnet_jax.training.checkpoint import log as checkpoint_log
 from sarnet_jax.training.config import INT32_MAX, Config, ConfigError, check_int
 from sarnet_jax.training.loop import prepare_run_dir, resume
 from sarnet_jax.training.resolve import resolve
@@ -469,12 +470,34 @@ def load(run_dir: str | os.PathLike) -> LoadedRun:
     comp = compiled(config, len(seeds))
     template = jax.eval_shape(comp.init, seed_keys(seeds))
     with Checkpointer(out / "checkpoints") as ckpt:
-        restored = ckpt.restore_latest(template)
+        try:
+            restored = ckpt.restore_latest(template)
+        except CheckpointError as err:
+            # a runner written by an earlier layout of the acting side: its
+            # trained parameters (``.train``) still restore on their own
+            restored = _restore_train_only(ckpt, template, err)
     if restored is None:
         raise RunDirError(f"{no_checkpoint_message(out / 'checkpoints')}; train (or resume) the run first")
     step, state, _ = restored
     params = a.actor_params(config, state)
     return LoadedRun(out, a, config, a.policy(config), params, seeds, int(step), meta)
+
+
+def _restore_train_only(ckpt: Checkpointer, template: Any, err: CheckpointError) -> tuple[int, Any, None]:
+    """``(step, template with its .train restored, None)`` from the newest
+    checkpoint whose ``.train`` part matches; re-raises ``err`` (the full
+    restore's error) if none does. Enough to evaluate, not to resume."""
+    for step in reversed(ckpt.all_steps()):
+        try:
+            train = ckpt.restore_part(step, template.train, ".train")
+        except CheckpointError:
+            continue
+        checkpoint_log.warning(
+            f"{ckpt.directory}: the runner state of checkpoint {step} has another layout than this version "
+            f"writes ({str(err)[:200]}); restored its trained parameters only (evaluation works, resuming does not)"
+        )
+        return step, template.replace(train=train), None
+    raise err
 
 
 def read_run_dir(run_dir: str | os.PathLike) -> tuple[dict[str, Any], Config]:

@@ -295,6 +295,33 @@ class Checkpointer:
         config = (restored["config"] or {}).get("config")
         return state, config
 
+    def restore_part(self, step: int, template: Any, prefix: str) -> Any:
+        """Restore only the part of checkpoint ``step`` stored under key path
+        ``prefix`` (e.g. ``".train"``, the trained parameters and optimiser
+        state of a runner), into the structure of ``template`` (that part's
+        template), whatever the rest of the stored tree holds.
+
+        For reading the parameters of a run whose runner state was written by a
+        layout this version no longer builds (the acting side changed, the
+        parameters did not). Raises :class:`CheckpointError` if the step is
+        unreadable or that part does not match ``template``."""
+        where = f"checkpoint {step} in {self.directory} (part {prefix})"
+        if step not in self.all_steps():
+            raise CheckpointError(f"{where} does not exist; available steps: {self.all_steps()}")
+        _silence_orphaned_loop_callbacks()
+        try:
+            restored = self._manager.restore(
+                step, args=ocp.args.Composite(state=ocp.args.StandardRestore(), config=ocp.args.JsonRestore())
+            )
+        except Exception as err:  # orbax/tensorstore raise many types on corrupt files
+            raise CheckpointError(f"{where} could not be read: {_short(err)}") from err
+        part = {
+            name[len(prefix) :]: value
+            for name, value in dict(restored["state"]).items()
+            if name.startswith(prefix) and name[len(prefix) : len(prefix) + 1] in (".", "[")
+        }
+        return _unflatten(part, template, where)
+
     def restore_latest(self, template: Any, *, set_aside: bool = False) -> tuple[int, Any, Any] | None:
         """Restore the newest readable checkpoint: ``(step, state, config)``,
         or None if the directory holds no checkpoint.

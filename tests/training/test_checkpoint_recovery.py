@@ -14,11 +14,14 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 from _checkpoint_toy import Toy
 from _checkpoint_toy import fresh as fresh_toy
+from flax import struct
 
 from sarnet_jax.training import Checkpointer, resume, run
 from sarnet_jax.training import checkpoint as ckpt_mod
+from sarnet_jax.training.checkpoint import CheckpointError
 
 
 def fresh() -> Toy:
@@ -139,3 +142,37 @@ def test_orphaned_event_loop_callbacks_are_silenced_and_nothing_else(monkeypatch
     hook(orphan)
     hook(other)
     assert seen == [other_err]
+
+
+# ------------------------------------------------- a part of another layout
+@struct.dataclass
+class _OldRunner:
+    train: Toy
+    rollout: dict
+
+
+@struct.dataclass
+class _NewRunner:
+    train: Toy
+    rollout: Toy
+
+
+def test_restore_part_reads_the_parameters_of_a_runner_written_in_another_layout(tmp_path):
+    old = _OldRunner(
+        train=Toy(jnp.arange(3.0), jax.random.key(5), jnp.int32(7)), rollout={"episode_return": jnp.ones(4)}
+    )
+    with Checkpointer(tmp_path) as ckpt:
+        ckpt.save(1, old)
+    new_template = _NewRunner(train=fresh_toy(3), rollout=fresh_toy(2))
+    with Checkpointer(tmp_path) as ckpt:
+        with pytest.raises(CheckpointError, match="no readable checkpoint"):
+            ckpt.restore_latest(new_template)
+        train = ckpt.restore_part(1, new_template.train, ".train")
+        np.testing.assert_array_equal(train.x, np.arange(3.0))
+        assert int(train.count) == 7
+        np.testing.assert_array_equal(jax.random.key_data(train.key), jax.random.key_data(jax.random.key(5)))
+        # a part whose own layout differs is still an error naming the part
+        with pytest.raises(CheckpointError, match=r"part \.train.*leaf \.x is float32\[3\]"):
+            ckpt.restore_part(1, fresh_toy(4), ".train")
+        with pytest.raises(CheckpointError, match="does not exist"):
+            ckpt.restore_part(2, new_template.train, ".train")
