@@ -236,10 +236,6 @@ def is_traffic_junction(env: Any) -> bool:
 
 
 # ------------------------------------------------------------------ rollouts
-def _team_sizes(env: Any) -> dict[str, int]:
-    return {t: int(env.num_agents(t)) for t in env.teams}
-
-
 def episode_sums(
     env: Any,
     env_params: Any,
@@ -257,7 +253,12 @@ def episode_sums(
     Pure and jittable (``env``, ``policy`` static)."""
     key_reset, key_steps = jax.random.split(key)
     carry = rollout.start(
-        env, env_params, key_reset, num_envs, policy.initial_carry((num_envs,), _team_sizes(env)), truncate=truncate
+        env,
+        env_params,
+        key_reset,
+        num_envs,
+        policy.initial_carry((num_envs,), rollout.team_sizes(env)),
+        truncate=truncate,
     )
     steps = int(env_params.max_steps)
     final, _ = rollout.unroll(env, env_params, policy.act, params, carry, key_steps, steps, record=lambda tr: None)
@@ -362,7 +363,7 @@ def record_episode(env: Any, env_params: Any, policy: Policy, params: Mapping[st
 
     Jittable (``env``, ``policy`` static)."""
     policy.check_env(env)
-    sizes = _team_sizes(env)
+    sizes = rollout.team_sizes(env)
     key_reset, key_steps = jax.random.split(key)
     obs, state = env.reset(key_reset, env_params)
 

@@ -1,5 +1,6 @@
-"""The one acting-and-stepping layer every trainer, the evaluation protocol and
-the episode recorder share.
+"""The one acting-and-stepping layer the trainers and the evaluation protocol
+share (the renderer's :func:`sarnet_jax.evaluate.record_episode` runs one
+environment unbatched without auto-reset, to keep the final state it draws).
 
 - :func:`reset_envs` / :func:`step_envs`: the environment vmapped over a
   leading ``[E]`` axis of environments (auto-reset inside ``env.step``);
@@ -93,10 +94,16 @@ def probe_info(env: Any, env_params: Any) -> dict[str, Any]:
     return jax.eval_shape(lambda s, a: env.step(key, s, a, env_params)[5], state, actions)
 
 
-def benchmark_keys(env: Any, env_params: Any) -> dict[str, tuple[str, ...]]:
-    """``info["benchmark"][team]``'s names per team, sorted (empty where none)."""
-    bench = probe_info(env, env_params).get("benchmark", {})
+def benchmark_keys(env: Any, env_params: Any, info: Mapping[str, Any] | None = None) -> dict[str, tuple[str, ...]]:
+    """``info["benchmark"][team]``'s names per team, sorted (empty where none);
+    ``info``: a :func:`probe_info` already taken (else one is)."""
+    bench = (probe_info(env, env_params) if info is None else info).get("benchmark", {})
     return {t: tuple(sorted(bench.get(t, {}))) for t in env.teams}
+
+
+def team_sizes(env: Any) -> dict[str, int]:
+    """``{team: number of agents}`` of ``env``."""
+    return {t: int(env.num_agents(t)) for t in env.teams}
 
 
 # ------------------------------------------------------------ statistics
@@ -263,9 +270,12 @@ def start(
     """Fresh environments with zero statistics and ``policy_carry``."""
     obs, env_state = reset_envs(env, env_params, key, num_envs)
     info = probe_info(env, env_params)
-    sizes = {t: int(env.num_agents(t)) for t in env.teams}
     stats = EpisodeStats.zeros(
-        num_envs, sizes, benchmark_keys(env, env_params), truncate=truncate, has_success="success" in info
+        num_envs,
+        team_sizes(env),
+        benchmark_keys(env, env_params, info),
+        truncate=truncate,
+        has_success="success" in info,
     )
     return RolloutCarry(obs=obs, env_state=env_state, policy_carry=policy_carry, stats=stats)
 
@@ -330,5 +340,6 @@ __all__ = [
     "select_envs",
     "start",
     "step_envs",
+    "team_sizes",
     "unroll",
 ]

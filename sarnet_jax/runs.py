@@ -473,8 +473,8 @@ def load(run_dir: str | os.PathLike) -> LoadedRun:
         try:
             restored = ckpt.restore_latest(template)
         except CheckpointError as err:
-            # a runner written by an earlier layout of the acting side: its
-            # trained parameters (``.train``) still restore on their own
+            # e.g. a runner written by an earlier layout of the acting side:
+            # its trained parameters (``.train``) may still restore on their own
             restored = _restore_train_only(ckpt, template, err)
     if restored is None:
         raise RunDirError(f"{no_checkpoint_message(out / 'checkpoints')}; train (or resume) the run first")
@@ -493,8 +493,9 @@ def _restore_train_only(ckpt: Checkpointer, template: Any, err: CheckpointError)
         except CheckpointError:
             continue
         checkpoint_log.warning(
-            f"{ckpt.directory}: the runner state of checkpoint {step} has another layout than this version "
-            f"writes ({str(err)[:200]}); restored its trained parameters only (evaluation works, resuming does not)"
+            f"{ckpt.directory}: no checkpoint restores whole into this version's runner state, e.g. one "
+            f"written by an earlier layout ({str(err)[:200]}); restored the trained parameters of checkpoint "
+            f"{step} only (evaluation works, resuming does not)"
         )
         return step, template.replace(train=train), None
     raise err

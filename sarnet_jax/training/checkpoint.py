@@ -268,6 +268,24 @@ class Checkpointer:
         self._manager.wait_until_finished()
 
     # -------------------------------------------------------------- restore
+    def _read(self, step: int, abstract: dict[str, Any] | None, where: str) -> Any:
+        """Orbax's restore of ``step`` (state into ``abstract``, or as stored
+        when None; the config JSON); any failure is a :class:`CheckpointError`."""
+        # Before the read, not in the handler: on a corrupt file orbax closes its
+        # loop while other reads are pending, and their callbacks can fire before
+        # the error reaches this frame (seen once in CI: one traceback printed).
+        _silence_orphaned_loop_callbacks()
+        try:
+            return self._manager.restore(
+                step,
+                args=ocp.args.Composite(
+                    state=ocp.args.StandardRestore(abstract),
+                    config=ocp.args.JsonRestore(),
+                ),
+            )
+        except Exception as err:  # orbax/tensorstore raise many types on corrupt files
+            raise CheckpointError(f"{where} could not be read: {_short(err)}") from err
+
     def restore(self, step: int, template: Any) -> tuple[Any, Any]:
         """Restore checkpoint ``step`` into the structure of ``template``.
 
@@ -277,20 +295,7 @@ class Checkpointer:
         if step not in self.all_steps():
             raise CheckpointError(f"{where} does not exist; available steps: {self.all_steps()}")
         abstract = {name: _stored_spec(leaf) for name, leaf in _flatten_abstract(template).items()}
-        # Before the read, not in the handler: on a corrupt file orbax closes its
-        # loop while other reads are pending, and their callbacks can fire before
-        # the error reaches this frame (seen once in CI: one traceback printed).
-        _silence_orphaned_loop_callbacks()
-        try:
-            restored = self._manager.restore(
-                step,
-                args=ocp.args.Composite(
-                    state=ocp.args.StandardRestore(abstract),
-                    config=ocp.args.JsonRestore(),
-                ),
-            )
-        except Exception as err:  # orbax/tensorstore raise many types on corrupt files
-            raise CheckpointError(f"{where} could not be read: {_short(err)}") from err
+        restored = self._read(step, abstract, where)
         state = _unflatten(dict(restored["state"]), template, where)
         config = (restored["config"] or {}).get("config")
         return state, config
@@ -308,13 +313,7 @@ class Checkpointer:
         where = f"checkpoint {step} in {self.directory} (part {prefix})"
         if step not in self.all_steps():
             raise CheckpointError(f"{where} does not exist; available steps: {self.all_steps()}")
-        _silence_orphaned_loop_callbacks()
-        try:
-            restored = self._manager.restore(
-                step, args=ocp.args.Composite(state=ocp.args.StandardRestore(), config=ocp.args.JsonRestore())
-            )
-        except Exception as err:  # orbax/tensorstore raise many types on corrupt files
-            raise CheckpointError(f"{where} could not be read: {_short(err)}") from err
+        restored = self._read(step, None, where)  # the stored tree as it is
         part = {
             name[len(prefix) :]: value
             for name, value in dict(restored["state"]).items()
