@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 from experiments.tables import RESULTS, run_table
-from sarnet_jax import runs
+from sarnet_jax import rundir, runs
 from sarnet_jax.evaluate import record_episode
 from sarnet_jax.render import attention_and_distances, plot_attention_analysis, render_episode
 
@@ -69,9 +69,9 @@ def analyse(run_dir: Path, out: Path, *, command: str, team: str = "agents", age
     meta_path = Path(run_dir) / "run.json"
     summary["training_run"] = json.loads(meta_path.read_text()) if meta_path.exists() else None
     summary["command"] = command
-    summary["git_commit"] = runs.git_commit()
+    summary["git_commit"] = rundir.git_commit()
     summary["date"] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
-    runs.write_json(out / "attention.json", summary)
+    rundir.write_json(out / "attention.json", summary)
     (out / "attention.md").write_text(markdown(summary))
     return summary
 

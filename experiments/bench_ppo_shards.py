@@ -44,7 +44,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     import jax
 
     from experiments import configs
-    from sarnet_jax import runs
+    from sarnet_jax import rundir, runs
     from sarnet_jax.sharding import env_shard_mesh
 
     base = (
@@ -89,7 +89,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     ]
     report = {
         "command": " ".join(["python -m experiments.bench_ppo_shards", *(argv if argv is not None else sys.argv[1:])]),
-        "git_commit": runs.git_commit(),
+        "git_commit": rundir.git_commit(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "devices": [str(d) for d in jax.devices()],
         "cpu_count": os.cpu_count(),

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from sarnet_jax import runs
+from sarnet_jax import rundir, runs
 from sarnet_jax.evaluate import Policy, record_episode
 
 
@@ -79,7 +79,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "command": " ".join(["python -m experiments.cn_coverage", *(argv if argv is not None else sys.argv[1:])]),
         "run_dir": str(args.run_dir),
         "checkpoint": run.step,
-        "git_commit": runs.git_commit(),
+        "git_commit": rundir.git_commit(),
         "radius": float(env_params.occupancy_dist),
         "seeds": list(run.seeds),
     }

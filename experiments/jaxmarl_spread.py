@@ -34,7 +34,7 @@ import numpy as np
 import envs
 from experiments import configs
 from experiments.tables import RESULTS, RUN_FILES, evaluate_seeds
-from sarnet_jax import runs
+from sarnet_jax import rundir, runs
 from sarnet_jax.evaluate import EvalConfig, reinforce_policy
 
 OUT = RESULTS / "jaxmarl_spread"
@@ -90,7 +90,7 @@ def train_ours(config: Any, seed: int, out: Path, eval_episodes: int = 1000) -> 
         shutil.rmtree(run_dir)
     outcome = runs.train(config, run_dir, seeds=(seed,), progress=False, checkpoint_every=config.num_segments)
     evaluation = evaluate_ours(config, outcome.runner_state, seed, eval_episodes) if eval_episodes else None
-    rows = runs.read_metrics(run_dir)
+    rows = rundir.read_metrics(run_dir)
     wall = json.loads((run_dir / "run.json").read_text())["wall_time_s"]
     for f in run_dir.iterdir():  # keep logs and configs, not checkpoints
         if f.is_dir():
@@ -104,8 +104,8 @@ def _same_run(run_dir: Path, config: Any, seed: int) -> bool:
     """Whether ``run_dir`` holds a resumable run of ``config`` and ``seed``
     (its config, its seeds and a checkpoint)."""
     try:
-        meta, stored = runs.read_run_dir(run_dir)
-    except runs.RunDirError:  # missing or damaged: not resumable
+        meta, stored = rundir.read_run_dir(run_dir)
+    except rundir.RunDirError:  # missing or damaged: not resumable
         return False
     return stored == config and meta["seeds"] == [seed] and (run_dir / "checkpoints").is_dir()
 
@@ -227,7 +227,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         mappo.append({k: record.get(k) for k in keys} | {"curve": mappo_curve(record)})
     results: dict[str, Any] = {
         "command": " ".join(["python -m experiments.jaxmarl_spread", *(argv if argv is not None else sys.argv[1:])]),
-        "git_commit": runs.git_commit(),
+        "git_commit": rundir.git_commit(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "machine": args.machine,
         "config": config.to_dict(),
@@ -238,7 +238,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     for seed in range(args.seeds):
         print(f"[jaxmarl_spread] SARNet-PPO seed {seed}: {results['env_steps_per_seed']:,} env steps")
         results["ours"].append(train_ours(config, seed, args.out, args.eval_episodes))
-        runs.write_json(args.out / "results.json", results)
+        rundir.write_json(args.out / "results.json", results)
     plot(results, args.out / "curves.png")
     (args.out / "README.md").write_text(markdown(results))
     print(f"wrote {args.out / 'results.json'}, README.md and curves.png")

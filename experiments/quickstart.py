@@ -35,7 +35,7 @@ import jax
 
 from experiments import configs
 from experiments.tables import RESULTS, RUN_FILES, evaluate_seeds
-from sarnet_jax import runs
+from sarnet_jax import rundir, runs
 from sarnet_jax.evaluate import EvalConfig, Policy
 from sarnet_jax.seed_stats import aggregate_metrics, format_ci
 
@@ -86,7 +86,7 @@ def train_and_evaluate(
     from sarnet_jax.render import plot_curves
 
     plot_curves(
-        runs.read_metrics(run_dir),
+        rundir.read_metrics(run_dir),
         algo.curve_keys(config),
         out / "curves" / f"{name}.png",
         title=f"quickstart preset, {configs.env_steps_of(config)} env steps",
@@ -239,7 +239,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         box = configs.quickstart_td3_config()
     results: dict[str, Any] = {
         "command": " ".join(["python -m experiments.quickstart", *(argv if argv is not None else sys.argv[1:])]),
-        "git_commit": runs.git_commit(),
+        "git_commit": rundir.git_commit(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "seeds": seeds,
         "machine": args.machine,
@@ -251,12 +251,12 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     earlier = None if args.reference_from is None else reused_reference(args.reference_from, reference, seeds, protocol)
     results["random"] = random_baseline(box, seeds, protocol)
     results["quickstart"] = train_and_evaluate("quickstart", quick, seeds, out, protocol)
-    runs.write_json(out / "results.json", results | {"reference": None})
+    rundir.write_json(out / "results.json", results | {"reference": None})
     if earlier is None:
         results["reference"] = train_and_evaluate("reference", reference, seeds, out, protocol)
     else:
         results["reference"] = earlier
-    runs.write_json(out / "results.json", results)
+    rundir.write_json(out / "results.json", results)
     (out / "README.md").write_text(markdown(results))
     print(f"wrote {out / 'results.json'} and {out / 'README.md'}")
     return results

@@ -32,7 +32,7 @@ import numpy as np
 
 import envs
 from experiments import configs
-from sarnet_jax import runs
+from sarnet_jax import rundir, runs
 from sarnet_jax.evaluate import make_evaluate, protocol_env_params
 from sarnet_jax.seed_stats import aggregate_metrics, format_ci
 
@@ -85,7 +85,7 @@ def run_table(table: str, argv: Sequence[str] | None = None) -> dict[str, Any]:
     results: dict[str, Any] = {
         "table": table,
         "command": " ".join([f"python -m experiments.{table}", *(argv if argv is not None else sys.argv[1:])]),
-        "git_commit": runs.git_commit(),
+        "git_commit": rundir.git_commit(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "seeds": list(range(seeds)),
         "quick": bool(args.quick),
@@ -97,7 +97,7 @@ def run_table(table: str, argv: Sequence[str] | None = None) -> dict[str, Any]:
         results["cells"][cell.name] = run_cell(
             cell, seeds, out, truncated=args.truncated, progress=not args.no_progress
         )
-        runs.write_json(path, results)  # after every cell: a long table survives an interruption
+        rundir.write_json(path, results)  # after every cell: a long table survives an interruption
     (out / "README.md").write_text(markdown(results, table_cells))
     print(f"wrote {path} and {out / 'README.md'}")
     return results
@@ -163,7 +163,7 @@ def _plot_cell(out: Path, name: str, label: str, algo: str, config: Any) -> None
     from sarnet_jax.render import plot_curves
 
     slug = _slug(name)
-    rows = runs.read_metrics(out / "runs" / slug)
+    rows = rundir.read_metrics(out / "runs" / slug)
     try:
         plot_curves(rows, runs.algo(algo).curve_keys(config), out / "curves" / f"{slug}.png", title=label)
     except ValueError as err:
@@ -362,7 +362,7 @@ def merge(out: Path, sources: Sequence[Path], table: str | None = None) -> dict[
     merged |= _provenance(merged["parts"][-1])
     merged["seeds"] = sorted({s for p in merged["parts"] for s in p["seeds"]})
     out.mkdir(parents=True, exist_ok=True)
-    runs.write_json(out / "results.json", merged)
+    rundir.write_json(out / "results.json", merged)
     (out / "README.md").write_text(markdown(merged, configs.cells(table)))
     return merged
 

@@ -288,11 +288,11 @@ def main(argv: list[str] | None = None) -> None:
     import datetime
     import sys
 
-    from sarnet_jax import runs
+    from sarnet_jax import rundir
 
     result["provenance"] = {
         "command": " ".join(["python -m experiments.tj_diagnosis", *(argv if argv is not None else sys.argv[1:])]),
-        "git_commit": runs.git_commit(),
+        "git_commit": rundir.git_commit(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "machine": "2-core development CPU",
         "wall_s": round(time.time() - start, 1),

@@ -1,4 +1,5 @@
-"""Run directories: the host layer behind the CLI and the table scripts.
+"""Training, resuming and restoring run directories: the host layer behind
+the CLI and the table scripts.
 
 The trainers are found through the algorithm registry
 (:mod:`sarnet_jax.algos.registry`: :func:`algo`, :func:`algo_of` and the
@@ -6,14 +7,8 @@ The trainers are found through the algorithm registry
 its config class, trainer factory, acting policy, where the trained actor
 parameters sit in its runner state, and its default evaluation protocol.
 
-A *run directory* holds one training run (one or several vmapped seeds):
-
-- ``config.json``: the trainer config (``Config.to_json``), enough to rebuild it;
-- ``run.json``: algorithm name, seeds, command line, git commit, wall time,
-  environment steps;
-- ``metrics.csv``: one row per segment (per-seed metrics are ``name[i]``);
-- ``checkpoints/<segments done>/``: the whole runner state (stacked over seeds);
-- ``eval.json``, ``curves.png``, ``episode.gif``: written by the CLI.
+A *run directory* holds one training run (one or several vmapped seeds); its
+files and their checked readers are :mod:`sarnet_jax.rundir`.
 
 :func:`train` trains (or resumes) a run directory; :func:`load` restores its
 latest checkpoint and returns the policy and parameters for evaluation and
@@ -24,10 +19,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import json
 import math
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -37,24 +30,28 @@ import jax
 import jax.numpy as jnp
 from jax.sharding import NamedSharding, PartitionSpec
 
-from sarnet_jax.algos import registry
 from sarnet_jax.algos.registry import AlgoSpec, algo, algo_of
 from sarnet_jax.evaluate import Policy
+from sarnet_jax.rundir import (
+    RunDirError,
+    check_run_dir_usable,
+    checkpoint_steps,
+    git_commit,
+    read_config,
+    read_run_dir,
+    read_run_json,
+    write_json,
+)
 from sarnet_jax.sharding import env_shard_mesh, run_mesh, run_sharding
 from sarnet_jax.training import Checkpointer, RunResult
 from sarnet_jax.training import run as host_loop
 from sarnet_jax.training.checkpoint import CheckpointError, no_checkpoint_message
 from sarnet_jax.training.checkpoint import log as checkpoint_log
-from sarnet_jax.training.config import INT32_MAX, Config, ConfigError, check_int
+from sarnet_jax.training.config import Config, ConfigError, check_int
 from sarnet_jax.training.loop import prepare_run_dir, resume
 from sarnet_jax.training.resolve import resolve
 
 Tree = Any
-
-
-class RunDirError(ValueError):
-    """A path that is not a usable run directory (missing, not a directory,
-    no ``config.json`` / ``run.json``, one of them unreadable, no checkpoint)."""
 
 
 # ---------------------------------------------------------------- registry
@@ -150,95 +147,6 @@ def seed_keys(seeds: Sequence[int]) -> jax.Array:
     return keys[0] if len(keys) == 1 else jnp.stack(keys)
 
 
-# ----------------------------------------------------------------- metadata
-def git_commit() -> str | None:
-    """The repository's HEAD commit (None outside a git checkout)."""
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).resolve().parent,
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
-        )
-        return out.stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def _read_json(path: Path) -> dict[str, Any]:
-    return json.loads(path.read_text())
-
-
-def _read_run_json(path: Path) -> dict[str, Any]:
-    """``run.json``: a JSON object, or a :class:`RunDirError` saying it is damaged."""
-    try:
-        meta = _read_json(path)
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise RunDirError(
-            f"{path} is unreadable ({type(err).__name__}: {err}); restore it or use a new run directory"
-        ) from err
-    if not isinstance(meta, dict):
-        raise RunDirError(f"{path} is not a JSON object; restore it or use a new run directory")
-    return meta
-
-
-def _read_config(path: Path, cls: type) -> Config:
-    """``config.json`` as a ``cls``, or a :class:`RunDirError` saying it is damaged."""
-    try:
-        return cls.from_json(path.read_text())
-    except (OSError, UnicodeDecodeError, ValueError, TypeError) as err:  # JSONDecodeError, ConfigError
-        msg = str(err).splitlines()[0] if str(err) else type(err).__name__
-        raise RunDirError(
-            f"{path} is not a valid {cls.__name__} ({msg}); restore it or use a new run directory"
-        ) from err
-
-
-def checkpoint_steps(run_dir: str | os.PathLike) -> list[int]:
-    """The step numbers of ``run_dir/checkpoints/<step>/`` directories, sorted,
-    read from the file system alone (no checkpoint is opened or created)."""
-    root = Path(run_dir) / "checkpoints"
-    if not root.is_dir():
-        return []
-    return sorted(int(p.name) for p in root.iterdir() if p.name.isdigit() and p.is_dir())
-
-
-def check_run_dir_usable(run_dir: str | os.PathLike, what: str = "run directory") -> Path:
-    """``run_dir`` is a directory or can be created as one (its nearest
-    existing ancestor is a writable directory); a :class:`RunDirError` names
-    the blocking path otherwise. Creates nothing."""
-    out = Path(run_dir)
-    probe = out
-    while not probe.exists():
-        if probe.parent == probe:
-            break
-        probe = probe.parent
-    if probe.exists() and not probe.is_dir():
-        blocker = "is a file" if probe == out else f"cannot be created: {probe} is not a directory"
-        raise RunDirError(f"{what} {out} {blocker}; choose another {what}")
-    if probe.exists() and not os.access(probe, os.W_OK | os.X_OK):
-        raise RunDirError(f"{what} {out} cannot be written: {probe} is not writable; choose another {what}")
-    return out
-
-
-def _write_json(path: Path, data: Any) -> None:
-    path.write_text(json.dumps(data, indent=2, sort_keys=True, default=_json_default) + "\n")
-
-
-def _json_default(x: Any) -> Any:
-    if hasattr(x, "tolist"):
-        return x.tolist()
-    if isinstance(x, Path):
-        return str(x)
-    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
-
-
-def write_json(path: str | os.PathLike, data: Any) -> None:
-    """JSON with sorted keys (numpy/jax arrays become lists)."""
-    _write_json(Path(path), data)
-
-
 # ----------------------------------------------------------------- training
 @dataclasses.dataclass
 class TrainOutcome:
@@ -293,12 +201,12 @@ def train(
     out = check_run_dir_usable(run_dir)
     meta_path, config_path = out / "run.json", out / "config.json"
     if config_path.exists():
-        stored = _read_config(config_path, type(config))
+        stored = read_config(config_path, type(config))
         if stored != config:
             raise ConfigError(
                 f"train: {config_path} holds a different config; resume with that config or use a new run directory"
             )
-    meta = _read_run_json(meta_path) if meta_path.exists() else {}
+    meta = read_run_json(meta_path) if meta_path.exists() else {}
     if meta.get("seeds", list(seeds)) != list(seeds):
         raise ConfigError(f"train: {meta_path} was trained with seeds {meta['seeds']}, not {list(seeds)}")
     done = checkpoint_steps(out)
@@ -317,7 +225,7 @@ def train(
             **(extra_meta or {}),
         }
     )
-    _write_json(meta_path, meta)
+    write_json(meta_path, meta)
 
     comp = compiled(config, len(seeds))
     total = comp.trainer.num_segments if num_segments is None else num_segments
@@ -353,7 +261,7 @@ def train(
             "env_steps_per_seed": int(jnp.max(jnp.asarray(env_steps))),
         }
     )
-    _write_json(meta_path, meta)
+    write_json(meta_path, meta)
     return TrainOutcome(out, config, seeds, result, wall)
 
 
@@ -415,11 +323,6 @@ def run(
     finally:
         for log in eval_log:
             log.close()
-
-
-def load_config(run_dir: str | os.PathLike) -> Config:
-    """The trainer config saved in a run directory (its class from ``run.json``'s ``algo``)."""
-    return read_run_dir(run_dir)[1]
 
 
 def _postfix(keys: Sequence[str], num_seeds: int) -> tuple[str, ...]:
@@ -501,63 +404,16 @@ def _restore_train_only(ckpt: Checkpointer, template: Any, err: CheckpointError)
     raise err
 
 
-def read_run_dir(run_dir: str | os.PathLike) -> tuple[dict[str, Any], Config]:
-    """``(run.json, config)`` of a run directory, checked without tracing or
-    writing anything: a :class:`RunDirError` names what is missing or damaged."""
-    out = Path(run_dir)
-    if not out.exists():
-        raise RunDirError(f"{out} does not exist; pass a run directory written by training")
-    if not out.is_dir():
-        raise RunDirError(f"{out} is not a directory; pass a run directory written by training")
-    meta_path, config_path = out / "run.json", out / "config.json"
-    for p in (config_path, meta_path):
-        if not p.is_file():
-            raise RunDirError(f"{out} is not a run directory (no {p.name}); pass a run directory written by training")
-    meta = _read_run_json(meta_path)
-    if meta.get("algo") not in registry.names():
-        raise RunDirError(f"{meta_path}: 'algo' must be one of {sorted(registry.names())}, got {meta.get('algo')!r}")
-    seeds = meta.get("seeds")
-    if (
-        not isinstance(seeds, list)
-        or not seeds
-        or not all(isinstance(s, int) and not isinstance(s, bool) and 0 <= s <= INT32_MAX for s in seeds)
-    ):
-        raise RunDirError(f"{meta_path}: 'seeds' must be a non-empty list of seeds, got {seeds!r}")
-    return meta, _read_config(config_path, algo(meta["algo"]).config_cls)
-
-
-def read_metrics(run_dir: str | os.PathLike) -> list[dict[str, float]]:
-    """The rows of ``run_dir/metrics.csv`` as floats (empty list when absent)."""
-    import csv
-
-    path = Path(run_dir) / "metrics.csv"
-    if not path.exists():
-        return []
-    rows = []
-    with path.open(newline="") as f:
-        for r in csv.DictReader(f):
-            rows.append({k: float(v) if v not in ("", None) else float("nan") for k, v in r.items()})
-    return rows
-
-
 __all__ = [
-    "load_config",
     "run",
     "Algo",
     "Compiled",
     "LoadedRun",
-    "RunDirError",
     "TrainOutcome",
     "algo",
     "algo_of",
     "compiled",
-    "git_commit",
-    "check_run_dir_usable",
-    "checkpoint_steps",
     "load",
-    "read_metrics",
-    "read_run_dir",
     "seed_keys",
     "train",
-    "write_json",
 ]

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from sarnet_jax import runs
+from sarnet_jax import rundir
 from sarnet_jax.algos.reinforce import ReinforceConfig
 from sarnet_jax.algos.td3 import TD3Config, TeamModel
 from sarnet_jax.cli import main, parse_field_value, preset_names
@@ -68,7 +68,7 @@ def test_train_writes_the_run_directory(tj_run, capsys):
     report = json.loads((tj_run / "eval.json").read_text())
     assert report["protocol"]["num_envs"] == 3 and report["acting"] == {"agents": "categorical"}
     assert 0.0 <= report["per_seed"]["crash_free"][0] <= 1.0
-    assert len(runs.read_metrics(tj_run)) == 2
+    assert len(rundir.read_metrics(tj_run)) == 2
 
 
 def test_train_again_resumes_instead_of_retraining(tj_run, capsys):

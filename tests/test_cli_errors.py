@@ -243,7 +243,7 @@ def test_all_checkpoints_unreadable_is_a_run_failure(cwd):
 
 _PATCHED_TRAIN = """
 import sys
-from sarnet_jax import runs
+from sarnet_jax import rundir, runs
 from sarnet_jax.training.checkpoint import CheckpointError
 from sarnet_jax.training.loop import NonFiniteMetricError
 
@@ -342,7 +342,7 @@ def test_fewer_segments_than_a_finished_run_holds(cwd):
 
 
 def test_runs_train_checks_before_writing(tmp_path):
-    from sarnet_jax import runs
+    from sarnet_jax import rundir, runs
     from sarnet_jax.algos.td3 import TD3Config
     from sarnet_jax.training.config import ConfigError
 
@@ -370,7 +370,7 @@ def test_runs_train_checks_before_writing(tmp_path):
         runs.train(config, run, num_segments=2, progress=False)
     assert sorted(p.name for p in run.iterdir()) == ["checkpoints"]
     (tmp_path / "f").write_text("")
-    with pytest.raises(runs.RunDirError, match="not a directory"):
+    with pytest.raises(rundir.RunDirError, match="not a directory"):
         runs.train(config, tmp_path / "f" / "r", progress=False)
 
 

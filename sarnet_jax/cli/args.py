@@ -45,7 +45,7 @@ def classify_error(err: BaseException) -> tuple[int, str] | None:
     a bug (which keeps its traceback): 2 for usage errors (options, configs,
     run directories), 1 for run failures (NaN guard, unreadable checkpoints,
     I/O errors)."""
-    from sarnet_jax.runs import RunDirError
+    from sarnet_jax.rundir import RunDirError
     from sarnet_jax.training.checkpoint import CheckpointError
     from sarnet_jax.training.config import ConfigError
     from sarnet_jax.training.loop import NonFiniteMetricError

@@ -48,11 +48,11 @@ def evaluate_run(
     import jax
     import numpy as np
 
-    from sarnet_jax import runs
+    from sarnet_jax import rundir, runs
     from sarnet_jax.evaluate import Policy, make_evaluate, protocol_env_params
     from sarnet_jax.seed_stats import aggregate_metrics
 
-    meta, _ = runs.read_run_dir(run_dir)  # a missing or damaged run directory: before any tracing
+    meta, _ = rundir.read_run_dir(run_dir)  # a missing or damaged run directory: before any tracing
     _check_key(key, len(meta["seeds"]), "--key")
     loaded = runs.load(run_dir)
     protocol = loaded.algo.eval_config(loaded.config)
@@ -74,7 +74,7 @@ def evaluate_run(
         "per_seed": per_seed,
         "aggregate": aggregate_metrics(per_seed),
     }
-    runs.write_json(Path(run_dir) / "eval.json", report)
+    rundir.write_json(Path(run_dir) / "eval.json", report)
     return report
 
 
@@ -84,11 +84,11 @@ def render_run(
     """``episode.gif`` (one recorded episode) and ``curves.png`` of ``run_dir``."""
     import jax
 
-    from sarnet_jax import runs
+    from sarnet_jax import rundir, runs
     from sarnet_jax.evaluate import has_attention, record_episode
     from sarnet_jax.render import plot_curves, render_episode
 
-    meta, _ = runs.read_run_dir(run_dir)  # a missing or damaged run directory: before any tracing
+    meta, _ = rundir.read_run_dir(run_dir)  # a missing or damaged run directory: before any tracing
     if not 0 <= seed_index < len(meta["seeds"]):
         raise UsageError(
             f"--seed-index must be in [0, {len(meta['seeds'])}) for the {len(meta['seeds'])} "
@@ -97,7 +97,7 @@ def render_run(
     gif = Path(out) if out is not None else Path(run_dir) / "episode.gif"
     if gif.is_dir():
         raise UsageError(f"--out {gif} is a directory; pass a file name such as {gif / 'episode.gif'}")
-    runs.check_run_dir_usable(gif.parent, "--out directory")
+    rundir.check_run_dir_usable(gif.parent, "--out directory")
     loaded = runs.load(run_dir)
     env, env_params = loaded.env
     traj = jax.jit(lambda p, k: record_episode(env, env_params, loaded.policy, p, k))(
@@ -107,7 +107,7 @@ def render_run(
     gif.parent.mkdir(parents=True, exist_ok=True)
     label = f"{loaded.config.env} {'/'.join(sorted({m.name for m in loaded.policy.models.values()}))}"
     written = [render_episode(env, env_params, traj, gif, attention_teams=teams, fps=fps, title=label)]
-    rows = runs.read_metrics(run_dir)
+    rows = rundir.read_metrics(run_dir)
     if rows:
         written.append(
             plot_curves(rows, loaded.algo.curve_keys(loaded.config), Path(run_dir) / "curves.png", title=label)
@@ -120,7 +120,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.list_presets:
         print("\n".join(preset_names()))
         return 0
-    from sarnet_jax import runs
+    from sarnet_jax import rundir, runs
 
     # everything the user gave is checked here, before anything is compiled or written
     config, name = build_config(args)
@@ -128,8 +128,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.seed + args.seeds - 1 > INT32_MAX:
         raise UsageError(f"--seed {args.seed} with --seeds {args.seeds} runs past the largest seed {INT32_MAX}")
     seeds = tuple(range(args.seed, args.seed + args.seeds))
-    runs.check_run_dir_usable(run_dir, "--run-dir")
-    done = runs.checkpoint_steps(run_dir)
+    rundir.check_run_dir_usable(run_dir, "--run-dir")
+    done = rundir.checkpoint_steps(run_dir)
     if args.segments is not None and done and args.segments < done[-1]:
         raise UsageError(
             f"--segments {args.segments} is below the {done[-1]} segments {run_dir} already holds; "

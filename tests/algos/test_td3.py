@@ -317,7 +317,7 @@ def test_probe_learning_in_both_action_modes(mode, before_max, after_min):
 
 @pytest.mark.slow
 def test_run_entry_writes_logs_checkpoints_and_resumes(tmp_path):
-    from sarnet_jax.runs import load_config
+    from sarnet_jax.rundir import load_config
     from sarnet_jax.runs import run as td3_run
 
     cfg = tiny_config()
