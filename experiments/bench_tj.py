@@ -16,6 +16,12 @@ IC3Net's ``GymWrapper`` does before every forward pass.
 Observation bytes per second = env-steps/s × N × obs_dim × 4 (float32 written
 by the JAX env; the original's float64 array would be twice that).
 
+``--layouts onehot compact`` also measures the JAX env with
+``compact_obs=True`` (each car's window as cell labels and car counts,
+``2 + 2K`` numbers instead of ``2 + K·vocab``; exactly the same information,
+see ``TrafficJunction.expand_observation``), next to IC3Net's one-hot layout in
+the same run.
+
 The original is not part of this project: fetch IC3Net/IC3Net yourself and
 pass ``--ic3net-envs /path/to/IC3Net/ic3net-envs``; the script stubs ``gym``
 (the env only uses ``gym.Env`` and ``gym.spaces``) and applies, at run time,
@@ -26,6 +32,7 @@ Usage::
 
     python experiments/bench_tj.py --ic3net-envs /tmp/ic3/ic3net-envs
     python experiments/bench_tj.py --batch-sizes 1 64 4096 --min-time 0.5
+    python experiments/bench_tj.py --layouts onehot compact --batch-sizes 1024 4096
 
 Writes ``experiments/results/bench_tj.json`` and ``bench_tj.md``.
 """
@@ -49,6 +56,7 @@ import envs
 from experiments._timing import time_calls
 
 PRESETS = ("tj6", "tj10", "tj20")
+LAYOUTS = ("onehot", "compact")
 DEFAULT_BATCHES = (1, 4, 16, 64, 256, 1024, 4096, 16384)
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -63,6 +71,7 @@ class BenchConfig:
     - ``min_time``: seconds of timed calls per point (at least ``min_reps``).
     - ``ic3net_envs``: path to the original ``ic3net-envs`` folder, or None.
     - ``original_time``: seconds of original-env stepping per preset.
+    - ``layouts``: observation layouts of the JAX env (``onehot``, ``compact``).
     """
 
     presets: tuple[str, ...] = PRESETS
@@ -72,8 +81,12 @@ class BenchConfig:
     min_reps: int = 2
     ic3net_envs: str | None = None
     original_time: float = 3.0
+    layouts: tuple[str, ...] = ("onehot",)
 
     def __post_init__(self):
+        for layout in self.layouts:
+            if layout not in LAYOUTS:
+                raise ValueError(f"layouts: {layout!r} is not one of {LAYOUTS}")
         for name in self.presets:
             if name not in PRESETS:
                 raise ValueError(f"presets: {name!r} is not one of {PRESETS}")
@@ -107,8 +120,8 @@ def make_rollout(env, params, num_envs: int, steps: int):
     return rollout
 
 
-def bench_jax(name: str, num_envs: int, cfg: BenchConfig) -> dict:
-    env, params = envs.make(name)
+def bench_jax(name: str, num_envs: int, cfg: BenchConfig, layout: str = "onehot") -> dict:
+    env, params = envs.make(name, compact_obs=layout == "compact")
     key = jax.random.key(0)
     obs, state = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(jax.random.split(key, num_envs), params)
     rollout = make_rollout(env, params, num_envs, cfg.steps)
@@ -120,6 +133,7 @@ def bench_jax(name: str, num_envs: int, cfg: BenchConfig) -> dict:
     obs_bytes = env.num_cars * env.obs_dim * 4
     return dict(
         preset=name,
+        layout=layout,
         num_envs=num_envs,
         steps_per_call=cfg.steps,
         reps=reps,
@@ -269,9 +283,9 @@ def to_markdown(result: dict) -> str:
             )
         lines += [""]
     lines += [
-        "| preset | envs | env-steps/s (wall) | env-steps per CPU-s | obs MB/s (wall) | "
+        "| preset | obs layout | envs | env-steps/s (wall) | env-steps per CPU-s | obs MB/s (wall) | "
         "vs original (wall) | vs original (CPU) |",
-        "|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in result["jax"]:
         o = orig.get(r["preset"])
@@ -282,7 +296,7 @@ def to_markdown(result: dict) -> str:
         else:
             ratio = "– | –"
         lines.append(
-            f"| {r['preset']} | {r['num_envs']} | {r['env_steps_per_s']:,.0f} | "
+            f"| {r['preset']} | {r.get('layout', 'onehot')} | {r['num_envs']} | {r['env_steps_per_s']:,.0f} | "
             f"{r['env_steps_per_cpu_s']:,.0f} | {r['obs_bytes_per_s'] / 1e6:,.1f} | {ratio} |"
         )
     return "\n".join(lines) + "\n"
@@ -296,6 +310,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--min-time", type=float, default=1.0)
     ap.add_argument("--ic3net-envs", default=None)
     ap.add_argument("--original-time", type=float, default=3.0)
+    ap.add_argument("--layouts", nargs="+", default=["onehot"], choices=LAYOUTS)
     ap.add_argument("--out", default=str(RESULTS / "bench_tj"))
     a = ap.parse_args(argv)
     cfg = BenchConfig(
@@ -305,6 +320,7 @@ def main(argv: list[str] | None = None) -> dict:
         min_time=a.min_time,
         ic3net_envs=a.ic3net_envs,
         original_time=a.original_time,
+        layouts=tuple(a.layouts),
     )
     result = dict(machine=machine_info(), config=cfg.__dict__, original=[], jax=[])
     if cfg.ic3net_envs:
@@ -319,13 +335,14 @@ def main(argv: list[str] | None = None) -> dict:
             result["original"].append(r)
     for name in cfg.presets:
         for b in cfg.batch_sizes:
-            r = bench_jax(name, b, cfg)
-            print(
-                f"jax {name} B={b}: {r['env_steps_per_s']:,.0f} env-steps/s, "
-                f"{r['obs_bytes_per_s'] / 1e6:,.1f} MB/s obs",
-                flush=True,
-            )
-            result["jax"].append(r)
+            for layout in cfg.layouts:  # side by side at each point
+                r = bench_jax(name, b, cfg, layout)
+                print(
+                    f"jax {name} {layout} B={b}: {r['env_steps_per_s']:,.0f} env-steps/s, "
+                    f"{r['obs_bytes_per_s'] / 1e6:,.1f} MB/s obs",
+                    flush=True,
+                )
+                result["jax"].append(r)
     result["load_average_end"] = os.getloadavg()
     out = Path(a.out)
     out.parent.mkdir(parents=True, exist_ok=True)

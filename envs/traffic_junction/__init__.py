@@ -47,6 +47,14 @@ counted at (0, 0), as in the original). Dead slots observe all zeros. With
 vision 0 this is ``[last_act, route_norm, one_hot(label) + count·e_CAR]`` and
 ``obs_dim`` is 17 / 61 / 149 for easy-6 / medium-14 / hard-18.
 
+``compact_obs=True`` emits the same information in ``2 + 2K`` numbers
+(``K = (2v+1)²``): ``[last_act, route_norm, label of each window cell, car
+count on each window cell]``, labels ``-1`` for a dead slot (4 numbers instead
+of 149 on the hard junction). ``TrafficJunction.expand_observation`` turns it
+back into the one-hot layout, equal bit for bit. The models read the one-hot
+layout, so the training configs refuse ``compact_obs=True``; it serves users
+who store or embed observations themselves.
+
 Cell labels (the one-hot index of a cell) come from numbering the road blocks
 row-major, block after block, with later blocks overwriting earlier ones at the
 junctions. ``BASE`` (= ``OUTSIDE_CLASS``) is ``2·dim``, ``4·dim`` or ``8·dim``

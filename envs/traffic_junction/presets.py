@@ -37,6 +37,7 @@ def make_traffic_junction(
     curr_start: int = 0,
     curr_end: int = 0,
     max_steps: int | None = None,
+    compact_obs: bool = False,
 ) -> tuple[TrafficJunction, TrafficJunctionParams]:
     """Build the environment and its params.
 
@@ -50,6 +51,10 @@ def make_traffic_junction(
     with ``add_rate_min``/``add_rate_max`` is an error, as is
     ``add_rate_max < add_rate_min`` (the original silently disables the
     curriculum then; IC3Net's README medium line has that typo).
+
+    ``compact_obs``: emit each car's window as cell labels and car counts
+    (``2 + 2K`` numbers, :meth:`TrafficJunction.observe_compact`) instead of
+    IC3Net's one-hot layout; the dynamics are the same.
     """
     num_cars, dim, vision = resolve_structure(difficulty, num_cars, dim, vision)
     defaults = DEFAULTS[difficulty]
@@ -59,6 +64,8 @@ def make_traffic_junction(
     for name, value in (("curr_start", curr_start), ("curr_end", curr_end)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
             raise ValueError(f"traffic_junction: {name} must be an integer >= 0, got {value!r}")
+    if not isinstance(compact_obs, (bool, np.bool_)):
+        raise ValueError(f"traffic_junction: compact_obs must be True or False, got {compact_obs!r}")
     if curr_end < curr_start:
         raise ValueError(f"traffic_junction: curr_end ({curr_end}) must be >= curr_start ({curr_start})")
 
@@ -84,7 +91,7 @@ def make_traffic_junction(
         add_rate_schedule=jnp.asarray(schedule, jnp.float32),
         epoch=jnp.asarray(0, jnp.int32),
     )
-    env = TrafficJunction(difficulty, num_cars, dim, vision, default_params=params)
+    env = TrafficJunction(difficulty, num_cars, dim, vision, default_params=params, compact_obs=bool(compact_obs))
     return env, params
 
 
