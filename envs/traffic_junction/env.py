@@ -468,9 +468,10 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
         The same information as the one-hot layout in ``2 + 2K`` numbers
         instead of ``2 + K·vocab_size`` (4 instead of 149 on the hard junction
         at vision 0): labels are integers in ``[0, vocab_size)`` stored as
-        floats, and a dead slot is ``[0, 0, -1 …, 0 …]``. A model's first
-        dense layer reads it as a gather of the kernel rows the one-hot
-        entries select (:meth:`expand_observation` is the reference)."""
+        floats, and a dead slot is ``[0, 0, -1 …, 0 …]``. A first dense layer
+        could read it as a gather of the kernel rows the one-hot entries
+        select; the models here do not yet, and read the one-hot layout
+        (:meth:`expand_observation` is the reference)."""
         window, count = self._window_cells(state)
         act, route = self._scalars(state)
         labels = jnp.asarray(self.padded_labels.ravel())[window].astype(jnp.float32)  # [N, K]
