@@ -12,6 +12,10 @@ Also timed, to justify differentiating the rollout in place (see
 observations (``model_forward``), the extra work a trainer that re-runs the
 model over stored observations would do on top of the rollout and backward.
 
+``--layouts onehot,compact`` times each pair on both observation layouts, one
+right after the other (``compact_obs=True``: the model's first layer gathers
+kernel rows instead of multiplying the one-hot vector; the same function).
+
 Usage::
 
     python experiments/bench_reinforce.py --out experiments/results/bench_reinforce
@@ -36,9 +40,15 @@ from sarnet_jax.algos.reinforce.rollout import act_policy, rollout_episodes
 from sarnet_jax.algos.td3.config import TeamModel
 
 
-def bench_one(env: str, model: str, num_envs: int, updates: int, repeats: int) -> dict:
+def bench_one(env: str, model: str, num_envs: int, updates: int, repeats: int, layout: str = "onehot") -> dict:
     cfg = sarnet_preset(
-        env=env, model=TeamModel(model), num_envs=num_envs, updates_per_epoch=updates, num_epochs=1, eval_envs=0
+        env=env,
+        env_kwargs={"compact_obs": layout == "compact"},
+        model=TeamModel(model),
+        num_envs=num_envs,
+        updates_per_epoch=updates,
+        num_epochs=1,
+        eval_envs=0,
     )
     trainer = make_trainer(cfg)
     ctx = trainer.context
@@ -71,6 +81,8 @@ def bench_one(env: str, model: str, num_envs: int, updates: int, repeats: int) -
     return {
         "env": env,
         "model": model,
+        "layout": layout,
+        "obs_dim": ctx.obs_dim,
         "num_envs": num_envs,
         "episode_len": ctx.episode_len,
         "num_cars": ctx.num_agents,
@@ -93,6 +105,7 @@ def main() -> None:
     parser.add_argument("--num-envs", type=int, default=50)
     parser.add_argument("--updates", type=int, default=5)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--layouts", default="onehot", help="comma-separated subset of onehot,compact")
     parser.add_argument("--out", default="experiments/results/bench_reinforce")
     parser.add_argument(
         "--markdown-only", action="store_true", help="rewrite the .md from the existing .json without benchmarking"
@@ -106,9 +119,12 @@ def main() -> None:
     rows = []
     for env in args.envs.split(","):
         for model in args.models.split(","):
-            row = bench_one(env, model, args.num_envs, args.updates, args.repeats)
-            print(json.dumps(row), flush=True)
-            rows.append(row)
+            for layout in args.layouts.split(","):
+                if layout not in ("onehot", "compact"):
+                    parser.error(f"--layouts: unknown layout {layout!r} (onehot, compact)")
+                row = bench_one(env, model, args.num_envs, args.updates, args.repeats, layout)
+                print(json.dumps(row), flush=True)
+                rows.append(row)
     meta = {
         "backend": jax.default_backend(),
         "devices": [str(d) for d in jax.devices()],
@@ -135,13 +151,14 @@ def write_markdown(out: Path, meta: dict, settings: dict, rows: list[dict]) -> N
         f"{settings['num_envs']} environments, one whole episode per update, {settings['updates']} updates "
         f"per timed segment, {settings['repeats']} repeats.",
         "",
-        "| env | model | cars | T | env steps / update | env steps/s (median) | best | compile s "
-        "| update s | rollout only s | model forward s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| env | model | layout (obs width) | cars | T | env steps / update | env steps/s (median) | best "
+        "| compile s | update s | rollout only s | model forward s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['env']} | {r['model']} | {r['num_cars']} | {r['episode_len']} | {r['steps_per_update']} "
+            f"| {r['env']} | {r['model']} | {r.get('layout', 'onehot')} ({r.get('obs_dim', '?')}) "
+            f"| {r['num_cars']} | {r['episode_len']} | {r['steps_per_update']} "
             f"| {r['env_steps_per_s_median']:.0f} | {r['env_steps_per_s_best']:.0f} | {r['compile_s']:.0f} "
             f"| {r['update_s_median']:.4f} | {r['rollout_only_s_median']:.4f} | {r['model_forward_s_median']:.4f} |"
         )
@@ -157,7 +174,13 @@ def write_markdown(out: Path, meta: dict, settings: dict, rows: list[dict]) -> N
         "settings (model forward / update).",
         "",
     ]
-    out.with_suffix(".md").write_text("\n".join(lines))
+    pairs = {(r["env"], r["model"]): r for r in rows if r.get("layout") == "onehot"}
+    for r in rows:
+        base = pairs.get((r["env"], r["model"])) if r.get("layout") == "compact" else None
+        if base is not None:
+            ratio = base["update_s_median"] / r["update_s_median"]
+            lines.append(f"- {r['env']} {r['model']}: the compact layout trains {ratio:.2f}× as fast per update.")
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":

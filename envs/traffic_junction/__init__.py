@@ -51,9 +51,10 @@ vision 0 this is ``[last_act, route_norm, one_hot(label) + count·e_CAR]`` and
 (``K = (2v+1)²``): ``[last_act, route_norm, label of each window cell, car
 count on each window cell]``, labels ``-1`` for a dead slot (4 numbers instead
 of 149 on the hard junction). ``TrafficJunction.expand_observation`` turns it
-back into the one-hot layout, equal bit for bit. The models read the one-hot
-layout, so the training configs refuse ``compact_obs=True``; it serves users
-who store or embed observations themselves.
+back into the one-hot layout, equal bit for bit. The models read it directly:
+``TrafficJunction.compact_layout`` describes it, and their first dense layer
+gathers the kernel rows the one-hot entries would select (the same function of
+the same parameters, without the one-hot vector).
 
 Cell labels (the one-hot index of a cell) come from numbering the road blocks
 row-major, block after block, with later blocks overwriting earlier ones at the

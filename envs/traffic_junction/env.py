@@ -470,13 +470,33 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
         at vision 0): labels are integers in ``[0, vocab_size)`` stored as
         floats, and a dead slot is ``[0, 0, -1 …, 0 …]``. A first dense layer
         could read it as a gather of the kernel rows the one-hot entries
-        select; the models here do not yet, and read the one-hot layout
-        (:meth:`expand_observation` is the reference)."""
+        select: the models do (``PreEncoder`` with the layout of
+        :meth:`compact_layout`); :meth:`expand_observation` is the reference."""
         window, count = self._window_cells(state)
         act, route = self._scalars(state)
         labels = jnp.asarray(self.padded_labels.ravel())[window].astype(jnp.float32)  # [N, K]
         obs = jnp.concatenate([act[:, None], route[:, None], labels, count], axis=-1)
         return jnp.where(state.alive[:, None], obs, self._dead_observation())
+
+    def compact_layout(self) -> dict[str, Any] | None:
+        """How the compact layout stands for the one-hot one, as plain data
+        (the fields of ``sarnet_jax.models.layers.ObsLayout``), or None when
+        this env emits the one-hot layout.
+
+        Columns ``0, 1`` (last action, route) scale one-hot entries ``0, 1``;
+        window cell ``k``'s label (column ``2 + k``) selects one of the
+        ``vocab_size`` entries of block ``k`` (at ``2 + k·vocab_size``), and its
+        car count (column ``2 + K + k``) scales that block's car entry."""
+        if not self.compact_obs:
+            return None
+        k, vocab = self.window**2, self.vocab_size
+        blocks = [2 + i * vocab for i in range(k)]
+        return {
+            "width": self.obs_dim,
+            "onehot_dim": self.onehot_dim,
+            "scaled": ((0, 0), (1, 1)) + tuple((2 + k + i, b + self.car_class) for i, b in enumerate(blocks)),
+            "indexed": tuple((2 + i, b, vocab) for i, b in enumerate(blocks)),
+        }
 
     def _dead_observation(self) -> jax.Array:
         """``float32[obs_dim]``: what a dead slot observes in this env's layout."""

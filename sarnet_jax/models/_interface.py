@@ -19,7 +19,7 @@ import functools
 import math
 import numbers
 from dataclasses import fields
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import flax.linen as nn
 import jax
@@ -27,8 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from sarnet_jax.models.base import Model, ModelOutput
+from sarnet_jax.validation import ConfigError, check_float, check_int
 from sarnet_jax.validation import check_choice as validate_choice
-from sarnet_jax.validation import check_float, check_int
 
 
 def _as_int(value: Any) -> int | None:
@@ -59,8 +59,26 @@ def check_choice(config: Any, name: str, choices: tuple[str, ...]) -> None:
     validate_choice(getattr(config, name), name, choices, owner=type(config).__name__)
 
 
+def check_obs_layout(config: Any) -> None:
+    """A config's ``obs_layout`` as an :class:`~sarnet_jax.models.layers.ObsLayout`
+    (a mapping of its fields is converted in place), or a
+    :class:`~sarnet_jax.validation.ConfigError` naming the field."""
+    from sarnet_jax.models.layers import ObsLayout
+
+    layout, owner = config.obs_layout, type(config).__name__
+    if layout is None or isinstance(layout, ObsLayout):
+        return
+    if not isinstance(layout, Mapping):
+        raise ConfigError(f"{owner}.obs_layout must be an ObsLayout, its fields as a mapping, or None, got {layout!r}")
+    try:
+        object.__setattr__(config, "obs_layout", ObsLayout(**layout))
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{owner}.obs_layout={dict(layout)} is not a valid ObsLayout: {err}") from err
+
+
 def obs_dim_of(params: Any) -> int:
-    """Observation width the parameters were initialised for."""
+    """Observation width the parameters were initialised for (the one-hot
+    width when the model reads a compact layout: the kernel is the same)."""
     return params["core"]["encoder"]["dense"]["kernel"].shape[0]
 
 
@@ -113,6 +131,12 @@ def build_model(
         }
         return carry_cls(**leaves)
 
+    layout = getattr(config, "obs_layout", None)
+
+    def input_width(params: Any) -> int:
+        """The observation width ``apply`` takes: the compact width with a layout."""
+        return layout.width if layout is not None else obs_dim_of(params)
+
     @functools.cache
     def jitted_init(obs_dim: int, action_dim: int, num_agents: int) -> Callable[[jax.Array], Any]:
         # one compiled initialiser per shape: eager linen init dispatches (and
@@ -130,8 +154,17 @@ def build_model(
         return jax.jit(init_params)
 
     def init(key: jax.Array, obs_dim: int, action_dim: int, num_agents: int) -> Any:
-        """One parameter pytree shared by all ``num_agents`` agents of a team."""
+        """One parameter pytree shared by all ``num_agents`` agents of a team.
+
+        ``obs_dim``: the observation width ``apply`` will take (with an
+        ``obs_layout``, its compact ``width``; the parameters are the one-hot
+        layout's, ``layout.onehot_dim`` kernel rows)."""
         obs_dim = _positive_int(obs_dim, f"{name}.init: obs_dim")
+        if layout is not None and obs_dim != layout.width:
+            raise ValueError(
+                f"{name}.init: obs_dim={obs_dim}, but the model reads a compact layout of width {layout.width} "
+                f"(obs_layout; its one-hot width is {layout.onehot_dim})"
+            )
         action_dim = _positive_int(action_dim, f"{name}.init: action_dim")
         num_agents = _positive_int(num_agents, f"{name}.init: num_agents")
         return jitted_init(obs_dim, action_dim, num_agents)(key)
@@ -164,7 +197,12 @@ def build_model(
             raise TypeError(f"{name}.apply: carry must be a {carry_cls.__name__}, got {type(carry).__name__}")
         obs = jnp.asarray(obs)
         alive = jnp.asarray(alive)
-        expected_obs = obs_dim_of(params)
+        expected_obs = input_width(params)
+        if layout is not None and obs_dim_of(params) != layout.onehot_dim:
+            raise ValueError(
+                f"{name}.apply: params were initialised for {obs_dim_of(params)} observation entries, but "
+                f"obs_layout stands for {layout.onehot_dim}"
+            )
         if obs.ndim < 2 or obs.shape[-1] != expected_obs:
             raise ValueError(f"{name}.apply: obs must be [..., N, {expected_obs}], got shape {obs.shape}")
         if alive.shape != obs.shape[:-1]:

@@ -40,10 +40,11 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from sarnet_jax.models._interface import build_model, check_choice, check_positive_ints
+from sarnet_jax.models._interface import build_model, check_choice, check_obs_layout, check_positive_ints
 from sarnet_jax.models.base import Model, ModelOutput
 from sarnet_jax.models.layers import (
     LSTMCarry,
+    ObsLayout,
     RecurrentCore,
     dense,
     mean_of_senders,
@@ -61,9 +62,13 @@ class CommNetConfig:
     """Pre-encoder width (also the width ``C`` projects messages to)."""
     lstm_units: int = 128
     """LSTM width (messages are ``lstm_units`` wide)."""
+    obs_layout: ObsLayout | None = None
+    """A compact observation's layout (set by the trainers from the environment's
+    ``compact_layout()``); None: the observation is the one-hot/dense layout itself."""
 
     def __post_init__(self) -> None:
         check_positive_ints(self, "encoder_units", "lstm_units")
+        check_obs_layout(self)
 
 
 @dataclass(frozen=True)
@@ -80,9 +85,13 @@ class IC3NetConfig:
     """How a learned gate is drawn: ``"gumbel"`` (straight-through, for TD3) or ``"sample"`` (REINFORCE)."""
     gate_temperature: float = 1.0
     """Gumbel-softmax temperature (``gate_mode="gumbel"`` only)."""
+    obs_layout: ObsLayout | None = None
+    """A compact observation's layout (set by the trainers from the environment's
+    ``compact_layout()``); None: the observation is the one-hot/dense layout itself."""
 
     def __post_init__(self) -> None:
         check_positive_ints(self, "encoder_units", "lstm_units")
+        check_obs_layout(self)
         check_choice(self, "gate", ("learned", "always"))
         check_choice(self, "gate_mode", ("gumbel", "sample"))
         if not isinstance(self.gate_temperature, (int, float)) or not self.gate_temperature > 0:
@@ -120,6 +129,7 @@ class _GatedCommNetCell(nn.Module):
     lstm_units: int
     action_dim: int
     gate_config: IC3NetConfig | None
+    obs_layout: ObsLayout | None = None
 
     @nn.compact
     def __call__(
@@ -130,7 +140,7 @@ class _GatedCommNetCell(nn.Module):
         train: bool,
         gate_action: jax.Array | None,
     ) -> tuple[LSTMCarry | IC3NetCarry, ModelOutput]:
-        core = RecurrentCore(self.encoder_units, self.lstm_units, name="core")
+        core = RecurrentCore(self.encoder_units, self.lstm_units, self.obs_layout, name="core")
         learned = self.gate_config is not None and self.gate_config.gate == "learned"
         if self.gate_config is None:
             applied_gate = None
@@ -190,7 +200,7 @@ def make_commnet(**config) -> Model:
     return build_model(
         "commnet",
         cfg,
-        lambda action_dim: _GatedCommNetCell(cfg.encoder_units, cfg.lstm_units, action_dim, None),
+        lambda action_dim: _GatedCommNetCell(cfg.encoder_units, cfg.lstm_units, action_dim, None, cfg.obs_layout),
         LSTMCarry,
         {"h": cfg.lstm_units, "c": cfg.lstm_units},
     )
@@ -203,7 +213,7 @@ def make_ic3net(**config) -> Model:
     return build_model(
         "ic3net",
         cfg,
-        lambda action_dim: _GatedCommNetCell(cfg.encoder_units, cfg.lstm_units, action_dim, cfg),
+        lambda action_dim: _GatedCommNetCell(cfg.encoder_units, cfg.lstm_units, action_dim, cfg, cfg.obs_layout),
         IC3NetCarry,
         {"h": cfg.lstm_units, "c": cfg.lstm_units, "gate": None},
         rng_streams=("gate",) if learned else (),

@@ -9,11 +9,13 @@ forget-gate pre-activation.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 glorot = nn.initializers.glorot_uniform()
@@ -62,14 +64,103 @@ def policy_heads(features: jax.Array, action_dim: int) -> tuple[jax.Array, jax.A
     return dense(action_dim, "logits")(features), dense(1, "value")(features)[..., 0]
 
 
-class PreEncoder(nn.Module):
-    """``x = ReLU(W_pre o + b_pre)``: ``[..., N, obs_dim] -> [..., N, units]``."""
+@dataclass(frozen=True)
+class ObsLayout:
+    """How a compact observation ``[..., M]`` stands for a one-hot one
+    ``[..., onehot_dim]`` (the traffic junction's ``compact_obs=True``, see
+    ``TrafficJunction.compact_layout``).
 
-    units: int
+    - ``scaled``: ``(column, row)`` pairs: one-hot entry ``row`` holds the
+      compact ``column``'s value (a scalar, or a car count added to a fixed row);
+    - ``indexed``: ``(column, offset, size)`` triples: the compact ``column``
+      holds an index ``v`` in ``[0, size)``, a one at one-hot entry
+      ``offset + v``; ``v < 0`` (a dead slot) sets nothing.
+
+    Every compact column is named once; one-hot rows may be named by several
+    entries (their values add), as a car count adds to a cell's one-hot."""
+
+    width: int
+    onehot_dim: int
+    scaled: tuple[tuple[int, int], ...]
+    indexed: tuple[tuple[int, int, int], ...]
+
+    def __post_init__(self) -> None:
+        # lists (a JSON round trip) become tuples: the layout is a static, hashable module field
+        object.__setattr__(self, "scaled", tuple(tuple(int(x) for x in e) for e in self.scaled))
+        object.__setattr__(self, "indexed", tuple(tuple(int(x) for x in e) for e in self.indexed))
+        if any(len(e) != 2 for e in self.scaled) or any(len(e) != 3 for e in self.indexed):
+            raise ValueError("ObsLayout: scaled holds (column, row) pairs and indexed (column, offset, size) triples")
+        for field in ("width", "onehot_dim"):
+            value = getattr(self, field)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"ObsLayout.{field} must be a positive int, got {value!r}")
+        cols = [c for c, _ in self.scaled] + [c for c, _, _ in self.indexed]
+        if sorted(cols) != list(range(self.width)):
+            raise ValueError(f"ObsLayout: the columns {sorted(cols)} must name each of 0..{self.width - 1} once")
+        if any(size < 1 for _, _, size in self.indexed):
+            raise ValueError(f"ObsLayout: every indexed size must be >= 1, got {self.indexed}")
+        spans = [(row, row + 1) for _, row in self.scaled] + [(o, o + size) for _, o, size in self.indexed]
+        if any(lo < 0 or hi > self.onehot_dim for lo, hi in spans):
+            raise ValueError(f"ObsLayout: every one-hot row must lie in [0, {self.onehot_dim})")
+
+    def expand(self, obs: jax.Array) -> jax.Array:
+        """``[..., width] -> [..., onehot_dim]``: the one-hot layout this compact one stands for."""
+        out = jnp.zeros(obs.shape[:-1] + (self.onehot_dim,), obs.dtype)
+        for col, row in self.scaled:
+            out = out.at[..., row].add(obs[..., col])
+        for col, offset, size in self.indexed:
+            v = obs[..., col].astype(jnp.int32)
+            # one_hot(-1) is all zeros: a negative (dead) or out-of-range index sets nothing
+            row = jnp.where((v >= 0) & (v < size), offset + v, -1)
+            out = out + jax.nn.one_hot(row, self.onehot_dim, dtype=obs.dtype)
+        return out
+
+
+class IndexedDense(nn.Module):
+    """``W expand(o) + b`` for a compact observation ``o`` (:class:`ObsLayout`),
+    without building the one-hot vector: the scaled columns are a small matmul
+    with their kernel rows, the indexed ones a gather of the row they select.
+
+    Its parameters are those of :func:`dense` over the one-hot width
+    (``kernel: [onehot_dim, features]``, ``bias: [features]``, the same
+    initialisers and draw order), so one parameter pytree serves both layouts."""
+
+    features: int
+    layout: ObsLayout
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        return nn.relu(dense(self.units, "dense")(obs))
+        layout = self.layout
+        kernel = self.param("kernel", glorot, (layout.onehot_dim, self.features))
+        bias = self.param("bias", zeros, (self.features,))
+        out = bias
+        if layout.scaled:
+            cols, rows = (np.asarray(x) for x in zip(*layout.scaled))
+            out = out + obs[..., cols] @ kernel[rows]
+        if layout.indexed:
+            cols, offsets, sizes = (np.asarray(x) for x in zip(*layout.indexed))
+            value = obs[..., cols]  # [..., I]
+            rows = offsets + jnp.clip(value.astype(jnp.int32), 0, sizes - 1)
+            picked = jnp.where((value >= 0)[..., None], kernel[rows], 0.0)  # [..., I, features]
+            out = out + jnp.sum(picked, axis=-2)
+        return out
+
+
+class PreEncoder(nn.Module):
+    """``x = ReLU(W_pre o + b_pre)``: ``[..., N, obs_dim] -> [..., N, units]``.
+
+    With ``layout`` the observation is compact (``[..., N, layout.width]``)
+    and ``W_pre`` is read through :class:`IndexedDense`: the same function of
+    the same parameters as the one-hot layout, fewer operations."""
+
+    units: int
+    layout: ObsLayout | None = None
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        if self.layout is None:
+            return nn.relu(dense(self.units, "dense")(obs))
+        return nn.relu(IndexedDense(self.units, self.layout, name="dense")(obs))
 
 
 class LSTMCell(nn.Module):
@@ -100,9 +191,11 @@ class RecurrentCore(nn.Module):
 
     encoder_units: int
     lstm_units: int
+    #: a compact observation's layout (:class:`ObsLayout`), or None for the one-hot layout
+    obs_layout: ObsLayout | None = None
 
     def setup(self) -> None:
-        self.encoder = PreEncoder(self.encoder_units)
+        self.encoder = PreEncoder(self.encoder_units, self.obs_layout)
         self.lstm = LSTMCell(self.lstm_units)
 
     def encode(self, obs: jax.Array) -> jax.Array:

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 import flax.linen as nn
 import jax
 
-from sarnet_jax.models._interface import build_model, check_positive_ints
+from sarnet_jax.models._interface import build_model, check_obs_layout, check_positive_ints
 from sarnet_jax.models.base import Model, ModelOutput
-from sarnet_jax.models.layers import LSTMCarry, RecurrentCore, policy_heads
+from sarnet_jax.models.layers import LSTMCarry, ObsLayout, RecurrentCore, policy_heads
 
 
 @dataclass(frozen=True)
@@ -26,9 +26,13 @@ class RMADDPGConfig:
     """Pre-encoder width (Dense + ReLU on the observation)."""
     lstm_units: int = 128
     """LSTM hidden/cell width (``--gru-units`` in the original)."""
+    obs_layout: ObsLayout | None = None
+    """A compact observation's layout (set by the trainers from the environment's
+    ``compact_layout()``); None: the observation is the one-hot/dense layout itself."""
 
     def __post_init__(self) -> None:
         check_positive_ints(self, "encoder_units", "lstm_units")
+        check_obs_layout(self)
 
 
 class RMADDPGCell(nn.Module):
@@ -41,7 +45,7 @@ class RMADDPGCell(nn.Module):
     def __call__(
         self, carry: LSTMCarry, obs: jax.Array, alive: jax.Array, train: bool, gate_action: jax.Array | None
     ) -> tuple[LSTMCarry, ModelOutput]:
-        core = RecurrentCore(self.config.encoder_units, self.config.lstm_units, name="core")
+        core = RecurrentCore(self.config.encoder_units, self.config.lstm_units, self.config.obs_layout, name="core")
         h, c = core.step(core.encode(obs), carry.h, carry.c)
         logits, value = policy_heads(h, self.action_dim)
         return LSTMCarry(h=h, c=c), ModelOutput(logits=logits, value=value)

@@ -41,10 +41,12 @@ from sarnet_jax.models._interface import (
     build_model,
     check_choice,
     check_keep_prob,
+    check_obs_layout,
     check_positive_ints,
 )
 from sarnet_jax.models.base import Model, ModelOutput
 from sarnet_jax.models.layers import (
+    ObsLayout,
     RecurrentCore,
     dense,
     glorot,
@@ -86,8 +88,12 @@ class SARNetConfig:
     original). The memory update is multiplicative in ``m^{t−1}`` (``m ⊙ v``), so once its gain
     exceeds one the memory grows geometrically along an episode; under PPO that produced value
     losses up to 8e27 and a NaN (``experiments.configs.fast_ppo_config``)."""
+    obs_layout: ObsLayout | None = None
+    """A compact observation's layout (set by the trainers from the environment's
+    ``compact_layout()``); None: the observation is the one-hot/dense layout itself."""
 
     def __post_init__(self) -> None:
+        check_obs_layout(self)
         check_positive_ints(self, "encoder_units", "lstm_units", "query_units", "value_units", "action_units")
         check_keep_prob(self, "memory_keep", "read_keep")
         check_choice(self, "attention", ("lin", "dot"))
@@ -195,7 +201,7 @@ class SARNetCell(nn.Module):
         self, carry: SARNetCarry, obs: jax.Array, alive: jax.Array, train: bool, gate_action: jax.Array | None
     ) -> tuple[SARNetCarry, ModelOutput]:
         cfg = self.config
-        core = RecurrentCore(cfg.encoder_units, cfg.lstm_units, name="core")
+        core = RecurrentCore(cfg.encoder_units, cfg.lstm_units, cfg.obs_layout, name="core")
         h, c = core.step(core.encode(obs), carry.h, carry.c)
         q, k, v = ThoughtProjections(cfg.query_units, cfg.value_units, name="thought")(h)
         attention = QuestionUnit(cfg.query_units, cfg.attention, name="question")(

@@ -22,10 +22,11 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from sarnet_jax.models._interface import attention_scale, build_model, check_positive_ints
+from sarnet_jax.models._interface import attention_scale, build_model, check_obs_layout, check_positive_ints
 from sarnet_jax.models.base import Model, ModelOutput
 from sarnet_jax.models.layers import (
     LSTMCarry,
+    ObsLayout,
     RecurrentCore,
     dense,
     masked_softmax,
@@ -52,9 +53,13 @@ class TarMACConfig:
     """Message value width."""
     rounds: int = 1
     """Communication rounds per environment step (the LSTM steps once per round)."""
+    obs_layout: ObsLayout | None = None
+    """A compact observation's layout (set by the trainers from the environment's
+    ``compact_layout()``); None: the observation is the one-hot/dense layout itself."""
 
     def __post_init__(self) -> None:
         check_positive_ints(self, "encoder_units", "lstm_units", "key_units", "value_units", "rounds")
+        check_obs_layout(self)
 
 
 class TarMACMessage(nn.Module):
@@ -83,7 +88,7 @@ class TarMACCell(nn.Module):
         self, carry: LSTMCarry, obs: jax.Array, alive: jax.Array, train: bool, gate_action: jax.Array | None
     ) -> tuple[LSTMCarry, ModelOutput]:
         cfg = self.config
-        core = RecurrentCore(cfg.encoder_units, cfg.lstm_units, name="core")
+        core = RecurrentCore(cfg.encoder_units, cfg.lstm_units, cfg.obs_layout, name="core")
         message = TarMACMessage(cfg.key_units, cfg.value_units, name="message")
         mask = pair_mask(alive, include_self=True)
         h, c, attention = message_lstm_step(

@@ -201,13 +201,6 @@ def make_env_checked(env: str, env_kwargs: Mapping[str, Any], *, owner: str) -> 
         made = envs.make(env, **dict(env_kwargs))
     except (TypeError, ValueError) as err:
         raise ConfigError(f"{owner}.env_kwargs={dict(env_kwargs)} rejected by {env!r}: {err}") from err
-    if getattr(made[0], "compact_obs", False):
-        # the models' first layer is a dense layer over IC3Net's one-hot layout;
-        # it would read cell labels as magnitudes
-        raise ConfigError(
-            f"{owner}.env_kwargs: compact_obs=True is an environment-side layout the models do not read; "
-            f"train on the one-hot layout (compact_obs=False), or expand it with env.expand_observation"
-        )
     return made
 
 

@@ -73,11 +73,15 @@ def _build(config: Any) -> Resolved:
     env, env_params = envs.make(config.env, **dict(config.env_kwargs))
     teams = tuple(env.teams)
     specs = {t: team_model(config, t) for t in teams}
+    # a compact observation (the junction's compact_obs=True) reaches the models
+    # with its layout, so their first layer reads it as the one-hot one
+    layout = env.compact_layout() if hasattr(env, "compact_layout") else None
+    extra = {} if layout is None else {"obs_layout": layout}
     return Resolved(
         env=env,
         env_params=env_params,
         teams=teams,
-        models={t: models.make(s.name, **dict(s.kwargs)) for t, s in specs.items()},
+        models={t: models.make(s.name, **{**dict(s.kwargs), **extra}) for t, s in specs.items()},
         team_sizes={t: int(env.num_agents(t)) for t in teams},
         obs_dims={t: int(env.observation_space(t).shape[0]) for t in teams},
         action_spaces={t: env.action_space(t) for t in teams},

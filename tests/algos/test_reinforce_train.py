@@ -121,6 +121,23 @@ def test_vmap_over_seeds_matches_single_runs():
     assert not np.allclose(stacked["loss/total"][0], stacked["loss/total"][1])
 
 
+def test_compact_observations_train_the_onehot_run():
+    """``compact_obs=True`` reaches the model with its layout: the same
+    parameters, the same sampled trajectory and losses as the one-hot run."""
+    cfg = TINY.replace(num_envs=4, eval_envs=4, num_epochs=3)  # the vmap test's program (compiled once)
+    compact = cfg.replace(env_kwargs={**cfg.env_kwargs, "compact_obs": True})
+    one_hot, packed = runs.compiled(cfg), runs.compiled(compact)
+    assert packed.trainer.context.model.config.obs_layout is not None
+    a, b = one_hot.init(jax.random.key(7)), packed.init(jax.random.key(7))
+    jax.tree.map(np.testing.assert_array_equal, a.train.params, b.train.params)
+    for _ in range(cfg.num_segments):
+        a, want = one_hot.train_segment(a)
+        b, got = packed.train_segment(b)
+        for name in ("loss/total", "train/reward", "eval/success", "grad_norm"):
+            np.testing.assert_allclose(got[name], want[name], rtol=2e-4, atol=1e-5)
+    jax.tree.map(lambda x, y: np.testing.assert_allclose(x, y, rtol=1e-3, atol=1e-5), a.train.params, b.train.params)
+
+
 @pytest.mark.slow
 def test_commnet_beats_always_gas():
     """Learning: ~1000 updates of 1280 env steps; greedy evaluation on 4000

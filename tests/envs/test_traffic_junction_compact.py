@@ -18,7 +18,7 @@ import pytest
 import envs
 from envs.traffic_junction import make_traffic_junction
 from envs.traffic_junction.env import stable_argsort
-from sarnet_jax.training.config import ConfigError, make_env_checked
+from sarnet_jax.training.config import make_env_checked
 
 STEPS = 90  # more than one easy and medium episode (20 / 40 steps): crosses auto-resets
 
@@ -106,11 +106,9 @@ def test_compact_obs_must_be_a_bool_and_presets_take_it():
     assert (env.obs_dim, env.onehot_dim) == (4, 149)
 
 
-def test_training_configs_refuse_the_compact_layout_the_models_cannot_read():
-    with pytest.raises(ConfigError, match="compact_obs=True is an environment-side layout"):
-        make_env_checked("tj6", {"compact_obs": True}, owner="ReinforceConfig")
-    env, _ = make_env_checked("tj6", {}, owner="ReinforceConfig")
-    assert not env.compact_obs
+def test_training_configs_take_the_compact_layout():
+    env, _ = make_env_checked("tj6", {"compact_obs": True}, owner="ReinforceConfig")
+    assert env.compact_obs and env.compact_layout()["onehot_dim"] == env.onehot_dim
 
 
 def test_stable_argsort_is_argsorts_stable_permutation_ties_included():
