@@ -47,3 +47,18 @@ def test_ppo_shards_bench_times_every_variant_side_by_side(tmp_path):
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["config"]["quick"] and saved["rows"][1]["env_shards"] == 2
     assert "| 2 |" in (tmp_path / "README.md").read_text()
+
+
+def test_model_flops_counts_the_first_layer_and_the_gradient(tmp_path):
+    from experiments import model_flops
+
+    one_hot = model_flops.step_flops("rmaddpg", {"encoder_units": 8, "lstm_units": 8}, "tj6", 4)
+    compact = model_flops.step_flops("rmaddpg", {"encoder_units": 8, "lstm_units": 8}, "tj6", 4, compact=True)
+    # RMADDPG at widths 8 on tj6 (6 slots, 17 one-hot entries): the first layer's 17 x 8 and the
+    # LSTM's 16 x 32 multiply-adds per slot are at least this much of the forward count
+    assert one_hot["forward"] >= 6 * 2 * (17 * 8 + 16 * 32)
+    assert 2 * one_hot["forward"] < one_hot["train"] < 4 * one_hot["forward"]
+    assert compact["forward"] < one_hot["forward"]  # a gather instead of the one-hot matmul
+    out = model_flops.main(["--envs", "tj6", "--num-envs", "2", "--only", "CommNet 64", "--out", str(tmp_path / "mf")])
+    assert [r["model"] for r in out["rows"]] == ["CommNet 64"]
+    assert "bound (env steps/s)" in (tmp_path / "mf.md").read_text()
