@@ -85,6 +85,14 @@ class MultiAgentEnv(Generic[StateT, ParamsT]):
         ``alive`` input (dead agents neither send nor receive)."""
         return {t: jnp.ones((self.num_agents(t),), bool) for t in self.teams}
 
+    def compact_layout(self) -> dict | None:
+        """How a compact observation stands for a one-hot one, as the fields
+        of ``sarnet_jax.models.layers.ObsLayout``, or None when the
+        observation is read as it is (every environment but the traffic
+        junction with ``compact_obs=True``, which overrides this). The
+        trainers hand it to the team models' first layer."""
+        return None
+
     # ------------------------------------------------------------- raw dynamics
     def reset_env(self, key: jax.Array, params: ParamsT) -> tuple[Obs, StateT]:
         raise NotImplementedError

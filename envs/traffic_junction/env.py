@@ -481,7 +481,8 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
     def compact_layout(self) -> dict[str, Any] | None:
         """How the compact layout stands for the one-hot one, as plain data
         (the fields of ``sarnet_jax.models.layers.ObsLayout``), or None when
-        this env emits the one-hot layout.
+        this env emits the one-hot layout (overrides
+        :meth:`MultiAgentEnv.compact_layout`).
 
         Columns ``0, 1`` (last action, route) scale one-hot entries ``0, 1``;
         window cell ``k``'s label (column ``2 + k``) selects one of the

@@ -140,8 +140,11 @@ class IndexedDense(nn.Module):
         if layout.indexed:
             cols, offsets, sizes = (np.asarray(x) for x in zip(*layout.indexed))
             value = obs[..., cols]  # [..., I]
-            rows = offsets + jnp.clip(value.astype(jnp.int32), 0, sizes - 1)
-            picked = jnp.where((value >= 0)[..., None], kernel[rows], 0.0)  # [..., I, features]
+            index = value.astype(jnp.int32)
+            # as in expand: a negative (dead) or out-of-range index selects no row
+            valid = (index >= 0) & (index < sizes)
+            rows = offsets + jnp.clip(index, 0, sizes - 1)
+            picked = jnp.where(valid[..., None], kernel[rows], 0.0)  # [..., I, features]
             out = out + jnp.sum(picked, axis=-2)
         return out
 

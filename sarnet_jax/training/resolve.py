@@ -75,7 +75,7 @@ def _build(config: Any) -> Resolved:
     specs = {t: team_model(config, t) for t in teams}
     # a compact observation (the junction's compact_obs=True) reaches the models
     # with its layout, so their first layer reads it as the one-hot one
-    layout = env.compact_layout() if hasattr(env, "compact_layout") else None
+    layout = env.compact_layout()
     extra = {} if layout is None else {"obs_layout": layout}
     return Resolved(
         env=env,

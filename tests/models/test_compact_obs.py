@@ -64,6 +64,10 @@ def test_indexed_dense_is_the_dense_layer_over_the_expanded_observation():
     np.testing.assert_allclose(got, want, rtol=1e-5)
     jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5), got_grad, want_grad)
     np.testing.assert_allclose(layer.apply(params, obs), twin.apply(params, LAYOUT.expand(obs)), rtol=1e-5, atol=1e-6)
+    # an index past its block's size selects nothing, in the layer as in expand
+    past = obs.at[..., 2].set(3.0)
+    np.testing.assert_array_equal(LAYOUT.expand(past), LAYOUT.expand(obs.at[..., 2].set(-1.0)))
+    np.testing.assert_allclose(layer.apply(params, past), twin.apply(params, LAYOUT.expand(past)), rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.parametrize(
