@@ -176,10 +176,10 @@ class MultiAgentEnv(Generic[StateT, ParamsT]):
         return a.astype(space.dtype)
 
     def sample_actions(self, key: jax.Array) -> Actions:
-        """Uniform random actions for every team, ``[n_team, *action_shape]``."""
+        """Uniform random actions for every team, ``[n_team, *action_shape]``.
+
+        One draw per team covers all its agents (``space.sample`` with a batch
+        shape): under ``vmap`` over environments a key per agent costs more
+        than a traffic-junction step itself (``experiments/bench_tj.py``)."""
         keys = jax.random.split(key, len(self.teams))
-        out = {}
-        for k, team in zip(keys, self.teams):
-            space = self.action_space(team)
-            out[team] = jax.vmap(space.sample)(jax.random.split(k, self.num_agents(team)))
-        return out
+        return {team: self.action_space(team).sample(k, (self.num_agents(team),)) for k, team in zip(keys, self.teams)}

@@ -21,10 +21,12 @@ class Box:
     shape: tuple[int, ...]
     dtype: jnp.dtype = jnp.float32
 
-    def sample(self, key: jax.Array) -> jax.Array:
+    def sample(self, key: jax.Array, batch_shape: tuple[int, ...] = ()) -> jax.Array:
+        """Uniform draws of shape ``[*batch_shape, *shape]`` (infinite bounds
+        clipped to ±1), one random call for the whole batch."""
         low = jnp.maximum(self.low, -1.0) if np.isinf(self.low) else self.low
         high = jnp.minimum(self.high, 1.0) if np.isinf(self.high) else self.high
-        return jax.random.uniform(key, self.shape, self.dtype, low, high)
+        return jax.random.uniform(key, (*batch_shape, *self.shape), self.dtype, low, high)
 
     def contains(self, x: jax.Array) -> jax.Array:
         x = jnp.asarray(x)
@@ -40,8 +42,10 @@ class Discrete:
     shape: tuple[int, ...] = ()
     dtype: jnp.dtype = jnp.int32
 
-    def sample(self, key: jax.Array) -> jax.Array:
-        return jax.random.randint(key, self.shape, 0, self.n, self.dtype)
+    def sample(self, key: jax.Array, batch_shape: tuple[int, ...] = ()) -> jax.Array:
+        """Uniform integers of shape ``[*batch_shape, *shape]``, one random
+        call for the whole batch."""
+        return jax.random.randint(key, (*batch_shape, *self.shape), 0, self.n, self.dtype)
 
     def contains(self, x: jax.Array) -> jax.Array:
         x = jnp.asarray(x)
