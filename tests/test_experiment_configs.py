@@ -18,9 +18,10 @@ EXPECTED_CELLS = {
     "attention": 1,
     "fast": 20,
     "ppo": 10,
-    "tj_fast": 10,
+    "tj_fast": 12,
 }
-# table2: 10 predator-prey cells, 15 junction cells and IC3Net's learned-gate row for each junction size
+# table2: 10 predator-prey cells, 15 junction cells and IC3Net's learned-gate row for each junction size;
+# tj_fast: two junctions × 5 models, and IC3Net's learned-gate row for each
 
 
 @pytest.mark.parametrize("table", configs.TABLES)
@@ -86,7 +87,8 @@ def test_ppo_cells_are_the_quickstart_preset_next_to_table1():
 def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     cells = {c.name: c for c in configs.cells("tj_fast")}
     table2 = {c.name: c for c in configs.cells("table2")}
-    assert sorted(cells) == sorted(f"{e}/{m}" for e in ("easy", "tj6") for m in configs.MODELS)
+    rows = [*configs.MODELS, "ic3net-learned-gate"]
+    assert sorted(cells) == sorted(f"{e}/{m}" for e in ("easy", "tj6") for m in rows)
     assert all(cells[f"tj6/{m}"].paper == table2[f"tj6/{m}"].paper for m in configs.MODELS)
     assert all(v is None for v in cells["easy/commnet"].paper.values())  # no paper number for IC3Net's easy junction
     c = cells["easy/sarnet"].config
@@ -94,6 +96,11 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     assert dict(c.env_kwargs) == {**configs.EASY_JUNCTION, **configs.FAST_TJ_CURRICULUM}
     assert c.num_epochs == 225 and configs.env_steps_of(c) == configs.DEFAULT_BUDGETS["tj_fast"]
     assert cells["tj6/ic3net"].config.model.kwargs == {"gate": "always"}
+    learned = cells["tj6/ic3net-learned-gate"].config
+    assert learned.model.kwargs == {"gate": "learned", "gate_mode": "sample"} and learned.update == "mc_control"
+    assert learned.replace(model=c.model).env_kwargs == cells["tj6/ic3net"].config.env_kwargs
+    with pytest.raises(ValueError, match="only ic3net has a gate"):
+        configs.fast_tj_config("tj6", {}, "sarnet", budget=10**7, gate="learned")
     with pytest.raises(ValueError, match="fewer than the curriculum's 100"):
         configs.fast_tj_config("tj6", {}, "sarnet", budget=1_000_000)
     quick = configs.cells("tj_fast", quick=True, models=("commnet",))

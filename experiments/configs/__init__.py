@@ -497,6 +497,18 @@ def cells(
                     paper_budget,
                     TJ_FAST_NOTE + ("; IC3Net's gate forced on" if m == "ic3net" else ""),
                 )
+                if m == "ic3net":
+                    add(
+                        f"{cell}/ic3net-learned-gate",
+                        f"{label} IC3Net (learned gate, MC control)",
+                        "reinforce",
+                        fast_tj_config(env_name, kwargs, m, budget=budget, quick=quick, gate="learned"),
+                        TJ_EVAL,
+                        TJ_COLUMNS,
+                        paper_budget,
+                        TJ_FAST_NOTE + "; IC3Net's gate a second action with its own values (not how the "
+                        "paper's numbers were made)",
+                    )
     else:  # attention
         add(
             "cn6/sarnet",
@@ -538,7 +550,13 @@ FAST_TJ = dict(
 
 
 def fast_tj_config(
-    env: str, env_kwargs: Mapping[str, Any], model: str = "commnet", *, budget: int, quick: bool = False
+    env: str,
+    env_kwargs: Mapping[str, Any],
+    model: str = "commnet",
+    *,
+    budget: int,
+    quick: bool = False,
+    gate: str = "always",
 ) -> Config:
     """The fast traffic-junction preset: Monte-Carlo control with Q(λ) targets.
 
@@ -565,11 +583,19 @@ def fast_tj_config(
       the protocol evaluates at the curriculum's final rate (0.29).
 
     ``budget``: environment steps (whole epochs of 10 updates × 400
-    environments × the episode length)."""
+    environments × the episode length). ``gate`` (IC3Net only): ``"always"``
+    forces communication on (IC3Net's junction runs, how the paper's numbers
+    were made); ``"learned"`` makes the gate a second action whose values are
+    regressed on the same targets (``act_mc_control``)."""
     from sarnet_jax.algos.reinforce import sarnet_preset
     from sarnet_jax.algos.td3 import TeamModel
 
-    spec = TeamModel(model, {"gate": "always"} if model == "ic3net" else {})
+    if gate not in ("always", "learned"):
+        raise ValueError(f"fast_tj_config: gate must be 'always' or 'learned', got {gate!r}")
+    if gate == "learned" and model != "ic3net":
+        raise ValueError(f"fast_tj_config: only ic3net has a gate, got gate='learned' for {model!r}")
+    gate_kwargs = {"gate": "always"} if gate == "always" else {"gate": "learned", "gate_mode": "sample"}
+    spec = TeamModel(model, gate_kwargs if model == "ic3net" else {})
     kwargs = {**dict(env_kwargs), **FAST_TJ_CURRICULUM}
     if quick:
         kwargs.update(curr_start=0, curr_end=2)

@@ -108,7 +108,9 @@ def build_model(
         per-agent scalar (leaf ``[*batch, N]``), otherwise ``[*batch, N, width]``.
       rng_streams: linen rng names the cell draws from when ``train=True``
         (each gets an independent subkey of ``key``).
-      accepts_gate_action: whether ``apply(..., gate_action=...)`` is meaningful.
+      accepts_gate_action: whether ``apply(..., gate_action=...)`` is meaningful
+        (a learned, sampled gate; the carry then has a ``gate`` field, which
+        the model's ``set_gate`` replaces).
       explore_streams: the subset of ``rng_streams`` that is exploration noise
         of the acting policy (IC3Net's gate), drawn by ``apply(..., explore=True)``
         even when ``train=False`` (no dropout).
@@ -236,7 +238,25 @@ def build_model(
             {"params": params}, carry, obs.astype(jnp.float32), alive.astype(bool), train, gate_action, rngs=rngs
         )
 
-    return Model(name=name, init=init, initial_carry=initial_carry, apply=apply, config=config)
+    def set_gate(carry: Any, gate: jax.Array) -> Any:
+        """``carry`` with the gate the next step applies replaced by ``gate: [..., N]``
+        (0/1): as if this step had decided ``gate`` (``apply(..., gate_action=gate)``
+        gives the same carry)."""
+        if not isinstance(carry, carry_cls):
+            raise TypeError(f"{name}.set_gate: carry must be a {carry_cls.__name__}, got {type(carry).__name__}")
+        gate = jnp.asarray(gate)
+        if gate.shape != carry.gate.shape:
+            raise ValueError(f"{name}.set_gate: gate must have the carry's shape {carry.gate.shape}, got {gate.shape}")
+        return carry.replace(gate=gate.astype(carry.gate.dtype))
+
+    return Model(
+        name=name,
+        init=init,
+        initial_carry=initial_carry,
+        apply=apply,
+        config=config,
+        set_gate=set_gate if accepts_gate_action else None,
+    )
 
 
 def attention_scale(dim: int) -> float:

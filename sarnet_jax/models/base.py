@@ -15,7 +15,11 @@ trainer:
   with ``train=False`` draws only the policy's exploration noise (IC3Net's
   gate) from ``key``, without dropout. A learned, sampled IC3Net gate
   also accepts ``apply(..., gate_action=g)`` (``[..., N]``) to replay recorded
-  gate decisions; every other model rejects it.
+  gate decisions; every other model rejects it. Such a model also has
+  ``set_gate(carry, g) -> carry``: the carry with the gate that the next step
+  applies replaced by ``g``, for a trainer that decides the gate outside the
+  model from ``ModelOutput.gate_logits`` (Monte-Carlo control's behaviour
+  policy on the gate's action values); ``set_gate`` is None for every other model.
 """
 
 from __future__ import annotations
@@ -60,3 +64,5 @@ class Model:
     initial_carry: Callable[..., Any]
     apply: Callable[..., tuple[Any, ModelOutput]]
     config: Any = None
+    #: ``(carry, gate [..., N]) -> carry`` for a learned, sampled gate (see the module docstring), else None
+    set_gate: Callable[[Any, jax.Array], Any] | None = None

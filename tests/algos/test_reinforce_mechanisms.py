@@ -272,10 +272,59 @@ def test_mc_control_temperature_anneal():
     assert float(coefficients(const, HParams.from_config(const), 100).q_temperature) == pytest.approx(0.3)
 
 
-def test_mc_control_rejects_a_learned_gate():
+def test_mc_control_decides_and_regresses_a_learned_gate():
+    import functools
+
+    import jax
+
+    from sarnet_jax.algos.reinforce import make_trainer
+    from sarnet_jax.algos.reinforce.losses import value_regression
+    from sarnet_jax.algos.reinforce.rollout import act_mc_control, behaviour_logits, rollout_episodes
+    from sarnet_jax.algos.reinforce.train import records_loss
     from sarnet_jax.algos.td3 import TeamModel
 
-    with pytest.raises(ConfigError, match="Monte-Carlo control has no action value for ic3net's learned gate"):
-        sarnet_preset(model=TeamModel("ic3net", {"gate": "learned", "gate_mode": "sample"}), update="mc_control")
+    gated = TeamModel("ic3net", {"gate": "learned", "gate_mode": "sample", "encoder_units": 8, "lstm_units": 8})
+    cfg = sarnet_preset(
+        model=gated, num_envs=3, updates_per_epoch=2, num_epochs=1, eval_envs=0, update="mc_control", explore_eps=0.2
+    )
+    trainer = make_trainer(cfg)
+    ctx = trainer.context
+    assert ctx.model.set_gate is not None
+    runner = trainer.init(jax.random.key(1))
+    params, hp = runner.train.params, HParams.from_config(cfg)
+    act = functools.partial(act_mc_control, ctx, jnp.float32(0.5), jnp.float32(0.2))
+    # one state in 4,000 environments: the gate follows the ε-soft Boltzmann policy on the gate values
+    e = 4000
+    carry = ctx.model.initial_carry((e,), ctx.num_agents)
+    obs = jnp.zeros((e, ctx.num_agents, ctx.obs_dim)).at[..., 0].set(1.0)
+    alive = jnp.ones((e, ctx.num_agents), bool)
+    new_carry, out = jax.jit(act)(params, carry, obs, alive, jax.random.key(3))
+    _, model_out = ctx.model.apply(params, carry, obs, alive, None, False)
+    q_gate = np.asarray(model_out.gate_logits)
+    want = np.exp(np.asarray(behaviour_logits(jnp.asarray(q_gate[0, 0]), jnp.float32(0.5), jnp.float32(0.2))))
+    gate = np.asarray(out.gate)
+    assert abs(gate.mean() - want[1]) < 4 * np.sqrt(want[1] * (1 - want[1]) / gate.size)
+    # the carry holds the decided gate (as a replayed gate_action would), and gate_value is Q_g(s, g)
+    np.testing.assert_array_equal(np.asarray(new_carry.gate), gate)
+    replayed, _ = ctx.model.apply(params, carry, obs, alive, jax.random.key(9), True, gate_action=out.gate)
+    np.testing.assert_array_equal(np.asarray(replayed.gate), gate)
+    np.testing.assert_allclose(
+        np.asarray(out.gate_value), np.take_along_axis(q_gate, gate.astype(int)[..., None], -1)[..., 0], rtol=1e-6
+    )
+    # the loss regresses both heads on one target
+    records = rollout_episodes(ctx, act, params, ctx.env_params, jax.random.key(2), 3, 1)
+    assert records.gate_value.shape == records.value.shape
+    terms, returns, mask = records_loss(cfg, records, hp, ctx.episode_len)
+    norm = float(np.maximum(np.asarray(mask).sum(), 1.0)) if cfg.normalizer == "alive" else float(mask.size)
+    both = value_regression(records.value, returns, mask) + value_regression(records.gate_value, returns, mask)
+    assert float(terms.value_loss) == pytest.approx(float(both) / norm, rel=1e-5)
+    runner, metrics = jax.jit(trainer.train_segment)(runner)
+    assert np.isfinite(float(metrics["loss/value"])) and 0.0 <= float(metrics["comm_rate"]) <= 1.0
+    # the gate head learns: its parameters move
+    moved = jax.tree.map(lambda a, b: float(jnp.max(jnp.abs(a - b))), runner.train.params["gate"], params["gate"])
+    assert max(jax.tree.leaves(moved)) > 0.0
+
+
+def test_mc_control_config_checks():
     with pytest.raises(ConfigError, match=r"ReinforceConfig\.explore_eps must be in"):
         sarnet_preset(update="mc_control", explore_eps=1.5)

@@ -312,3 +312,23 @@ def test_scan_unroll_equals_stepwise_calls(harness):
         np.testing.assert_allclose(outs.memory[t], out.memory, atol=1e-5)
     for x, y in zip(jax.tree.leaves(carry_scan), jax.tree.leaves(carry)):
         np.testing.assert_allclose(x, y, atol=1e-5)
+
+
+def test_set_gate_only_for_a_sampled_learned_gate_and_it_equals_a_replayed_gate():
+    for name, kw in [("sarnet", {}), ("commnet", {}), ("ic3net", {"gate": "always"}), ("ic3net", {})]:
+        assert make(name, **kw).set_gate is None, (name, kw)  # ic3net's default gate is gumbel (TD3)
+    model = make("ic3net", gate="learned", gate_mode="sample", encoder_units=8, lstm_units=8)
+    params = model.init(jax.random.key(0), 3, 2, 4)
+    carry = model.initial_carry((5,), 4)
+    obs = jax.random.normal(jax.random.key(1), (5, 4, 3))
+    alive = jnp.ones((5, 4), bool)
+    gate = (jax.random.uniform(jax.random.key(2), (5, 4)) < 0.5).astype(jnp.float32)
+    replayed, _ = model.apply(params, carry, obs, alive, jax.random.key(3), True, gate_action=gate)
+    sampled, _ = model.apply(params, carry, obs, alive, jax.random.key(3), True)
+    set_ = model.set_gate(sampled, gate)
+    for a, b in zip(jax.tree.leaves(set_), jax.tree.leaves(replayed)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    with pytest.raises(ValueError, match=r"set_gate: gate must have the carry's shape \(5, 4\)"):
+        model.set_gate(sampled, gate[:, :2])
+    with pytest.raises(TypeError, match="set_gate: carry must be a IC3NetCarry"):
+        model.set_gate(make("commnet").initial_carry((5,), 4), gate)

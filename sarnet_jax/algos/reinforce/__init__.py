@@ -71,7 +71,12 @@ greedy policy the evaluation runs instead of the exploring one, whose random
 brakes cause rear-end crashes, and carry less noise than whole-episode returns
 (measured: the easy junction learns about twice as fast,
 ``experiments/results/tj_diagnosis/``). ``q_temperature`` can be annealed to
-``q_temperature_final`` over ``q_temperature_anneal_updates``.
+``q_temperature_final`` over ``q_temperature_anneal_updates``. IC3Net's
+learned gate is a second action head under Monte-Carlo control: its logits are
+the gate's values ``Q_g(s, ·)``, the gate is drawn from the same ε-soft
+Boltzmann policy and written into the carry (``model.set_gate``), and
+``Q_g(s, g)`` is regressed on the same target as ``Q(s, a)`` (the factored
+heads share the state's λ-return).
 
 Switchable pieces against the collapse, each tested by itself (all off in the
 presets): ``normalize_advantages`` (per batch over trained entries),

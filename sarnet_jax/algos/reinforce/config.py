@@ -295,15 +295,11 @@ class ReinforceConfig(Config):
         spec = self.model
         model = make_model_checked(spec, where=f"{own}.model")
         cfg = model.config
-        if self.update == "mc_control" and getattr(cfg, "gate", None) == "learned":
-            raise ConfigError(
-                f"{own}.model: Monte-Carlo control has no action value for {spec.name}'s learned gate; use "
-                "TeamModel('ic3net', {'gate': 'always'}) (IC3Net's traffic-junction setting) or another update"
-            )
         if getattr(cfg, "gate", None) == "learned" and getattr(cfg, "gate_mode", None) != "sample":
             raise ConfigError(
                 f"{own}.model: a learned {spec.name} gate must use gate_mode='sample' under {self.update} "
-                f"(its log-probability joins the policy loss), got gate_mode={cfg.gate_mode!r}"
+                "(a gate decided as an action: its log-probability joins the policy loss, or Monte-Carlo "
+                f"control regresses its values), got gate_mode={cfg.gate_mode!r}"
             )
 
     # ------------------------------------------------------------- derived

@@ -123,6 +123,13 @@ def _trained_entries(
     return mask, emask, normalized_advantages(adv, mask, axis_name=axis_name) if normalize else adv
 
 
+def value_regression(value: jax.Array, targets: jax.Array, mask: jax.Array) -> jax.Array:
+    """``Σ mask·(value − targets)²`` over ``[T, B, N]``: a value head's squared
+    error on the trained entries (the baseline's; under Monte-Carlo control the
+    action values' and IC3Net's gate values')."""
+    return jnp.sum(mask * jnp.square(value - targets))
+
+
 def reinforce_loss(
     log_prob: jax.Array,
     value: jax.Array,
@@ -163,7 +170,7 @@ def reinforce_loss(
         mask, entropy_mask, returns - jax.lax.stop_gradient(value), normalize_advantages
     )
     policy = jnp.sum(mask * (-adv * log_prob))
-    value_l = jnp.sum(mask * jnp.square(value - returns))
+    value_l = value_regression(value, returns, mask)
     ent = jnp.sum(emask * entropy)
     loss = (policy_coeff * policy + value_coeff * value_l - entropy_coeff * ent) / normalizer
     count = jnp.maximum(jnp.sum(mask), 1.0)

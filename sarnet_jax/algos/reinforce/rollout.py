@@ -38,6 +38,9 @@ class Act:
     - ``bootstrap``: Monte-Carlo control with bootstrapped targets
       (``q_bootstrap``): the constant value of the state, ``max_a Q(s, a)`` or
       ``E_{a~behaviour} Q(s, a)``, that the λ-returns bootstrap from; else None.
+    - ``gate_value``: Monte-Carlo control with IC3Net's learned gate: the gate
+      head's action value ``Q_g(s, g)`` of the gate decided (differentiable),
+      regressed on the same target as ``value``; else None.
     """
 
     action: jax.Array
@@ -46,6 +49,7 @@ class Act:
     entropy: jax.Array
     gate: jax.Array | None = None
     bootstrap: jax.Array | None = None
+    gate_value: jax.Array | None = None
 
 
 #: ``act(params, carry, obs, alive, key) -> (carry, Act)``
@@ -132,20 +136,37 @@ def act_mc_control(
     return — a regression whose gradient does not shrink with the action's
     probability, unlike a policy gradient's. Log-probability and entropy are
     the behaviour policy's (diagnostics; the policy term is off); the
-    bootstrap is :func:`state_value` under the config's ``q_bootstrap``."""
+    bootstrap is :func:`state_value` under the config's ``q_bootstrap``.
+
+    IC3Net's learned gate (``model.set_gate`` not None) is a second action
+    with its own values: ``gate_logits`` are ``Q_g(s, ·)`` (index 1 = talk at
+    the next step), the gate is drawn from the same ε-soft Boltzmann policy
+    on them (key ``fold_in(action key, 1)``) and put into the carry in place
+    of the model's own sample, and ``Q_g(s, g)`` is returned as
+    ``gate_value``: the two heads share the state's target (one λ-return
+    bootstrapped from the action head), as the branches of a factored
+    action-value network do. Evaluation takes argmax of both heads."""
     key_model, key_action = jax.random.split(key)
     carry, out = ctx.model.apply(params, carry, obs, alive, key_model, True)
     logits = behaviour_logits(out.logits, temperature, eps)
     action = jax.random.categorical(key_action, logits, axis=-1).astype(jnp.int32)
     q_taken = jnp.take_along_axis(out.logits, action[..., None], axis=-1)[..., 0]
     log_prob, entropy = _head_terms(logits, action)
+    gate, gate_value = out.gate, None
+    if ctx.model.set_gate is not None:
+        gate_behaviour = behaviour_logits(out.gate_logits, temperature, eps)
+        choice = jax.random.categorical(jax.random.fold_in(key_action, 1), gate_behaviour, axis=-1)
+        gate_value = jnp.take_along_axis(out.gate_logits, choice[..., None], axis=-1)[..., 0]
+        gate = choice.astype(jnp.float32)
+        carry = ctx.model.set_gate(carry, gate)
     return carry, Act(
         action=action,
         log_prob=jax.lax.stop_gradient(log_prob),
         value=q_taken,
         entropy=jax.lax.stop_gradient(entropy),
-        gate=out.gate,
+        gate=gate,
         bootstrap=state_value(out.logits, logits, ctx.config.q_bootstrap),
+        gate_value=gate_value,
     )
 
 
@@ -206,6 +227,7 @@ def rollout_step(
         action=action,
         gate=out.gate,
         bootstrap=out.bootstrap,
+        gate_value=out.gate_value,
         reward=rewards[ctx.team],
         alive=alive,
         next_alive=info["alive"] if "alive" in ctx.info_keys else jnp.ones_like(alive),

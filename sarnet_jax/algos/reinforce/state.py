@@ -110,6 +110,8 @@ class StepRecord:
     carry: Any = None
     #: Monte-Carlo control with ``q_bootstrap``: ``[E, N]`` the state's value (:class:`Act`), else None
     bootstrap: jax.Array | None = None
+    #: Monte-Carlo control with IC3Net's learned gate: ``[E, N]`` ``Q_g(s, g)`` of the gate decided, else None
+    gate_value: jax.Array | None = None
 
 
 # ------------------------------------------------------------ static context

@@ -45,7 +45,14 @@ import jax.numpy as jnp
 import optax
 
 from sarnet_jax.algos.reinforce.config import ReinforceConfig
-from sarnet_jax.algos.reinforce.losses import LossTerms, discounted_returns, gae_advantages, reinforce_loss, total
+from sarnet_jax.algos.reinforce.losses import (
+    LossTerms,
+    discounted_returns,
+    gae_advantages,
+    reinforce_loss,
+    total,
+    value_regression,
+)
 from sarnet_jax.algos.reinforce.rollout import act_mc_control, act_policy, episode_mask, episode_stats, rollout_episodes
 from sarnet_jax.algos.reinforce.schedules import (
     Coefficients,
@@ -146,6 +153,10 @@ def records_loss(
         entropy_mask=entropy_mask,
         normalize_advantages=config.normalize_advantages,
     )
+    if records.gate_value is not None:
+        # Monte-Carlo control's second head: IC3Net's gate values regressed on the same targets
+        gate_l = value_regression(records.gate_value, returns, mask) / normalizer
+        terms = terms.replace(loss=terms.loss + hparams.value_coeff * gate_l, value_loss=terms.value_loss + gate_l)
     return terms, returns, mask
 
 
