@@ -618,6 +618,32 @@ def fast_tj_config(
     return base.replace(num_epochs=epochs, epochs_per_segment=_segment_epochs(epochs, 45))
 
 
+#: a junction small enough for a learning test: the easy one at 5×5 (``dim=4``), 2 car slots, 10 steps
+SMALL_JUNCTION = {"difficulty": "easy", "num_cars": 2, "dim": 4, "max_steps": 10}
+#: epochs of :func:`small_tj_config` (1.28M env steps)
+SMALL_TJ_EPOCHS = 100
+
+
+def small_tj_config(model: str = "commnet", gate: str = "always") -> Config:
+    """:func:`fast_tj_config` on :data:`SMALL_JUNCTION`, sized for a test: the
+    preset's mechanics unchanged, the sizes (width 32, 128 environments) and the
+    schedules scaled down (100 epochs of 10 updates; the curriculum 0.1 → 0.3
+    over epochs 10 → 50; ε 0.1 → 0.02 over the first half, as the preset's 1000
+    of 2250 updates). About 35 s for CommNet alone on 2 cores."""
+    from sarnet_jax.algos.td3 import TeamModel
+
+    base = fast_tj_config("traffic_junction", SMALL_JUNCTION, model, budget=10**9, gate=gate)
+    return base.replace(
+        env_kwargs={**base.env_kwargs, "curr_start": SMALL_TJ_EPOCHS // 10, "curr_end": SMALL_TJ_EPOCHS // 2},
+        model=TeamModel(model, {**base.model.kwargs, "encoder_units": 32, "lstm_units": 32}),
+        num_envs=128,
+        eval_envs=256,
+        num_epochs=SMALL_TJ_EPOCHS,
+        epochs_per_segment=SMALL_TJ_EPOCHS // 10,
+        explore_anneal_updates=SMALL_TJ_EPOCHS * 5,
+    )
+
+
 def _prey_model() -> Any:
     from sarnet_jax.algos.td3 import TeamModel
 

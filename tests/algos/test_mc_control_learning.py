@@ -22,26 +22,13 @@ import time
 import jax
 import pytest
 
-from experiments.configs import fast_tj_config
+from experiments.configs import small_tj_config
 from sarnet_jax import runs
-from sarnet_jax.algos.td3.config import TeamModel
-
-SMALL_JUNCTION = {"difficulty": "easy", "num_cars": 2, "dim": 4, "max_steps": 10}
-EPOCHS = 100
 
 
 def small_preset():
-    """:func:`fast_tj_config` on :data:`SMALL_JUNCTION`, sized for a test."""
-    base = fast_tj_config("traffic_junction", SMALL_JUNCTION, "commnet", budget=10**9)
-    return base.replace(
-        env_kwargs={**base.env_kwargs, "curr_start": EPOCHS // 10, "curr_end": EPOCHS // 2},
-        model=TeamModel("commnet", {"encoder_units": 32, "lstm_units": 32}),
-        num_envs=128,
-        eval_envs=256,
-        num_epochs=EPOCHS,
-        epochs_per_segment=EPOCHS // 10,
-        explore_anneal_updates=EPOCHS * 5,  # ε 0.1 -> 0.02 over the first half, as the preset's 1000 of 2250
-    )
+    """:func:`small_tj_config` with CommNet."""
+    return small_tj_config("commnet")
 
 
 @pytest.mark.slow

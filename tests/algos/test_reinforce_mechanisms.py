@@ -279,8 +279,8 @@ def test_mc_control_decides_and_regresses_a_learned_gate():
 
     from sarnet_jax.algos.reinforce import make_trainer
     from sarnet_jax.algos.reinforce.losses import value_regression
-    from sarnet_jax.algos.reinforce.rollout import act_mc_control, behaviour_logits, rollout_episodes
-    from sarnet_jax.algos.reinforce.train import records_loss
+    from sarnet_jax.algos.reinforce.rollout import act_mc_control, behaviour_logits, episode_mask, rollout_episodes
+    from sarnet_jax.algos.reinforce.train import records_loss, value_targets
     from sarnet_jax.algos.td3 import TeamModel
 
     gated = TeamModel("ic3net", {"gate": "learned", "gate_mode": "sample", "encoder_units": 8, "lstm_units": 8})
@@ -311,13 +311,20 @@ def test_mc_control_decides_and_regresses_a_learned_gate():
     np.testing.assert_allclose(
         np.asarray(out.gate_value), np.take_along_axis(q_gate, gate.astype(int)[..., None], -1)[..., 0], rtol=1e-6
     )
-    # the loss regresses both heads on one target
+    # the loss regresses the gate head on the team's targets (gate_target="team"), or on the action's
     records = rollout_episodes(ctx, act, params, ctx.env_params, jax.random.key(2), 3, 1)
     assert records.gate_value.shape == records.value.shape
+    assert cfg.gate_target == "team" and float(hp.mean_ratio) == 0.0  # individual returns for the actions
     terms, returns, mask = records_loss(cfg, records, hp, ctx.episode_len)
+    em = episode_mask(ctx.episode_len, 1, 3)
+    team = value_targets(records, em, mask, hp.replace(mean_ratio=jnp.float32(1.0)))
+    assert not np.allclose(np.asarray(team), np.asarray(returns))
     norm = float(np.maximum(np.asarray(mask).sum(), 1.0)) if cfg.normalizer == "alive" else float(mask.size)
-    both = value_regression(records.value, returns, mask) + value_regression(records.gate_value, returns, mask)
+    both = value_regression(records.value, returns, mask) + value_regression(records.gate_value, team, mask)
     assert float(terms.value_loss) == pytest.approx(float(both) / norm, rel=1e-5)
+    own, _, _ = records_loss(cfg.replace(gate_target="own"), records, hp, ctx.episode_len)
+    both = value_regression(records.value, returns, mask) + value_regression(records.gate_value, returns, mask)
+    assert float(own.value_loss) == pytest.approx(float(both) / norm, rel=1e-5)
     runner, metrics = jax.jit(trainer.train_segment)(runner)
     assert np.isfinite(float(metrics["loss/value"])) and 0.0 <= float(metrics["comm_rate"]) <= 1.0
     # the gate head learns: its parameters move
@@ -326,5 +333,7 @@ def test_mc_control_decides_and_regresses_a_learned_gate():
 
 
 def test_mc_control_config_checks():
+    with pytest.raises(ConfigError, match=r"ReinforceConfig\.gate_target"):
+        sarnet_preset(update="mc_control", gate_target="mine")
     with pytest.raises(ConfigError, match=r"ReinforceConfig\.explore_eps must be in"):
         sarnet_preset(update="mc_control", explore_eps=1.5)

@@ -42,6 +42,8 @@ NORMALIZERS = ("steps", "alive")
 OPTIMIZERS = ("rmsprop", "adam")
 #: the update rule: REINFORCE through the rollout, or PPO over stored rollouts
 UPDATES = ("reinforce", "ppo", "mc_control")
+#: what IC3Net's gate values regress on under Monte-Carlo control (``ReinforceConfig.gate_target``)
+GATE_TARGETS = ("team", "own")
 #: Monte-Carlo control's regression targets (``ReinforceConfig.q_bootstrap``)
 Q_BOOTSTRAPS = ("none", "max", "expected")
 #: the traffic junction's per-step ``info`` keys the trainer reads when present;
@@ -130,6 +132,12 @@ class ReinforceConfig(Config):
     #: Monte-Carlo control: anneal the temperature linearly to ``q_temperature_final``
     #: over this many updates (0: a constant ``q_temperature``)
     q_temperature_anneal_updates: int = 0
+    #: Monte-Carlo control with IC3Net's learned gate: the target its values
+    #: ``Q_g(s, g)`` regress on. ``"team"``: the team-mean λ-return (the
+    #: cooperative stream, ``mean_ratio`` 1), since a car's gate changes what the
+    #: *other* cars hear and so its own return hardly depends on it; ``"own"``:
+    #: the action's target (``mean_ratio`` of the config)
+    gate_target: str = "team"
     #: Monte-Carlo control's regression targets: ``"none"``, the Monte-Carlo
     #: returns; ``"max"``, λ-returns bootstrapped from ``max_a Q`` (Peng's
     #: Q(λ)); ``"expected"``, from the behaviour policy's ``E_a Q`` (expected
@@ -248,6 +256,7 @@ class ReinforceConfig(Config):
         check_positive(self.q_temperature, "q_temperature", owner=own)
         check_positive(self.q_temperature_final, "q_temperature_final", owner=own)
         check_choice(self.q_bootstrap, "q_bootstrap", Q_BOOTSTRAPS, owner=own)
+        check_choice(self.gate_target, "gate_target", GATE_TARGETS, owner=own)
         if self.q_bootstrap != "none" and self.update != "mc_control":
             raise ConfigError(
                 f"{own}.q_bootstrap={self.q_bootstrap!r} needs update='mc_control' "

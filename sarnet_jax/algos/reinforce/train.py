@@ -109,6 +109,21 @@ def lambda_returns(
     )
 
 
+def value_targets(records: StepRecord, em: jax.Array, mask: jax.Array, hparams: HParams) -> jax.Array:
+    """``[K·T, E, N]`` what the value head regresses on: the discounted returns
+    (REINFORCE's, Monte-Carlo control without a bootstrap) or, with the
+    recorded state values of Monte-Carlo control (``records.bootstrap``),
+    their λ-returns (λ = ``gae_lambda``), each slot's own value bootstrapping
+    both return streams where it is trained; the streams mix by
+    ``hparams.mean_ratio``."""
+    if records.bootstrap is None:
+        return discounted_returns(
+            hparams.reward_scale * records.reward, em, records.completed, hparams.gamma, hparams.mean_ratio
+        )
+    _, returns = lambda_returns(records, records.bootstrap, em, mask, hparams)
+    return returns
+
+
 def records_loss(
     config: ReinforceConfig,
     records: StepRecord,
@@ -130,15 +145,7 @@ def records_loss(
     steps, num_envs = records.reward.shape[:2]
     em = episode_mask(episode_len, steps // episode_len, num_envs)
     mask, entropy_mask = loss_masks(config, records)
-    if records.bootstrap is None:
-        returns = discounted_returns(
-            hparams.reward_scale * records.reward, em, records.completed, hparams.gamma, hparams.mean_ratio
-        )
-    else:
-        # Monte-Carlo control with bootstrapped targets: the λ-returns of the
-        # state values the rollout recorded (λ = gae_lambda), each slot's own
-        # value bootstrapping both return streams where it is trained
-        _, returns = lambda_returns(records, records.bootstrap, em, mask, hparams)
+    returns = value_targets(records, em, mask, hparams)
     normalizer = loss_normalizer(config, mask, steps * num_envs)
     terms = reinforce_loss(
         records.log_prob,
@@ -154,8 +161,12 @@ def records_loss(
         normalize_advantages=config.normalize_advantages,
     )
     if records.gate_value is not None:
-        # Monte-Carlo control's second head: IC3Net's gate values regressed on the same targets
-        gate_l = value_regression(records.gate_value, returns, mask) / normalizer
+        # Monte-Carlo control's second head: IC3Net's gate values, regressed on the team's
+        # targets (gate_target="team") or on the action's
+        gate_returns = returns
+        if config.gate_target == "team":
+            gate_returns = value_targets(records, em, mask, hparams.replace(mean_ratio=jnp.float32(1.0)))
+        gate_l = value_regression(records.gate_value, gate_returns, mask) / normalizer
         terms = terms.replace(loss=terms.loss + hparams.value_coeff * gate_l, value_loss=terms.value_loss + gate_l)
     return terms, returns, mask
 
