@@ -62,3 +62,33 @@ def test_model_flops_counts_the_first_layer_and_the_gradient(tmp_path):
     out = model_flops.main(["--envs", "tj6", "--num-envs", "2", "--only", "CommNet 64", "--out", str(tmp_path / "mf")])
     assert [r["model"] for r in out["rows"]] == ["CommNet 64"]
     assert "bound (env steps/s)" in (tmp_path / "mf.md").read_text()
+
+
+def test_tj_gate_probe_rows_and_report(tmp_path, monkeypatch):
+    from experiments import configs, tj_gate_probe
+
+    # every row builds the small junction's preset with its gate and gate target
+    for name, (model, gate, target) in tj_gate_probe.ROWS.items():
+        cfg = configs.small_tj_config(model, gate=gate).replace(gate_target=target)
+        assert cfg.update == "mc_control" and cfg.num_envs == 128, name
+        assert cfg.model.kwargs.get("gate", "always" if model == "ic3net" else None) == (
+            gate if model == "ic3net" else None
+        )
+    with pytest.raises(SystemExit):
+        tj_gate_probe.main(["--rows", "ic3net-mystery", "--out", str(tmp_path)])
+
+    def fake_row(name, seeds):  # the report's plumbing, without the training
+        model, gate, target = tj_gate_probe.ROWS[name]
+        curve = [{"env_steps": 1.0, "comm_rate": 0.5}] if model == "ic3net" else [{"env_steps": 1.0}]
+        runs = [{"seed": s, "success": 0.9, "always_gas": 0.8, "curve": curve, "wall_s": 1.0} for s in range(seeds)]
+        return {"row": name, "model": model, "gate": gate, "gate_target": target, "seeds": runs}
+
+    monkeypatch.setattr(tj_gate_probe, "run_row", fake_row)
+    (tmp_path / "README.md").write_text("old\n<!-- notes below are written by hand -->\nmy notes\n")
+    out = tj_gate_probe.main(["--seeds", "2", "--rows", "commnet,ic3net-learned-own", "--out", str(tmp_path)])
+    assert [r["row"] for r in out["rows"]] == ["commnet", "ic3net-learned-own"]
+    text = (tmp_path / "README.md").read_text()
+    assert "| ic3net-learned-own | learned | own | 0.900 / 0.900 | 0.800 | 0.50 / 0.50 |" in text
+    assert "| commnet | always | – | 0.900 / 0.900 | 0.800 | – / – |" in text
+    assert text.endswith("my notes\n") and "old" not in text
+    assert json.loads((tmp_path / "results.json").read_text())["rows"][0]["seeds"][1]["seed"] == 1
