@@ -55,11 +55,25 @@ def parser(table: str) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="smoke mode: tiny sizes, SARNet only unless --models, 2 seeds")
     p.add_argument("--paper-scale", action="store_true", help="the paper's sizes and budget (days on a CPU)")
     p.add_argument("--models", default=None, help=f"comma-separated subset of {','.join(configs.MODELS)}")
-    p.add_argument("--cells", default=None, help="only cells whose name contains one of these comma-separated strings")
+    p.add_argument(
+        "--cells",
+        default=None,
+        help="only these cells: comma-separated cell names, or strings a cell's name contains",
+    )
     p.add_argument("--out", type=Path, default=None, help="output directory")
     p.add_argument("--truncated", action="store_true", help="also report the publication-time int()-truncated sums")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     return p
+
+
+def select_cells(table_cells: Sequence[configs.Cell], wanted: Sequence[str]) -> list[configs.Cell]:
+    """The cells ``--cells`` names: a string that is a cell's whole name selects
+    that cell alone (``tj6/ic3net``, not also ``tj6/ic3net-learned-gate``); any
+    other string selects every cell whose name contains it (``cn6``, ``/sarnet``)."""
+    names = {c.name for c in table_cells}
+    exact = [w for w in wanted if w in names]
+    partial = [w for w in wanted if w not in names]
+    return [c for c in table_cells if c.name in exact or any(w in c.name for w in partial)]
 
 
 def run_table(table: str, argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -76,8 +90,7 @@ def run_table(table: str, argv: Sequence[str] | None = None) -> dict[str, Any]:
     except ValueError as err:
         raise SystemExit(str(err)) from err
     if args.cells:
-        wanted = args.cells.split(",")
-        table_cells = [c for c in table_cells if any(w in c.name for w in wanted)]
+        table_cells = select_cells(table_cells, args.cells.split(","))
         if not table_cells:
             raise SystemExit(f"--cells {args.cells!r} matches no cell of {table}")
     out = args.out or (Path("runs") / "quick" / table if args.quick else RESULTS / table)

@@ -348,3 +348,15 @@ def runs_algo(config):
     from sarnet_jax import runs
 
     return runs.algo_of(config).name
+
+
+def test_cells_option_selects_a_whole_name_alone_and_substrings_broadly():
+    from experiments.tables import select_cells
+
+    cells = configs.cells("tj_fast")
+    names = lambda wanted: [c.name for c in select_cells(cells, wanted)]
+    assert names(["tj6/ic3net"]) == ["tj6/ic3net"]
+    assert names(["tj6/ic3net-learned-gate"]) == ["tj6/ic3net-learned-gate"]
+    assert names(["ic3net"]) == ["easy/ic3net", "easy/ic3net-learned-gate", "tj6/ic3net", "tj6/ic3net-learned-gate"]
+    assert names(["tj6/ic3net", "easy/sar"]) == ["easy/sarnet", "tj6/ic3net"]
+    assert names(["nothing"]) == []
