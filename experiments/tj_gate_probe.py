@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import time
 from datetime import datetime, timezone
@@ -34,7 +33,7 @@ from pathlib import Path
 import jax
 
 from experiments.configs import small_tj_config
-from sarnet_jax import runs
+from sarnet_jax import rundir, runs
 
 ROWS = {
     "commnet": ("commnet", "always", "team"),
@@ -117,10 +116,9 @@ def main(argv: list[str] | None = None) -> dict:
     if unknown or a.seeds < 1:
         ap.error(f"unknown rows {unknown} (choose from {list(ROWS)}) or --seeds < 1")
     start = time.perf_counter()
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
     result = {
         "command": "python -m experiments.tj_gate_probe " + " ".join(argv if argv is not None else sys.argv[1:]),
-        "commit": commit or "unknown",
+        "commit": rundir.git_commit() or "unknown",
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "rows": [run_row(r, a.seeds) for r in rows],
     }
@@ -131,8 +129,9 @@ def main(argv: list[str] | None = None) -> dict:
     readme = out / "README.md"
     notes = ""
     marker = "<!-- notes below are written by hand -->"
-    if readme.exists() and marker in readme.read_text():
-        notes = readme.read_text().split(marker, 1)[1]
+    old = readme.read_text() if readme.exists() else ""
+    if marker in old:
+        notes = old.split(marker, 1)[1]
     readme.write_text(to_markdown(result) + "\n" + marker + notes)
     return result
 

@@ -218,6 +218,20 @@ def td3_config(
     )
 
 
+def _on_policy_model(model: str, gate: str, where: str) -> Any:
+    """The team model of an on-policy preset: IC3Net's gate ``"always"`` (forced
+    on) or ``"learned"`` (a sampled gate action); other models ignore ``gate``.
+    ``where`` names the preset in the error for another ``gate``."""
+    from sarnet_jax.algos.td3 import TeamModel
+
+    if gate not in ("always", "learned"):
+        raise ValueError(f"{where}: gate must be 'always' or 'learned', got {gate!r}")
+    kwargs = {}
+    if model == "ic3net":
+        kwargs = {"gate": "always"} if gate == "always" else {"gate": "learned", "gate_mode": "sample"}
+    return TeamModel(model, kwargs)
+
+
 def reinforce_config(
     env: str, model: str, *, budget: int, quick: bool = False, paper_scale: bool = False, gate: str = "always"
 ) -> Config:
@@ -226,14 +240,8 @@ def reinforce_config(
     IC3Net's ``comm_action_one`` for the traffic junction, as the paper's
     numbers were made) or ``"learned"`` (a sampled gate action)."""
     from sarnet_jax.algos.reinforce import sarnet_preset
-    from sarnet_jax.algos.td3 import TeamModel
 
-    if gate not in ("always", "learned"):
-        raise ValueError(f"reinforce_config: gate must be 'always' or 'learned', got {gate!r}")
-    kwargs = {}
-    if model == "ic3net":
-        kwargs = {"gate": "always"} if gate == "always" else {"gate": "learned", "gate_mode": "sample"}
-    spec = TeamModel(model, kwargs)
+    spec = _on_policy_model(model, gate, "reinforce_config")
     if quick:
         return sarnet_preset(env=env, model=spec, num_envs=4, updates_per_epoch=2, num_epochs=2, eval_envs=4)
     base = sarnet_preset(env=env, model=spec)
@@ -588,14 +596,10 @@ def fast_tj_config(
     were made); ``"learned"`` makes the gate a second action whose values are
     regressed on the same targets (``act_mc_control``)."""
     from sarnet_jax.algos.reinforce import sarnet_preset
-    from sarnet_jax.algos.td3 import TeamModel
 
-    if gate not in ("always", "learned"):
-        raise ValueError(f"fast_tj_config: gate must be 'always' or 'learned', got {gate!r}")
+    spec = _on_policy_model(model, gate, "fast_tj_config")
     if gate == "learned" and model != "ic3net":
         raise ValueError(f"fast_tj_config: only ic3net has a gate, got gate='learned' for {model!r}")
-    gate_kwargs = {"gate": "always"} if gate == "always" else {"gate": "learned", "gate_mode": "sample"}
-    spec = TeamModel(model, gate_kwargs if model == "ic3net" else {})
     kwargs = {**dict(env_kwargs), **FAST_TJ_CURRICULUM}
     if quick:
         kwargs.update(curr_start=0, curr_end=2)
