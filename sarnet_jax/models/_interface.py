@@ -54,6 +54,11 @@ def check_keep_prob(config: Any, *names: str) -> None:
         check_float(getattr(config, name), name, low=0.0, high=1.0, low_inclusive=False, owner=type(config).__name__)
 
 
+def dropout_streams(*keeps: float) -> tuple[str, ...]:
+    """``("dropout",)`` when any keep probability is below 1 (the cell draws dropout masks), else ``()``."""
+    return ("dropout",) if any(k < 1.0 for k in keeps) else ()
+
+
 def check_choice(config: Any, name: str, choices: tuple[str, ...]) -> None:
     """Raise :class:`~sarnet_jax.validation.ConfigError` unless the named field is one of ``choices``."""
     validate_choice(getattr(config, name), name, choices, owner=type(config).__name__)

@@ -40,7 +40,14 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from sarnet_jax.models._interface import build_model, check_choice, check_obs_layout, check_positive_ints
+from sarnet_jax.models._interface import (
+    build_model,
+    check_choice,
+    check_keep_prob,
+    check_obs_layout,
+    check_positive_ints,
+    dropout_streams,
+)
 from sarnet_jax.models.base import Model, ModelOutput
 from sarnet_jax.models.layers import (
     LSTMCarry,
@@ -62,12 +69,16 @@ class CommNetConfig:
     """Pre-encoder width (also the width ``C`` projects messages to)."""
     lstm_units: int = 128
     """LSTM width (messages are ``lstm_units`` wide)."""
+    message_keep: float = 1.0
+    """Dropout keep probability on each received message, train only (1: none, as
+    the original; a deviation otherwise, the counterpart of SARNet's ``read_keep``)."""
     obs_layout: ObsLayout | None = None
     """A compact observation's layout (set by the trainers from the environment's
     ``compact_layout()``); None: the observation is the one-hot/dense layout itself."""
 
     def __post_init__(self) -> None:
         check_positive_ints(self, "encoder_units", "lstm_units")
+        check_keep_prob(self, "message_keep")
         check_obs_layout(self)
 
 
@@ -85,12 +96,16 @@ class IC3NetConfig:
     """How a learned gate is drawn: ``"gumbel"`` (straight-through, for TD3) or ``"sample"`` (REINFORCE)."""
     gate_temperature: float = 1.0
     """Gumbel-softmax temperature (``gate_mode="gumbel"`` only)."""
+    message_keep: float = 1.0
+    """Dropout keep probability on each received message, train only (1: none, as
+    the original; a deviation otherwise, the counterpart of SARNet's ``read_keep``)."""
     obs_layout: ObsLayout | None = None
     """A compact observation's layout (set by the trainers from the environment's
     ``compact_layout()``); None: the observation is the one-hot/dense layout itself."""
 
     def __post_init__(self) -> None:
         check_positive_ints(self, "encoder_units", "lstm_units")
+        check_keep_prob(self, "message_keep")
         check_obs_layout(self)
         check_choice(self, "gate", ("learned", "always"))
         check_choice(self, "gate_mode", ("gumbel", "sample"))
@@ -130,6 +145,7 @@ class _GatedCommNetCell(nn.Module):
     action_dim: int
     gate_config: IC3NetConfig | None
     obs_layout: ObsLayout | None = None
+    message_keep: float = 1.0
 
     @nn.compact
     def __call__(
@@ -156,6 +172,8 @@ class _GatedCommNetCell(nn.Module):
             carry.h,
             carry.c,
             rounds=1,
+            message_keep=self.message_keep,
+            train=train,
         )
         logits, value = policy_heads(h, self.action_dim)
         if self.gate_config is None:
@@ -200,9 +218,12 @@ def make_commnet(**config) -> Model:
     return build_model(
         "commnet",
         cfg,
-        lambda action_dim: _GatedCommNetCell(cfg.encoder_units, cfg.lstm_units, action_dim, None, cfg.obs_layout),
+        lambda action_dim: _GatedCommNetCell(
+            cfg.encoder_units, cfg.lstm_units, action_dim, None, cfg.obs_layout, cfg.message_keep
+        ),
         LSTMCarry,
         {"h": cfg.lstm_units, "c": cfg.lstm_units},
+        rng_streams=dropout_streams(cfg.message_keep),
     )
 
 
@@ -213,10 +234,12 @@ def make_ic3net(**config) -> Model:
     return build_model(
         "ic3net",
         cfg,
-        lambda action_dim: _GatedCommNetCell(cfg.encoder_units, cfg.lstm_units, action_dim, cfg, cfg.obs_layout),
+        lambda action_dim: _GatedCommNetCell(
+            cfg.encoder_units, cfg.lstm_units, action_dim, cfg, cfg.obs_layout, cfg.message_keep
+        ),
         IC3NetCarry,
         {"h": cfg.lstm_units, "c": cfg.lstm_units, "gate": None},
-        rng_streams=("gate",) if learned else (),
+        rng_streams=(("gate",) if learned else ()) + dropout_streams(cfg.message_keep),
         accepts_gate_action=learned and cfg.gate_mode == "sample",
         explore_streams=("gate",) if learned else (),
     )

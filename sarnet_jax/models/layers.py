@@ -247,6 +247,8 @@ def message_lstm_step(
     h: jax.Array,
     c: jax.Array,
     rounds: int,
+    message_keep: float = 1.0,
+    train: bool = False,
 ) -> tuple[jax.Array, jax.Array, jax.Array | None]:
     """The IC3Net-lineage recurrence shared by TarMAC, CommNet and IC3Net.
 
@@ -257,10 +259,19 @@ def message_lstm_step(
 
     ``message_fn(h) -> (message [..., N, d], attention [..., N, N] | None)``;
     ``project`` is the learned map ``C`` from ``d`` to the encoder width.
-    Returns the final ``(h, c)`` and the last round's attention.
+    ``message_keep < 1`` with ``train=True``: inverted dropout on each received
+    message before ``C`` (linen stream ``"dropout"``, a fresh mask per round),
+    the counterpart of SARNet's dropout on its read vector; a deviation from
+    the baselines' originals, which have none. Returns the final ``(h, c)``
+    and the last round's attention.
     """
     attention = None
+    drop = (
+        nn.Dropout(1.0 - message_keep, deterministic=not train, name="message_dropout") if message_keep < 1.0 else None
+    )
     for _ in range(rounds):
         message, attention = message_fn(h)
+        if drop is not None:
+            message = drop(message)
         h, c = core.step(x + project(message), h, c)
     return h, c, attention

@@ -43,6 +43,7 @@ from sarnet_jax.models._interface import (
     check_keep_prob,
     check_obs_layout,
     check_positive_ints,
+    dropout_streams,
 )
 from sarnet_jax.models.base import Model, ModelOutput
 from sarnet_jax.models.layers import (
@@ -225,12 +226,11 @@ class SARNetCell(nn.Module):
 def make_sarnet(**config) -> Model:
     """Build SARNet; keyword arguments are :class:`SARNetConfig` fields."""
     cfg = SARNetConfig(**config)
-    needs_dropout = cfg.memory_keep < 1.0 or cfg.read_keep < 1.0
     return build_model(
         "sarnet",
         cfg,
         lambda action_dim: SARNetCell(cfg, action_dim),
         SARNetCarry,
         {"h": cfg.lstm_units, "c": cfg.lstm_units, "memory": cfg.value_units},
-        rng_streams=("dropout",) if needs_dropout else (),
+        rng_streams=dropout_streams(cfg.memory_keep, cfg.read_keep),
     )

@@ -22,7 +22,14 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from sarnet_jax.models._interface import attention_scale, build_model, check_obs_layout, check_positive_ints
+from sarnet_jax.models._interface import (
+    attention_scale,
+    build_model,
+    check_keep_prob,
+    check_obs_layout,
+    check_positive_ints,
+    dropout_streams,
+)
 from sarnet_jax.models.base import Model, ModelOutput
 from sarnet_jax.models.layers import (
     LSTMCarry,
@@ -53,12 +60,16 @@ class TarMACConfig:
     """Message value width."""
     rounds: int = 1
     """Communication rounds per environment step (the LSTM steps once per round)."""
+    message_keep: float = 1.0
+    """Dropout keep probability on each received message, train only (1: none, as
+    the original; a deviation otherwise, the counterpart of SARNet's ``read_keep``)."""
     obs_layout: ObsLayout | None = None
     """A compact observation's layout (set by the trainers from the environment's
     ``compact_layout()``); None: the observation is the one-hot/dense layout itself."""
 
     def __post_init__(self) -> None:
         check_positive_ints(self, "encoder_units", "lstm_units", "key_units", "value_units", "rounds")
+        check_keep_prob(self, "message_keep")
         check_obs_layout(self)
 
 
@@ -99,6 +110,8 @@ class TarMACCell(nn.Module):
             carry.h,
             carry.c,
             cfg.rounds,
+            message_keep=cfg.message_keep,
+            train=train,
         )
         logits, value = policy_heads(h, self.action_dim)
         return LSTMCarry(h=h, c=c), ModelOutput(logits=logits, value=value, attention=attention)
@@ -113,4 +126,5 @@ def make_tarmac(**config) -> Model:
         lambda action_dim: TarMACCell(cfg, action_dim),
         LSTMCarry,
         {"h": cfg.lstm_units, "c": cfg.lstm_units},
+        rng_streams=dropout_streams(cfg.message_keep),
     )
