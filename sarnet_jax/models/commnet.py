@@ -69,6 +69,10 @@ class CommNetConfig:
     """Pre-encoder width (also the width ``C`` projects messages to)."""
     lstm_units: int = 128
     """LSTM width (messages are ``lstm_units`` wide)."""
+    rounds: int = 1
+    """Communication passes per environment step (IC3Net's ``comm_passes``, default
+    1): the LSTM steps once per pass, each with its own ``C_k``; from the second
+    pass on the messages carry this step's observations."""
     message_keep: float = 1.0
     """Dropout keep probability on each received message, train only (1: none, as
     the original; a deviation otherwise, the counterpart of SARNet's ``read_keep``)."""
@@ -77,7 +81,7 @@ class CommNetConfig:
     ``compact_layout()``); None: the observation is the one-hot/dense layout itself."""
 
     def __post_init__(self) -> None:
-        check_positive_ints(self, "encoder_units", "lstm_units")
+        check_positive_ints(self, "encoder_units", "lstm_units", "rounds")
         check_keep_prob(self, "message_keep")
         check_obs_layout(self)
 
@@ -90,6 +94,10 @@ class IC3NetConfig:
     """Pre-encoder width."""
     lstm_units: int = 128
     """LSTM width."""
+    rounds: int = 1
+    """Communication passes per environment step (IC3Net's ``comm_passes``, default
+    1): the LSTM steps once per pass, each with its own ``C_k``; from the second
+    pass on the messages carry this step's observations."""
     gate: str = "learned"
     """``"learned"``: a gate head decides per agent and step; ``"always"``: gate fixed to 1."""
     gate_mode: str = "gumbel"
@@ -104,7 +112,7 @@ class IC3NetConfig:
     ``compact_layout()``); None: the observation is the one-hot/dense layout itself."""
 
     def __post_init__(self) -> None:
-        check_positive_ints(self, "encoder_units", "lstm_units")
+        check_positive_ints(self, "encoder_units", "lstm_units", "rounds")
         check_keep_prob(self, "message_keep")
         check_obs_layout(self)
         check_choice(self, "gate", ("learned", "always"))
@@ -146,6 +154,7 @@ class _GatedCommNetCell(nn.Module):
     gate_config: IC3NetConfig | None
     obs_layout: ObsLayout | None = None
     message_keep: float = 1.0
+    rounds: int = 1
 
     @nn.compact
     def __call__(
@@ -167,11 +176,12 @@ class _GatedCommNetCell(nn.Module):
         h, c, _ = message_lstm_step(
             core,
             lambda h: (commnet_message(h, alive, applied_gate), None),
-            dense(self.encoder_units, "message_proj"),
+            # round 0's C keeps the one-pass name, so one pass has one-pass parameters
+            [dense(self.encoder_units, "message_proj" + (f"_{r}" if r else "")) for r in range(self.rounds)],
             core.encode(obs),
             carry.h,
             carry.c,
-            rounds=1,
+            rounds=self.rounds,
             message_keep=self.message_keep,
             train=train,
         )
@@ -219,7 +229,7 @@ def make_commnet(**config) -> Model:
         "commnet",
         cfg,
         lambda action_dim: _GatedCommNetCell(
-            cfg.encoder_units, cfg.lstm_units, action_dim, None, cfg.obs_layout, cfg.message_keep
+            cfg.encoder_units, cfg.lstm_units, action_dim, None, cfg.obs_layout, cfg.message_keep, cfg.rounds
         ),
         LSTMCarry,
         {"h": cfg.lstm_units, "c": cfg.lstm_units},
@@ -235,7 +245,7 @@ def make_ic3net(**config) -> Model:
         "ic3net",
         cfg,
         lambda action_dim: _GatedCommNetCell(
-            cfg.encoder_units, cfg.lstm_units, action_dim, cfg, cfg.obs_layout, cfg.message_keep
+            cfg.encoder_units, cfg.lstm_units, action_dim, cfg, cfg.obs_layout, cfg.message_keep, cfg.rounds
         ),
         IC3NetCarry,
         {"h": cfg.lstm_units, "c": cfg.lstm_units, "gate": None},

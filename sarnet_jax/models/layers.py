@@ -9,8 +9,8 @@ forget-gate pre-activation.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable
 
 import flax.linen as nn
 import jax
@@ -242,7 +242,7 @@ def mean_of_senders(values: jax.Array, send: jax.Array, mask: jax.Array, count: 
 def message_lstm_step(
     core: RecurrentCore,
     message_fn: Callable[[jax.Array], tuple[jax.Array, jax.Array | None]],
-    project: nn.Module,
+    project: nn.Module | Sequence[nn.Module],
     x: jax.Array,
     h: jax.Array,
     c: jax.Array,
@@ -258,7 +258,9 @@ def message_lstm_step(
     ``rounds > 1`` the LSTM is stepped once per round with the same encoding.
 
     ``message_fn(h) -> (message [..., N, d], attention [..., N, N] | None)``;
-    ``project`` is the learned map ``C`` from ``d`` to the encoder width.
+    ``project`` is the learned map ``C`` from ``d`` to the encoder width: one
+    module shared by every round (TarMAC), or a sequence of ``rounds``, one per
+    round (IC3Net's ``C_k`` per communication pass).
     ``message_keep < 1`` with ``train=True``: inverted dropout on each received
     message before ``C`` (linen stream ``"dropout"``, a fresh mask per round),
     the counterpart of SARNet's dropout on its read vector; a deviation from
@@ -269,9 +271,12 @@ def message_lstm_step(
     drop = (
         nn.Dropout(1.0 - message_keep, deterministic=not train, name="message_dropout") if message_keep < 1.0 else None
     )
-    for _ in range(rounds):
+    projections = list(project) if isinstance(project, Sequence) else [project] * rounds
+    if len(projections) != rounds:
+        raise ValueError(f"message_lstm_step: {len(projections)} projections for {rounds} rounds")
+    for proj in projections:
         message, attention = message_fn(h)
         if drop is not None:
             message = drop(message)
-        h, c = core.step(x + project(message), h, c)
+        h, c = core.step(x + proj(message), h, c)
     return h, c, attention

@@ -65,12 +65,14 @@ def numpy_message_lstm_step(p, kind, h, c, obs, alive, gate, rounds):
     """One step of TarMAC (``kind="tarmac"``) or CommNet/IC3Net (``"commnet"``, gates ``[N]``)."""
     x = np.maximum(_linear(p["core"]["encoder"]["dense"], obs), 0.0)
     attention = None
-    for _ in range(rounds):
+    for r in range(rounds):
         if kind == "tarmac":
             message, attention = _tarmac_message(p["message"], h, alive)
         else:
             message = _commnet_message(h, alive, gate)
-        h, c = _lstm(p["core"]["lstm"]["gates"], x + _linear(p["message_proj"], message), h, c)
+        # CommNet/IC3Net: one C per pass (C_k); TarMAC: one C shared by the rounds
+        proj = p.get(f"message_proj_{r}", p["message_proj"]) if r else p["message_proj"]
+        h, c = _lstm(p["core"]["lstm"]["gates"], x + _linear(proj, message), h, c)
     out = dict(h=h, c=c, logits=_linear(p["logits"], h), value=_linear(p["value"], h)[:, 0])
     if attention is not None:
         out["attention"] = attention
@@ -107,6 +109,40 @@ def test_message_models_match_numpy(harness, key):
             np.testing.assert_allclose(
                 np.asarray(value), ref[name], atol=1e-5, rtol=1e-5, err_msg=f"step {step} {name}"
             )
+
+
+@pytest.mark.parametrize("name", ["commnet", "ic3net"])
+def test_commnet_passes_match_numpy(name):
+    """IC3Net's ``comm_passes`` = 2: the LSTM steps twice per env step, each pass
+    with its own ``C_k``, and pass 2's messages are formed from pass 1's ``h``."""
+    from sarnet_jax.models import make
+
+    extra = {"gate": "learned", "gate_mode": "sample"} if name == "ic3net" else {}
+    model = make(name, encoder_units=6, lstm_units=7, rounds=2, **extra)
+    rng = np.random.default_rng(4)
+    params = jax.tree.map(
+        lambda x: jnp.asarray(np.asarray(x) + 0.3 * rng.normal(size=x.shape), jnp.float32),
+        model.init(jax.random.key(0), OBS, ACT, N),
+    )
+    assert {"message_proj", "message_proj_1"} <= set(params)
+    p64 = jax.tree.map(lambda x: np.asarray(x, np.float64), params)
+    zero = model.initial_carry((), N)
+    h, c = (0.5 * rng.normal(size=zero.h.shape) for _ in range(2))
+    gate = rng.integers(0, 2, N).astype(np.float64) if name == "ic3net" else np.ones(N)
+    carry = zero.replace(h=jnp.asarray(h, jnp.float32), c=jnp.asarray(c, jnp.float32))
+    if name == "ic3net":
+        carry = carry.replace(gate=jnp.asarray(gate, jnp.float32))
+    obs, alive = rng.normal(size=(N, OBS)), np.array([1, 1, 0, 1], bool)
+    ref = numpy_message_lstm_step(p64, "commnet", h, c, obs, alive, gate, rounds=2)
+    carry, out = jax.jit(model.apply, static_argnums=5)(
+        params, carry, jnp.asarray(obs, jnp.float32), alive, None, False
+    )
+    for key in ("h", "c"):
+        np.testing.assert_allclose(getattr(carry, key), ref[key], atol=1e-5, rtol=1e-5, err_msg=key)
+    np.testing.assert_allclose(out.logits, ref["logits"], atol=1e-5, rtol=1e-5)
+    # one pass of the same parameters differs: the second pass is not a no-op
+    one = numpy_message_lstm_step(p64, "commnet", h, c, obs, alive, gate, rounds=1)
+    assert not np.allclose(one["h"], ref["h"], atol=1e-3)
 
 
 def test_ic3net_always_equals_commnet(harness):
