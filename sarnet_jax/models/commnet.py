@@ -59,6 +59,7 @@ from sarnet_jax.models.layers import (
     pair_mask,
     policy_heads,
 )
+from sarnet_jax.validation import check_int
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,10 @@ class CommNetConfig:
     message_keep: float = 1.0
     """Dropout keep probability on each received message, train only (1: none, as
     the original; a deviation otherwise, the counterpart of SARNet's ``read_keep``)."""
+    head_units: int = 0
+    """A ReLU layer of this width under the logits and value heads (0: none, the
+    heads linear in ``h`` as the original; a deviation otherwise, the counterpart
+    of SARNet's action unit)."""
     obs_layout: ObsLayout | None = None
     """A compact observation's layout (set by the trainers from the environment's
     ``compact_layout()``); None: the observation is the one-hot/dense layout itself."""
@@ -83,6 +88,7 @@ class CommNetConfig:
     def __post_init__(self) -> None:
         check_positive_ints(self, "encoder_units", "lstm_units", "rounds")
         check_keep_prob(self, "message_keep")
+        check_int(self.head_units, "head_units", minimum=0, owner=type(self).__name__)
         check_obs_layout(self)
 
 
@@ -107,6 +113,10 @@ class IC3NetConfig:
     message_keep: float = 1.0
     """Dropout keep probability on each received message, train only (1: none, as
     the original; a deviation otherwise, the counterpart of SARNet's ``read_keep``)."""
+    head_units: int = 0
+    """A ReLU layer of this width under the logits and value heads (0: none, the
+    heads linear in ``h`` as the original; a deviation otherwise, the counterpart
+    of SARNet's action unit)."""
     obs_layout: ObsLayout | None = None
     """A compact observation's layout (set by the trainers from the environment's
     ``compact_layout()``); None: the observation is the one-hot/dense layout itself."""
@@ -114,6 +124,7 @@ class IC3NetConfig:
     def __post_init__(self) -> None:
         check_positive_ints(self, "encoder_units", "lstm_units", "rounds")
         check_keep_prob(self, "message_keep")
+        check_int(self.head_units, "head_units", minimum=0, owner=type(self).__name__)
         check_obs_layout(self)
         check_choice(self, "gate", ("learned", "always"))
         check_choice(self, "gate_mode", ("gumbel", "sample"))
@@ -155,6 +166,7 @@ class _GatedCommNetCell(nn.Module):
     obs_layout: ObsLayout | None = None
     message_keep: float = 1.0
     rounds: int = 1
+    head_units: int = 0
 
     @nn.compact
     def __call__(
@@ -185,7 +197,7 @@ class _GatedCommNetCell(nn.Module):
             message_keep=self.message_keep,
             train=train,
         )
-        logits, value = policy_heads(h, self.action_dim)
+        logits, value = policy_heads(h, self.action_dim, self.head_units)
         if self.gate_config is None:
             return LSTMCarry(h=h, c=c), ModelOutput(logits=logits, value=value)
         if not learned:
@@ -229,7 +241,14 @@ def make_commnet(**config) -> Model:
         "commnet",
         cfg,
         lambda action_dim: _GatedCommNetCell(
-            cfg.encoder_units, cfg.lstm_units, action_dim, None, cfg.obs_layout, cfg.message_keep, cfg.rounds
+            cfg.encoder_units,
+            cfg.lstm_units,
+            action_dim,
+            None,
+            cfg.obs_layout,
+            cfg.message_keep,
+            cfg.rounds,
+            cfg.head_units,
         ),
         LSTMCarry,
         {"h": cfg.lstm_units, "c": cfg.lstm_units},
@@ -245,7 +264,14 @@ def make_ic3net(**config) -> Model:
         "ic3net",
         cfg,
         lambda action_dim: _GatedCommNetCell(
-            cfg.encoder_units, cfg.lstm_units, action_dim, cfg, cfg.obs_layout, cfg.message_keep, cfg.rounds
+            cfg.encoder_units,
+            cfg.lstm_units,
+            action_dim,
+            cfg,
+            cfg.obs_layout,
+            cfg.message_keep,
+            cfg.rounds,
+            cfg.head_units,
         ),
         IC3NetCarry,
         {"h": cfg.lstm_units, "c": cfg.lstm_units, "gate": None},

@@ -54,13 +54,17 @@ def vector_glorot(key: jax.Array, shape: tuple[int, ...], dtype=jnp.float32) -> 
     return jax.random.uniform(key, shape, dtype, -limit, limit)
 
 
-def policy_heads(features: jax.Array, action_dim: int) -> tuple[jax.Array, jax.Array]:
+def policy_heads(features: jax.Array, action_dim: int, hidden_units: int = 0) -> tuple[jax.Array, jax.Array]:
     """The linear action and value heads every model ends with.
 
     ``features: [..., N, d]`` -> ``(logits [..., N, action_dim], value [..., N])``.
-    Must be called inside a compact module: it creates the top-level ``logits``
-    and ``value`` layers the interface reads ``action_dim`` from.
+    ``hidden_units > 0``: both heads read ``ReLU(W features + b)`` (a layer
+    ``head_hidden`` of that width) instead of ``features``. Must be called
+    inside a compact module: it creates the top-level ``logits`` and ``value``
+    layers the interface reads ``action_dim`` from.
     """
+    if hidden_units:
+        features = nn.relu(dense(hidden_units, "head_hidden")(features))
     return dense(action_dim, "logits")(features), dense(1, "value")(features)[..., 0]
 
 

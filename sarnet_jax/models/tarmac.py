@@ -41,6 +41,7 @@ from sarnet_jax.models.layers import (
     pair_mask,
     policy_heads,
 )
+from sarnet_jax.validation import check_int
 
 
 @dataclass(frozen=True)
@@ -63,6 +64,10 @@ class TarMACConfig:
     message_keep: float = 1.0
     """Dropout keep probability on each received message, train only (1: none, as
     the original; a deviation otherwise, the counterpart of SARNet's ``read_keep``)."""
+    head_units: int = 0
+    """A ReLU layer of this width under the logits and value heads (0: none, the
+    heads linear in ``h`` as the original; a deviation otherwise, the counterpart
+    of SARNet's action unit)."""
     obs_layout: ObsLayout | None = None
     """A compact observation's layout (set by the trainers from the environment's
     ``compact_layout()``); None: the observation is the one-hot/dense layout itself."""
@@ -70,6 +75,7 @@ class TarMACConfig:
     def __post_init__(self) -> None:
         check_positive_ints(self, "encoder_units", "lstm_units", "key_units", "value_units", "rounds")
         check_keep_prob(self, "message_keep")
+        check_int(self.head_units, "head_units", minimum=0, owner=type(self).__name__)
         check_obs_layout(self)
 
 
@@ -113,7 +119,7 @@ class TarMACCell(nn.Module):
             message_keep=cfg.message_keep,
             train=train,
         )
-        logits, value = policy_heads(h, self.action_dim)
+        logits, value = policy_heads(h, self.action_dim, cfg.head_units)
         return LSTMCarry(h=h, c=c), ModelOutput(logits=logits, value=value, attention=attention)
 
 
