@@ -1,9 +1,11 @@
-"""``message_keep``: train-time dropout on the messages of TarMAC, CommNet and IC3Net.
+"""The baselines' probe options: ``message_keep`` and ``head_units`` of TarMAC, CommNet and IC3Net.
 
-The dropout sits in the shared recurrence (:func:`sarnet_jax.models.layers.message_lstm_step`),
-so it is checked there on a transparent core (the message passes straight through to
-``h``), then on each model: it leaves the parameters and evaluation unchanged, adds
-noise only while training, and acts on the messages alone.
+``message_keep``, train-time dropout on the messages, sits in the shared
+recurrence (:func:`sarnet_jax.models.layers.message_lstm_step`), so it is
+checked there on a transparent core (the message passes straight through to
+``h``), then on each model: it leaves the parameters and evaluation unchanged,
+adds noise only while training, and acts on the messages alone. ``head_units``
+is checked against the heads written out in numpy.
 """
 
 from __future__ import annotations
@@ -128,3 +130,25 @@ def test_models_message_dropout(key):
 def test_message_keep_rejected_outside_unit_interval(name, bad):
     with pytest.raises(ConfigError, match="message_keep"):
         make(name, message_keep=bad)
+
+
+@pytest.mark.parametrize("name", ["commnet", "tarmac", "ic3net"])
+def test_head_units_put_a_relu_layer_under_both_heads(name):
+    model = make(name, encoder_units=6, lstm_units=7, head_units=9)
+    params = model.init(jax.random.key(0), OBS, ACT, N)
+    rng = np.random.default_rng(5)
+    params = jax.tree.map(lambda x: jnp.asarray(np.asarray(x) + 0.3 * rng.normal(size=x.shape), jnp.float32), params)
+    obs = jnp.asarray(rng.normal(size=(N, OBS)), jnp.float32)
+    carry, out = model.apply(params, model.initial_carry((), N), obs, jnp.ones(N, bool), None, False)
+    p = jax.tree.map(lambda x: np.asarray(x, np.float64), params)
+    z = np.maximum(np.asarray(carry.h, np.float64) @ p["head_hidden"]["kernel"] + p["head_hidden"]["bias"], 0.0)
+    np.testing.assert_allclose(out.logits, z @ p["logits"]["kernel"] + p["logits"]["bias"], atol=1e-5, rtol=1e-5)
+    np.testing.assert_allclose(out.value, (z @ p["value"]["kernel"] + p["value"]["bias"])[:, 0], atol=1e-5, rtol=1e-5)
+    # the default keeps the original's linear heads (no extra layer)
+    assert "head_hidden" not in make(name, encoder_units=6, lstm_units=7).init(jax.random.key(0), OBS, ACT, N)
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, True])
+def test_head_units_rejected(bad):
+    with pytest.raises(ConfigError, match="head_units"):
+        make("tarmac", head_units=bad)
