@@ -48,18 +48,21 @@ def _env(add_rate: float):
     return envs.make("traffic_junction", **EASY, add_rate_min=add_rate, add_rate_max=add_rate)
 
 
-def state_classes(route_id: np.ndarray, route_pos: np.ndarray, alive: np.ndarray) -> dict[str, np.ndarray]:
+def state_classes(
+    route_id: np.ndarray, route_pos: np.ndarray, alive: np.ndarray, junction_pos: int = JUNCTION_POS
+) -> dict[str, np.ndarray]:
     """Boolean masks ``[..., N]`` of the state classes of every alive car.
 
     ``conflict``: a car of the other route stands at the same route position
-    before the junction (under GAS both reach the junction together);
+    before the junction (route position ``junction_pos``; under GAS both reach
+    the junction together);
     ``merged``: another car of the same route shares the cell (a rear-end
     collision, which repeats at every step while both press GAS)."""
     other_route = route_id[..., None, :] == 1 - route_id[..., :, None]
     same_route = route_id[..., None, :] == route_id[..., :, None]
     same_pos = route_pos[..., None, :] == route_pos[..., :, None]
     others = alive[..., None, :]
-    conflict = (others & other_route & same_pos).any(-1) & alive & (route_pos < JUNCTION_POS) & (route_pos >= 0)
+    conflict = (others & other_route & same_pos).any(-1) & alive & (route_pos < junction_pos) & (route_pos >= 0)
     merged = ((others & same_route & same_pos).sum(-1) >= 2) & alive & (route_pos >= 0)
     return {"conflict": conflict, "merged": merged}
 

@@ -92,3 +92,29 @@ def test_tj_gate_probe_rows_and_report(tmp_path, monkeypatch):
     assert "| commnet | always | – | 0.900 / 0.900 | 0.800 | – / – |" in text
     assert text.endswith("my notes\n") and "old" not in text
     assert json.loads((tmp_path / "results.json").read_text())["rows"][0]["seeds"][1]["seed"] == 1
+
+
+@pytest.mark.slow  # trains and restores a run: about 40 s of compiling on 2 cores
+def test_tj_q_gaps_on_a_tiny_mc_control_run(tmp_path):
+    import numpy as np
+
+    import envs
+    from experiments import configs, tj_q_gaps
+    from sarnet_jax.runs import run
+
+    # the junction index the script uses (dim // 2) is the one cell both easy routes share
+    env, _ = envs.make("traffic_junction", **configs.SMALL_JUNCTION)
+    cells, junction = np.asarray(env.route_cells), env.dim // 2
+    assert (cells[0, junction] == cells[1, junction]).all()
+    assert [i for i in range(cells.shape[1]) if (cells[0, i] == cells[1, i]).all()] == [junction]
+
+    config = configs.small_tj_config("commnet").replace(num_epochs=2, epochs_per_segment=1, num_envs=8, eval_envs=8)
+    run(config, tmp_path / "run", progress=False)
+    tj_q_gaps.main([str(tmp_path / "run"), "--num-envs", "16", "--out", str(tmp_path / "gaps.json")])
+    (row,) = json.loads((tmp_path / "gaps.json").read_text())["rows"]
+    assert row["model"] == "commnet" and row["checkpoint_step"] == 2
+    near = row["conflict_before_junction"]["n"] + row["no_conflict_before_junction"]["n"]
+    assert 0 < near <= row["all_alive"]["n"]
+    for part in ("conflict_before_junction", "no_conflict_before_junction", "all_alive"):
+        if row[part]["n"]:
+            assert np.isfinite(row[part]["mean_gap"]) and 0.0 <= row[part]["share_brake_preferred"] <= 1.0
