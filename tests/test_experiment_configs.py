@@ -18,10 +18,10 @@ EXPECTED_CELLS = {
     "attention": 1,
     "fast": 20,
     "ppo": 10,
-    "tj_fast": 12,
+    "tj_fast": 22,
 }
 # table2: 10 predator-prey cells, 15 junction cells and IC3Net's learned-gate row for each junction size;
-# tj_fast: two junctions × 5 models, and IC3Net's learned-gate row for each
+# tj_fast: two junctions × 5 models, each with its value-scaled row, and IC3Net's learned-gate row for each
 
 
 @pytest.mark.parametrize("table", configs.TABLES)
@@ -87,7 +87,7 @@ def test_ppo_cells_are_the_quickstart_preset_next_to_table1():
 def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     cells = {c.name: c for c in configs.cells("tj_fast")}
     table2 = {c.name: c for c in configs.cells("table2")}
-    rows = [*configs.MODELS, "ic3net-learned-gate"]
+    rows = [*configs.MODELS, *(f"{m}-scaled" for m in configs.MODELS), "ic3net-learned-gate"]
     assert sorted(cells) == sorted(f"{e}/{m}" for e in ("easy", "tj6") for m in rows)
     assert all(cells[f"tj6/{m}"].paper == table2[f"tj6/{m}"].paper for m in configs.MODELS)
     assert all(v is None for v in cells["easy/commnet"].paper.values())  # no paper number for IC3Net's easy junction
@@ -103,6 +103,15 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
         configs.fast_tj_config("tj6", {}, "sarnet", budget=10**7, gate="learned")
     with pytest.raises(ValueError, match="fewer than the curriculum's 100"):
         configs.fast_tj_config("tj6", {}, "sarnet", budget=1_000_000)
+    # the scaled rows: rewards and temperature × 0.1, nothing else
+    scaled = cells["tj6/commnet-scaled"].config
+    assert (scaled.reward_scale, scaled.q_temperature) == (configs.TJ_VALUE_SCALE, 0.03)
+    base = cells["tj6/commnet"].config
+    assert scaled.replace(reward_scale=base.reward_scale, q_temperature=base.q_temperature) == base
+    assert cells["tj6/ic3net-scaled"].config.model.kwargs == {"gate": "always"}
+    for bad in (0, -0.1, "0.1"):
+        with pytest.raises(ValueError, match="value_scale must be a number > 0"):
+            configs.fast_tj_config("tj6", {}, "commnet", budget=10**7, value_scale=bad)
     quick = configs.cells("tj_fast", quick=True, models=("commnet",))
     assert all(q.config.num_envs == 4 and q.config.update == "mc_control" for q in quick)
 
@@ -357,6 +366,14 @@ def test_cells_option_selects_a_whole_name_alone_and_substrings_broadly():
     names = lambda wanted: [c.name for c in select_cells(cells, wanted)]
     assert names(["tj6/ic3net"]) == ["tj6/ic3net"]
     assert names(["tj6/ic3net-learned-gate"]) == ["tj6/ic3net-learned-gate"]
-    assert names(["ic3net"]) == ["easy/ic3net", "easy/ic3net-learned-gate", "tj6/ic3net", "tj6/ic3net-learned-gate"]
-    assert names(["tj6/ic3net", "easy/sar"]) == ["easy/sarnet", "tj6/ic3net"]
+    assert names(["tj6/ic3net-scaled"]) == ["tj6/ic3net-scaled"]
+    assert names(["ic3net"]) == [
+        "easy/ic3net",
+        "easy/ic3net-scaled",
+        "easy/ic3net-learned-gate",
+        "tj6/ic3net",
+        "tj6/ic3net-scaled",
+        "tj6/ic3net-learned-gate",
+    ]
+    assert names(["tj6/ic3net", "easy/sar"]) == ["easy/sarnet", "easy/sarnet-scaled", "tj6/ic3net"]
     assert names(["nothing"]) == []

@@ -505,6 +505,19 @@ def cells(
                     paper_budget,
                     TJ_FAST_NOTE + ("; IC3Net's gate forced on" if m == "ic3net" else ""),
                 )
+                add(
+                    f"{cell}/{m}-scaled",
+                    f"{label} {MODELS[m]} (MC control, value scale {TJ_VALUE_SCALE})",
+                    "reinforce",
+                    fast_tj_config(env_name, kwargs, m, budget=budget, quick=quick, value_scale=TJ_VALUE_SCALE),
+                    TJ_EVAL,
+                    TJ_COLUMNS,
+                    paper_budget,
+                    TJ_FAST_NOTE
+                    + ("; IC3Net's gate forced on" if m == "ic3net" else "")
+                    + f"; rewards and Boltzmann temperature × {TJ_VALUE_SCALE} (value_scale: the same behaviour "
+                    "policy, 10× larger value steps)",
+                )
                 if m == "ic3net":
                     add(
                         f"{cell}/ic3net-learned-gate",
@@ -543,6 +556,8 @@ TJ_FAST_NOTE = (
     "at the curriculum's final add rate"
 )
 #: the fast junction preset (:func:`fast_tj_config`) over the trainer's defaults
+#: the ``*-scaled`` rows' ``value_scale`` of :func:`fast_tj_config` (rewards and temperature × 0.1)
+TJ_VALUE_SCALE = 0.1
 FAST_TJ = dict(
     update="mc_control",
     q_bootstrap="max",
@@ -565,6 +580,7 @@ def fast_tj_config(
     budget: int,
     quick: bool = False,
     gate: str = "always",
+    value_scale: float = 1.0,
 ) -> Config:
     """The fast traffic-junction preset: Monte-Carlo control with Q(λ) targets.
 
@@ -594,24 +610,39 @@ def fast_tj_config(
     environments × the episode length). ``gate`` (IC3Net only): ``"always"``
     forces communication on (IC3Net's junction runs, how the paper's numbers
     were made); ``"learned"`` makes the gate a second action whose values are
-    regressed on the same targets (``act_mc_control``)."""
+    regressed on the same targets (``act_mc_control``).
+
+    ``value_scale`` (a labelled deviation, the ``*-scaled`` rows: :data:`TJ_VALUE_SCALE`):
+    the rewards are multiplied by it (``reward_scale``) and so is the Boltzmann
+    temperature (``q_temperature`` 0.3 × ``value_scale``), so the action values
+    and their targets shrink by that factor while the behaviour policy stays the
+    same function of the unscaled values. What changes is the step Adam takes
+    relative to the values: Adam's step does not shrink with the targets, so at
+    0.1 the value heads move 10× further on the values' scale per update. One
+    CommNet seed on TJ6 left always-GAS at about 4.4M steps with it, where the
+    cell's three seeds at 1.0 never did in 10M (``experiments/results/tj_fast/``)."""
     from sarnet_jax.algos.reinforce import sarnet_preset
 
     spec = _on_policy_model(model, gate, "fast_tj_config")
     if gate == "learned" and model != "ic3net":
         raise ValueError(f"fast_tj_config: only ic3net has a gate, got gate='learned' for {model!r}")
+    if not (isinstance(value_scale, (int, float)) and value_scale > 0):
+        raise ValueError(f"fast_tj_config: value_scale must be a number > 0, got {value_scale!r}")
     kwargs = {**dict(env_kwargs), **FAST_TJ_CURRICULUM}
+    preset = {**FAST_TJ}
+    if value_scale != 1.0:
+        preset.update(reward_scale=float(value_scale), q_temperature=round(FAST_TJ["q_temperature"] * value_scale, 12))
     if quick:
         kwargs.update(curr_start=0, curr_end=2)
         return sarnet_preset(
             env=env,
             env_kwargs=kwargs,
             model=spec,
-            **{**FAST_TJ, "num_envs": 4, "eval_envs": 4},
+            **{**preset, "num_envs": 4, "eval_envs": 4},
             updates_per_epoch=2,
             num_epochs=2,
         )
-    base = sarnet_preset(env=env, env_kwargs=kwargs, model=spec, **FAST_TJ)
+    base = sarnet_preset(env=env, env_kwargs=kwargs, model=spec, **preset)
     epochs = _epochs_for(base, budget)
     if epochs < FAST_TJ_CURRICULUM["curr_end"]:
         raise ValueError(
