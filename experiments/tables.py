@@ -344,7 +344,7 @@ def merge(out: Path, sources: Sequence[Path], table: str | None = None) -> dict[
         table = tables.pop()
     if any(p.get("quick") for p in parts):
         raise ValueError("cannot merge a --quick smoke run with real results")
-    defined = {c.name for c in configs.cells(table)}
+    defined = {c.name: c for c in configs.cells(table)}
     merged: dict[str, Any] = {"table": table, "quick": False, "cells": {}, "parts": []}
     for src, part in zip(sources, parts):
         taken = {
@@ -354,7 +354,10 @@ def merge(out: Path, sources: Sequence[Path], table: str | None = None) -> dict[
         }
         if not taken:
             raise ValueError(f"{src}: no cell of {part['table']!r} is a cell of {table!r} with the same config")
-        merged["cells"].update(taken)
+        # the paper's numbers are the current table's (a source may predate a fix to the lookup)
+        merged["cells"].update(
+            {n: r | {"paper": dict(defined[n].paper)} if n in defined else r for n, r in taken.items()}
+        )
         for sub in _parts(part):
             cells = [c for c in sub["cells"] if c in taken]
             if cells:

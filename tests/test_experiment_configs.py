@@ -90,6 +90,7 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     rows = [*configs.MODELS, *(f"{m}-scaled" for m in configs.MODELS), "ic3net-learned-gate"]
     assert sorted(cells) == sorted(f"{e}/{m}" for e in ("easy", "tj6") for m in rows)
     assert all(cells[f"tj6/{m}"].paper == table2[f"tj6/{m}"].paper for m in configs.MODELS)
+    assert all(cells[f"tj6/{m}-scaled"].paper == table2[f"tj6/{m}"].paper for m in configs.MODELS)
     assert all(v is None for v in cells["easy/commnet"].paper.values())  # no paper number for IC3Net's easy junction
     c = cells["easy/sarnet"].config
     assert (c.update, c.q_bootstrap, c.gae_lambda, c.q_temperature, c.num_envs) == ("mc_control", "max", 0.8, 0.3, 400)
@@ -278,6 +279,9 @@ def test_merge_combines_parts_keeps_provenance_and_reuses_shared_cells(tmp_path)
     b = _fake_run(tmp_path / "b", "table1", ["cn10/tarmac"], budget=10_000, command="cmd-b")
     merged = merge(tmp_path / "out", [a, b])
     assert sorted(merged["cells"]) == ["cn10/tarmac", "cn6/sarnet"]
+    # the paper's numbers come from the current table, whatever a source recorded
+    cn6 = next(c for c in configs.cells("table1") if c.name == "cn6/sarnet")
+    assert merged["cells"]["cn6/sarnet"]["paper"] == dict(cn6.paper) and cn6.paper["Reward"] == -12.39
     text = (tmp_path / "out" / "README.md").read_text()
     assert "`cmd-a`" in text and "`cmd-b`" in text and "(cells cn10/tarmac)" in text
     assert "| CN N=10 TarMAC | 1e+04 (5e+06) |" in text and "| CN N=6 SARNet | 2e+04 (5e+06) |" in text

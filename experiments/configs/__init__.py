@@ -283,7 +283,7 @@ def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[
     if table in ("fast", "ppo"):  # a fast preset stands next to the paper's number for its cell
         table = _FAST_PAPER[name[:2]]
     elif table == "tj_fast":  # the junction cells' paper numbers are Table 2's (none for easy)
-        table = "table2"
+        table, name = "table2", name.removesuffix("-scaled")  # a value-scaled row stands next to its model's
     return {label: PAPER_NUMBERS.get((table, name, label)) for label, _ in columns}
 
 
