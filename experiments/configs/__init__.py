@@ -618,9 +618,10 @@ def fast_tj_config(
     and their targets shrink by that factor while the behaviour policy stays the
     same function of the unscaled values. What changes is the step Adam takes
     relative to the values: Adam's step does not shrink with the targets, so at
-    0.1 the value heads move 10× further on the values' scale per update. One
-    CommNet seed on TJ6 left always-GAS at about 4.4M steps with it, where the
-    cell's three seeds at 1.0 never did in 10M (``experiments/results/tj_fast/``)."""
+    0.1 the value heads move 10× further on the values' scale per update. On TJ6 at
+    1e7 steps it takes CommNet from always-GAS (0.29) to 0.78 crash-free and
+    SARNet from 0.90 to 0.97 over 3 seeds; TarMAC's seeds swing
+    (``experiments/results/tj_fast/``)."""
     from sarnet_jax.algos.reinforce import sarnet_preset
 
     spec = _on_policy_model(model, gate, "fast_tj_config")
