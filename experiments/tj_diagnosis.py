@@ -38,6 +38,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from sarnet_jax.rollout import reset_envs, step_envs
+
 EASY = {"difficulty": "easy", "num_cars": 5, "dim": 6, "max_steps": 20}
 JUNCTION_POS = 3  # route position of the junction cell on the easy routes (7 cells each)
 
@@ -84,16 +86,14 @@ def measure_advantages(q: float, add_rate: float, num_envs: int, gamma: float, s
 
     def roll(key):
         k0, ks = jax.random.split(key)
-        _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k0, num_envs), params)
+        _, state = reset_envs(env, params, k0, num_envs)
 
         def body(state, k):
             ka, ke = jax.random.split(k)
             action = (jax.random.uniform(ka, state.alive.shape) < q).astype(jnp.int32)
             seen = (action, state.route_id, state.route_pos, state.alive)
-            _, state, rew, _, _, info = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-                jax.random.split(ke, num_envs), state, {"agents": action}, params
-            )
-            return state, seen + (rew["agents"], info["is_completed"], info["success"])
+            step = step_envs(env, params, state, {"agents": action}, ke)
+            return step.state, seen + (step.rewards["agents"], step.info["is_completed"], step.info["success"])
 
         _, seen = jax.lax.scan(body, state, jax.random.split(ks, steps))
         # the step auto-resets after the last one: the episode's success is the last step's info
@@ -150,7 +150,7 @@ def measure_representation(model_name: str, add_rate: float, steps: int, num_env
 
     def loss_fn(theta, key):
         k0, ks = jax.random.split(key)
-        obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k0, num_envs), params)
+        obs, state = reset_envs(env, params, k0, num_envs)
         carry = model.initial_carry((num_envs,), n)
 
         def body(c, k):
@@ -164,9 +164,8 @@ def measure_representation(model_name: str, add_rate: float, steps: int, num_env
             ).astype(jnp.int32)
             nll = -jnp.take_along_axis(jax.nn.log_softmax(out.logits, -1), label[..., None], -1)[..., 0]
             hit = (jnp.argmax(out.logits, -1) == 1) * label
-            obs, state, *_ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-                jax.random.split(ke, num_envs), state, {"agents": jnp.zeros((num_envs, n), jnp.int32)}, params
-            )
+            step = step_envs(env, params, state, {"agents": jnp.zeros((num_envs, n), jnp.int32)}, ke)
+            obs, state = step.obs, step.state
             alive = state.alive.astype(jnp.float32)
             return (state, obs, carry), (jnp.sum(nll * alive), jnp.sum(alive), jnp.sum(hit), jnp.sum(label))
 

@@ -31,6 +31,7 @@ import numpy as np
 from experiments.tj_diagnosis import state_classes
 from sarnet_jax import rundir
 from sarnet_jax.evaluate import protocol_env_params
+from sarnet_jax.rollout import reset_envs, step_envs
 from sarnet_jax.runs import load
 
 
@@ -52,7 +53,7 @@ def q_gaps(run_dir: str, num_envs: int, seed: int) -> dict[str, Any]:
 
     def rollout(key):
         k0, ks = jax.random.split(key)
-        obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k0, num_envs), env_params)
+        obs, state = reset_envs(env, env_params, k0, num_envs)
         carry = model.initial_carry((num_envs,), num_agents)
 
         def body(c, k):
@@ -62,10 +63,8 @@ def q_gaps(run_dir: str, num_envs: int, seed: int) -> dict[str, Any]:
             gap = out.logits[..., 1] - out.logits[..., 0]
             action = jnp.argmax(out.logits, axis=-1).astype(jnp.int32)
             seen = (gap, state.route_id, state.route_pos, state.alive)
-            obs, state, *_ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
-                jax.random.split(ke, num_envs), state, {team: action}, env_params
-            )
-            return (state, obs, carry), seen
+            step = step_envs(env, env_params, state, {team: action}, ke)
+            return (step.state, step.obs, carry), seen
 
         return jax.lax.scan(body, (state, obs, carry), jax.random.split(ks, env_params.max_steps))[1]
 

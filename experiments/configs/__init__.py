@@ -495,6 +495,7 @@ def cells(
         )
         for cell, label, env_name, kwargs, paper_budget in junctions:
             for m in chosen:
+                note = TJ_FAST_NOTE + ("; IC3Net's gate forced on" if m == "ic3net" else "")
                 add(
                     f"{cell}/{m}",
                     f"{label} {MODELS[m]} (MC control)",
@@ -503,7 +504,7 @@ def cells(
                     TJ_EVAL,
                     TJ_COLUMNS,
                     paper_budget,
-                    TJ_FAST_NOTE + ("; IC3Net's gate forced on" if m == "ic3net" else ""),
+                    note,
                 )
                 add(
                     f"{cell}/{m}-scaled",
@@ -513,9 +514,7 @@ def cells(
                     TJ_EVAL,
                     TJ_COLUMNS,
                     paper_budget,
-                    TJ_FAST_NOTE
-                    + ("; IC3Net's gate forced on" if m == "ic3net" else "")
-                    + f"; rewards and Boltzmann temperature × {TJ_VALUE_SCALE} (value_scale: the same behaviour "
+                    note + f"; rewards and Boltzmann temperature × {TJ_VALUE_SCALE} (value_scale: the same behaviour "
                     "policy, 10× larger value steps)",
                 )
                 if m == "ic3net":
@@ -555,9 +554,9 @@ TJ_FAST_NOTE = (
     "Boltzmann 0.3, add-rate curriculum 0.1 → 0.3 over epochs 10-100); greedy actions at evaluation, "
     "at the curriculum's final add rate"
 )
-#: the fast junction preset (:func:`fast_tj_config`) over the trainer's defaults
 #: the ``*-scaled`` rows' ``value_scale`` of :func:`fast_tj_config` (rewards and temperature × 0.1)
 TJ_VALUE_SCALE = 0.1
+#: the fast junction preset (:func:`fast_tj_config`) over the trainer's defaults
 FAST_TJ = dict(
     update="mc_control",
     q_bootstrap="max",
@@ -630,9 +629,12 @@ def fast_tj_config(
     if not (isinstance(value_scale, (int, float)) and value_scale > 0):
         raise ValueError(f"fast_tj_config: value_scale must be a number > 0, got {value_scale!r}")
     kwargs = {**dict(env_kwargs), **FAST_TJ_CURRICULUM}
-    preset = {**FAST_TJ}
-    if value_scale != 1.0:
-        preset.update(reward_scale=float(value_scale), q_temperature=round(FAST_TJ["q_temperature"] * value_scale, 12))
+    # at 1.0 these are the trainer's reward_scale default and FAST_TJ's temperature: the unscaled preset
+    preset = {
+        **FAST_TJ,
+        "reward_scale": float(value_scale),
+        "q_temperature": round(FAST_TJ["q_temperature"] * value_scale, 12),
+    }
     if quick:
         kwargs.update(curr_start=0, curr_end=2)
         return sarnet_preset(
