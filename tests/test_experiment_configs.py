@@ -18,10 +18,10 @@ EXPECTED_CELLS = {
     "attention": 1,
     "fast": 20,
     "ppo": 10,
-    "tj_fast": 22,
+    "tj_fast": 44,
 }
 # table2: 10 predator-prey cells, 15 junction cells and IC3Net's learned-gate row for each junction size;
-# tj_fast: two junctions × 5 models, each with its value-scaled row, and IC3Net's learned-gate row for each
+# tj_fast: four junctions × 5 models, each with its value-scaled row, and IC3Net's learned-gate row for each
 
 
 @pytest.mark.parametrize("table", configs.TABLES)
@@ -88,13 +88,16 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     cells = {c.name: c for c in configs.cells("tj_fast")}
     table2 = {c.name: c for c in configs.cells("table2")}
     rows = [*configs.MODELS, *(f"{m}-scaled" for m in configs.MODELS), "ic3net-learned-gate"]
-    assert sorted(cells) == sorted(f"{e}/{m}" for e in ("easy", "tj6") for m in rows)
-    assert all(cells[f"tj6/{m}"].paper == table2[f"tj6/{m}"].paper for m in configs.MODELS)
-    assert all(cells[f"tj6/{m}-scaled"].paper == table2[f"tj6/{m}"].paper for m in configs.MODELS)
+    assert sorted(cells) == sorted(f"{e}/{m}" for e in ("easy", "tj6", "tj10", "tj20") for m in rows)
+    for j in ("tj6", "tj10", "tj20"):
+        assert all(cells[f"{j}/{m}"].paper == table2[f"{j}/{m}"].paper for m in configs.MODELS)
+        assert all(cells[f"{j}/{m}-scaled"].paper == table2[f"{j}/{m}"].paper for m in configs.MODELS)
     assert all(v is None for v in cells["easy/commnet"].paper.values())  # no paper number for IC3Net's easy junction
     c = cells["easy/sarnet"].config
     assert (c.update, c.q_bootstrap, c.gae_lambda, c.q_temperature, c.num_envs) == ("mc_control", "max", 0.8, 0.3, 400)
-    assert dict(c.env_kwargs) == {**configs.EASY_JUNCTION, **configs.FAST_TJ_CURRICULUM}
+    curriculum = {"add_rate_min": 0.1, "add_rate_max": 0.3, "curr_start": 10, "curr_end": 100}
+    assert dict(c.env_kwargs) == {**configs.EASY_JUNCTION, **curriculum}
+    assert dict(cells["tj6/sarnet"].config.env_kwargs) == curriculum
     assert c.num_epochs == 225 and configs.env_steps_of(c) == configs.DEFAULT_BUDGETS["tj_fast"]
     assert cells["tj6/ic3net"].config.model.kwargs == {"gate": "always"}
     learned = cells["tj6/ic3net-learned-gate"].config
@@ -104,6 +107,15 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
         configs.fast_tj_config("tj6", {}, "sarnet", budget=10**7, gate="learned")
     with pytest.raises(ValueError, match="fewer than the curriculum's 100"):
         configs.fast_tj_config("tj6", {}, "sarnet", budget=1_000_000)
+    # the curriculum ramps over the same env steps (0.8M → 8M) on every junction, between its difficulty's rates
+    for j, epoch_steps, rates in (("tj10", 160_000, (0.05, 0.2)), ("tj20", 320_000, (0.02, 0.05))):
+        cfg = configs.fast_tj_config(j, {}, "sarnet", budget=10**7)
+        kw = dict(cfg.env_kwargs)
+        assert (kw["add_rate_min"], kw["add_rate_max"]) == rates
+        assert (kw["curr_start"], kw["curr_end"]) == (800_000 // epoch_steps, 8_000_000 // epoch_steps)
+        assert cfg.num_epochs == 10**7 // epoch_steps and "add_rate" not in kw
+    with pytest.raises(ValueError, match="fewer than the curriculum's 25"):
+        configs.fast_tj_config("tj20", {}, "sarnet", budget=7_000_000)
     # the scaled rows: rewards and temperature × 0.1, nothing else
     scaled = cells["tj6/commnet-scaled"].config
     assert (scaled.reward_scale, scaled.q_temperature) == (configs.TJ_VALUE_SCALE, 0.03)
@@ -378,6 +390,12 @@ def test_cells_option_selects_a_whole_name_alone_and_substrings_broadly():
         "tj6/ic3net",
         "tj6/ic3net-scaled",
         "tj6/ic3net-learned-gate",
+        "tj10/ic3net",
+        "tj10/ic3net-scaled",
+        "tj10/ic3net-learned-gate",
+        "tj20/ic3net",
+        "tj20/ic3net-scaled",
+        "tj20/ic3net-learned-gate",
     ]
     assert names(["tj6/ic3net", "easy/sar"]) == ["easy/sarnet", "easy/sarnet-scaled", "tj6/ic3net"]
     assert names(["nothing"]) == []

@@ -489,13 +489,19 @@ def cells(
                     PPO_NOTE,
                 )
     elif table == "tj_fast":  # the traffic junction with the Monte-Carlo control preset
+        import envs
+
+        # the paper gives TJ6's budget only (1e7 env steps); TJ10/TJ20 train the same table budget
         junctions = (
             ("easy", "TJ easy N=5", "traffic_junction", EASY_JUNCTION, None),
             ("tj6", "TJ N=6", "tj6", {}, PAPER_TJ_BUDGET),
+            ("tj10", "TJ N=10", "tj10", {}, None),
+            ("tj20", "TJ N=20", "tj20", {}, None),
         )
         for cell, label, env_name, kwargs, paper_budget in junctions:
             for m in chosen:
-                note = TJ_FAST_NOTE + ("; IC3Net's gate forced on" if m == "ic3net" else "")
+                lo, hi = TJ_ADD_RATES[envs.make(env_name, **kwargs)[0].difficulty]
+                note = f"{TJ_FAST_NOTE}; add rate {lo} → {hi}" + ("; IC3Net's gate forced on" if m == "ic3net" else "")
                 add(
                     f"{cell}/{m}",
                     f"{label} {MODELS[m]} (MC control)",
@@ -526,8 +532,8 @@ def cells(
                         TJ_EVAL,
                         TJ_COLUMNS,
                         paper_budget,
-                        TJ_FAST_NOTE + "; IC3Net's gate a second action with its own values (not how the "
-                        "paper's numbers were made)",
+                        f"{TJ_FAST_NOTE}; add rate {lo} → {hi}; IC3Net's gate a second action with its own "
+                        "values (not how the paper's numbers were made)",
                     )
     else:  # attention
         add(
@@ -542,16 +548,22 @@ def cells(
     return out
 
 
-#: IC3Net's README junction: easy (7×7 grid), 5 cars, 20 steps (its add rate: the curriculum of
-#: :data:`FAST_TJ_CURRICULUM`)
+#: IC3Net's README junction: easy (7×7 grid), 5 cars, 20 steps (its add rate: the easy curriculum of
+#: :data:`TJ_ADD_RATES`)
 EASY_JUNCTION = {"difficulty": "easy", "num_cars": 5, "dim": 6, "max_steps": 20}
-#: the fast junction preset's add-rate curriculum: IC3Net's 0.1 → 0.3 (its floor to 0.01 ends it at
-#: 0.29), over epochs 10 → 100 instead of IC3Net's 250 → 1250 of 2000
-FAST_TJ_CURRICULUM = {"add_rate_min": 0.1, "add_rate_max": 0.3, "curr_start": 10, "curr_end": 100}
+#: IC3Net's add-rate curricula per difficulty: easy 0.1 → 0.3 (its README), medium 0.05 → 0.2 and
+#: hard 0.02 → 0.05 (the README's medium line read as the typo it is: ``traffic_junction.md`` §1.10);
+#: the original's floor to 0.01 ends them at 0.29 / 0.19 / 0.05
+TJ_ADD_RATES = {"easy": (0.1, 0.3), "medium": (0.05, 0.2), "hard": (0.02, 0.05)}
+#: when the fast junction preset's add-rate curriculum ramps, in environment steps, so that every
+#: junction gets the same training before and during it: 0.8M → 8M steps, epochs 10 → 100 on the easy
+#: junction and TJ6 (400 environments × 20 steps × 10 updates an epoch; IC3Net: 250 → 1250 of 2000),
+#: 5 → 50 on TJ10 (40 steps) and 2 → 25 on TJ20 (80 steps)
+FAST_TJ_CURRICULUM_STEPS = (800_000, 8_000_000)
 #: what every ``tj_fast`` cell's note says
 TJ_FAST_NOTE = (
     "Monte-Carlo control with Q(λ) targets, not the paper's REINFORCE (fast_tj_config: 400 envs, "
-    "Boltzmann 0.3, add-rate curriculum 0.1 → 0.3 over epochs 10-100); greedy actions at evaluation, "
+    "Boltzmann 0.3, IC3Net's add-rate curriculum over env steps 0.8M-8M); greedy actions at evaluation, "
     "at the curriculum's final add rate"
 )
 #: the ``*-scaled`` rows' ``value_scale`` of :func:`fast_tj_config` (rewards and temperature × 0.1)
@@ -601,9 +613,14 @@ def fast_tj_config(
       :data:`FAST_MODEL` (64) CommNet trains 3× faster here (SARNet 2×) but
       one seed of 3 leaves always-GAS, at about 16M of 18M steps, where two
       leave it at about 7.6M at 128 (``experiments/results/tj_fast_w64/``);
-    - IC3Net's add-rate curriculum 0.1 → 0.3 (:data:`FAST_TJ_CURRICULUM`)
-      over epochs 10 → 100, where the paper's TJ6 runs at 0.3 from the start;
-      the protocol evaluates at the curriculum's final rate (0.29).
+    - IC3Net's add-rate curriculum for the junction's difficulty
+      (:data:`TJ_ADD_RATES`: 0.1 → 0.3 on the easy junction and TJ6, 0.05 → 0.2
+      on TJ10, 0.02 → 0.05 on TJ20), ramped over environment steps 0.8M → 8M
+      (:data:`FAST_TJ_CURRICULUM_STEPS`: epochs 10 → 100 on TJ6, 5 → 50 on
+      TJ10, 2 → 25 on TJ20), where the paper's junctions run at their fixed
+      rate from the start; the protocol evaluates at the curriculum's final
+      rate (0.29 / 0.19 / 0.05, the original's floor to 0.01; the paper's
+      fixed rates are 0.3 / 0.2 / 0.05).
 
     ``budget``: environment steps (whole epochs of 10 updates × 400
     environments × the episode length). ``gate`` (IC3Net only): ``"always"``
@@ -628,7 +645,12 @@ def fast_tj_config(
         raise ValueError(f"fast_tj_config: only ic3net has a gate, got gate='learned' for {model!r}")
     if not (isinstance(value_scale, (int, float)) and value_scale > 0):
         raise ValueError(f"fast_tj_config: value_scale must be a number > 0, got {value_scale!r}")
-    kwargs = {**dict(env_kwargs), **FAST_TJ_CURRICULUM}
+    import envs
+
+    env_obj, _ = envs.make(env, **dict(env_kwargs))
+    lo, hi = TJ_ADD_RATES[env_obj.difficulty]
+    # a fixed rate of the env's preset gives way to the curriculum (make_traffic_junction takes one or the other)
+    kwargs = {**dict(env_kwargs), "add_rate_min": lo, "add_rate_max": hi}
     # at 1.0 these are the trainer's reward_scale default and FAST_TJ's temperature: the unscaled preset
     preset = {
         **FAST_TJ,
@@ -646,14 +668,19 @@ def fast_tj_config(
             num_epochs=2,
         )
     base = sarnet_preset(env=env, env_kwargs=kwargs, model=spec, **preset)
+    epoch_steps = _steps_per_update(base) * base.updates_per_epoch
+    curr_start, curr_end = (steps // epoch_steps for steps in FAST_TJ_CURRICULUM_STEPS)
     epochs = _epochs_for(base, budget)
-    if epochs < FAST_TJ_CURRICULUM["curr_end"]:
+    if epochs < curr_end:
         raise ValueError(
-            f"fast_tj_config: budget {budget} gives {epochs} epochs, fewer than the curriculum's "
-            f"{FAST_TJ_CURRICULUM['curr_end']} (at least "
-            f"{FAST_TJ_CURRICULUM['curr_end'] * _steps_per_update(base) * base.updates_per_epoch} env steps)"
+            f"fast_tj_config: budget {budget} gives {epochs} epochs of {epoch_steps} env steps, fewer than "
+            f"the curriculum's {curr_end} (at least {curr_end * epoch_steps} env steps)"
         )
-    return base.replace(num_epochs=epochs, epochs_per_segment=_segment_epochs(epochs, 45))
+    return base.replace(
+        env_kwargs={**kwargs, "curr_start": curr_start, "curr_end": curr_end},
+        num_epochs=epochs,
+        epochs_per_segment=_segment_epochs(epochs, 45),
+    )
 
 
 #: a junction small enough for a learning test: the easy one at 5×5 (``dim=4``), 2 car slots, 10 steps
