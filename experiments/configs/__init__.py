@@ -489,8 +489,6 @@ def cells(
                     PPO_NOTE,
                 )
     elif table == "tj_fast":  # the traffic junction with the Monte-Carlo control preset
-        import envs
-
         # the paper gives TJ6's budget only (1e7 env steps); TJ10/TJ20 train the same table budget
         junctions = (
             ("easy", "TJ easy N=5", "traffic_junction", EASY_JUNCTION, None),
@@ -500,8 +498,7 @@ def cells(
         )
         for cell, label, env_name, kwargs, paper_budget in junctions:
             for m in chosen:
-                lo, hi = TJ_ADD_RATES[envs.make(env_name, **kwargs)[0].difficulty]
-                note = f"{TJ_FAST_NOTE}; add rate {lo} → {hi}" + ("; IC3Net's gate forced on" if m == "ic3net" else "")
+                note = TJ_FAST_NOTE + ("; IC3Net's gate forced on" if m == "ic3net" else "")
                 add(
                     f"{cell}/{m}",
                     f"{label} {MODELS[m]} (MC control)",
@@ -532,8 +529,8 @@ def cells(
                         TJ_EVAL,
                         TJ_COLUMNS,
                         paper_budget,
-                        f"{TJ_FAST_NOTE}; add rate {lo} → {hi}; IC3Net's gate a second action with its own "
-                        "values (not how the paper's numbers were made)",
+                        TJ_FAST_NOTE + "; IC3Net's gate a second action with its own values (not how the "
+                        "paper's numbers were made)",
                     )
     else:  # attention
         add(
@@ -563,8 +560,8 @@ FAST_TJ_CURRICULUM_STEPS = (800_000, 8_000_000)
 #: what every ``tj_fast`` cell's note says
 TJ_FAST_NOTE = (
     "Monte-Carlo control with Q(λ) targets, not the paper's REINFORCE (fast_tj_config: 400 envs, "
-    "Boltzmann 0.3, IC3Net's add-rate curriculum over env steps 0.8M-8M); greedy actions at evaluation, "
-    "at the curriculum's final add rate"
+    "Boltzmann 0.3, IC3Net's add-rate curriculum over env steps 0.8M-8M: easy and TJ6 0.1 → 0.3, TJ10 "
+    "0.05 → 0.2, TJ20 0.02 → 0.05); greedy actions at evaluation, at the curriculum's final add rate"
 )
 #: the ``*-scaled`` rows' ``value_scale`` of :func:`fast_tj_config` (rewards and temperature × 0.1)
 TJ_VALUE_SCALE = 0.1
