@@ -18,10 +18,11 @@ EXPECTED_CELLS = {
     "attention": 1,
     "fast": 20,
     "ppo": 10,
-    "tj_fast": 44,
+    "tj_fast": 48,
 }
 # table2: 10 predator-prey cells, 15 junction cells and IC3Net's learned-gate row for each junction size;
-# tj_fast: four junctions × 5 models, each with its value-scaled row, and IC3Net's learned-gate row for each
+# tj_fast: four junctions × 5 models, each with its value-scaled row, IC3Net's learned-gate row and TarMAC's
+# value-scaled row with a head layer for each
 
 
 @pytest.mark.parametrize("table", configs.TABLES)
@@ -87,7 +88,8 @@ def test_ppo_cells_are_the_quickstart_preset_next_to_table1():
 def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     cells = {c.name: c for c in configs.cells("tj_fast")}
     table2 = {c.name: c for c in configs.cells("table2")}
-    rows = [*configs.MODELS, *(f"{m}-scaled" for m in configs.MODELS), "ic3net-learned-gate"]
+    head = f"tarmac-scaled-head{configs.TJ_HEAD_UNITS}"
+    rows = [*configs.MODELS, *(f"{m}-scaled" for m in configs.MODELS), "ic3net-learned-gate", head]
     assert sorted(cells) == sorted(f"{e}/{m}" for e in ("easy", "tj6", "tj10", "tj20") for m in rows)
     for j in ("tj6", "tj10", "tj20"):
         assert all(cells[f"{j}/{m}"].paper == table2[f"{j}/{m}"].paper for m in configs.MODELS)
@@ -125,6 +127,22 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     for bad in (0, -0.1, "0.1"):
         with pytest.raises(ValueError, match="value_scale must be a number > 0"):
             configs.fast_tj_config("tj6", {}, "commnet", budget=10**7, value_scale=bad)
+    # the head rows: the scaled TarMAC row with a ReLU layer under its action values, nothing else
+    headed = cells[f"tj6/{head}"]
+    assert headed.config.model.kwargs == {"head_units": 128} and headed.paper == cells["tj6/tarmac"].paper
+    assert headed.config.replace(model=cells["tj6/tarmac-scaled"].config.model) == cells["tj6/tarmac-scaled"].config
+    assert configs.fast_tj_config("tj6", {}, "ic3net", budget=10**7, head_units=64).model.kwargs == {
+        "gate": "always",
+        "head_units": 64,
+    }
+    for model, bad, match in (
+        ("sarnet", 128, "head_units is for TarMAC, CommNet and IC3Net"),
+        ("rmaddpg", 128, "head_units is for TarMAC, CommNet and IC3Net"),
+        ("tarmac", -1, "head_units must be an int >= 0"),
+        ("tarmac", 1.5, "head_units must be an int >= 0"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            configs.fast_tj_config("tj6", {}, model, budget=10**7, head_units=bad)
     quick = configs.cells("tj_fast", quick=True, models=("commnet",))
     assert all(q.config.num_envs == 4 and q.config.update == "mc_control" for q in quick)
 

@@ -283,7 +283,8 @@ def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[
     if table in ("fast", "ppo"):  # a fast preset stands next to the paper's number for its cell
         table = _FAST_PAPER[name[:2]]
     elif table == "tj_fast":  # the junction cells' paper numbers are Table 2's (none for easy)
-        table, name = "table2", name.removesuffix("-scaled")  # a value-scaled row stands next to its model's
+        # a value-scaled row (with or without TarMAC's head layer) stands next to its model's
+        table, name = "table2", name.removesuffix(f"-head{TJ_HEAD_UNITS}").removesuffix("-scaled")
     return {label: PAPER_NUMBERS.get((table, name, label)) for label, _ in columns}
 
 
@@ -520,6 +521,26 @@ def cells(
                     note + f"; rewards and Boltzmann temperature × {TJ_VALUE_SCALE} (value_scale: the same behaviour "
                     "policy, 10× larger value steps)",
                 )
+                if m == "tarmac":
+                    add(
+                        f"{cell}/tarmac-scaled-head{TJ_HEAD_UNITS}",
+                        f"{label} TarMAC (MC control, value scale {TJ_VALUE_SCALE}, a {TJ_HEAD_UNITS}-unit head layer)",
+                        "reinforce",
+                        fast_tj_config(
+                            env_name,
+                            kwargs,
+                            m,
+                            budget=budget,
+                            quick=quick,
+                            value_scale=TJ_VALUE_SCALE,
+                            head_units=TJ_HEAD_UNITS,
+                        ),
+                        TJ_EVAL,
+                        TJ_COLUMNS,
+                        paper_budget,
+                        note + f"; rewards and Boltzmann temperature × {TJ_VALUE_SCALE}; the action values through a "
+                        f"{TJ_HEAD_UNITS}-unit ReLU layer (head_units, SARNet's action-unit counterpart)",
+                    )
                 if m == "ic3net":
                     add(
                         f"{cell}/ic3net-learned-gate",
@@ -565,6 +586,9 @@ TJ_FAST_NOTE = (
 )
 #: the ``*-scaled`` rows' ``value_scale`` of :func:`fast_tj_config` (rewards and temperature × 0.1)
 TJ_VALUE_SCALE = 0.1
+#: the ``tarmac-scaled-head*`` rows' ``head_units`` of :func:`fast_tj_config`: SARNet's action-unit
+#: width (its preset's 128) as a ReLU layer between TarMAC's state and its action values
+TJ_HEAD_UNITS = 128
 #: the fast junction preset (:func:`fast_tj_config`) over the trainer's defaults
 FAST_TJ = dict(
     update="mc_control",
@@ -589,6 +613,7 @@ def fast_tj_config(
     quick: bool = False,
     gate: str = "always",
     value_scale: float = 1.0,
+    head_units: int = 0,
 ) -> Config:
     """The fast traffic-junction preset: Monte-Carlo control with Q(λ) targets.
 
@@ -634,10 +659,25 @@ def fast_tj_config(
     0.1 the value heads move 10× further on the values' scale per update. On TJ6 at
     1e7 steps it takes CommNet from always-GAS (0.29) to 0.78 crash-free and
     SARNet from 0.90 to 0.97 over 3 seeds; TarMAC's seeds swing
-    (``experiments/results/tj_fast/``)."""
+    (``experiments/results/tj_fast/``).
+
+    ``head_units`` (a labelled deviation, the ``tarmac-scaled-head*`` rows:
+    :data:`TJ_HEAD_UNITS`): a ReLU layer of that width between the model's
+    state and its action values, the counterpart of SARNet's action unit, for
+    the models whose heads take one (TarMAC, CommNet, IC3Net); 0 keeps their
+    linear heads."""
     from sarnet_jax.algos.reinforce import sarnet_preset
+    from sarnet_jax.algos.td3 import TeamModel
 
     spec = _on_policy_model(model, gate, "fast_tj_config")
+    if not (isinstance(head_units, int) and not isinstance(head_units, bool) and head_units >= 0):
+        raise ValueError(f"fast_tj_config: head_units must be an int >= 0, got {head_units!r}")
+    if head_units:
+        if model not in ("tarmac", "commnet", "ic3net"):
+            raise ValueError(
+                f"fast_tj_config: head_units is for TarMAC, CommNet and IC3Net (linear heads), got {model!r}"
+            )
+        spec = TeamModel(model, {**spec.kwargs, "head_units": head_units})
     if gate == "learned" and model != "ic3net":
         raise ValueError(f"fast_tj_config: only ic3net has a gate, got gate='learned' for {model!r}")
     if not (isinstance(value_scale, (int, float)) and value_scale > 0):
