@@ -103,6 +103,57 @@ def test_spread_v3_preset_is_valid_and_anneals_over_the_whole_run():
     assert configs.env_steps_of(config) == 288_000  # whole epochs of 10 updates × 64 envs × 2 × 25 steps
 
 
+def test_spread_v3_td3_preset_is_the_fast_td3_preset_with_soft_actions_and_5_step_chunks():
+    pytest.importorskip("jaxmarl")
+    config = configs.spread_v3_td3_config(budget=200_000)
+    config.validate()  # TD3 refuses the discrete action type (an index cannot take a soft action vector)
+    assert dict(config.env_kwargs) == {"env_id": "MPE_simple_spread_v3", "action_type": "Continuous"}
+    assert (config.chunk_len, config.num_envs, config.update_every, config.batch_size) == (5, 32, 1, 32)
+    fast = configs.fast_td3_config("jaxmarl", configs.SPREAD_V3_TD3_ENV, "sarnet", budget=200_000, chunk_len=5)
+    assert config == fast and configs.env_steps_of(config) == 199_200  # whole rounds of 32 envs × 5 steps
+    with pytest.raises(Exception, match="must divide the episode length"):
+        configs.fast_td3_config("jaxmarl", configs.SPREAD_V3_TD3_ENV, "sarnet", budget=200_000)
+    quick = configs.spread_v3_td3_config(budget=1, quick=True)
+    quick.validate()
+    assert quick.chunk_len == 5 and configs.env_steps_of(quick) == 80
+    assert jaxmarl_spread.our_label(config) == "SARNet-TD3" and jaxmarl_spread.algo_tag(config) == "td3"
+    assert jaxmarl_spread.our_label(configs.spread_v3_ppo_config(budget=300_000)) == "SARNet-PPO"
+
+
+def test_mappo_records_reused_from_an_earlier_results_file(tmp_path):
+    entry = {"config": {"SEED": 0}, "curve": [{"env_steps": 10.0, "wall_s": 1.0, "returns": -5.0}]}
+    earlier = tmp_path / "results.json"
+    earlier.write_text(json.dumps({"mappo": [entry], "ours": []}))
+    assert jaxmarl_spread.load_mappo(None, earlier) == [entry]
+    for bad, match in (({"ours": []}, "not a results.json"), ({"mappo": [{"curve": []}]}, "hold no curve")):
+        earlier.write_text(json.dumps(bad))
+        with pytest.raises(SystemExit, match=match):
+            jaxmarl_spread.load_mappo(None, earlier)
+    with pytest.raises(SystemExit, match="not a results.json"):
+        jaxmarl_spread.load_mappo(None, tmp_path / "missing.json")
+    # the report names our side from the record; a TD3 run's evaluation is its deterministic policy
+    results = {
+        "command": "cmd",
+        "git_commit": "def",
+        "date": "today",
+        "machine": "test",
+        "label": "SARNet-TD3",
+        "our_key": "return/agents",
+        "ours": [
+            {
+                "seed": 0,
+                "wall_time_s": 60.0,
+                "curve": entry["curve"],
+                "evaluation_per_agent_return": {"episodes": 8, "deterministic": -12.5},
+            }
+        ],
+        "mappo": [entry | {"wall_time_s": 50.0}],
+    }
+    text = jaxmarl_spread.markdown(results)
+    assert text.startswith("# SARNet-TD3 against") and "ours `return/agents`" in text
+    assert "| SARNet-TD3 seed 0 | 60 | 10 | n/a | -12.50 |" in text
+
+
 def test_mappo_driver_leaves_no_stand_in_module_behind(fake_jaxmarl, tmp_path):
     import sys
 
@@ -181,3 +232,15 @@ def test_our_run_survives_a_failed_evaluation_and_evaluates_per_agent(tmp_path, 
     assert ev["episodes"] == 4 and math.isfinite(ev["sampled"])
     assert -200.0 < ev["greedy"] < 0.0  # a per-agent 25-step return, not summed over agents
     assert not (run_dir / "checkpoints").exists()  # logs only once it is done
+
+
+@pytest.mark.slow  # ~40 s: trains a tiny TD3 run end to end
+def test_our_td3_run_evaluates_its_deterministic_policy_per_agent(tmp_path):
+    pytest.importorskip("jaxmarl")
+    # two segments of 5 chunk rounds: one whole 25-step episode per environment each
+    config = configs.spread_v3_td3_config(budget=1, quick=True).replace(total_env_steps=4 * 5 * 10, segment_chunks=5)
+    got = jaxmarl_spread.train_ours(config, 0, tmp_path, eval_episodes=4)
+    assert (tmp_path / "runs" / "sarnet_td3_seed0" / "metrics.csv").is_file()
+    assert len(got["curve"]) == config.num_segments and all(math.isfinite(p["returns"]) for p in got["curve"])
+    ev = got["evaluation_per_agent_return"]
+    assert set(ev) == {"episodes", "deterministic"} and -200.0 < ev["deterministic"] < 0.0

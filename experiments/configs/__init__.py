@@ -178,12 +178,17 @@ def td3_config(
     budget: int,
     quick: bool = False,
     paper_scale: bool = False,
+    chunk_len: int = 10,
 ) -> Config:
-    """A TD3 config for ``budget`` environment steps (see module docstring)."""
+    """A TD3 config for ``budget`` environment steps (see module docstring).
+    ``chunk_len``: the replayed chunks' length (the paper's 10; it must divide
+    the episode length)."""
     from sarnet_jax.algos.td3 import TD3Config, TeamModel
 
     spec = TeamModel(model, dict(model_kwargs or {}))
-    common = dict(env=env, env_kwargs=dict(env_kwargs), model=spec, team_models=dict(team_models or {}))
+    common = dict(
+        env=env, env_kwargs=dict(env_kwargs), model=spec, team_models=dict(team_models or {}), chunk_len=chunk_len
+    )
     if paper_scale:
         return TD3Config(**common, total_env_steps=budget, prioritized=True)
     if quick:
@@ -194,11 +199,11 @@ def td3_config(
             learning_starts=8,
             batch_size=8,
             segment_chunks=1,
-            total_env_steps=4 * 10 * 4,
+            total_env_steps=4 * chunk_len * 4,
             eval_envs=4,
             critic_units=32,
         )
-    num_envs, chunk = 50, 10
+    num_envs, chunk = 50, chunk_len
     total_chunks = max(1, budget // chunk)
     learning_starts = min(10_000, max(64, total_chunks // 10))
     rounds = budget // (num_envs * chunk)
@@ -207,7 +212,6 @@ def td3_config(
     return TD3Config(
         **common,
         num_envs=num_envs,
-        chunk_len=chunk,
         buffer_capacity=max(learning_starts, min(100_000, total_chunks)),
         learning_starts=learning_starts,
         batch_size=64,
@@ -781,6 +785,7 @@ def fast_td3_config(
     budget: int,
     team_models: Mapping[str, Any] | None = None,
     quick: bool = False,
+    chunk_len: int = 10,
 ) -> Config:
     """The fast TD3 preset: the paper's algorithm sized for a 2-core CPU (the
     quickstart is its cooperative-navigation N = 3 instance, see
@@ -807,6 +812,9 @@ def fast_td3_config(
       as well as an agent alone just off it, and TD3 learns to crowd the
       nearest landmark (measured on the TD3 quickstart: ``experiments/results/quickstart/td3``).
       The evaluation (the benchmark) is unchanged.
+
+    ``chunk_len``: the replayed chunks' length, 10 (the paper's) unless the
+    episode length needs another divisor (:func:`spread_v3_td3_config`).
     """
     from sarnet_jax.algos.td3 import TD3Config, TeamModel
 
@@ -816,8 +824,17 @@ def fast_td3_config(
     widths = _fast_widths(model)
     spec = TeamModel(model, widths)
     if quick:
-        return td3_config(env, env_kwargs, model, model_kwargs=widths, team_models=team_models, budget=1, quick=True)
-    num_envs, chunk = 32, 10
+        return td3_config(
+            env,
+            env_kwargs,
+            model,
+            model_kwargs=widths,
+            team_models=team_models,
+            budget=1,
+            quick=True,
+            chunk_len=chunk_len,
+        )
+    num_envs, chunk = 32, chunk_len
     learning_starts = num_envs * chunk
     rounds = budget // (num_envs * chunk)
     warm = math.ceil(learning_starts / num_envs)
@@ -983,6 +1000,29 @@ def spread_v3_ppo_config(model: str = "sarnet", *, budget: int, quick: bool = Fa
     return _sized_ppo(base, budget, quick)
 
 
+#: ``MPE_simple_spread_v3`` for TD3: JaxMARL's continuous action type, whose 5-vector moves an agent by
+#: ``(a[2] − a[1], a[4] − a[3])`` as the original particle environments read a soft action vector
+SPREAD_V3_TD3_ENV = {**SPREAD_V3_ENV, "action_type": "Continuous"}
+
+
+def spread_v3_td3_config(model: str = "sarnet", *, budget: int, quick: bool = False) -> Config:
+    """The fast TD3 preset (:func:`fast_td3_config`, whose docstring lists its
+    deviations from the paper) on JaxMARL's ``MPE_simple_spread_v3`` through
+    the adapter, for the side-by-side with JaxMARL's MAPPO
+    (:mod:`experiments.jaxmarl_spread`). Changed for this environment:
+
+    - JaxMARL's continuous action type (:data:`SPREAD_V3_TD3_ENV`): TD3's
+      actions are Gumbel-softmax vectors, which the discrete type (an action
+      index, what MAPPO samples) cannot take; the continuous type reads the
+      5-vector as the original particle environments read a soft action;
+    - 5-step chunks (``chunk_len``), a divisor of the 25-step episodes (the
+      same updates per environment step: one round per vectorised step).
+
+    The reward is JaxMARL's own (its local ratio 0.5); not tuned on this
+    environment."""
+    return fast_td3_config("jaxmarl", SPREAD_V3_TD3_ENV, model, budget=budget, quick=quick, chunk_len=5)
+
+
 def quickstart_config(budget: int = QUICKSTART_BUDGET) -> Config:
     """The README's default run: SARNet on cooperative navigation N = 3 (the
     paper's 100-step episodes and benchmark) for ``budget`` environment steps
@@ -1039,7 +1079,9 @@ __all__ = [
     "fast_ppo_config",
     "fast_td3_config",
     "spread_v3_ppo_config",
+    "spread_v3_td3_config",
     "SPREAD_V3_ENV",
+    "SPREAD_V3_TD3_ENV",
     "quickstart_config",
     "quickstart_td3_config",
     "reinforce_config",
