@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -109,7 +108,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--out", type=Path, default=None)
     p.add_argument("--quick", action="store_true")
     known, rest = p.parse_known_args(argv)
-    command = " ".join(["python -m experiments.attention", *(sys.argv[1:] if argv is None else argv)])
+    command = rundir.command_line("python -m experiments.attention", argv)
     if known.run is not None:
         out = known.out or RESULTS / "attention"
         out.mkdir(parents=True, exist_ok=True)

@@ -26,7 +26,6 @@ import datetime
 import json
 import os
 import statistics
-import sys
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -88,7 +87,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         for s, v in variants.items()
     ]
     report = {
-        "command": " ".join(["python -m experiments.bench_ppo_shards", *(argv if argv is not None else sys.argv[1:])]),
+        "command": rundir.command_line("python -m experiments.bench_ppo_shards", argv),
         "git_commit": rundir.git_commit(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "devices": [str(d) for d in jax.devices()],

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 
 import envs
+from sarnet_jax import rundir
 
 OUT = Path(__file__).resolve().parent / "results" / "quickstart" / "assignment_baseline.json"
 
@@ -84,7 +85,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p.add_argument("--out", type=Path, default=OUT)
     args = p.parse_args(argv)
     result = {
-        "command": " ".join(["python -m experiments.cn_assignment_baseline", *(argv or [])]),
+        "command": rundir.command_line("python -m experiments.cn_assignment_baseline", argv or []),
         "num_agents": args.num_agents,
         "episodes": args.episodes,
         "soft_actions": {"kp": 2.0, "kd": 0.5, **evaluate(args.num_agents, False, args.episodes, 2.0, 0.5, 0.0)},

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -76,7 +75,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     box_env, box_params = envs.make(run.config.env, **{**dict(run.config.env_kwargs), "discrete_actions": False})
     uniform = Policy(run.policy.models, {t: "uniform" for t in run.policy.teams})
     out = {
-        "command": " ".join(["python -m experiments.cn_coverage", *(argv if argv is not None else sys.argv[1:])]),
+        "command": rundir.command_line("python -m experiments.cn_coverage", argv),
         "run_dir": str(args.run_dir),
         "checkpoint": run.step,
         "git_commit": rundir.git_commit(),

@@ -32,7 +32,6 @@ import argparse
 import datetime
 import json
 import shutil
-import sys
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -266,7 +265,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     mappo = load_mappo(args.mappo, args.mappo_from)
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, Any] = {
-        "command": " ".join(["python -m experiments.jaxmarl_spread", *(argv if argv is not None else sys.argv[1:])]),
+        "command": rundir.command_line("python -m experiments.jaxmarl_spread", argv),
         "git_commit": rundir.git_commit(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "machine": args.machine,

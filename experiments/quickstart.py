@@ -26,7 +26,6 @@ import argparse
 import datetime
 import json
 import shutil
-import sys
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -238,7 +237,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         reference = preset_config(args.algo, budget)
         box = configs.quickstart_td3_config()
     results: dict[str, Any] = {
-        "command": " ".join(["python -m experiments.quickstart", *(argv if argv is not None else sys.argv[1:])]),
+        "command": rundir.command_line("python -m experiments.quickstart", argv),
         "git_commit": rundir.git_commit(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "seeds": seeds,

@@ -22,7 +22,6 @@ import argparse
 import datetime
 import json
 import shutil
-import sys
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -97,7 +96,7 @@ def run_table(table: str, argv: Sequence[str] | None = None) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, Any] = {
         "table": table,
-        "command": " ".join([f"python -m experiments.{table}", *(argv if argv is not None else sys.argv[1:])]),
+        "command": rundir.command_line(f"python -m experiments.{table}", argv),
         "git_commit": rundir.git_commit(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "seeds": list(range(seeds)),

@@ -288,12 +288,11 @@ def main(argv: list[str] | None = None) -> None:
         result = measure_training(args.config, json.loads(args.set), args.seed, args.envs)
         name = args.name
     import datetime
-    import sys
 
     from sarnet_jax import rundir
 
     result["provenance"] = {
-        "command": " ".join(["python -m experiments.tj_diagnosis", *(argv if argv is not None else sys.argv[1:])]),
+        "command": rundir.command_line("python -m experiments.tj_diagnosis", argv),
         "git_commit": rundir.git_commit(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "machine": "2-core development CPU",

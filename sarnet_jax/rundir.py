@@ -20,7 +20,10 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shlex
 import subprocess
+import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +34,15 @@ from sarnet_jax.training.config import INT32_MAX, Config
 class RunDirError(ValueError):
     """A path that is not a usable run directory (missing, not a directory,
     no ``config.json`` / ``run.json``, one of them unreadable, no checkpoint)."""
+
+
+def command_line(program: str, argv: Sequence[str] | None = None) -> str:
+    """The command that ran, as a shell line to paste: ``program`` (e.g.
+    ``"python -m experiments.fast"``, kept as written) then ``argv`` (default
+    ``sys.argv[1:]``), each argument shell-quoted, so one holding a space or a
+    quote reruns as it ran."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    return " ".join([program, *(shlex.quote(str(a)) for a in args)])
 
 
 def git_commit() -> str | None:

@@ -118,3 +118,19 @@ def test_tj_q_gaps_on_a_tiny_mc_control_run(tmp_path):
     for part in ("conflict_before_junction", "no_conflict_before_junction", "all_alive"):
         if row[part]["n"]:
             assert np.isfinite(row[part]["mean_gap"]) and 0.0 <= row[part]["share_brake_preferred"] <= 1.0
+
+
+def test_recorded_command_lines_quote_each_argument_so_they_rerun_as_they_ran():
+    import shlex
+
+    from sarnet_jax import rundir
+
+    argv = ["--machine", "2-core CPU, beside one run", "--seeds", "3", "--set", 'model={"name": "tarmac"}']
+    line = rundir.command_line("python -m experiments.fast", argv)
+    assert line.startswith("python -m experiments.fast --machine '2-core CPU, beside one run' --seeds 3 ")
+    assert shlex.split(line)[3:] == argv  # the program's own words, then the arguments unchanged
+    # plain arguments read as before: the committed commands of earlier runs are unchanged
+    assert rundir.command_line("python -m experiments.fast", ["--cells", "cn6/sarnet"]) == (
+        "python -m experiments.fast --cells cn6/sarnet"
+    )
+    assert rundir.command_line("python -m x", []) == "python -m x"
