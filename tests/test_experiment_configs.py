@@ -138,8 +138,8 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     for model, bad, match in (
         ("sarnet", 128, "head_units is for TarMAC, CommNet and IC3Net"),
         ("rmaddpg", 128, "head_units is for TarMAC, CommNet and IC3Net"),
-        ("tarmac", -1, "head_units must be an int >= 0"),
-        ("tarmac", 1.5, "head_units must be an int >= 0"),
+        ("tarmac", -1, "fast_tj_config.head_units must be >= 0"),
+        ("tarmac", 1.5, "fast_tj_config.head_units must be an int"),
     ):
         with pytest.raises(ValueError, match=match):
             configs.fast_tj_config("tj6", {}, model, budget=10**7, head_units=bad)

@@ -61,6 +61,7 @@ from typing import Any
 
 from sarnet_jax.evaluate import TJ_EVAL, EvalConfig
 from sarnet_jax.training.config import Config
+from sarnet_jax.validation import check_int
 
 #: (column label, metric key of :func:`sarnet_jax.evaluate.evaluate`)
 CN_COLUMNS = (
@@ -674,8 +675,7 @@ def fast_tj_config(
     from sarnet_jax.algos.td3 import TeamModel
 
     spec = _on_policy_model(model, gate, "fast_tj_config")
-    if not (isinstance(head_units, int) and not isinstance(head_units, bool) and head_units >= 0):
-        raise ValueError(f"fast_tj_config: head_units must be an int >= 0, got {head_units!r}")
+    head_units = check_int(head_units, "head_units", minimum=0, owner="fast_tj_config")
     if head_units:
         if model not in ("tarmac", "commnet", "ic3net"):
             raise ValueError(
