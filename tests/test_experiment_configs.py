@@ -18,7 +18,7 @@ EXPECTED_CELLS = {
     "attention": 1,
     "fast": 20,
     "ppo": 10,
-    "tj_fast": 48,
+    "tj_fast": 58,
 }
 # table2: 10 predator-prey cells, 15 junction cells and IC3Net's learned-gate row for each junction size;
 # tj_fast: four junctions × 5 models, each with its value-scaled row, IC3Net's learned-gate row and TarMAC's
@@ -90,7 +90,12 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     table2 = {c.name: c for c in configs.cells("table2")}
     head = f"tarmac-scaled-head{configs.TJ_HEAD_UNITS}"
     rows = [*configs.MODELS, *(f"{m}-scaled" for m in configs.MODELS), "ic3net-learned-gate", head]
-    assert sorted(cells) == sorted(f"{e}/{m}" for e in ("easy", "tj6", "tj10", "tj20") for m in rows)
+    envs_rows = {
+        f"{j}/{m}-scaled{'-head128' if m == 'tarmac' else ''}-envs{k}"
+        for j, k in (("tj10", 200), ("tj20", 100))
+        for m in configs.MODELS
+    }
+    assert sorted(cells) == sorted({f"{e}/{m}" for e in ("easy", "tj6", "tj10", "tj20") for m in rows} | envs_rows)
     for j in ("tj6", "tj10", "tj20"):
         assert all(cells[f"{j}/{m}"].paper == table2[f"{j}/{m}"].paper for m in configs.MODELS)
         assert all(cells[f"{j}/{m}-scaled"].paper == table2[f"{j}/{m}"].paper for m in configs.MODELS)
@@ -143,6 +148,31 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     ):
         with pytest.raises(ValueError, match=match):
             configs.fast_tj_config("tj6", {}, model, budget=10**7, head_units=bad)
+    # the envs rows: TJ6's 8,000 env steps per update on TJ10 / TJ20, so more updates in the same budget;
+    # the curriculum's env-step ramp, the budget and the evaluation are the scaled (head) row's
+    for j, row, envs_k, epochs in (
+        ("tj10", "sarnet-scaled", 200, 225),
+        ("tj10", head, 200, 225),
+        ("tj20", "commnet-scaled", 100, 225),
+    ):
+        fewer, wide = cells[f"{j}/{row}-envs{envs_k}"], cells[f"{j}/{row}"]
+        assert fewer.paper == wide.paper and configs.tj_update_envs(j) == envs_k
+        c, w = fewer.config, wide.config
+        assert (c.num_envs, c.num_epochs, c.eval_envs) == (envs_k, epochs, w.eval_envs)
+        # whole epochs: the budget's 18M at 80k-step epochs, 17.92M at TJ10's 160k
+        assert configs.env_steps_of(w) <= configs.env_steps_of(c) == configs.DEFAULT_BUDGETS["tj_fast"]
+        kw, wkw = dict(c.env_kwargs), dict(w.env_kwargs)
+        # the same ramp in env steps: twice (four times) the epochs, each half (a quarter) as long
+        assert (kw["curr_start"], kw["curr_end"]) == (10, 100) and wkw["curr_end"] * (400 // envs_k) == 100
+        assert c.replace(num_envs=400, num_epochs=w.num_epochs, env_kwargs=wkw, epochs_per_segment=1) == w.replace(
+            epochs_per_segment=1
+        )
+    assert configs.fast_tj_config("tj6", {}, "sarnet", budget=10**7, num_envs=400) == configs.fast_tj_config(
+        "tj6", {}, "sarnet", budget=10**7
+    )
+    for bad, match in ((0, "fast_tj_config.num_envs must be >= 1"), (2.0, "fast_tj_config.num_envs must be an int")):
+        with pytest.raises(ValueError, match=match):
+            configs.fast_tj_config("tj10", {}, "sarnet", budget=10**7, num_envs=bad)
     quick = configs.cells("tj_fast", quick=True, models=("commnet",))
     assert all(q.config.num_envs == 4 and q.config.update == "mc_control" for q in quick)
 
@@ -410,10 +440,13 @@ def test_cells_option_selects_a_whole_name_alone_and_substrings_broadly():
         "tj6/ic3net-learned-gate",
         "tj10/ic3net",
         "tj10/ic3net-scaled",
+        "tj10/ic3net-scaled-envs200",
         "tj10/ic3net-learned-gate",
         "tj20/ic3net",
         "tj20/ic3net-scaled",
+        "tj20/ic3net-scaled-envs100",
         "tj20/ic3net-learned-gate",
     ]
+    assert names(["tj10/sarnet-scaled"]) == ["tj10/sarnet-scaled"]  # a whole name, not its envs row
     assert names(["tj6/ic3net", "easy/sar"]) == ["easy/sarnet", "easy/sarnet-scaled", "tj6/ic3net"]
     assert names(["nothing"]) == []

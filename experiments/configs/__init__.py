@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from collections.abc import Mapping
 from typing import Any
 
@@ -288,7 +289,8 @@ def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[
     if table in ("fast", "ppo"):  # a fast preset stands next to the paper's number for its cell
         table = _FAST_PAPER[name[:2]]
     elif table == "tj_fast":  # the junction cells' paper numbers are Table 2's (none for easy)
-        # a value-scaled row (with or without TarMAC's head layer) stands next to its model's
+        # a value-scaled row (with or without TarMAC's head layer) stands next to its model's;
+        name = re.sub(r"-envs\d+$", "", name)  # so does a row at fewer environments per update
         table, name = "table2", name.removesuffix(f"-head{TJ_HEAD_UNITS}").removesuffix("-scaled")
     return {label: PAPER_NUMBERS.get((table, name, label)) for label, _ in columns}
 
@@ -546,6 +548,35 @@ def cells(
                         note + f"; rewards and Boltzmann temperature × {TJ_VALUE_SCALE}; the action values through a "
                         f"{TJ_HEAD_UNITS}-unit ReLU layer (head_units, SARNet's action-unit counterpart)",
                     )
+                if paper_budget is None and cell != "easy":  # TJ10 / TJ20: TJ6's env steps per update
+                    envs_k = tj_update_envs(env_name)
+                    head = TJ_HEAD_UNITS if m == "tarmac" else 0
+                    row = f"{m}-scaled" + (f"-head{head}" if head else "") + f"-envs{envs_k}"
+                    add(
+                        f"{cell}/{row}",
+                        f"{label} {MODELS[m]} (MC control, value scale {TJ_VALUE_SCALE}"
+                        + (f", a {head}-unit head layer" if head else "")
+                        + f", {envs_k} envs)",
+                        "reinforce",
+                        fast_tj_config(
+                            env_name,
+                            kwargs,
+                            m,
+                            budget=budget,
+                            quick=quick,
+                            value_scale=TJ_VALUE_SCALE,
+                            head_units=head,
+                            num_envs=envs_k,
+                        ),
+                        TJ_EVAL,
+                        TJ_COLUMNS,
+                        paper_budget,
+                        note
+                        + f"; rewards and Boltzmann temperature × {TJ_VALUE_SCALE}"
+                        + (f"; a {head}-unit ReLU head layer" if head else "")
+                        + f"; {envs_k} envs per update (TJ6's {TJ_UPDATE_STEPS} env steps per update: "
+                        f"{FAST_TJ['num_envs'] // envs_k}× the updates of {FAST_TJ['num_envs']} envs)",
+                    )
                 if m == "ic3net":
                     add(
                         f"{cell}/ic3net-learned-gate",
@@ -594,6 +625,20 @@ TJ_VALUE_SCALE = 0.1
 #: the ``tarmac-scaled-head*`` rows' ``head_units`` of :func:`fast_tj_config`: SARNet's action-unit
 #: width (its preset's 128) as a ReLU layer between TarMAC's state and its action values
 TJ_HEAD_UNITS = 128
+#: env steps per update of the fast preset on TJ6 (400 environments × 20 steps), which the TJ10 /
+#: TJ20 ``*-envs*`` rows keep with fewer environments (:func:`tj_update_envs`)
+TJ_UPDATE_STEPS = 8_000
+
+
+def tj_update_envs(env: str, **env_kwargs: Any) -> int:
+    """Environments per update that give the junction ``env`` :data:`TJ_UPDATE_STEPS`
+    env steps per update (TJ10's 40-step episodes: 200; TJ20's 80: 100)."""
+    import envs
+
+    _, params = envs.make(env, **env_kwargs)
+    return max(1, TJ_UPDATE_STEPS // int(params.max_steps))
+
+
 #: the fast junction preset (:func:`fast_tj_config`) over the trainer's defaults
 FAST_TJ = dict(
     update="mc_control",
@@ -619,6 +664,7 @@ def fast_tj_config(
     gate: str = "always",
     value_scale: float = 1.0,
     head_units: int = 0,
+    num_envs: int | None = None,
 ) -> Config:
     """The fast traffic-junction preset: Monte-Carlo control with Q(λ) targets.
 
@@ -676,6 +722,8 @@ def fast_tj_config(
 
     spec = _on_policy_model(model, gate, "fast_tj_config")
     head_units = check_int(head_units, "head_units", minimum=0, owner="fast_tj_config")
+    if num_envs is not None:
+        num_envs = check_int(num_envs, "num_envs", minimum=1, owner="fast_tj_config")
     if head_units:
         if model not in ("tarmac", "commnet", "ic3net"):
             raise ValueError(
@@ -695,6 +743,7 @@ def fast_tj_config(
     # at 1.0 these are the trainer's reward_scale default and FAST_TJ's temperature: the unscaled preset
     preset = {
         **FAST_TJ,
+        **({} if num_envs is None else {"num_envs": num_envs}),
         "reward_scale": float(value_scale),
         "q_temperature": round(FAST_TJ["q_temperature"] * value_scale, 12),
     }
