@@ -55,6 +55,7 @@ original's 256 × 10 per 1000 steps.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 from collections.abc import Mapping
@@ -506,6 +507,10 @@ def cells(
         )
         for cell, label, env_name, kwargs, paper_budget in junctions:
             for m in chosen:
+                # the value-scaled preset of this junction and model, with a row's further deviations
+                scaled = functools.partial(
+                    fast_tj_config, env_name, kwargs, m, budget=budget, quick=quick, value_scale=TJ_VALUE_SCALE
+                )
                 note = TJ_FAST_NOTE + ("; IC3Net's gate forced on" if m == "ic3net" else "")
                 add(
                     f"{cell}/{m}",
@@ -521,7 +526,7 @@ def cells(
                     f"{cell}/{m}-scaled",
                     f"{label} {MODELS[m]} (MC control, value scale {TJ_VALUE_SCALE})",
                     "reinforce",
-                    fast_tj_config(env_name, kwargs, m, budget=budget, quick=quick, value_scale=TJ_VALUE_SCALE),
+                    scaled(),
                     TJ_EVAL,
                     TJ_COLUMNS,
                     paper_budget,
@@ -533,15 +538,7 @@ def cells(
                         f"{cell}/tarmac-scaled-head{TJ_HEAD_UNITS}",
                         f"{label} TarMAC (MC control, value scale {TJ_VALUE_SCALE}, a {TJ_HEAD_UNITS}-unit head layer)",
                         "reinforce",
-                        fast_tj_config(
-                            env_name,
-                            kwargs,
-                            m,
-                            budget=budget,
-                            quick=quick,
-                            value_scale=TJ_VALUE_SCALE,
-                            head_units=TJ_HEAD_UNITS,
-                        ),
+                        scaled(head_units=TJ_HEAD_UNITS),
                         TJ_EVAL,
                         TJ_COLUMNS,
                         paper_budget,
@@ -558,16 +555,7 @@ def cells(
                         + (f", a {head}-unit head layer" if head else "")
                         + f", {envs_k} envs)",
                         "reinforce",
-                        fast_tj_config(
-                            env_name,
-                            kwargs,
-                            m,
-                            budget=budget,
-                            quick=quick,
-                            value_scale=TJ_VALUE_SCALE,
-                            head_units=head,
-                            num_envs=envs_k,
-                        ),
+                        scaled(head_units=head, num_envs=envs_k),
                         TJ_EVAL,
                         TJ_COLUMNS,
                         paper_budget,
