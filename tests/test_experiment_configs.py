@@ -22,7 +22,8 @@ EXPECTED_CELLS = {
 }
 # table2: 10 predator-prey cells, 15 junction cells and IC3Net's learned-gate row for each junction size;
 # tj_fast: four junctions × 5 models, each with its value-scaled row, IC3Net's learned-gate row and TarMAC's
-# value-scaled row with a head layer for each
+# value-scaled row with a head layer for each; on TJ10 / TJ20 each model's value-scaled row (TarMAC's with
+# the head layer) also at fewer environments per update
 
 
 @pytest.mark.parametrize("table", configs.TABLES)
@@ -157,6 +158,7 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     ):
         fewer, wide = cells[f"{j}/{row}-envs{envs_k}"], cells[f"{j}/{row}"]
         assert fewer.paper == wide.paper and configs.tj_update_envs(j) == envs_k
+        assert f"fast_tj_config: {envs_k} envs," in fewer.note and "400 envs," not in fewer.note
         c, w = fewer.config, wide.config
         assert (c.num_envs, c.num_epochs, c.eval_envs) == (envs_k, epochs, w.eval_envs)
         # whole epochs: the budget's 18M at 80k-step epochs, 17.92M at TJ10's 160k

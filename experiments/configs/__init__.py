@@ -559,7 +559,8 @@ def cells(
                         TJ_EVAL,
                         TJ_COLUMNS,
                         paper_budget,
-                        note
+                        # the shared note's environment count is this row's
+                        note.replace(f"{FAST_TJ['num_envs']} envs", f"{envs_k} envs", 1)
                         + f"; rewards and Boltzmann temperature × {TJ_VALUE_SCALE}"
                         + (f"; a {head}-unit ReLU head layer" if head else "")
                         + f"; {envs_k} envs per update (TJ6's {TJ_UPDATE_STEPS} env steps per update: "
