@@ -530,7 +530,8 @@ def cells(
                     TJ_EVAL,
                     TJ_COLUMNS,
                     paper_budget,
-                    note + f"; rewards and Boltzmann temperature × {TJ_VALUE_SCALE} (value_scale: the same behaviour "
+                    scaled_note := note
+                    + f"; rewards and Boltzmann temperature × {TJ_VALUE_SCALE} (value_scale: the same behaviour "
                     "policy, 10× larger value steps)",
                 )
                 if m == "tarmac":
@@ -542,7 +543,8 @@ def cells(
                         TJ_EVAL,
                         TJ_COLUMNS,
                         paper_budget,
-                        note + f"; rewards and Boltzmann temperature × {TJ_VALUE_SCALE}; the action values through a "
+                        head_note := note
+                        + f"; rewards and Boltzmann temperature × {TJ_VALUE_SCALE}; the action values through a "
                         f"{TJ_HEAD_UNITS}-unit ReLU layer (head_units, SARNet's action-unit counterpart)",
                     )
                 if paper_budget is None and cell != "easy":  # TJ10 / TJ20: TJ6's env steps per update
@@ -559,10 +561,10 @@ def cells(
                         TJ_EVAL,
                         TJ_COLUMNS,
                         paper_budget,
-                        # the shared note's environment count is this row's
-                        note.replace(f"{FAST_TJ['num_envs']} envs", f"{envs_k} envs", 1)
-                        + f"; rewards and Boltzmann temperature × {TJ_VALUE_SCALE}"
-                        + (f"; a {head}-unit ReLU head layer" if head else "")
+                        # the scaled (head) row's note, with this row's environment count
+                        (head_note if head else scaled_note).replace(
+                            f"fast_tj_config: {FAST_TJ['num_envs']} envs", f"fast_tj_config: {envs_k} envs", 1
+                        )
                         + f"; {envs_k} envs per update (TJ6's {TJ_UPDATE_STEPS} env steps per update: "
                         f"{FAST_TJ['num_envs'] // envs_k}× the updates of {FAST_TJ['num_envs']} envs)",
                     )
