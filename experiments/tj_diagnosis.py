@@ -134,12 +134,41 @@ def measure_advantages(q: float, add_rate: float, num_envs: int, gamma: float, s
     }
 
 
-def measure_representation(model_name: str, add_rate: float, steps: int, num_envs: int, seed: int) -> dict[str, Any]:
+def measure_representation(
+    model_name: str,
+    add_rate: float,
+    steps: int,
+    num_envs: int,
+    seed: int,
+    env_name: str | None = None,
+    label: str = "conflict",
+) -> dict[str, Any]:
+    """Whether ``model_name`` can be trained, by supervised cross-entropy on
+    always-GAS rollouts, to output a state class from its observations and
+    messages: recall on the class and the false-positive rate elsewhere,
+    every ``steps // 10`` Adam steps.
+
+    ``label``: ``"conflict"`` (the easy junction's :func:`state_classes`,
+    the default environment), ``"contested"`` (any junction, e.g.
+    ``env_name="tj10"``: another car would enter the same next cell under
+    GAS; :func:`experiments.tj_crashes.next_cell_conflicts`) or ``"rule"``:
+    BRAKE where the centralised :func:`experiments.tj_crashes.yield_rule`
+    brakes, on rollouts that follow the rule (imitation of a policy that
+    solves the junction); then the trained model's argmax policy is also
+    evaluated in closed loop (``closed_loop``: crash-free rate and crashes
+    over ``num_envs`` episodes, the rule's own next to it)."""
     import optax
 
+    import envs
+    from experiments.tj_crashes import next_cell_conflicts, yield_rule
     from sarnet_jax import models
 
-    env, params = _env(add_rate)
+    if env_name is None:
+        env, params = _env(add_rate)
+    else:
+        env, params = envs.make(env_name, add_rate_min=add_rate, add_rate_max=add_rate)
+    if label == "conflict" and getattr(env, "difficulty", None) != "easy":
+        raise ValueError("label 'conflict' is defined on the easy junction only; use 'contested'")
     model = models.make(model_name)
     n = int(env.num_agents("agents"))
     obs_dim = int(env.observation_space("agents").shape[0])
@@ -147,6 +176,15 @@ def measure_representation(model_name: str, add_rate: float, steps: int, num_env
     opt = optax.adam(1e-3)
     opt_state = opt.init(theta)
     horizon = int(params.max_steps)
+
+    def target(state):
+        if label == "rule":
+            return (yield_rule(env, state) == 1) & state.alive
+        if label == "contested":
+            return next_cell_conflicts(env, state.car_loc, state.alive, state.route_id, state.route_pos)["contested"]
+        other = state.route_id[:, None, :] == 1 - state.route_id[:, :, None]
+        same_pos = state.route_pos[:, None, :] == state.route_pos[:, :, None]
+        return (state.alive[:, None, :] & other & same_pos).any(-1) & state.alive & (state.route_pos < JUNCTION_POS)
 
     def loss_fn(theta, key):
         k0, ks = jax.random.split(key)
@@ -157,35 +195,99 @@ def measure_representation(model_name: str, add_rate: float, steps: int, num_env
             state, obs, carry = c
             km, ke = jax.random.split(k)
             carry, out = model.apply(theta, carry, obs["agents"], state.alive, km, False)
-            other = state.route_id[:, None, :] == 1 - state.route_id[:, :, None]
-            same_pos = state.route_pos[:, None, :] == state.route_pos[:, :, None]
-            label = (
-                (state.alive[:, None, :] & other & same_pos).any(-1) & state.alive & (state.route_pos < JUNCTION_POS)
-            ).astype(jnp.int32)
+            label = target(state).astype(jnp.int32)
             nll = -jnp.take_along_axis(jax.nn.log_softmax(out.logits, -1), label[..., None], -1)[..., 0]
-            hit = (jnp.argmax(out.logits, -1) == 1) * label
-            step = step_envs(env, params, state, {"agents": jnp.zeros((num_envs, n), jnp.int32)}, ke)
+            said = (jnp.argmax(out.logits, -1) == 1) & state.alive
+            negative = state.alive & (label == 0)
+            counts = (
+                jnp.sum(said * label),
+                jnp.sum(label),
+                jnp.sum(said & negative),
+                jnp.sum(negative),
+            )
+            action = yield_rule(env, state) if label == "rule" else jnp.zeros((num_envs, n), jnp.int32)
+            step = step_envs(env, params, state, {"agents": action}, ke)
+            weight = state.alive.astype(jnp.float32)  # the cars that acted
             obs, state = step.obs, step.state
-            alive = state.alive.astype(jnp.float32)
-            return (state, obs, carry), (jnp.sum(nll * alive), jnp.sum(alive), jnp.sum(hit), jnp.sum(label))
+            return (state, obs, carry), (jnp.sum(nll * weight), jnp.sum(weight)) + counts
 
-        _, (nll, count, hits, labels) = jax.lax.scan(body, (state, obs, carry), jax.random.split(ks, horizon))
-        return jnp.sum(nll) / jnp.sum(count), jnp.sum(hits) / jnp.maximum(jnp.sum(labels), 1)
+        _, (nll, count, hits, labels, false_pos, negatives) = jax.lax.scan(
+            body, (state, obs, carry), jax.random.split(ks, horizon)
+        )
+        rates = (
+            jnp.sum(hits) / jnp.maximum(jnp.sum(labels), 1),
+            jnp.sum(false_pos) / jnp.maximum(jnp.sum(negatives), 1),
+            jnp.sum(labels) / jnp.maximum(jnp.sum(labels) + jnp.sum(negatives), 1),
+        )
+        return jnp.sum(nll) / jnp.sum(count), rates
 
     @jax.jit
     def step(theta, opt_state, key):
-        (loss, recall), grads = jax.value_and_grad(loss_fn, has_aux=True)(theta, key)
+        (loss, rates), grads = jax.value_and_grad(loss_fn, has_aux=True)(theta, key)
         updates, opt_state = opt.update(grads, opt_state, theta)
-        return jax.tree.map(lambda p, u: p + u, theta, updates), opt_state, loss, recall
+        return jax.tree.map(lambda p, u: p + u, theta, updates), opt_state, loss, rates
 
     key = jax.random.key(seed + 1)
     curve = []
     for i in range(steps + 1):
         key, k = jax.random.split(key)
-        theta, opt_state, loss, recall = step(theta, opt_state, k)
+        theta, opt_state, loss, (recall, fpr, base) = step(theta, opt_state, k)
         if i % max(1, steps // 10) == 0:
-            curve.append({"step": i, "loss": float(loss), "recall": float(recall)})
-    return {"model": model_name, "add_rate": add_rate, "num_envs": num_envs, "seed": seed, "curve": curve}
+            curve.append(
+                {
+                    "step": i,
+                    "loss": float(loss),
+                    "recall": float(recall),
+                    "false_positive_rate": float(fpr),
+                    "positive_share": float(base),
+                }
+            )
+            print(json.dumps(curve[-1]), flush=True)
+    result = {
+        "model": model_name,
+        "env": env_name or "easy (IC3Net README)",
+        "label": label,
+        "add_rate": add_rate,
+        "num_envs": num_envs,
+        "seed": seed,
+        "curve": curve,
+    }
+    if label == "rule":
+        result["closed_loop"] = {
+            who: _closed_loop(env, params, model, theta, who, jax.random.key(seed + 2), num_envs)
+            for who in ("model", "rule")
+        }
+    return result
+
+
+def _closed_loop(env, params, model, theta, who: str, key, num_envs: int) -> dict[str, float]:
+    """Crash-free rate and crashed cars per episode of one episode in
+    ``num_envs`` environments acted by the model's argmax (``who="model"``) or
+    by the yielding rule."""
+    from experiments.tj_crashes import yield_rule
+
+    n = int(env.num_agents("agents"))
+
+    def run(key):
+        k0, ks = jax.random.split(key)
+        obs, state = reset_envs(env, params, k0, num_envs)
+
+        def body(c, k):
+            state, obs, carry, crashes = c
+            km, ke = jax.random.split(k)
+            carry, out = model.apply(theta, carry, obs["agents"], state.alive, km, False)
+            mine = jnp.argmax(out.logits, -1).astype(jnp.int32)
+            action = mine if who == "model" else yield_rule(env, state)
+            step = step_envs(env, params, state, {"agents": action}, ke)
+            return (step.state, step.obs, carry, crashes + step.info["crashes"]), step.info["success"]
+
+        init = (state, obs, model.initial_carry((num_envs,), n), jnp.zeros((num_envs,), jnp.int32))
+        (_, _, _, crashes), success = jax.lax.scan(body, init, jax.random.split(ks, int(params.max_steps)))
+        # the last step auto-resets, so the episode's success is that step's info
+        return jnp.mean(success[-1].astype(jnp.float32)), jnp.mean(crashes.astype(jnp.float32))
+
+    success, crashes = jax.jit(run)(key)
+    return {"success": float(success), "crashed_cars_per_episode": float(crashes)}
 
 
 def measure_training(config_path: str, overrides: dict[str, Any], seed: int, diag_envs: int) -> dict[str, Any]:
@@ -262,6 +364,8 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--add-rate", type=float, default=0.3)
     r.add_argument("--steps", type=int, default=300)
     r.add_argument("--envs", type=int, default=256)
+    r.add_argument("--env", default=None, help="registered junction (e.g. tj10); default the easy README one")
+    r.add_argument("--label", choices=("conflict", "contested", "rule"), default="conflict")
     t = sub.add_parser("train")
     t.add_argument("--config", required=True)
     t.add_argument("--set", default="{}", help="JSON object of config overrides")
@@ -282,8 +386,10 @@ def main(argv: list[str] | None = None) -> None:
         }
         name = "advantages"
     elif args.what == "represent":
-        result = measure_representation(args.model, args.add_rate, args.steps, args.envs, args.seed)
-        name = f"represent_{args.model}"
+        result = measure_representation(
+            args.model, args.add_rate, args.steps, args.envs, args.seed, args.env, args.label
+        )
+        name = f"represent_{args.model}" + (f"_{args.env}_{args.label}" if args.env else "")
     else:
         result = measure_training(args.config, json.loads(args.set), args.seed, args.envs)
         name = args.name

@@ -119,6 +119,27 @@ def test_tj_q_gaps_on_a_tiny_mc_control_run(tmp_path):
         if row[part]["n"]:
             assert np.isfinite(row[part]["mean_gap"]) and 0.0 <= row[part]["share_brake_preferred"] <= 1.0
 
+    # the crash diagnostic reads the same run: greedy and behaviour policies, with action-value gaps
+    from experiments import tj_crashes
+
+    tj_crashes.main(
+        [
+            str(tmp_path / "run"),
+            "--policies",
+            "greedy",
+            "behaviour",
+            "gas",
+            "--num-envs",
+            "16",
+            "--out",
+            str(tmp_path / "crashes.json"),
+        ]
+    )
+    rows = json.loads((tmp_path / "crashes.json").read_text())["rows"]
+    assert [r["policy"] for r in rows] == ["greedy", "behaviour", "gas"]
+    assert all(r["checkpoint_step"] == 2 and r["difficulty"] == "easy" for r in rows)
+    assert np.isfinite(rows[0]["braking"]["all"]["mean_gap"]) and rows[2]["braking"]["all"]["mean_gap"] is None
+
 
 def test_recorded_command_lines_quote_each_argument_so_they_rerun_as_they_ran():
     import shlex
