@@ -389,7 +389,7 @@ def main(argv: list[str] | None = None) -> None:
     rows = []
     for r in args.runs:
         for p in args.policies:
-            if p in ("gas", "random") and r != args.runs[0]:
+            if p in ("gas", "random", "rule") and r != args.runs[0]:
                 continue  # the baselines do not depend on the run
             rows.append(diagnose(r, p, args.num_envs, args.seed, args.add_rate))
             print(json.dumps(rows[-1]))

@@ -29,6 +29,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import time
 from pathlib import Path
@@ -142,6 +143,7 @@ def measure_representation(
     seed: int,
     env_name: str | None = None,
     label: str = "conflict",
+    route_onehot: bool = False,
 ) -> dict[str, Any]:
     """Whether ``model_name`` can be trained, by supervised cross-entropy on
     always-GAS rollouts, to output a state class from its observations and
@@ -156,7 +158,12 @@ def measure_representation(
     brakes, on rollouts that follow the rule (imitation of a policy that
     solves the junction); then the trained model's argmax policy is also
     evaluated in closed loop (``closed_loop``: crash-free rate and crashes
-    over ``num_envs`` episodes, the rule's own next to it)."""
+    over ``num_envs`` episodes, the rule's own next to it).
+
+    ``route_onehot``: append a one-hot of the route id to every observation
+    (the observation keeps IC3Net's ``route_id / (npath − 1)`` scalar, which
+    holds the same information in one number): whether the layout of that
+    information, not its presence, is what the model finds hard."""
     import optax
 
     import envs
@@ -172,7 +179,8 @@ def measure_representation(
     model = models.make(model_name)
     n = int(env.num_agents("agents"))
     obs_dim = int(env.observation_space("agents").shape[0])
-    theta = model.init(jax.random.key(seed), obs_dim, 2, n)
+    see = functools.partial(_with_route_onehot, env) if route_onehot else (lambda obs, alive: obs)
+    theta = model.init(jax.random.key(seed), obs_dim + (env.npath if route_onehot else 0), 2, n)
     opt = optax.adam(1e-3)
     opt_state = opt.init(theta)
     horizon = int(params.max_steps)
@@ -194,7 +202,7 @@ def measure_representation(
         def body(c, k):
             state, obs, carry = c
             km, ke = jax.random.split(k)
-            carry, out = model.apply(theta, carry, obs["agents"], state.alive, km, False)
+            carry, out = model.apply(theta, carry, see(obs["agents"], state.alive), state.alive, km, False)
             label = target(state).astype(jnp.int32)
             nll = -jnp.take_along_axis(jax.nn.log_softmax(out.logits, -1), label[..., None], -1)[..., 0]
             said = (jnp.argmax(out.logits, -1) == 1) & state.alive
@@ -247,6 +255,7 @@ def measure_representation(
         "model": model_name,
         "env": env_name or "easy (IC3Net README)",
         "label": label,
+        "route_onehot": route_onehot,
         "add_rate": add_rate,
         "num_envs": num_envs,
         "seed": seed,
@@ -254,13 +263,22 @@ def measure_representation(
     }
     if label == "rule":
         result["closed_loop"] = {
-            who: _closed_loop(env, params, model, theta, who, jax.random.key(seed + 2), num_envs)
+            who: _closed_loop(env, params, model, theta, who, jax.random.key(seed + 2), num_envs, see)
             for who in ("model", "rule")
         }
     return result
 
 
-def _closed_loop(env, params, model, theta, who: str, key, num_envs: int) -> dict[str, float]:
+def _with_route_onehot(env: Any, obs: jax.Array, alive: jax.Array) -> jax.Array:
+    """``[..., N, O] -> [..., N, O + npath]``: the observation with a one-hot of
+    the route id (decoded from IC3Net's ``route_id / (npath − 1)`` scalar,
+    column 1) appended; zeros for dead slots."""
+    route = jnp.round(obs[..., 1] * (env.npath - 1)).astype(jnp.int32)
+    onehot = jax.nn.one_hot(route, env.npath, dtype=obs.dtype) * alive[..., None]
+    return jnp.concatenate([obs, onehot], axis=-1)
+
+
+def _closed_loop(env, params, model, theta, who: str, key, num_envs: int, see) -> dict[str, float]:
     """Crash-free rate and crashed cars per episode of one episode in
     ``num_envs`` environments acted by the model's argmax (``who="model"``) or
     by the yielding rule."""
@@ -275,7 +293,7 @@ def _closed_loop(env, params, model, theta, who: str, key, num_envs: int) -> dic
         def body(c, k):
             state, obs, carry, crashes = c
             km, ke = jax.random.split(k)
-            carry, out = model.apply(theta, carry, obs["agents"], state.alive, km, False)
+            carry, out = model.apply(theta, carry, see(obs["agents"], state.alive), state.alive, km, False)
             mine = jnp.argmax(out.logits, -1).astype(jnp.int32)
             action = mine if who == "model" else yield_rule(env, state)
             step = step_envs(env, params, state, {"agents": action}, ke)
@@ -366,6 +384,7 @@ def main(argv: list[str] | None = None) -> None:
     r.add_argument("--envs", type=int, default=256)
     r.add_argument("--env", default=None, help="registered junction (e.g. tj10); default the easy README one")
     r.add_argument("--label", choices=("conflict", "contested", "rule"), default="conflict")
+    r.add_argument("--route-onehot", action="store_true", help="append a one-hot of the route id to the observation")
     t = sub.add_parser("train")
     t.add_argument("--config", required=True)
     t.add_argument("--set", default="{}", help="JSON object of config overrides")
@@ -387,9 +406,10 @@ def main(argv: list[str] | None = None) -> None:
         name = "advantages"
     elif args.what == "represent":
         result = measure_representation(
-            args.model, args.add_rate, args.steps, args.envs, args.seed, args.env, args.label
+            args.model, args.add_rate, args.steps, args.envs, args.seed, args.env, args.label, args.route_onehot
         )
         name = f"represent_{args.model}" + (f"_{args.env}_{args.label}" if args.env else "")
+        name += "_route_onehot" if args.route_onehot else ""
     else:
         result = measure_training(args.config, json.loads(args.set), args.seed, args.envs)
         name = args.name
