@@ -56,6 +56,13 @@ back into the one-hot layout, equal bit for bit. The models read it directly:
 gathers the kernel rows the one-hot entries would select (the same function of
 the same parameters, without the one-hot vector).
 
+``route_onehot=True`` (a deviation from IC3Net, off by default) appends a
+one-hot of the route id to either layout (the compact one as one more indexed
+column): the same information as the ``route_norm`` scalar, in a form a first
+dense layer reads directly. On the medium junction a supervised probe learns
+the "contested next cell" class with it and barely without it
+(``experiments/results/tj_diagnosis/``).
+
 Cell labels (the one-hot index of a cell) come from numbering the road blocks
 row-major, block after block, with later blocks overwriting earlier ones at the
 junctions. ``BASE`` (= ``OUTSIDE_CLASS``) is ``2·dim``, ``4·dim`` or ``8·dim``

@@ -150,11 +150,19 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
         vision: int = 0,
         default_params: TrafficJunctionParams | None = None,
         compact_obs: bool = False,
+        route_onehot: bool = False,
     ):
         """``num_cars``/``dim`` default per difficulty (5/6, 10/14, 20/18);
         ``default_params`` (used when ``reset``/``step`` get no params) default
         to the difficulty's ``max_steps`` and fixed add rate. Prefer
-        ``make_traffic_junction``, which also validates the add-rate settings."""
+        ``make_traffic_junction``, which also validates the add-rate settings.
+
+        ``route_onehot`` (a deviation from IC3Net, off by default): append a
+        one-hot of the car's route id (``npath`` entries, zeros when dead) to
+        the observation, next to IC3Net's ``route_id / (npath − 1)`` scalar.
+        The same information, laid out so that a first dense layer reads the
+        route (and so the turn) without carving a 12- or 56-level scalar; the
+        compact layout carries it as one more indexed column."""
         num_cars, dim, vision = resolve_structure(difficulty, num_cars, dim, vision)
         self.difficulty = difficulty
         self.num_cars = int(num_cars)
@@ -168,11 +176,17 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
         self.n_entries = N_ENTRIES[difficulty]
         self.npath = math.perm(self.n_entries, 2)
         self.window = 2 * vision + 1
+        self.route_onehot = bool(route_onehot)
         #: width of IC3Net's one-hot observation, ``2 + K·vocab_size``
-        self.onehot_dim = 2 + self.window**2 * self.vocab_size
+        self.ic3net_dim = 2 + self.window**2 * self.vocab_size
+        #: width of the one-hot layout: IC3Net's, then ``npath`` route
+        #: entries when ``route_onehot``
+        self.onehot_dim = self.ic3net_dim + (self.npath if self.route_onehot else 0)
         self.compact_obs = bool(compact_obs)
-        #: width of the observation this env emits (``2 + 2K`` when compact)
-        self.obs_dim = 2 + 2 * self.window**2 if self.compact_obs else self.onehot_dim
+        #: width of the observation this env emits (``2 + 2K`` when compact,
+        #: one more column with ``route_onehot``)
+        compact_dim = 2 + 2 * self.window**2 + (1 if self.route_onehot else 0)
+        self.obs_dim = compact_dim if self.compact_obs else self.onehot_dim
 
         routes = build_routes(difficulty, dim)
         per_entry = {len(r) for r in routes}
@@ -207,7 +221,7 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
         table = np.zeros((self.size, self.size, self.onehot_dim), np.float32)
         for r in range(self.size):
             for c in range(self.size):
-                table[r, c, 2:] = onehot[r : r + self.window, c : c + self.window].ravel()
+                table[r, c, 2 : self.ic3net_dim] = onehot[r : r + self.window, c : c + self.window].ravel()
         #: ``float32[size², onehot_dim]`` observation of a lone car with
         #: ``last_act = route_id = 0`` on each cell, car counts left out
         self.obs_table = table.reshape(self.size**2, self.onehot_dim)
@@ -233,6 +247,8 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
         # channel can reach num_cars when every car sits on one cell; compact
         # labels run from -1 (a dead slot) to vocab_size - 1
         high = float(max(1, self.num_cars, self.vocab_size - 1 if self.compact_obs else 1))
+        if self.compact_obs and self.route_onehot:
+            high = max(high, float(self.npath - 1))
         return Box(-1.0 if self.compact_obs else 0.0, high, (self.obs_dim,), jnp.float32)
 
     def action_space(self, team: str) -> Discrete:
@@ -459,6 +475,9 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
             + route[:, None] * e_route
             + jnp.sum(count[:, :, None] * jnp.asarray(self.count_mask)[None], axis=1)
         )
+        if self.route_onehot:
+            rid = jnp.clip(state.route_id, 0, self.npath - 1)
+            obs = obs + jax.nn.one_hot(self.ic3net_dim + rid, self.onehot_dim, dtype=jnp.float32)
         return jnp.where(state.alive[:, None], obs, 0.0)
 
     def observe_compact(self, state: TrafficJunctionState) -> jax.Array:
@@ -475,7 +494,10 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
         window, count = self._window_cells(state)
         act, route = self._scalars(state)
         labels = jnp.asarray(self.padded_labels.ravel())[window].astype(jnp.float32)  # [N, K]
-        obs = jnp.concatenate([act[:, None], route[:, None], labels, count], axis=-1)
+        parts = [act[:, None], route[:, None], labels, count]
+        if self.route_onehot:
+            parts.append(state.route_id[:, None].astype(jnp.float32))
+        obs = jnp.concatenate(parts, axis=-1)
         return jnp.where(state.alive[:, None], obs, self._dead_observation())
 
     def compact_layout(self) -> dict[str, Any] | None:
@@ -492,11 +514,14 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
             return None
         k, vocab = self.window**2, self.vocab_size
         blocks = [2 + i * vocab for i in range(k)]
+        indexed = tuple((2 + i, b, vocab) for i, b in enumerate(blocks))
+        if self.route_onehot:
+            indexed += ((2 + 2 * k, self.ic3net_dim, self.npath),)
         return {
             "width": self.obs_dim,
             "onehot_dim": self.onehot_dim,
             "scaled": ((0, 0), (1, 1)) + tuple((2 + k + i, b + self.car_class) for i, b in enumerate(blocks)),
-            "indexed": tuple((2 + i, b, vocab) for i, b in enumerate(blocks)),
+            "indexed": indexed,
         }
 
     def _dead_observation(self) -> jax.Array:
@@ -504,17 +529,24 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
         if not self.compact_obs:
             return jnp.zeros((self.obs_dim,), jnp.float32)
         k = self.window**2
-        return jnp.concatenate([jnp.zeros((2,)), jnp.full((k,), -1.0), jnp.zeros((k,))]).astype(jnp.float32)
+        parts = [jnp.zeros((2,)), jnp.full((k,), -1.0), jnp.zeros((k,))]
+        if self.route_onehot:
+            parts.append(jnp.full((1,), -1.0))
+        return jnp.concatenate(parts).astype(jnp.float32)
 
     def expand_observation(self, obs: jax.Array) -> jax.Array:
         """``float32[..., 2 + 2K] -> float32[..., onehot_dim]``: a compact
         observation in IC3Net's one-hot layout, equal bit for bit to what
         :meth:`observe_onehot` gives for the same state."""
         k, vocab = self.window**2, self.vocab_size
-        if obs.shape[-1] != 2 + 2 * k:
-            raise ValueError(f"{self.name}: a compact observation has {2 + 2 * k} entries, got shape {obs.shape}")
+        width = 2 + 2 * k + (1 if self.route_onehot else 0)
+        if obs.shape[-1] != width:
+            raise ValueError(f"{self.name}: a compact observation has {width} entries, got shape {obs.shape}")
         labels = obs[..., 2 : 2 + k].astype(jnp.int32)
-        count = obs[..., 2 + k :]
+        count = obs[..., 2 + k : 2 + 2 * k]
         window = jax.nn.one_hot(labels, vocab, dtype=jnp.float32)  # label -1 (dead): all zeros
         window = window + count[..., None] * jax.nn.one_hot(self.car_class, vocab, dtype=jnp.float32)
-        return jnp.concatenate([obs[..., :2], window.reshape(*obs.shape[:-1], k * vocab)], axis=-1)
+        parts = [obs[..., :2], window.reshape(*obs.shape[:-1], k * vocab)]
+        if self.route_onehot:  # route -1 (dead): all zeros
+            parts.append(jax.nn.one_hot(obs[..., 2 + 2 * k].astype(jnp.int32), self.npath, dtype=jnp.float32))
+        return jnp.concatenate(parts, axis=-1)

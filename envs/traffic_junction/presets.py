@@ -38,6 +38,7 @@ def make_traffic_junction(
     curr_end: int = 0,
     max_steps: int | None = None,
     compact_obs: bool = False,
+    route_onehot: bool = False,
 ) -> tuple[TrafficJunction, TrafficJunctionParams]:
     """Build the environment and its params.
 
@@ -55,6 +56,9 @@ def make_traffic_junction(
     ``compact_obs``: emit each car's window as cell labels and car counts
     (``2 + 2K`` numbers, :meth:`TrafficJunction.observe_compact`) instead of
     IC3Net's one-hot layout; the dynamics are the same.
+
+    ``route_onehot``: also give the route id as a one-hot (a documented
+    deviation from IC3Net's observation, see :class:`TrafficJunction`).
     """
     num_cars, dim, vision = resolve_structure(difficulty, num_cars, dim, vision)
     defaults = DEFAULTS[difficulty]
@@ -64,8 +68,9 @@ def make_traffic_junction(
     for name, value in (("curr_start", curr_start), ("curr_end", curr_end)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
             raise ValueError(f"traffic_junction: {name} must be an integer >= 0, got {value!r}")
-    if not isinstance(compact_obs, (bool, np.bool_)):
-        raise ValueError(f"traffic_junction: compact_obs must be True or False, got {compact_obs!r}")
+    for name, value in (("compact_obs", compact_obs), ("route_onehot", route_onehot)):
+        if not isinstance(value, (bool, np.bool_)):
+            raise ValueError(f"traffic_junction: {name} must be True or False, got {value!r}")
     if curr_end < curr_start:
         raise ValueError(f"traffic_junction: curr_end ({curr_end}) must be >= curr_start ({curr_start})")
 
@@ -91,7 +96,15 @@ def make_traffic_junction(
         add_rate_schedule=jnp.asarray(schedule, jnp.float32),
         epoch=jnp.asarray(0, jnp.int32),
     )
-    env = TrafficJunction(difficulty, num_cars, dim, vision, default_params=params, compact_obs=bool(compact_obs))
+    env = TrafficJunction(
+        difficulty,
+        num_cars,
+        dim,
+        vision,
+        default_params=params,
+        compact_obs=bool(compact_obs),
+        route_onehot=bool(route_onehot),
+    )
     return env, params
 
 
