@@ -111,3 +111,16 @@ def test_the_centralised_yielding_rule_solves_the_medium_junction(tj10_baselines
     assert rule["braking"]["all"]["p_brake"] < 0.05
     assert rule["braking"]["uncontested_free_before_junction"]["p_brake"] == 0.0
     assert rule["braking"]["contested"]["p_brake"] == pytest.approx(0.5, abs=0.1)
+
+
+@pytest.mark.slow  # two jitted training steps and two closed-loop rollouts: about 40 s of compiling
+def test_represent_probe_imitates_the_rule_on_the_medium_junction():
+    from experiments.tj_diagnosis import measure_representation
+
+    out = measure_representation("commnet", 0.2, 2, 8, 0, env_name="tj10", label="rule", route_onehot=True)
+    assert [c["step"] for c in out["curve"]] == [0, 1, 2] and out["route_onehot"]
+    assert all(0.0 < c["positive_share"] < 0.2 and np.isfinite(c["loss"]) for c in out["curve"])
+    assert out["closed_loop"]["rule"] == {"success": 1.0, "crashed_cars_per_episode": 0.0}
+    assert 0.0 <= out["closed_loop"]["model"]["success"] <= 1.0
+    with pytest.raises(ValueError, match="easy junction only"):
+        measure_representation("commnet", 0.2, 1, 4, 0, env_name="tj10", label="conflict")
