@@ -40,9 +40,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import jax
@@ -393,13 +391,7 @@ def main(argv: list[str] | None = None) -> None:
                 continue  # the baselines do not depend on the run
             rows.append(diagnose(r, p, args.num_envs, args.seed, args.add_rate))
             print(json.dumps(rows[-1]))
-    out = {
-        "command": "python -m experiments.tj_crashes " + " ".join(sys.argv[1:] if argv is None else argv),
-        "git_commit": rundir.git_commit(),
-        "wall_s": round(time.time() - start, 1),
-        "rows": rows,
-    }
-    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
+    rundir.write_record(args.out, "python -m experiments.tj_crashes", argv, start, rows=rows)
 
 
 if __name__ == "__main__":

@@ -19,9 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
-from pathlib import Path
 from typing import Any
 
 import jax
@@ -101,13 +99,7 @@ def main(argv: list[str] | None = None) -> None:
     rows = [q_gaps(r, args.num_envs, args.seed) for r in args.runs]
     for row in rows:
         print(json.dumps(row))
-    out = {
-        "command": "python -m experiments.tj_q_gaps " + " ".join(sys.argv[1:] if argv is None else argv),
-        "git_commit": rundir.git_commit(),
-        "wall_s": round(time.time() - start, 1),
-        "rows": rows,
-    }
-    Path(args.out).write_text(json.dumps(out, indent=2) + "\n")
+    rundir.write_record(args.out, "python -m experiments.tj_q_gaps", argv, start, rows=rows)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ import os
 import shlex
 import subprocess
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -43,6 +44,21 @@ def command_line(program: str, argv: Sequence[str] | None = None) -> str:
     quote reruns as it ran."""
     args = sys.argv[1:] if argv is None else list(argv)
     return " ".join([program, *(shlex.quote(str(a)) for a in args)])
+
+
+def write_record(
+    path: str | os.PathLike, program: str, argv: Sequence[str] | None, start: float, **fields: Any
+) -> None:
+    """Write a diagnostic script's JSON record to ``path``: the command that
+    ran (:func:`command_line`), the commit, the wall seconds since ``start``
+    (a ``time.time()``), then ``fields``."""
+    record = {
+        "command": command_line(program, argv),
+        "git_commit": git_commit(),
+        "wall_s": round(time.time() - start, 1),
+        **fields,
+    }
+    Path(path).write_text(json.dumps(record, indent=2) + "\n")
 
 
 def git_commit() -> str | None:

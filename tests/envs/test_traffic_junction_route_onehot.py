@@ -19,9 +19,12 @@ from sarnet_jax.models.layers import ObsLayout
 STEPS = 45  # crosses a medium auto-reset (40 steps)
 
 
-def _rollout(**kwargs):
-    base, params = make_traffic_junction("medium", add_rate=0.5)
-    other, _ = make_traffic_junction("medium", add_rate=0.5, **kwargs)
+def _paired(first: dict, second: dict, seed: int):
+    """The same medium-junction episode (keys and sampled actions) in two envs
+    built with ``first`` / ``second`` keyword arguments: per step the
+    observations of both and the first's ``route_id`` and ``alive``."""
+    base, params = make_traffic_junction("medium", add_rate=0.5, **first)
+    other, _ = make_traffic_junction("medium", add_rate=0.5, **second)
 
     def body(carry, key):
         s1, s2 = carry
@@ -38,11 +41,11 @@ def _rollout(**kwargs):
         _, s2 = other.reset(k0, params)
         return jax.lax.scan(body, (s1, s2), jax.random.split(ks, STEPS))[1]
 
-    return base, other, [np.asarray(x) for x in run(jax.random.key(0))]
+    return base, other, [np.asarray(x) for x in run(jax.random.key(seed))]
 
 
 def test_route_onehot_appends_the_route_and_keeps_ic3nets_observation():
-    base, env, (o1, o2, rid, alive) = _rollout(route_onehot=True)
+    base, env, (o1, o2, rid, alive) = _paired({}, {"route_onehot": True}, 0)
     assert env.obs_dim == env.onehot_dim == base.obs_dim + env.npath == 61 + 12
     assert env.observation_space("agents").shape == (env.obs_dim,)
     np.testing.assert_array_equal(o2[..., : base.obs_dim], o1)
@@ -52,31 +55,12 @@ def test_route_onehot_appends_the_route_and_keeps_ic3nets_observation():
 
 
 def test_route_onehot_compact_expands_to_the_route_onehot_layout():
-    dense, params = make_traffic_junction("medium", add_rate=0.5, route_onehot=True)
-    compact, _ = make_traffic_junction("medium", add_rate=0.5, route_onehot=True, compact_obs=True)
+    dense, compact, (o1, o2, _, _) = _paired({"route_onehot": True}, {"route_onehot": True, "compact_obs": True}, 1)
     assert compact.obs_dim == 2 + 2 + 1 and compact.compact_layout()["onehot_dim"] == dense.obs_dim
     layout = ObsLayout(**compact.compact_layout())
-
-    def body(carry, key):
-        s1, s2 = carry
-        ka, ke = jax.random.split(key)
-        actions = dense.sample_actions(ka)
-        o1, s1, *_ = dense.step(ke, s1, actions, params)
-        o2, s2, *_ = compact.step(ke, s2, actions, params)
-        return (s1, s2), (o1["agents"], o2["agents"])
-
-    @jax.jit
-    def run(key):
-        k0, ks = jax.random.split(key)
-        _, s1 = dense.reset(k0, params)
-        _, s2 = compact.reset(k0, params)
-        return jax.lax.scan(body, (s1, s2), jax.random.split(ks, STEPS))[1]
-
-    o1, o2 = run(jax.random.key(1))
-    np.testing.assert_array_equal(np.asarray(compact.expand_observation(o2)), np.asarray(o1))
-    np.testing.assert_array_equal(np.asarray(layout.expand(o2)), np.asarray(o1))
-    high = compact.observation_space("agents").high
-    assert float(jnp.max(o2)) <= float(np.max(high))
+    np.testing.assert_array_equal(np.asarray(compact.expand_observation(jnp.asarray(o2))), o1)
+    np.testing.assert_array_equal(np.asarray(layout.expand(jnp.asarray(o2))), o1)
+    assert o2.max() <= float(np.max(compact.observation_space("agents").high))
 
 
 def test_route_onehot_must_be_a_bool():
