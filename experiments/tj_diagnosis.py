@@ -190,9 +190,7 @@ def measure_representation(
             return (yield_rule(env, state) == 1) & state.alive
         if label == "contested":
             return next_cell_conflicts(env, state.car_loc, state.alive, state.route_id, state.route_pos)["contested"]
-        other = state.route_id[:, None, :] == 1 - state.route_id[:, :, None]
-        same_pos = state.route_pos[:, None, :] == state.route_pos[:, :, None]
-        return (state.alive[:, None, :] & other & same_pos).any(-1) & state.alive & (state.route_pos < JUNCTION_POS)
+        return state_classes(state.route_id, state.route_pos, state.alive)["conflict"]
 
     def loss_fn(theta, key):
         k0, ks = jax.random.split(key)
@@ -203,13 +201,14 @@ def measure_representation(
             state, obs, carry = c
             km, ke = jax.random.split(k)
             carry, out = model.apply(theta, carry, see(obs["agents"], state.alive), state.alive, km, False)
-            label = target(state).astype(jnp.int32)
-            nll = -jnp.take_along_axis(jax.nn.log_softmax(out.logits, -1), label[..., None], -1)[..., 0]
+            # `y`, not `label`: the rollout below branches on the label's name
+            y = target(state).astype(jnp.int32)
+            nll = -jnp.take_along_axis(jax.nn.log_softmax(out.logits, -1), y[..., None], -1)[..., 0]
             said = (jnp.argmax(out.logits, -1) == 1) & state.alive
-            negative = state.alive & (label == 0)
+            negative = state.alive & (y == 0)
             counts = (
-                jnp.sum(said * label),
-                jnp.sum(label),
+                jnp.sum(said * y),
+                jnp.sum(y),
                 jnp.sum(said & negative),
                 jnp.sum(negative),
             )
@@ -281,31 +280,24 @@ def _with_route_onehot(env: Any, obs: jax.Array, alive: jax.Array) -> jax.Array:
 def _closed_loop(env, params, model, theta, who: str, key, num_envs: int, see) -> dict[str, float]:
     """Crash-free rate and crashed cars per episode of one episode in
     ``num_envs`` environments acted by the model's argmax (``who="model"``) or
-    by the yielding rule."""
-    from experiments.tj_crashes import yield_rule
+    by the yielding rule (:func:`experiments.tj_crashes.rollout`)."""
+    from experiments import tj_crashes
 
     n = int(env.num_agents("agents"))
+    if who == "rule":
+        act, carry0 = tj_crashes._actor(None, "rule", env)
+    else:
 
-    def run(key):
-        k0, ks = jax.random.split(key)
-        obs, state = reset_envs(env, params, k0, num_envs)
+        def act(carry, obs, state, key):
+            carry, out = model.apply(theta, carry, see(obs, state.alive), state.alive, key, False)
+            return carry, jnp.argmax(out.logits, -1).astype(jnp.int32), out.logits[..., 1] - out.logits[..., 0]
 
-        def body(c, k):
-            state, obs, carry, crashes = c
-            km, ke = jax.random.split(k)
-            carry, out = model.apply(theta, carry, see(obs["agents"], state.alive), state.alive, km, False)
-            mine = jnp.argmax(out.logits, -1).astype(jnp.int32)
-            action = mine if who == "model" else yield_rule(env, state)
-            step = step_envs(env, params, state, {"agents": action}, ke)
-            return (step.state, step.obs, carry, crashes + step.info["crashes"]), step.info["success"]
-
-        init = (state, obs, model.initial_carry((num_envs,), n), jnp.zeros((num_envs,), jnp.int32))
-        (_, _, _, crashes), success = jax.lax.scan(body, init, jax.random.split(ks, int(params.max_steps)))
-        # the last step auto-resets, so the episode's success is that step's info
-        return jnp.mean(success[-1].astype(jnp.float32)), jnp.mean(crashes.astype(jnp.float32))
-
-    success, crashes = jax.jit(run)(key)
-    return {"success": float(success), "crashed_cars_per_episode": float(crashes)}
+        carry0 = lambda e: model.initial_carry((e,), n)  # noqa: E731
+    rec = tj_crashes.rollout(env, params, act, carry0, key, num_envs)
+    return {
+        "success": float(rec["success"][-1].mean()),
+        "crashed_cars_per_episode": float(rec["crashes"].sum(0).mean()),
+    }
 
 
 def measure_training(config_path: str, overrides: dict[str, Any], seed: int, diag_envs: int) -> dict[str, Any]:
