@@ -58,7 +58,7 @@ def write_record(
         "wall_s": round(time.time() - start, 1),
         **fields,
     }
-    Path(path).write_text(json.dumps(record, indent=2) + "\n")
+    write_json(path, record)
 
 
 def git_commit() -> str | None:

@@ -185,8 +185,8 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
         self.compact_obs = bool(compact_obs)
         #: width of the observation this env emits (``2 + 2K`` when compact,
         #: one more column with ``route_onehot``)
-        compact_dim = 2 + 2 * self.window**2 + (1 if self.route_onehot else 0)
-        self.obs_dim = compact_dim if self.compact_obs else self.onehot_dim
+        self.compact_dim = 2 + 2 * self.window**2 + (1 if self.route_onehot else 0)
+        self.obs_dim = self.compact_dim if self.compact_obs else self.onehot_dim
 
         routes = build_routes(difficulty, dim)
         per_entry = {len(r) for r in routes}
@@ -539,9 +539,10 @@ class TrafficJunction(MultiAgentEnv[TrafficJunctionState, TrafficJunctionParams]
         observation in IC3Net's one-hot layout, equal bit for bit to what
         :meth:`observe_onehot` gives for the same state."""
         k, vocab = self.window**2, self.vocab_size
-        width = 2 + 2 * k + (1 if self.route_onehot else 0)
-        if obs.shape[-1] != width:
-            raise ValueError(f"{self.name}: a compact observation has {width} entries, got shape {obs.shape}")
+        if obs.shape[-1] != self.compact_dim:
+            raise ValueError(
+                f"{self.name}: a compact observation has {self.compact_dim} entries, got shape {obs.shape}"
+            )
         labels = obs[..., 2 : 2 + k].astype(jnp.int32)
         count = obs[..., 2 + k : 2 + 2 * k]
         window = jax.nn.one_hot(labels, vocab, dtype=jnp.float32)  # label -1 (dead): all zeros
