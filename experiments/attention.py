@@ -27,10 +27,22 @@ from sarnet_jax import rundir, runs
 from sarnet_jax.evaluate import record_episode
 from sarnet_jax.render import attention_and_distances, plot_attention_analysis, render_episode
 
+#: steps a ``--quick`` run's GIFs show
+QUICK_GIF_STEPS = 5
 
-def analyse(run_dir: Path, out: Path, *, command: str, team: str = "agents", agent: int = 0) -> dict[str, Any]:
+
+def analyse(
+    run_dir: Path,
+    out: Path,
+    *,
+    command: str,
+    team: str = "agents",
+    agent: int = 0,
+    gif_steps: int | None = None,
+) -> dict[str, Any]:
     """Record one episode per seed of ``run_dir`` and plot/save the analysis
-    (``attention.json``, ``attention.md``, the PNGs and GIFs)."""
+    (``attention.json``, ``attention.md``, the PNGs and GIFs; ``gif_steps``:
+    the GIFs show only the first steps, as ``--quick`` does)."""
     loaded = runs.load(run_dir)
     env, env_params = loaded.env
     record = jax.jit(lambda p, k: record_episode(env, env_params, loaded.policy, p, k))
@@ -57,7 +69,13 @@ def analyse(run_dir: Path, out: Path, *, command: str, team: str = "agents", age
             title=f"{label}, CN N={env.num_agents(team)}, seed {seed}",
         )
         render_episode(
-            env, env_params, traj, out / f"attention_seed{seed}.gif", attention_teams=(team,), title=f"seed {seed}"
+            env,
+            env_params,
+            traj,
+            out / f"attention_seed{seed}.gif",
+            attention_teams=(team,),
+            title=f"seed {seed}",
+            max_steps=gif_steps,
         )
         summary["seeds"][str(seed)] = {
             "attention": att.tolist(),
@@ -118,7 +136,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     forwarded = rest + (["--quick"] if known.quick else []) + (["--out", str(known.out)] if known.out else [])
     run_table("attention", forwarded)
     out = known.out or (Path("runs") / "quick" / "attention" if known.quick else RESULTS / "attention")
-    summary = analyse(out / "runs" / "cn6_sarnet", out, command=command)
+    # a smoke run's GIFs show a few steps only: the whole episode's frames cost ~15 s per seed
+    summary = analyse(
+        out / "runs" / "cn6_sarnet", out, command=command, gif_steps=QUICK_GIF_STEPS if known.quick else None
+    )
     # the table's README (the cell's metrics) followed by the analysis
     (out / "README.md").write_text((out / "README.md").read_text() + "\n" + markdown(summary))
     return summary

@@ -201,13 +201,20 @@ def render_episode(
     min_weight: float = 0.1,
     fps: float = 10.0,
     title: str = "",
+    max_steps: int | None = None,
 ) -> Path:
     """Write a GIF of a recorded episode (particle environments or traffic junction).
 
-    ``attention_teams``: teams whose model reports attention; their edges are drawn."""
+    ``attention_teams``: teams whose model reports attention; their edges are drawn.
+    ``max_steps``: draw only the episode's first steps (smoke runs: a frame costs
+    about 0.1 s of matplotlib); ``None`` draws them all."""
+    if max_steps is not None and not (isinstance(max_steps, int) and max_steps >= 1):
+        raise ValueError(f"render_episode: max_steps must be an int >= 1 or None, got {max_steps!r}")
     plt = _plt()
     traj = _host(trajectory)
     steps = len(next(iter(traj.rewards.values())))
+    if max_steps is not None:
+        steps = min(steps, max_steps)
     is_tj = hasattr(env, "route_cells")
     if not is_tj and not hasattr(env, "team_slices"):
         raise ValueError(f"render_episode: no renderer for environment {getattr(env, 'name', env)!r}")

@@ -18,6 +18,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import _xla_opt
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
@@ -88,7 +89,7 @@ def cli(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     env.pop("SARNET_JAX_TRACEBACK", None)
-    env.pop("XLA_FLAGS", None)  # one device, as a user's first run
+    env["XLA_FLAGS"] = _xla_opt.with_flag("")  # one device, as a user's first run; the suite's opt level
     return subprocess.run(
         [sys.executable, "-m", "sarnet_jax", *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=TIMEOUT
     )

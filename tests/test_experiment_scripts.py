@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 
 import pytest
+from PIL import Image
 
 from experiments import attention
 
@@ -26,7 +27,9 @@ def test_attention_script_writes_table_and_analysis(tmp_path):
         att = rec["attention"]
         assert len(att[0]) == 6 and abs(sum(att[0]) - 1.0) < 1e-4
         assert -1.0 <= rec["pearson_attention_vs_distance"] <= 1.0
-        assert (tmp_path / f"attention_seed{seed}.png").exists() and (tmp_path / f"attention_seed{seed}.gif").exists()
+        assert (tmp_path / f"attention_seed{seed}.png").exists()
+        with Image.open(tmp_path / f"attention_seed{seed}.gif") as gif:  # a smoke run draws a few steps only
+            assert gif.n_frames == attention.QUICK_GIF_STEPS
     assert summary["training_run"]["seeds"] == [0, 1]
     text = (tmp_path / "README.md").read_text()  # the table, then the analysis
     assert text.index("| CN N=6 SARNet |") < text.index("# Attention analysis")

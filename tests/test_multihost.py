@@ -19,6 +19,7 @@ import sys
 import time
 from pathlib import Path
 
+import _xla_opt
 import numpy as np
 import pytest
 
@@ -41,7 +42,7 @@ def _launch(scratch: Path) -> list[tuple[int, str, str]]:
     base.update(
         {
             "JAX_PLATFORMS": "cpu",
-            "XLA_FLAGS": "--xla_force_host_platform_device_count=2",
+            "XLA_FLAGS": _xla_opt.with_flag("--xla_force_host_platform_device_count=2"),
             "JAX_CPU_COLLECTIVES_IMPLEMENTATION": "gloo",
             "SARNET_COORDINATOR": f"127.0.0.1:{port}",
             "SARNET_NUM_PROCESSES": str(NUM_PROCESSES),

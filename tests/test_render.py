@@ -63,3 +63,9 @@ def test_gif_strip_puts_the_chosen_frames_side_by_side(tmp_path):
     np.testing.assert_allclose(strip[:, 12:].mean(), 160, atol=3)  # the last frame
     with pytest.raises(ValueError, match="has 5 frames"):
         render.gif_strip(gif, [7], tmp_path / "t.png")
+
+
+@pytest.mark.parametrize("max_steps", [0, -1, 2.5])
+def test_render_episode_rejects_a_bad_max_steps(tmp_path, max_steps):
+    with pytest.raises(ValueError, match="max_steps must be an int >= 1"):
+        render.render_episode(None, None, None, tmp_path / "e.gif", max_steps=max_steps)

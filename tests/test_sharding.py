@@ -14,6 +14,7 @@ import sys
 import textwrap
 from pathlib import Path
 
+import _xla_opt
 import numpy as np
 import pytest
 
@@ -170,6 +171,7 @@ def test_seeds_of_a_run_are_split_over_the_cpu_cores(tmp_path):
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", sharding.ENV_CPU_DEVICES)}
     env.update(JAX_PLATFORMS="cpu", PYTHONPATH=os.pathsep.join([str(TESTS.parent), env.get("PYTHONPATH", "")]))
     env[sharding.ENV_CPU_DEVICES] = "3"
+    env["XLA_FLAGS"] = _xla_opt.with_flag("")  # no device count: use_cpu_cores() must add it
     proc = subprocess.run(
         [sys.executable, "-c", _SEEDS_SCRIPT, str(tmp_path)],
         env=env,
