@@ -163,7 +163,7 @@ def yield_rule(env: Any, state: Any) -> jax.Array:
     return jnp.where(moving, 0, 1).astype(jnp.int32)
 
 
-def _actor(run: Any, policy: str, env: Any):
+def actor(run: Any, policy: str, env: Any):
     """``act(carry, obs, state, key) -> (carry, actions int32[E, N], gap
     float32[E, N])`` and the initial carry builder, for one of
     :data:`POLICIES`; ``gap`` is the logit of BRAKE minus that of GAS (the
@@ -360,7 +360,7 @@ def diagnose(run_dir: str, policy: str, num_envs: int, seed: int, add_rate: floa
     env_params = protocol_env_params(env_params)
     if add_rate is not None:
         env_params = env_params.replace(add_rate_schedule=jnp.asarray([add_rate], jnp.float32), epoch=jnp.int32(0))
-    act, carry0 = _actor(run, policy, env)
+    act, carry0 = actor(run, policy, env)
     rec = rollout(env, env_params, act, carry0, jax.random.key(seed), num_envs)
     return {
         "run_dir": str(run_dir),

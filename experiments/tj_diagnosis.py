@@ -285,7 +285,7 @@ def _closed_loop(env, params, model, theta, who: str, key, num_envs: int, see) -
 
     n = int(env.num_agents("agents"))
     if who == "rule":
-        act, carry0 = tj_crashes._actor(None, "rule", env)
+        act, carry0 = tj_crashes.actor(None, "rule", env)
     else:
 
         def act(carry, obs, state, key):

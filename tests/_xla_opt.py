@@ -13,6 +13,8 @@ import os
 
 #: the flag the suite adds to ``XLA_FLAGS``
 FLAG = "--xla_backend_optimization_level=0"
+#: the flag's name, to find a level the caller already chose
+_NAME = FLAG.split("=", 1)[0]
 
 
 def enabled() -> bool:
@@ -23,6 +25,6 @@ def enabled() -> bool:
 def with_flag(flags: str) -> str:
     """``flags`` (an ``XLA_FLAGS`` value) with the suite's optimisation level
     appended, unless disabled or ``flags`` already sets a level."""
-    if not enabled() or "xla_backend_optimization_level" in flags:
+    if not enabled() or _NAME in flags:
         return flags
     return f"{flags} {FLAG}".strip()

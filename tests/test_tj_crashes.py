@@ -70,7 +70,7 @@ def tj10_baselines():
     env, params = envs.make("tj10")
     out = {}
     for policy in ("gas", "random", "rule"):
-        act, carry0 = tj_crashes._actor(None, policy, env)
+        act, carry0 = tj_crashes.actor(None, policy, env)
         rec = tj_crashes.rollout(env, params, act, carry0, jax.random.key(1), 32)
         out[policy] = tj_crashes.classify(env, rec)
     return out
