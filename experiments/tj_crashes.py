@@ -47,6 +47,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from envs.traffic_junction.teacher import next_cell_conflicts, yield_rule
 from sarnet_jax import rundir
 from sarnet_jax.evaluate import protocol_env_params
 from sarnet_jax.rollout import reset_envs
@@ -95,72 +96,6 @@ def route_places(env: Any) -> np.ndarray:
         place[p, last + 1 :] = 2
         place[p, n:] = 2
     return place
-
-
-def _next_cells(env: Any, car_loc, alive, route_id, route_pos) -> dict[str, jax.Array]:
-    """Flat indices ``[..., N]`` of every car's ``current`` cell and of the
-    ``next`` cell of its route, and whether its next move is the exit (``last``)."""
-    size = env.size
-    cells = jnp.asarray(env.route_cells)
-    lengths = jnp.asarray(env.route_lengths)
-    rid = jnp.clip(route_id, 0, cells.shape[0] - 1)
-    pos = jnp.clip(route_pos, 0, cells.shape[1] - 1)
-    nxt = cells[rid, jnp.minimum(pos + 1, lengths[rid] - 1)]
-    return {
-        "current": car_loc[..., 0] * size + car_loc[..., 1],
-        "next": nxt[..., 0] * size + nxt[..., 1],
-        "last": alive & (pos + 1 >= lengths[rid]),
-    }
-
-
-def next_cell_conflicts(env: Any, car_loc, alive, route_id, route_pos) -> dict[str, jax.Array]:
-    """What lies ahead of every car under GAS, ``bool[..., N]`` each (any
-    leading axes; jnp, so it runs inside a jitted rollout too):
-
-    - ``occupied``: an alive car stands on the next cell of the car's route
-      (False on the route's last cell, whose next move is the exit);
-    - ``contested``: another alive car, on another cell now, would enter the
-      same next cell if both pressed GAS: a crash only a brake avoids (the
-      junction's crossing conflicts and the merges after a turn)."""
-    ahead = _next_cells(env, car_loc, alive, route_id, route_pos)
-    nxt, flat = ahead["next"], ahead["current"]
-    moving = alive & ~ahead["last"]
-    occupied = ((nxt[..., :, None] == flat[..., None, :]) & alive[..., None, :]).any(-1) & moving
-    contested = (
-        (nxt[..., :, None] == nxt[..., None, :])
-        & moving[..., :, None]
-        & moving[..., None, :]
-        & (flat[..., :, None] != flat[..., None, :])
-    ).any(-1)
-    return {"occupied": occupied, "contested": contested}
-
-
-def yield_rule(env: Any, state: Any) -> jax.Array:
-    """``int32[..., N]``: the actions of a centralised yielding rule that reads
-    the whole state (no learning, no partial observation): a bound on what
-    yielding and queueing can do on this junction and traffic.
-
-    Cars rank by how far along their route they are (ties: the lower slot).
-    A car presses GAS unless its next cell is held by a car that stands, or is
-    also the next cell of a higher-ranked car that moves; the standing set is
-    found by iterating that test ``N`` times (a queue of ``N`` cars settles).
-    It cannot keep an arriving car off an occupied entry cell."""
-    ahead = _next_cells(env, state.car_loc, state.alive, state.route_id, state.route_pos)
-    nxt, cur, last, alive = ahead["next"], ahead["current"], ahead["last"], state.alive
-    n = alive.shape[-1]
-    slot = jnp.arange(n)
-    rank = state.route_pos * n - slot  # higher moves first
-    outranks = rank[..., None, :] > rank[..., :, None]  # [.., i, j]: j outranks i
-    others = ~jnp.eye(n, dtype=bool)
-    same_next = (nxt[..., :, None] == nxt[..., None, :]) & others
-    onto = (nxt[..., :, None] == cur[..., None, :]) & others
-    moving = alive
-    for _ in range(n):
-        movers = moving & ~last  # exits free no cell
-        standing = alive & ~moving
-        blocked = (onto & standing[..., None, :]).any(-1) | (same_next & movers[..., None, :] & outranks).any(-1)
-        moving = alive & (last | ~blocked)
-    return jnp.where(moving, 0, 1).astype(jnp.int32)
 
 
 def actor(run: Any, policy: str, env: Any):

@@ -153,8 +153,8 @@ def measure_representation(
     ``label``: ``"conflict"`` (the easy junction's :func:`state_classes`,
     the default environment), ``"contested"`` (any junction, e.g.
     ``env_name="tj10"``: another car would enter the same next cell under
-    GAS; :func:`experiments.tj_crashes.next_cell_conflicts`) or ``"rule"``:
-    BRAKE where the centralised :func:`experiments.tj_crashes.yield_rule`
+    GAS; :func:`envs.traffic_junction.teacher.next_cell_conflicts`) or ``"rule"``:
+    BRAKE where the centralised :func:`envs.traffic_junction.teacher.yield_rule`
     brakes, on rollouts that follow the rule (imitation of a policy that
     solves the junction); then the trained model's argmax policy is also
     evaluated in closed loop (``closed_loop``: crash-free rate and crashes
@@ -167,7 +167,7 @@ def measure_representation(
     import optax
 
     import envs
-    from experiments.tj_crashes import next_cell_conflicts, yield_rule
+    from envs.traffic_junction.teacher import next_cell_conflicts, yield_rule
     from sarnet_jax import models
 
     if env_name is None:

@@ -1,6 +1,7 @@
 """The traffic-junction crash diagnostic (`experiments/tj_crashes.py`):
-junction cells, the look-ahead classes, and the crash classes against the
-environment's own crash count on baseline rollouts."""
+junction cells, the look-ahead classes and the yielding rule
+(`envs/traffic_junction/teacher.py`, also the trainer's teacher), and the
+crash classes against the environment's own crash count on baseline rollouts."""
 
 import jax
 import jax.numpy as jnp
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 
 import envs
+from envs.traffic_junction import teacher
 from experiments import tj_crashes
 
 
@@ -36,7 +38,7 @@ def test_next_cell_conflicts_on_a_hand_built_easy_state():
     alive = jnp.asarray([True, True, True, True, False, False])
     route_id = jnp.asarray([0, 1, 0, 1, -1, -1])
     route_pos = jnp.asarray([2, 2, 1, 6, -1, -1])
-    out = tj_crashes.next_cell_conflicts(env, car_loc, alive, route_id, route_pos)
+    out = teacher.next_cell_conflicts(env, car_loc, alive, route_id, route_pos)
     # cars 0 and 1 both enter the junction under GAS; car 2 follows car 0 (its
     # next cell is occupied, not contested: car 0 leaves it); car 3 exits next
     assert out["contested"].tolist() == [True, True, False, False, False, False]
@@ -54,7 +56,7 @@ def test_next_cell_conflicts_on_a_hand_built_easy_state():
         has_failed=jnp.bool_(False),
         add_rate=jnp.float32(0.3),
     )
-    assert tj_crashes.yield_rule(env, state)[:4].tolist() == [0, 1, 0, 0]
+    assert teacher.yield_rule(env, state)[:4].tolist() == [0, 1, 0, 0]
     # once car 1 stands, a car behind it on its lane waits too
     state = state.replace(
         car_loc=state.car_loc.at[4].set([3, 1]),
@@ -62,7 +64,7 @@ def test_next_cell_conflicts_on_a_hand_built_easy_state():
         route_id=route_id.at[4].set(1),
         route_pos=route_pos.at[4].set(1),
     )
-    assert tj_crashes.yield_rule(env, state)[:5].tolist() == [0, 1, 0, 0, 1]
+    assert teacher.yield_rule(env, state)[:5].tolist() == [0, 1, 0, 0, 1]
 
 
 @pytest.fixture(scope="module")

@@ -46,6 +46,9 @@ UPDATES = ("reinforce", "ppo", "mc_control")
 GATE_TARGETS = ("team", "own")
 #: Monte-Carlo control's regression targets (``ReinforceConfig.q_bootstrap``)
 Q_BOOTSTRAPS = ("none", "max", "expected")
+#: the privileged teachers a run can imitate (``ReinforceConfig.teacher``; the
+#: traffic junction's :data:`envs.traffic_junction.teacher.TEACHERS`)
+TEACHERS = ("none", "yield_rule")
 #: the traffic junction's per-step ``info`` keys the trainer reads when present;
 #: an environment without them (the particle environments) has every slot alive,
 #: no slot completing, and no success metric (:func:`~.train.make_context`)
@@ -148,6 +151,19 @@ class ReinforceConfig(Config):
     #: anneal the learning rate linearly from ``learning_rate`` to ``learning_rate_final``
     #: over this many updates after the value warm-up, then hold it (0: constant)
     lr_anneal_updates: int = 0
+    #: a documented deviation, off by default: ``"yield_rule"`` adds an imitation
+    #: term toward the traffic junction's centralised yielding rule
+    #: (:func:`envs.traffic_junction.teacher.yield_rule`), read from the true state
+    #: at the states the learner's own behaviour policy visits (DAgger's labels,
+    #: centralised training only: the policy still acts on its observations and
+    #: messages). The term is ``imitation_coeff · mean(−log π_b(a_teacher))`` over
+    #: the trained entries, ``π_b`` the acting distribution (Monte-Carlo control:
+    #: the ε-soft Boltzmann policy on Q, so it pushes ``Q(s, a_teacher)`` above the
+    #: other action); REINFORCE and Monte-Carlo control
+    teacher: str = "none"
+    #: anneal ``imitation_coeff`` linearly to 0 over this many updates, then hold
+    #: it at 0 (0: a constant weight)
+    imitation_anneal_updates: int = 0
 
     # ------------------------------------------------- traced hyperparameters
     gamma: float = traced(0.96)
@@ -184,6 +200,8 @@ class ReinforceConfig(Config):
     explore_eps: float = traced(0.05)
     #: Monte-Carlo control: ε at the end of its anneal (``explore_anneal_updates`` > 0)
     explore_eps_final: float = traced(0.0)
+    #: the imitation term's starting weight (``teacher``; 0 switches it off)
+    imitation_coeff: float = traced(0.0)
 
     # ------------------------------------------------------- optimiser (static)
     optimizer: str = "adam"
@@ -219,6 +237,7 @@ class ReinforceConfig(Config):
             "lr_anneal_updates",
             "explore_anneal_updates",
             "q_temperature_anneal_updates",
+            "imitation_anneal_updates",
         ):
             check_int(getattr(self, name), name, minimum=0, owner=own)
         check_divides(self.epochs_per_segment, "epochs_per_segment", self.num_epochs, "num_epochs", owner=own)
@@ -263,6 +282,18 @@ class ReinforceConfig(Config):
                 f"(got update={self.update!r}); use q_bootstrap='none'"
             )
         check_float(self.explore_eps, "explore_eps", low=0.0, high=1.0, owner=own)
+        check_choice(self.teacher, "teacher", TEACHERS, owner=own)
+        check_float(self.imitation_coeff, "imitation_coeff", low=0.0, owner=own)
+        if self.teacher != "none" and self.update == "ppo":
+            raise ConfigError(
+                f"{own}.teacher={self.teacher!r} needs update='reinforce' or 'mc_control' (PPO's "
+                "re-evaluation stores no teacher labels); use teacher='none' with PPO"
+            )
+        if self.teacher == "none" and self.imitation_coeff > 0:
+            raise ConfigError(
+                f"{own}.imitation_coeff={self.imitation_coeff} needs a teacher (one of {TEACHERS[1:]}); "
+                "set teacher, or imitation_coeff=0"
+            )
         check_float(self.explore_eps_final, "explore_eps_final", low=0.0, high=1.0, owner=own)
         if self.adaptive_entropy and self.entropy_anneal_updates:
             raise ConfigError(
@@ -301,6 +332,14 @@ class ReinforceConfig(Config):
                 f"{own}.env={self.env!r}: action space {space} is not Discrete; the on-policy trainer "
                 "samples categorical actions"
             )
+        if self.teacher != "none":
+            from envs.traffic_junction import TrafficJunction
+
+            if not isinstance(env, TrafficJunction):
+                raise ConfigError(
+                    f"{own}.teacher={self.teacher!r} is a traffic-junction rule; env={self.env!r} is a "
+                    f"{type(env).__name__}"
+                )
         spec = self.model
         model = make_model_checked(spec, where=f"{own}.model")
         cfg = model.config

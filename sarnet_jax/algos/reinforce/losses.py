@@ -87,6 +87,8 @@ class LossTerms:
     entropy: jax.Array
     mean_advantage: jax.Array
     mask_count: jax.Array
+    #: the mean imitation term toward a teacher (:func:`imitation_loss`), None without one
+    imitation_loss: jax.Array | None = None
 
 
 def total(x: jax.Array, axis_name: str | None = None) -> jax.Array:
@@ -128,6 +130,13 @@ def value_regression(value: jax.Array, targets: jax.Array, mask: jax.Array) -> j
     error on the trained entries (the baseline's; under Monte-Carlo control the
     action values' and IC3Net's gate values')."""
     return jnp.sum(mask * jnp.square(value - targets))
+
+
+def imitation_loss(teacher_log_prob: jax.Array, mask: jax.Array) -> jax.Array:
+    """``Σ mask·(−log π(a_teacher)) / Σ mask``: the cross-entropy of the acting
+    distribution against a teacher's actions, a mean over the trained entries
+    (``[T, B, N]`` both; 0 when nothing is trained)."""
+    return -jnp.sum(mask * teacher_log_prob) / jnp.maximum(jnp.sum(mask), 1.0)
 
 
 def reinforce_loss(

@@ -41,6 +41,10 @@ class Act:
     - ``gate_value``: Monte-Carlo control with IC3Net's learned gate: the gate
       head's action value ``Q_g(s, g)`` of the gate decided (differentiable),
       regressed on the same target as ``value``; else None.
+    - ``log_probs``: ``[..., A]`` the log-probabilities of the distribution the
+      action was drawn from (differentiable; the policy's, or Monte-Carlo
+      control's behaviour policy), which a teacher's imitation term reads;
+      None for the constant policy.
     """
 
     action: jax.Array
@@ -50,6 +54,7 @@ class Act:
     gate: jax.Array | None = None
     bootstrap: jax.Array | None = None
     gate_value: jax.Array | None = None
+    log_probs: jax.Array | None = None
 
 
 #: ``act(params, carry, obs, alive, key) -> (carry, Act)``
@@ -93,7 +98,14 @@ def act_policy(
     else:
         action = jax.random.categorical(key_action, out.logits, axis=-1).astype(jnp.int32)
     log_prob, entropy = policy_terms(out, action)
-    return carry, Act(action=action, log_prob=log_prob, value=out.value, entropy=entropy, gate=out.gate)
+    return carry, Act(
+        action=action,
+        log_prob=log_prob,
+        value=out.value,
+        entropy=entropy,
+        gate=out.gate,
+        log_probs=jax.nn.log_softmax(out.logits, axis=-1),
+    )
 
 
 def behaviour_logits(q: jax.Array, temperature: jax.Array, eps: jax.Array) -> jax.Array:
@@ -167,6 +179,7 @@ def act_mc_control(
         gate=gate,
         bootstrap=state_value(out.logits, logits, ctx.config.q_bootstrap),
         gate_value=gate_value,
+        log_probs=logits,
     )
 
 
@@ -220,6 +233,11 @@ def rollout_step(
         crashes = info["crashes"] if "crashes" in info else jnp.zeros(alive.shape[:1], jnp.int32)
     else:
         success = crashes = None
+    teacher_action = teacher_log_prob = None
+    if ctx.teacher is not None and out.log_probs is not None:
+        # the teacher reads the state the cars acted in (privileged: training only)
+        teacher_action = ctx.teacher(carry.env_state)
+        teacher_log_prob = jnp.take_along_axis(out.log_probs, teacher_action[..., None], axis=-1)[..., 0]
     record = StepRecord(
         log_prob=out.log_prob,
         value=out.value,
@@ -237,6 +255,8 @@ def rollout_step(
         obs=carry.obs if replayable else None,
         act_key=key_act if replayable else None,
         carry=model_carry if replayable else None,
+        teacher_action=teacher_action,
+        teacher_log_prob=teacher_log_prob,
     )
     next_carry = StepCarry(env_state=tr.step.state, obs=tr.step.obs[ctx.team], model_carry=new_carry, t=carry.t + 1)
     return next_carry, record

@@ -25,6 +25,8 @@ class Coefficients:
     explore_eps: jax.Array
     #: Monte-Carlo control's Boltzmann temperature
     q_temperature: jax.Array
+    #: the imitation term's weight (``teacher``)
+    imitation: jax.Array
 
 
 def _anneal(start: jax.Array, end: jax.Array, done: jax.Array, length: int) -> jax.Array:
@@ -92,7 +94,10 @@ def coefficients(
     - Monte-Carlo control's ε: ``explore_eps`` → ``explore_eps_final``
       linearly over the first ``explore_anneal_updates`` updates, then held;
       its temperature ``q_temperature`` → ``q_temperature_final`` likewise
-      over the first ``q_temperature_anneal_updates``."""
+      over the first ``q_temperature_anneal_updates``;
+    - imitation weight (``teacher``): ``imitation_coeff`` → 0 linearly over the
+      first ``imitation_anneal_updates`` updates, then 0 (constant when the
+      anneal length is 0); 0 without a teacher."""
     u = jnp.asarray(updates, jnp.int32)
     warm = config.value_warmup_updates
     warmed = (u >= warm).astype(jnp.float32)
@@ -109,10 +114,14 @@ def coefficients(
     eps = _anneal(hparams.explore_eps, hparams.explore_eps_final, u, config.explore_anneal_updates)
     lr = _anneal(hparams.learning_rate, hparams.learning_rate_final, after, config.lr_anneal_updates)
     temperature = _anneal(hparams.q_temperature, hparams.q_temperature_final, u, config.q_temperature_anneal_updates)
+    imitation = _anneal(hparams.imitation_coeff, jnp.float32(0.0), u, config.imitation_anneal_updates)
+    if config.teacher == "none":
+        imitation = jnp.float32(0.0)
     return Coefficients(
         policy=policy_on,
         entropy=policy_on * entropy,
         learning_rate=lr * lr_scale,
         explore_eps=eps,
         q_temperature=temperature,
+        imitation=jnp.asarray(imitation, jnp.float32),
     )

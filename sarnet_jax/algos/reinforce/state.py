@@ -8,8 +8,9 @@ Shapes: ``T`` episode length, ``K`` episodes per update, ``E`` environments,
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -112,6 +113,10 @@ class StepRecord:
     bootstrap: jax.Array | None = None
     #: Monte-Carlo control with IC3Net's learned gate: ``[E, N]`` ``Q_g(s, g)`` of the gate decided, else None
     gate_value: jax.Array | None = None
+    #: with a ``teacher``: ``int32[E, N]`` the teacher's action in the state the step acted in, and
+    #: ``[E, N]`` its log-probability under the acting distribution (differentiable); else None
+    teacher_action: jax.Array | None = None
+    teacher_log_prob: jax.Array | None = None
 
 
 # ------------------------------------------------------------ static context
@@ -131,6 +136,8 @@ class Context:
     optimizer: Any
     #: which of the junction's ``info`` keys (:data:`~.config.JUNCTION_INFO`) the env's step returns
     info_keys: tuple[str, ...] = JUNCTION_INFO
+    #: ``teacher(env_state) -> int32[E, N]``, the config's ``teacher`` on this env, or None
+    teacher: Callable[[Any], jax.Array] | None = None
 
     @property
     def has_success(self) -> bool:
@@ -184,6 +191,11 @@ def make_context(config: ReinforceConfig) -> Context:
         )
     else:
         optimizer = make_optimizer(config.max_grad_norm, eps=config.optimizer_eps)
+    teacher = None
+    if config.teacher != "none":
+        from envs.traffic_junction.teacher import TEACHERS
+
+        teacher = functools.partial(TEACHERS[config.teacher], env)
     return Context(
         config=config,
         env=env,
@@ -196,6 +208,7 @@ def make_context(config: ReinforceConfig) -> Context:
         episode_len=int(env_params.max_steps),
         optimizer=optimizer,
         info_keys=info_keys,
+        teacher=teacher,
     )
 
 

@@ -49,6 +49,7 @@ from sarnet_jax.algos.reinforce.losses import (
     LossTerms,
     discounted_returns,
     gae_advantages,
+    imitation_loss,
     reinforce_loss,
     total,
     value_regression,
@@ -140,7 +141,9 @@ def records_loss(
     the summed loss is divided by the env steps ``K·T·E`` (``normalizer=
     "steps"``) or the number of trained entries (``"alive"``). ``coeffs``
     (default: the schedules at update 0 — no warm-up or anneal in effect when
-    none is configured) weighs the policy and entropy terms."""
+    none is configured) weighs the policy, entropy and imitation terms; with
+    a teacher (``records.teacher_log_prob``) the loss adds ``coeffs.imitation
+    ·`` :func:`~.losses.imitation_loss` over the same mask."""
     coeffs = coefficients(config, hparams, 0) if coeffs is None else coeffs
     steps, num_envs = records.reward.shape[:2]
     em = episode_mask(episode_len, steps // episode_len, num_envs)
@@ -168,6 +171,10 @@ def records_loss(
             gate_returns = value_targets(records, em, mask, hparams.replace(mean_ratio=jnp.float32(1.0)))
         gate_l = value_regression(records.gate_value, gate_returns, mask) / normalizer
         terms = terms.replace(loss=terms.loss + hparams.value_coeff * gate_l, value_loss=terms.value_loss + gate_l)
+    if records.teacher_log_prob is not None:
+        # a teacher's labels at the visited states (``teacher``; privileged, centralised training only)
+        imitation = imitation_loss(records.teacher_log_prob, mask)
+        terms = terms.replace(loss=terms.loss + coeffs.imitation * imitation, imitation_loss=imitation)
     return terms, returns, mask
 
 
@@ -211,7 +218,10 @@ def update_metrics(
 ) -> dict[str, jax.Array]:
     """The scalars every update reports (REINFORCE, PPO, Monte-Carlo control):
     the training episodes' statistics, the loss terms, the gradient norm, the
-    scheduled coefficients, the add rate and IC3Net's talk rate."""
+    scheduled coefficients, the add rate and IC3Net's talk rate; with a
+    teacher, the imitation term and weight, the share of alive car-steps whose
+    action was the teacher's (``teacher/agreement``) and that share where the
+    teacher's action was not 0 (``teacher/recall``: on the junction, its brakes)."""
     metrics = {
         **{f"train/{k}": v for k, v in episode_stats(records, ctx.episode_len).items()},
         "loss/total": terms.loss,
@@ -226,6 +236,15 @@ def update_metrics(
         "coeff/q_temperature": coeffs.q_temperature,
         "add_rate": env_params.add_rate() if hasattr(env_params, "add_rate") else jnp.float32(jnp.nan),
     }
+    if records.teacher_action is not None:
+        alive = records.alive.astype(jnp.float32)
+        agree = (records.action == records.teacher_action).astype(jnp.float32) * alive
+        taught = alive * (records.teacher_action != 0)
+        metrics["coeff/imitation"] = coeffs.imitation
+        metrics["loss/imitation"] = terms.imitation_loss
+        # how often the acting policy took the teacher's action, and where the teacher left action 0 (GAS)
+        metrics["teacher/agreement"] = jnp.sum(agree) / jnp.maximum(jnp.sum(alive), 1.0)
+        metrics["teacher/recall"] = jnp.sum(agree * taught) / jnp.maximum(jnp.sum(taught), 1.0)
     if records.gate is not None:
         alive = records.alive.astype(jnp.float32)
         metrics["comm_rate"] = jnp.sum(records.gate * alive) / jnp.maximum(jnp.sum(alive), 1.0)

@@ -1,0 +1,134 @@
+"""The on-policy trainer's privileged teacher (``ReinforceConfig.teacher``):
+the imitation weight's schedule, the config checks, the teacher's labels in a
+rollout against the rule evaluated on the recorded states, the loss term
+against numpy, and a tiny Monte-Carlo control run in which imitation moves the
+acting policy toward the rule."""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs.traffic_junction.teacher import yield_rule
+from sarnet_jax.algos.reinforce import sarnet_preset
+from sarnet_jax.algos.reinforce.losses import imitation_loss
+from sarnet_jax.algos.reinforce.schedules import coefficients
+from sarnet_jax.algos.reinforce.state import HParams
+from sarnet_jax.algos.td3 import TeamModel
+from sarnet_jax.training.config import ConfigError
+
+TINY = TeamModel("commnet", {"encoder_units": 8, "lstm_units": 8})
+
+
+def test_imitation_weight_anneals_to_zero_and_is_off_without_a_teacher():
+    cfg = sarnet_preset(update="mc_control", teacher="yield_rule", imitation_coeff=2.0, imitation_anneal_updates=10)
+    hp = HParams.from_config(cfg)
+    got = [float(coefficients(cfg, hp, u).imitation) for u in (0, 5, 10, 40)]
+    np.testing.assert_allclose(got, [2.0, 1.0, 0.0, 0.0], atol=1e-6)
+    constant = cfg.replace(imitation_anneal_updates=0)
+    assert float(coefficients(constant, hp, 1000).imitation) == pytest.approx(2.0)
+    assert float(coefficients(sarnet_preset(), HParams.from_config(sarnet_preset()), 0).imitation) == 0.0
+
+
+@pytest.mark.parametrize(
+    "changes, match",
+    [
+        (dict(teacher="oracle"), r"ReinforceConfig\.teacher must be one of \['none', 'yield_rule'\]"),
+        (dict(imitation_coeff=1.0), r"ReinforceConfig\.imitation_coeff=1\.0 needs a teacher"),
+        (dict(teacher="yield_rule", imitation_coeff=-1.0), r"ReinforceConfig\.imitation_coeff must be"),
+        (dict(teacher="yield_rule", update="ppo"), r"ReinforceConfig\.teacher='yield_rule' needs update="),
+        (dict(teacher="yield_rule", imitation_anneal_updates=-1), r"ReinforceConfig\.imitation_anneal_updates"),
+        (
+            dict(teacher="yield_rule", env="simple_spread"),
+            r"ReinforceConfig\.teacher='yield_rule' is a traffic-junction rule",
+        ),
+    ],
+)
+def test_invalid_teacher_settings_name_the_field(changes, match):
+    with pytest.raises(ConfigError, match=match):
+        sarnet_preset().replace(**changes)
+
+
+def test_imitation_loss_against_numpy():
+    rng = np.random.default_rng(3)
+    logp = -rng.uniform(0.0, 3.0, (5, 2, 3)).astype(np.float32)
+    mask = (rng.uniform(size=logp.shape) < 0.5).astype(np.float32)
+    want = -(logp * mask).sum() / mask.sum()
+    assert float(imitation_loss(jnp.asarray(logp), jnp.asarray(mask))) == pytest.approx(want, rel=1e-6)
+    assert float(imitation_loss(jnp.asarray(logp), jnp.zeros_like(jnp.asarray(mask)))) == 0.0
+
+
+@pytest.fixture(scope="module")
+def tiny_teacher_run():
+    from sarnet_jax.algos.reinforce import make_trainer
+
+    cfg = sarnet_preset(
+        env="tj6",
+        model=TINY,
+        num_envs=16,
+        updates_per_epoch=30,
+        num_epochs=1,
+        eval_envs=0,
+        update="mc_control",
+        learning_rate=1e-2,
+        teacher="yield_rule",
+        imitation_coeff=1.0,
+        value_coeff=0.0,  # imitation alone: the acting policy can only move toward the rule
+        q_temperature=0.3,
+        explore_eps=0.02,
+    )
+    trainer = make_trainer(cfg)
+    return cfg, trainer
+
+
+def test_rollout_records_the_rule_at_the_states_acted_in(tiny_teacher_run):
+    from sarnet_jax.algos.reinforce.rollout import act_mc_control, rollout_step
+    from sarnet_jax.algos.reinforce.state import StepCarry
+    from sarnet_jax.rollout import reset_envs
+
+    cfg, trainer = tiny_teacher_run
+    ctx = trainer.context
+    hp = HParams.from_config(cfg)
+    params = trainer.init(jax.random.key(0)).train.params
+    act = functools.partial(act_mc_control, ctx, hp.q_temperature, hp.explore_eps)
+    obs, state = reset_envs(ctx.env, ctx.env_params.replace(epoch=jnp.int32(10_000)), jax.random.key(1), 8)
+    carry = StepCarry(
+        env_state=state, obs=obs[ctx.team], model_carry=ctx.model.initial_carry((8,), ctx.num_agents), t=jnp.int32(0)
+    )
+    step = jax.jit(functools.partial(rollout_step, ctx, act, params, ctx.env_params))
+    seen_brake = False
+    for k in jax.random.split(jax.random.key(2), 12):
+        before = carry.env_state
+        carry, rec = step(carry, k)
+        want = np.asarray(yield_rule(ctx.env, before))
+        np.testing.assert_array_equal(np.asarray(rec.teacher_action), want)
+        seen_brake |= bool((want[np.asarray(before.alive)] == 1).any())
+        # its log-probability under the behaviour policy, recomputed from the model's Q
+        assert np.all(np.asarray(rec.teacher_log_prob) <= 0.0)
+    assert seen_brake, "no state in which the rule brakes: the check above tested only GAS labels"
+
+
+def test_imitation_moves_the_acting_policy_toward_the_rule(tiny_teacher_run):
+    from sarnet_jax.algos.reinforce.train import update_step
+
+    cfg, trainer = tiny_teacher_run
+    # the updates one by one (a segment's summary averages them); the weight is
+    # traced, so the control run (weight 0: no loss at all) reuses the program
+    updates = jax.jit(lambda r: jax.lax.scan(functools.partial(update_step, trainer.context), r, None, 30))
+    hp = HParams.from_config(cfg)
+    _, metrics = updates(trainer.init(jax.random.key(4), hp))
+    _, control = updates(trainer.init(jax.random.key(4), hp.replace(imitation_coeff=jnp.float32(0.0))))
+    imitation = np.asarray(metrics["loss/imitation"])
+    assert imitation.shape == (30,) and np.all(np.isfinite(imitation))
+    # value_coeff 0: the total loss is the imitation term alone
+    np.testing.assert_allclose(np.asarray(metrics["loss/total"]), imitation, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(control["loss/total"]), 0.0)
+    # the cross-entropy falls, and the behaviour policy takes the rule's action
+    # far more often than the same policy left untrained
+    assert imitation[-5:].mean() < 0.5 * imitation[:3].mean()
+    trained, untrained = np.asarray(metrics["teacher/agreement"]), np.asarray(control["teacher/agreement"])
+    assert trained[-5:].mean() > untrained[-5:].mean() + 0.2
