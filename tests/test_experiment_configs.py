@@ -18,12 +18,12 @@ EXPECTED_CELLS = {
     "attention": 1,
     "fast": 20,
     "ppo": 10,
-    "tj_fast": 58,
+    "tj_fast": 68,
 }
 # table2: 10 predator-prey cells, 15 junction cells and IC3Net's learned-gate row for each junction size;
 # tj_fast: four junctions × 5 models, each with its value-scaled row, IC3Net's learned-gate row and TarMAC's
 # value-scaled row with a head layer for each; on TJ10 / TJ20 each model's value-scaled row (TarMAC's with
-# the head layer) also at fewer environments per update
+# the head layer) also at fewer environments per update, and that row again with the teacher
 
 
 @pytest.mark.parametrize("table", configs.TABLES)
@@ -96,7 +96,10 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
         for j, k in (("tj10", 200), ("tj20", 100))
         for m in configs.MODELS
     }
-    assert sorted(cells) == sorted({f"{e}/{m}" for e in ("easy", "tj6", "tj10", "tj20") for m in rows} | envs_rows)
+    teacher_rows = {f"{r}-teacher" for r in envs_rows}
+    assert sorted(cells) == sorted(
+        {f"{e}/{m}" for e in ("easy", "tj6", "tj10", "tj20") for m in rows} | envs_rows | teacher_rows
+    )
     for j in ("tj6", "tj10", "tj20"):
         assert all(cells[f"{j}/{m}"].paper == table2[f"{j}/{m}"].paper for m in configs.MODELS)
         assert all(cells[f"{j}/{m}-scaled"].paper == table2[f"{j}/{m}"].paper for m in configs.MODELS)
@@ -175,6 +178,15 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     for bad, match in ((0, "fast_tj_config.num_envs must be >= 1"), (2.0, "fast_tj_config.num_envs must be an int")):
         with pytest.raises(ValueError, match=match):
             configs.fast_tj_config("tj10", {}, "sarnet", budget=10**7, num_envs=bad)
+    # the teacher rows: the envs row with the yielding rule's imitation term, annealed to 0 over the
+    # whole run, and the route as a one-hot; nothing else
+    for j, row in (("tj10", "sarnet-scaled-envs200"), ("tj20", f"{head}-envs100")):
+        taught, plain = cells[f"{j}/{row}-teacher"], cells[f"{j}/{row}"]
+        t, p = taught.config, plain.config
+        assert (t.teacher, t.imitation_coeff) == ("yield_rule", configs.TJ_IMITATION_COEFF) and p.teacher == "none"
+        assert t.imitation_anneal_updates == t.num_updates and dict(t.env_kwargs)["route_onehot"] is True
+        assert taught.paper == plain.paper and "yielding rule" in taught.note and "imitation" in taught.label
+        assert t.replace(teacher="none", imitation_coeff=0.0, imitation_anneal_updates=0, env_kwargs=p.env_kwargs) == p
     quick = configs.cells("tj_fast", quick=True, models=("commnet",))
     assert all(q.config.num_envs == 4 and q.config.update == "mc_control" for q in quick)
 
@@ -443,10 +455,12 @@ def test_cells_option_selects_a_whole_name_alone_and_substrings_broadly():
         "tj10/ic3net",
         "tj10/ic3net-scaled",
         "tj10/ic3net-scaled-envs200",
+        "tj10/ic3net-scaled-envs200-teacher",
         "tj10/ic3net-learned-gate",
         "tj20/ic3net",
         "tj20/ic3net-scaled",
         "tj20/ic3net-scaled-envs100",
+        "tj20/ic3net-scaled-envs100-teacher",
         "tj20/ic3net-learned-gate",
     ]
     assert names(["tj10/sarnet-scaled"]) == ["tj10/sarnet-scaled"]  # a whole name, not its envs row

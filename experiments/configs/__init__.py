@@ -291,7 +291,8 @@ def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[
         table = _FAST_PAPER[name[:2]]
     elif table == "tj_fast":  # the junction cells' paper numbers are Table 2's (none for easy)
         # a value-scaled row (with or without TarMAC's head layer) stands next to its model's;
-        name = re.sub(r"-envs\d+$", "", name)  # so does a row at fewer environments per update
+        # so does a row at fewer environments per update, with or without the teacher
+        name = re.sub(r"-envs\d+(-teacher)?$", "", name)
         table, name = "table2", name.removesuffix(f"-head{TJ_HEAD_UNITS}").removesuffix("-scaled")
     return {label: PAPER_NUMBERS.get((table, name, label)) for label, _ in columns}
 
@@ -568,6 +569,23 @@ def cells(
                         + f"; {envs_k} envs per update (TJ6's {TJ_UPDATE_STEPS} env steps per update: "
                         f"{FAST_TJ['num_envs'] // envs_k}× the updates of {FAST_TJ['num_envs']} envs)",
                     )
+                    add(
+                        f"{cell}/{row}-teacher",
+                        f"{label} {MODELS[m]} (MC control, value scale {TJ_VALUE_SCALE}"
+                        + (f", a {head}-unit head layer" if head else "")
+                        + f", {envs_k} envs, imitation of the yielding rule)",
+                        "reinforce",
+                        scaled(head_units=head, num_envs=envs_k, teacher=True),
+                        TJ_EVAL,
+                        TJ_COLUMNS,
+                        paper_budget,
+                        (head_note if head else scaled_note).replace(
+                            f"fast_tj_config: {FAST_TJ['num_envs']} envs", f"fast_tj_config: {envs_k} envs", 1
+                        )
+                        + f"; {envs_k} envs per update; a privileged teacher: a cross-entropy toward the "
+                        f"centralised yielding rule's actions at the visited states, weight {TJ_IMITATION_COEFF} "
+                        "annealed to 0 over the run (training only), and the route id as a one-hot",
+                    )
                 if m == "ic3net":
                     add(
                         f"{cell}/ic3net-learned-gate",
@@ -630,6 +648,8 @@ def tj_update_envs(env: str, **env_kwargs: Any) -> int:
     return max(1, TJ_UPDATE_STEPS // int(params.max_steps))
 
 
+#: the ``*-teacher`` rows' starting imitation weight (:func:`fast_tj_config`)
+TJ_IMITATION_COEFF = 1.0
 #: the fast junction preset (:func:`fast_tj_config`) over the trainer's defaults
 FAST_TJ = dict(
     update="mc_control",
@@ -656,6 +676,7 @@ def fast_tj_config(
     value_scale: float = 1.0,
     head_units: int = 0,
     num_envs: int | None = None,
+    teacher: bool = False,
 ) -> Config:
     """The fast traffic-junction preset: Monte-Carlo control with Q(λ) targets.
 
@@ -707,7 +728,15 @@ def fast_tj_config(
     :data:`TJ_HEAD_UNITS`): a ReLU layer of that width between the model's
     state and its action values, the counterpart of SARNet's action unit, for
     the models whose heads take one (TarMAC, CommNet, IC3Net); 0 keeps their
-    linear heads."""
+    linear heads.
+
+    ``teacher`` (a labelled deviation, the ``*-teacher`` rows): the imitation
+    term toward the centralised yielding rule (``ReinforceConfig.teacher =
+    "yield_rule"``, weight :data:`TJ_IMITATION_COEFF` annealed to 0 over the
+    whole run: privileged labels in training, none at execution) and the route
+    as a one-hot in the observation (``route_onehot``, the same information as
+    IC3Net's ``route_id / (npath − 1)``, in a layout the model learns from
+    sooner: ``experiments/results/tj_diagnosis`` §5)."""
     from sarnet_jax.algos.reinforce import sarnet_preset
     from sarnet_jax.algos.td3 import TeamModel
 
@@ -748,6 +777,9 @@ def fast_tj_config(
             updates_per_epoch=2,
             num_epochs=2,
         )
+    if teacher:
+        kwargs["route_onehot"] = True
+        preset.update(teacher="yield_rule", imitation_coeff=TJ_IMITATION_COEFF)
     base = sarnet_preset(env=env, env_kwargs=kwargs, model=spec, **preset)
     epoch_steps = _steps_per_update(base) * base.updates_per_epoch
     curr_start, curr_end = (steps // epoch_steps for steps in FAST_TJ_CURRICULUM_STEPS)
@@ -761,6 +793,8 @@ def fast_tj_config(
         env_kwargs={**kwargs, "curr_start": curr_start, "curr_end": curr_end},
         num_epochs=epochs,
         epochs_per_segment=_segment_epochs(epochs, 45),
+        # the imitation weight reaches 0 at the run's last update
+        imitation_anneal_updates=epochs * base.updates_per_epoch if teacher else 0,
     )
 
 

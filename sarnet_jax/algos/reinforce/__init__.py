@@ -87,6 +87,23 @@ presets): ``normalize_advantages`` (per batch over trained entries),
 ``lr_anneal_updates``/``learning_rate_final`` (a linear learning-rate anneal),
 ``rms_bias_correction`` (RMSprop without PyTorch's 5.8× first steps).
 
+A privileged teacher (``teacher="yield_rule"``, a labelled deviation, off by
+default; REINFORCE and Monte-Carlo control): at every step of the training
+rollouts the traffic junction's centralised yielding rule
+(:func:`envs.traffic_junction.teacher.yield_rule`) reads the true state and
+names its action for every car; the loss adds ``imitation_coeff ·
+mean(−log π_b(a_teacher))`` over the trained entries, ``π_b`` the distribution
+the cars act from (Monte-Carlo control: the ε-soft Boltzmann policy on Q), the
+weight annealed to 0 over ``imitation_anneal_updates``. The cars still act on
+their own observations and messages, so the labels come from the states the
+learner visits (DAgger's, with the learner in control from the start) and the
+trained policy needs no teacher at execution. Why: on TJ10 no model learns,
+from the returns, which car will enter its next cell, while the same network
+trained by cross-entropy on the rule's actions reaches 0.67 crash-free in
+1000 steps (``experiments/results/tj_diagnosis`` §5). Metrics:
+``loss/imitation``, ``coeff/imitation``, ``teacher/agreement`` and
+``teacher/recall`` (on the car-steps where the rule brakes).
+
 Environments without the junction's ``info`` keys (alive / is_completed /
 success; e.g. ``simple_spread`` with discrete actions, or ``jaxmarl`` with
 ``MPE_simple_spread_v3``) have every slot alive, no slot completing, and report
