@@ -62,6 +62,42 @@ def test_imitation_loss_against_numpy():
     assert float(imitation_loss(jnp.asarray(logp), jnp.zeros_like(jnp.asarray(mask)))) == 0.0
 
 
+@pytest.mark.parametrize("loss_mask", ["pre", "post"])
+def test_records_loss_adds_the_weighted_term_over_the_cars_that_acted(loss_mask):
+    from sarnet_jax.algos.reinforce import StepRecord
+    from sarnet_jax.algos.reinforce.train import records_loss
+
+    rng = np.random.default_rng(5)
+    shape = (4, 2, 3)  # one 4-step episode, 2 environments, 3 slots
+    alive = rng.uniform(size=shape) < 0.6
+    next_alive = alive ^ (rng.uniform(size=shape) < 0.3)  # differs from the pre-step mask
+    teacher_lp = -rng.uniform(0.0, 2.0, shape).astype(np.float32)
+    f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    records = StepRecord(
+        log_prob=f(np.full(shape, -0.7)),
+        value=f(rng.normal(size=shape)),
+        entropy=f(np.zeros(shape)),
+        action=jnp.zeros(shape, jnp.int32),
+        gate=None,
+        reward=f(rng.normal(size=shape)),
+        alive=jnp.asarray(alive),
+        next_alive=jnp.asarray(next_alive),
+        completed=jnp.zeros(shape, bool),
+        success=jnp.ones(shape[:2], bool),
+        crashes=jnp.zeros(shape[:2], jnp.int32),
+        teacher_action=jnp.zeros(shape, jnp.int32),
+        teacher_log_prob=f(teacher_lp),
+    )
+    cfg = sarnet_preset(loss_mask=loss_mask, teacher="yield_rule", imitation_coeff=0.5)
+    hp = HParams.from_config(cfg)
+    with_teacher, _, _ = records_loss(cfg, records, hp, episode_len=4)
+    without, _, _ = records_loss(cfg, records.replace(teacher_action=None, teacher_log_prob=None), hp, episode_len=4)
+    want = -(teacher_lp * alive).sum() / alive.sum()  # the pre-step mask, whatever loss_mask
+    assert float(with_teacher.imitation_loss) == pytest.approx(want, rel=1e-5)
+    assert float(with_teacher.loss) == pytest.approx(float(without.loss) + 0.5 * want, rel=1e-5)
+    assert without.imitation_loss is None
+
+
 @pytest.fixture(scope="module")
 def tiny_teacher_run():
     from sarnet_jax.algos.reinforce import make_trainer
@@ -132,3 +168,11 @@ def test_imitation_moves_the_acting_policy_toward_the_rule(tiny_teacher_run):
     assert imitation[-5:].mean() < 0.5 * imitation[:3].mean()
     trained, untrained = np.asarray(metrics["teacher/agreement"]), np.asarray(control["teacher/agreement"])
     assert trained[-5:].mean() > untrained[-5:].mean() + 0.2
+
+
+def test_curves_show_the_imitation_only_with_a_teacher():
+    from sarnet_jax.algos.reinforce.spec import SPEC
+
+    taught = SPEC.curve_keys(sarnet_preset(update="mc_control", teacher="yield_rule", imitation_coeff=1.0))
+    assert taught[-2:] == ("loss/imitation", "teacher/recall") and "eval/success" in taught
+    assert not any(k.startswith("teacher/") for k in SPEC.curve_keys(sarnet_preset()))

@@ -92,7 +92,7 @@ default; REINFORCE and Monte-Carlo control): at every step of the training
 rollouts the traffic junction's centralised yielding rule
 (:func:`envs.traffic_junction.teacher.yield_rule`) reads the true state and
 names its action for every car; the loss adds ``imitation_coeff ·
-mean(−log π_b(a_teacher))`` over the trained entries, ``π_b`` the distribution
+mean(−log π_b(a_teacher))`` over the cars that acted, ``π_b`` the distribution
 the cars act from (Monte-Carlo control: the ε-soft Boltzmann policy on Q), the
 weight annealed to 0 over ``imitation_anneal_updates``. The cars still act on
 their own observations and messages, so the labels come from the states the

@@ -157,7 +157,7 @@ class ReinforceConfig(Config):
     #: at the states the learner's own behaviour policy visits (DAgger's labels,
     #: centralised training only: the policy still acts on its observations and
     #: messages). The term is ``imitation_coeff · mean(−log π_b(a_teacher))`` over
-    #: the trained entries, ``π_b`` the acting distribution (Monte-Carlo control:
+    #: the cars that acted, ``π_b`` the acting distribution (Monte-Carlo control:
     #: the ε-soft Boltzmann policy on Q, so it pushes ``Q(s, a_teacher)`` above the
     #: other action); REINFORCE and Monte-Carlo control
     teacher: str = "none"

@@ -27,6 +27,12 @@ def _keys(config: Any) -> tuple[str, ...]:
     return (f"train/{name}", f"eval/{name}", "loss/total")
 
 
+def _curve_keys(config: Any) -> tuple[str, ...]:
+    # with a teacher, how far the imitation has got next to the success it buys
+    extra = ("loss/imitation", "teacher/recall") if getattr(config, "teacher", "none") != "none" else ()
+    return _keys(config) + extra
+
+
 SPEC = AlgoSpec(
     name="reinforce",
     config_cls=ReinforceConfig,
@@ -38,7 +44,7 @@ SPEC = AlgoSpec(
     # the traffic junction's protocol, or the paper's particle protocol (800 episodes)
     eval_config=lambda config: TJ_EVAL if _on_junction(config) else EvalConfig(),
     postfix_keys=_keys,
-    curve_keys=_keys,
+    curve_keys=_curve_keys,
 )
 
 __all__ = ["SPEC"]

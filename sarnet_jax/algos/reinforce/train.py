@@ -143,7 +143,8 @@ def records_loss(
     (default: the schedules at update 0 — no warm-up or anneal in effect when
     none is configured) weighs the policy, entropy and imitation terms; with
     a teacher (``records.teacher_log_prob``) the loss adds ``coeffs.imitation
-    ·`` :func:`~.losses.imitation_loss` over the same mask."""
+    ·`` :func:`~.losses.imitation_loss` over the cars that acted (the pre-step
+    alive mask, whatever ``loss_mask``: a dead slot's action is ignored)."""
     coeffs = coefficients(config, hparams, 0) if coeffs is None else coeffs
     steps, num_envs = records.reward.shape[:2]
     em = episode_mask(episode_len, steps // episode_len, num_envs)
@@ -173,7 +174,7 @@ def records_loss(
         terms = terms.replace(loss=terms.loss + hparams.value_coeff * gate_l, value_loss=terms.value_loss + gate_l)
     if records.teacher_log_prob is not None:
         # a teacher's labels at the visited states (``teacher``; privileged, centralised training only)
-        imitation = imitation_loss(records.teacher_log_prob, mask)
+        imitation = imitation_loss(records.teacher_log_prob, records.alive.astype(jnp.float32))
         terms = terms.replace(loss=terms.loss + coeffs.imitation * imitation, imitation_loss=imitation)
     return terms, returns, mask
 
