@@ -178,13 +178,13 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     for bad, match in ((0, "fast_tj_config.num_envs must be >= 1"), (2.0, "fast_tj_config.num_envs must be an int")):
         with pytest.raises(ValueError, match=match):
             configs.fast_tj_config("tj10", {}, "sarnet", budget=10**7, num_envs=bad)
-    # the teacher rows: the envs row with the yielding rule's imitation term, annealed to 0 over the
-    # whole run, and the route as a one-hot; nothing else
+    # the teacher rows: the envs row with the yielding rule's imitation term at a constant weight and
+    # the route as a one-hot; nothing else
     for j, row in (("tj10", "sarnet-scaled-envs200"), ("tj20", f"{head}-envs100")):
         taught, plain = cells[f"{j}/{row}-teacher"], cells[f"{j}/{row}"]
         t, p = taught.config, plain.config
         assert (t.teacher, t.imitation_coeff) == ("yield_rule", configs.TJ_IMITATION_COEFF) and p.teacher == "none"
-        assert t.imitation_anneal_updates == t.num_updates and dict(t.env_kwargs)["route_onehot"] is True
+        assert t.imitation_anneal_updates == 0 and dict(t.env_kwargs)["route_onehot"] is True
         assert taught.paper == plain.paper and "yielding rule" in taught.note and "imitation" in taught.label
         assert t.replace(teacher="none", imitation_coeff=0.0, imitation_anneal_updates=0, env_kwargs=p.env_kwargs) == p
     quick = configs.cells("tj_fast", quick=True, models=("commnet",))

@@ -583,8 +583,8 @@ def cells(
                             f"fast_tj_config: {FAST_TJ['num_envs']} envs", f"fast_tj_config: {envs_k} envs", 1
                         )
                         + f"; {envs_k} envs per update; a privileged teacher: a cross-entropy toward the "
-                        f"centralised yielding rule's actions at the visited states, weight {TJ_IMITATION_COEFF} "
-                        "annealed to 0 over the run (training only), and the route id as a one-hot",
+                        f"centralised yielding rule's actions at the visited states, a constant weight "
+                        f"{TJ_IMITATION_COEFF} (training only), and the route id as a one-hot",
                     )
                 if m == "ic3net":
                     add(
@@ -648,7 +648,9 @@ def tj_update_envs(env: str, **env_kwargs: Any) -> int:
     return max(1, TJ_UPDATE_STEPS // int(params.max_steps))
 
 
-#: the ``*-teacher`` rows' starting imitation weight (:func:`fast_tj_config`)
+#: the ``*-teacher`` rows' imitation weight (:func:`fast_tj_config`), held for the whole run: annealed
+#: to 0 over the run it had not left its plateau when stopped at 4.6M of 8M steps on TJ10, where the
+#: constant weight left it at about 4.3M (``experiments/results/tj_fast/probes/tj10_sarnet_teacher*``)
 TJ_IMITATION_COEFF = 1.0
 #: the fast junction preset (:func:`fast_tj_config`) over the trainer's defaults
 FAST_TJ = dict(
@@ -732,8 +734,8 @@ def fast_tj_config(
 
     ``teacher`` (a labelled deviation, the ``*-teacher`` rows): the imitation
     term toward the centralised yielding rule (``ReinforceConfig.teacher =
-    "yield_rule"``, weight :data:`TJ_IMITATION_COEFF` annealed to 0 over the
-    whole run: privileged labels in training, none at execution) and the route
+    "yield_rule"``, a constant weight :data:`TJ_IMITATION_COEFF`: privileged
+    labels in training, none at execution) and the route
     as a one-hot in the observation (``route_onehot``, the same information as
     IC3Net's ``route_id / (npath − 1)``, in a layout the model learns from
     sooner: ``experiments/results/tj_diagnosis`` §5)."""
@@ -793,8 +795,6 @@ def fast_tj_config(
         env_kwargs={**kwargs, "curr_start": curr_start, "curr_end": curr_end},
         num_epochs=epochs,
         epochs_per_segment=_segment_epochs(epochs, 45),
-        # the imitation weight reaches 0 at the run's last update
-        imitation_anneal_updates=epochs * base.updates_per_epoch if teacher else 0,
     )
 
 
