@@ -100,7 +100,10 @@ learner visits (DAgger's, with the learner in control from the start) and the
 trained policy needs no teacher at execution. Why: on TJ10 no model learns,
 from the returns, which car will enter its next cell, while the same network
 trained by cross-entropy on the rule's actions reaches 0.67 crash-free in
-1000 steps (``experiments/results/tj_diagnosis`` §5). Metrics:
+1000 steps (``experiments/results/tj_diagnosis`` §5); with the teacher at a
+constant weight 1, Monte-Carlo control takes SARNet there to 0.65 crash-free
+in 8M env steps, yielding in 99.6 % of the contested states
+(``experiments/results/tj_fast/probes/tj10_sarnet_teacher/``). Metrics:
 ``loss/imitation``, ``coeff/imitation``, ``teacher/agreement`` and
 ``teacher/recall`` (on the car-steps where the rule brakes).
 
