@@ -76,6 +76,12 @@ SET_ASIDE_SUFFIX = ".unreadable"
 SUPERSEDED_SUFFIX = ".superseded"
 _SET_ASIDE = re.compile(r"\d+(\.unreadable|\.superseded)(-\d+)?")
 _ORBAX_TMP = ".orbax-checkpoint-tmp"  # orbax's in-progress save directories
+#: Key-path prefixes of runner-state leaves a checkpoint may lack. Traced
+#: hyperparameters are rebuilt from the run's config (and resuming checks that
+#: config against the stored one), so a checkpoint written before a
+#: hyperparameter existed (e.g. ``imitation_coeff``) restores with the
+#: template's value, the config's, instead of failing and training afresh.
+FILLED_FROM_TEMPLATE = (".hparams.",)
 
 
 def _short(err: BaseException | str, limit: int = 200) -> str:
@@ -294,11 +300,33 @@ class Checkpointer:
         where = f"checkpoint {step} in {self.directory}"
         if step not in self.all_steps():
             raise CheckpointError(f"{where} does not exist; available steps: {self.all_steps()}")
-        abstract = {name: _stored_spec(leaf) for name, leaf in _flatten_abstract(template).items()}
+        flat_template = _flatten_abstract(template)
+        filled = self._filled_from_template(step, flat_template)
+        abstract = {name: _stored_spec(leaf) for name, leaf in flat_template.items() if name not in filled}
         restored = self._read(step, abstract, where)
-        state = _unflatten(dict(restored["state"]), template, where)
+        flat = dict(restored["state"])
+        if filled:
+            log.warning(f"{where} predates {sorted(filled)}; restored with the config's values")
+            flat.update(filled)
+        state = _unflatten(flat, template, where)
         config = (restored["config"] or {}).get("config")
         return state, config
+
+    def _filled_from_template(self, step: int, flat_template: dict[str, Any]) -> dict[str, np.ndarray]:
+        """``{name: value}`` of the concrete template leaves under
+        :data:`FILLED_FROM_TEMPLATE` that checkpoint ``step`` does not store
+        (empty when its metadata cannot be read: the restore then reports)."""
+        try:  # the step's own metadata: a manager that has not saved yet has no handler to read it
+            stored = set(ocp.StandardCheckpointHandler().metadata(self.directory / str(step) / "state").keys())
+        except Exception:  # unreadable metadata: the restore itself names the problem
+            return {}
+        return {
+            name: np.asarray(leaf)
+            for name, leaf in flat_template.items()
+            if name not in stored
+            and name.startswith(FILLED_FROM_TEMPLATE)
+            and isinstance(leaf, (jax.Array, np.ndarray))
+        }
 
     def restore_part(self, step: int, template: Any, prefix: str) -> Any:
         """Restore only the part of checkpoint ``step`` stored under key path

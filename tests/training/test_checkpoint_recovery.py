@@ -176,3 +176,39 @@ def test_restore_part_reads_the_parameters_of_a_runner_written_in_another_layout
             ckpt.restore_part(1, fresh_toy(4), ".train")
         with pytest.raises(CheckpointError, match="does not exist"):
             ckpt.restore_part(2, new_template.train, ".train")
+
+
+@struct.dataclass
+class _OldHP:
+    gamma: jax.Array
+
+
+@struct.dataclass
+class _NewHP:  # a traced hyperparameter added after the checkpoint was written
+    gamma: jax.Array
+    imitation_coeff: jax.Array
+
+
+@struct.dataclass
+class _Runner:
+    x: jax.Array
+    hparams: _OldHP | _NewHP
+
+
+def test_a_checkpoint_that_predates_a_hyperparameter_restores_with_the_configs_value(tmp_path, capsys):
+    old = _Runner(jnp.arange(3.0), _OldHP(jnp.float32(0.9)))
+    with Checkpointer(tmp_path) as ck:
+        ck.save(1, old)
+    template = _Runner(jnp.zeros(3), _NewHP(jnp.float32(0.5), jnp.float32(2.0)))
+    with Checkpointer(tmp_path) as ck:  # a new process: its manager has not saved anything
+        step, state, _ = ck.restore_latest(template)
+    assert step == 1
+    np.testing.assert_array_equal(state.x, old.x)
+    assert float(state.hparams.gamma) == pytest.approx(0.9)  # stored values win
+    assert float(state.hparams.imitation_coeff) == 2.0  # the missing one is the template's
+    assert "predates ['.hparams.imitation_coeff']" in capsys.readouterr().err
+    # only hyperparameters are filled: a missing state leaf is still an error
+    with Checkpointer(tmp_path / "b") as ck:
+        ck.save(1, _Runner(jnp.zeros(3), _OldHP(jnp.float32(0.9))))
+        with pytest.raises(CheckpointError, match="could not be read"):
+            ck.restore(1, {"x": jnp.zeros(3), "y": jnp.zeros(2), "hparams": {"gamma": jnp.float32(0.9)}})

@@ -17,7 +17,8 @@ from sarnet_jax.algos.td3.state import HParams as TD3HParams
 from sarnet_jax.training.config import Config
 from sarnet_jax.training.hparams import hparams_class, traced, traced_fields
 
-# the traced sets as they stood before they were generated (checkpoints store these pytrees)
+# the traced sets (checkpoints store these pytrees): a field added here restores from older
+# checkpoints with its config value (checkpoint.FILLED_FROM_TEMPLATE), never reordered or removed
 TD3_TRACED = (
     "gamma tau actor_lr critic_lr q_reg logit_reg gumbel_temperature explore_noise target_noise "
     "target_noise_clip per_alpha per_beta per_eta"
@@ -25,7 +26,7 @@ TD3_TRACED = (
 REINFORCE_TRACED = (
     "gamma reward_scale mean_ratio value_coeff entropy_coeff entropy_final entropy_target entropy_coeff_lr "
     "learning_rate learning_rate_final gae_lambda clip_eps value_clip_eps q_temperature q_temperature_final "
-    "explore_eps explore_eps_final"
+    "explore_eps explore_eps_final imitation_coeff"
 ).split()
 
 
