@@ -42,6 +42,7 @@ def test_imitation_weight_anneals_to_zero_and_is_off_without_a_teacher():
         (dict(teacher="yield_rule", imitation_coeff=-1.0), r"ReinforceConfig\.imitation_coeff must be"),
         (dict(teacher="yield_rule", update="ppo"), r"ReinforceConfig\.teacher='yield_rule' needs update="),
         (dict(teacher="yield_rule", imitation_anneal_updates=-1), r"ReinforceConfig\.imitation_anneal_updates"),
+        (dict(imitation_target="greedy"), r"ReinforceConfig\.imitation_target must be one of"),
         (
             dict(teacher="yield_rule", env="simple_spread"),
             r"ReinforceConfig\.teacher='yield_rule' is a traffic-junction rule",
@@ -143,7 +144,7 @@ def test_rollout_records_the_rule_at_the_states_acted_in(tiny_teacher_run):
         want = np.asarray(yield_rule(ctx.env, before))
         np.testing.assert_array_equal(np.asarray(rec.teacher_action), want)
         seen_brake |= bool((want[np.asarray(before.alive)] == 1).any())
-        # its log-probability under the behaviour policy, recomputed from the model's Q
+        # a log-probability (the Boltzmann policy's on Q; the next test checks the values)
         assert np.all(np.asarray(rec.teacher_log_prob) <= 0.0)
     assert seen_brake, "no state in which the rule brakes: the check above tested only GAS labels"
 
@@ -176,3 +177,39 @@ def test_curves_show_the_imitation_only_with_a_teacher():
     taught = SPEC.curve_keys(sarnet_preset(update="mc_control", teacher="yield_rule", imitation_coeff=1.0))
     assert taught[-2:] == ("loss/imitation", "teacher/recall") and "eval/success" in taught
     assert not any(k.startswith("teacher/") for k in SPEC.curve_keys(sarnet_preset()))
+
+
+def test_monte_carlo_control_imitates_the_boltzmann_policy_unless_told_the_behaviour_one(tiny_teacher_run):
+    """``imitation_target``: ``log_softmax(Q/τ)`` by default, the ε-soft
+    behaviour policy ``log((1 − ε)·softmax(Q/τ) + ε/A)`` on request, both
+    against numpy on the same Q; the action drawn is the behaviour policy's
+    either way."""
+    import dataclasses
+
+    from sarnet_jax.algos.reinforce.rollout import act_mc_control
+    from sarnet_jax.rollout import reset_envs
+
+    cfg, trainer = tiny_teacher_run
+    hp = HParams.from_config(cfg)
+    params = trainer.init(jax.random.key(0)).train.params
+    outs = {}
+    for target in ("boltzmann", "behaviour"):
+        ctx = dataclasses.replace(trainer.context, config=cfg.replace(imitation_target=target))
+        obs, _ = reset_envs(ctx.env, ctx.env_params, jax.random.key(1), 4)
+        carry = ctx.model.initial_carry((4,), ctx.num_agents)
+        alive = jnp.ones((4, ctx.num_agents), bool)
+        _, out = act_mc_control(
+            ctx, hp.q_temperature, hp.explore_eps, params, carry, obs[ctx.team], alive, jax.random.key(3)
+        )
+        _, model_out = ctx.model.apply(
+            params, carry, obs[ctx.team], alive, jax.random.split(jax.random.key(3))[0], True
+        )
+        outs[target] = (out, np.asarray(model_out.logits, np.float64))
+    q = outs["boltzmann"][1]
+    tau, eps = float(hp.q_temperature), float(hp.explore_eps)
+    z = q / tau - (q / tau).max(-1, keepdims=True)
+    soft = np.exp(z) / np.exp(z).sum(-1, keepdims=True)
+    np.testing.assert_allclose(np.asarray(outs["boltzmann"][0].log_probs), np.log(soft), rtol=1e-4, atol=1e-5)
+    behaviour = np.log((1 - eps) * soft + eps / q.shape[-1])
+    np.testing.assert_allclose(np.asarray(outs["behaviour"][0].log_probs), behaviour, rtol=1e-4, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(outs["boltzmann"][0].action), np.asarray(outs["behaviour"][0].action))

@@ -156,14 +156,22 @@ class ReinforceConfig(Config):
     #: (:func:`envs.traffic_junction.teacher.yield_rule`), read from the true state
     #: at the states the learner's own behaviour policy visits (DAgger's labels,
     #: centralised training only: the policy still acts on its observations and
-    #: messages). The term is ``imitation_coeff · mean(−log π_b(a_teacher))`` over
-    #: the cars that acted, ``π_b`` the acting distribution (Monte-Carlo control:
-    #: the ε-soft Boltzmann policy on Q, so it pushes ``Q(s, a_teacher)`` above the
+    #: messages). The term is ``imitation_coeff · mean(−log π(a_teacher))`` over
+    #: the cars that acted, ``π`` the policy (Monte-Carlo control: the Boltzmann
+    #: policy on Q, ``imitation_target``, so it pushes ``Q(s, a_teacher)`` above the
     #: other action); REINFORCE and Monte-Carlo control
     teacher: str = "none"
     #: anneal ``imitation_coeff`` linearly to 0 over this many updates, then hold
     #: it at 0 (0: a constant weight)
     imitation_anneal_updates: int = 0
+    #: Monte-Carlo control: the distribution the imitation term trains.
+    #: ``"boltzmann"``: ``softmax(Q/τ)``, whose greedy action evaluation takes;
+    #: ``"behaviour"``: the ε-soft behaviour policy the actions were drawn from,
+    #: whose floor ``ε/A`` bounds ``−log π_b`` by ``log(A/ε)`` and so flattens the
+    #: gradient (by about ``p·A/ε``) exactly where the learner's greedy choice
+    #: disagrees most with the teacher (kept for the runs made with it).
+    #: REINFORCE imitates its policy either way
+    imitation_target: str = "boltzmann"
 
     # ------------------------------------------------- traced hyperparameters
     gamma: float = traced(0.96)
@@ -283,6 +291,7 @@ class ReinforceConfig(Config):
             )
         check_float(self.explore_eps, "explore_eps", low=0.0, high=1.0, owner=own)
         check_choice(self.teacher, "teacher", TEACHERS, owner=own)
+        check_choice(self.imitation_target, "imitation_target", ("boltzmann", "behaviour"), owner=own)
         check_float(self.imitation_coeff, "imitation_coeff", low=0.0, owner=own)
         if self.teacher != "none" and self.update == "ppo":
             raise ConfigError(

@@ -41,10 +41,10 @@ class Act:
     - ``gate_value``: Monte-Carlo control with IC3Net's learned gate: the gate
       head's action value ``Q_g(s, g)`` of the gate decided (differentiable),
       regressed on the same target as ``value``; else None.
-    - ``log_probs``: ``[..., A]`` the log-probabilities of the distribution the
-      action was drawn from (differentiable; the policy's, or Monte-Carlo
-      control's behaviour policy), which a teacher's imitation term reads;
-      None for the constant policy.
+    - ``log_probs``: ``[..., A]`` the log-probabilities a teacher's imitation
+      term reads (differentiable): the policy's, or Monte-Carlo control's
+      ``softmax(Q/τ)`` (its ε-soft behaviour policy with
+      ``imitation_target="behaviour"``); None for the constant policy.
     """
 
     action: jax.Array
@@ -179,7 +179,11 @@ def act_mc_control(
         gate=gate,
         bootstrap=state_value(out.logits, logits, ctx.config.q_bootstrap),
         gate_value=gate_value,
-        log_probs=logits,
+        # what the imitation term trains: without the ε floor its gradient does not
+        # vanish where Q prefers the other action most (ReinforceConfig.imitation_target)
+        log_probs=logits
+        if ctx.config.imitation_target == "behaviour"
+        else jax.nn.log_softmax(out.logits / temperature, axis=-1),
     )
 
 
