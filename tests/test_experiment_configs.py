@@ -186,7 +186,17 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
         assert (t.teacher, t.imitation_coeff) == ("yield_rule", configs.TJ_IMITATION_COEFF) and p.teacher == "none"
         assert t.imitation_anneal_updates == 0 and dict(t.env_kwargs)["route_onehot"] is True
         assert taught.paper == plain.paper and "yielding rule" in taught.note and "imitation" in taught.label
-        assert t.replace(teacher="none", imitation_coeff=0.0, imitation_anneal_updates=0, env_kwargs=p.env_kwargs) == p
+        assert t.imitation_target == configs.TJ_IMITATION_TARGET
+        assert (
+            t.replace(
+                teacher="none",
+                imitation_coeff=0.0,
+                imitation_anneal_updates=0,
+                imitation_target=p.imitation_target,
+                env_kwargs=p.env_kwargs,
+            )
+            == p
+        )
     quick = configs.cells("tj_fast", quick=True, models=("commnet",))
     assert all(q.config.num_envs == 4 and q.config.update == "mc_control" for q in quick)
 

@@ -652,6 +652,10 @@ def tj_update_envs(env: str, **env_kwargs: Any) -> int:
 #: to 0 over the run it had not left its plateau when stopped at 4.6M of 8M steps on TJ10, where the
 #: constant weight left it at about 4.3M (``experiments/results/tj_fast/probes/tj10_sarnet_teacher*``)
 TJ_IMITATION_COEFF = 1.0
+#: the ``*-teacher`` rows' imitation target (``ReinforceConfig.imitation_target``): the ε-soft
+#: behaviour policy the committed TJ10 runs used (the trainer's default, ``softmax(Q/τ)``, is
+#: swept in ``experiments/results/sweeps/tj10_teacher``)
+TJ_IMITATION_TARGET = "behaviour"
 #: the fast junction preset (:func:`fast_tj_config`) over the trainer's defaults
 FAST_TJ = dict(
     update="mc_control",
@@ -781,7 +785,7 @@ def fast_tj_config(
         )
     if teacher:
         kwargs["route_onehot"] = True
-        preset.update(teacher="yield_rule", imitation_coeff=TJ_IMITATION_COEFF)
+        preset.update(teacher="yield_rule", imitation_coeff=TJ_IMITATION_COEFF, imitation_target=TJ_IMITATION_TARGET)
     base = sarnet_preset(env=env, env_kwargs=kwargs, model=spec, **preset)
     epoch_steps = _steps_per_update(base) * base.updates_per_epoch
     curr_start, curr_end = (steps // epoch_steps for steps in FAST_TJ_CURRICULUM_STEPS)
