@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The traffic-junction sweeps (easy junction, 5 cars, CommNet, REINFORCE with
-# batch-normalised advantages), run with the project's sweep tool; results
+# batch-normalised advantages; tj10_teacher: TJ10 SARNet, Monte-Carlo control with
+# the yielding rule's imitation term), run with the project's sweep tool; results
 # land in experiments/results/sweeps/tj/. Usage: bash experiments/sweeps/tj.sh [NAME ...]
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -19,6 +20,10 @@ for n in "${names[@]}"; do
     gamma) run gamma experiments/sweeps/tj/easy_commnet.json --set entropy_coeff=0.1 --grid gamma=0.5,0.75,0.9 ;;
     easy01_anneal) run easy01_anneal experiments/sweeps/tj/easy01_anneal.json \
                      --grid entropy_coeff=0.2,0.3 --grid mean_ratio=0.0,1.0 ;;
+    # the tj_fast/tj10/sarnet-scaled-envs200-teacher preset at 8M steps with imitation_target="boltzmann"
+    # (the trainer's default), ranked by the greedy evaluation (the later --metric wins)
+    tj10_teacher) run tj10_teacher experiments/sweeps/tj/tj10_sarnet_teacher.json \
+                    --grid imitation_coeff=1,4,16,64 --metric eval/success ;;
     *) echo "unknown sweep $n"; exit 2 ;;
   esac
 done
