@@ -648,14 +648,19 @@ def tj_update_envs(env: str, **env_kwargs: Any) -> int:
     return max(1, TJ_UPDATE_STEPS // int(params.max_steps))
 
 
-#: the ``*-teacher`` rows' imitation weight (:func:`fast_tj_config`), held for the whole run: annealed
-#: to 0 over the run it had not left its plateau when stopped at 4.6M of 8M steps on TJ10, where the
-#: constant weight left it at about 4.3M (``experiments/results/tj_fast/probes/tj10_sarnet_teacher*``)
-TJ_IMITATION_COEFF = 1.0
-#: the ``*-teacher`` rows' imitation target (``ReinforceConfig.imitation_target``): the ε-soft
-#: behaviour policy the committed TJ10 runs used (the trainer's default, ``softmax(Q/τ)``, is
-#: swept in ``experiments/results/sweeps/tj10_teacher``)
-TJ_IMITATION_TARGET = "behaviour"
+#: the ``*-teacher`` rows' imitation weight (:func:`fast_tj_config`), held for the whole run. On
+#: TJ10 SARNet at 8M steps (``experiments/results/sweeps/tj/tj10_teacher``, one seed, the term on
+#: ``softmax(Q/τ)``) weights 1 / 4 / 16 / 64 end at 0.63 / 0.74 / 0.76 / 0.67 greedy crash-free over
+#: the last 3 evaluations. The rule's brakes are a few per cent of the labels (about 2.6 % on the
+#: plateau, from ``teacher/agreement`` and ``teacher/recall``), so at weight 1 their pull is small
+#: next to the value regression and the cars stay near always-GAS for 4M steps
+#: (``experiments/results/tj_fast`` notes). Annealed to 0 over the run,
+#: weight 1 had not left that plateau at 4.6M of 8M steps.
+TJ_IMITATION_COEFF = 16.0
+#: the ``*-teacher`` rows' imitation target (``ReinforceConfig.imitation_target``): the trainer's
+#: default ``softmax(Q/τ)``. The first TJ10 rows (weight 1, the ε-soft behaviour policy) are kept
+#: under ``experiments/results/tj_fast/probes/``
+TJ_IMITATION_TARGET = "boltzmann"
 #: the fast junction preset (:func:`fast_tj_config`) over the trainer's defaults
 FAST_TJ = dict(
     update="mc_control",
