@@ -654,7 +654,8 @@ def tj_update_envs(env: str, **env_kwargs: Any) -> int:
 #: the last 3 evaluations. The rule's brakes are a few per cent of the labels (about 2.6 % on the
 #: plateau, from ``teacher/agreement`` and ``teacher/recall``), so at weight 1 their pull is small
 #: next to the value regression and the cars stay near always-GAS for 4M steps
-#: (``experiments/results/tj_fast`` notes). Annealed to 0 over the run,
+#: (``experiments/results/tj_fast`` notes). With 3 seeds weight 16 leaves it about 1M steps
+#: sooner and ends at weight 1's mean (0.650 against 0.655 crash-free). Annealed to 0 over the run,
 #: weight 1 had not left that plateau at 4.6M of 8M steps.
 TJ_IMITATION_COEFF = 16.0
 #: the ``*-teacher`` rows' imitation target (``ReinforceConfig.imitation_target``): the trainer's
