@@ -92,18 +92,19 @@ default; REINFORCE and Monte-Carlo control): at every step of the training
 rollouts the traffic junction's centralised yielding rule
 (:func:`envs.traffic_junction.teacher.yield_rule`) reads the true state and
 names its action for every car; the loss adds ``imitation_coeff ·
-mean(−log π_b(a_teacher))`` over the cars that acted, ``π_b`` the distribution
-the cars act from (Monte-Carlo control: the ε-soft Boltzmann policy on Q), the
-weight annealed to 0 over ``imitation_anneal_updates``. The cars still act on
+mean(−log π(a_teacher))`` over the cars that acted, ``π`` the policy
+(Monte-Carlo control: ``softmax(Q/τ)``, or the ε-soft behaviour policy the
+cars act from with ``imitation_target="behaviour"``), the weight annealed to 0
+over ``imitation_anneal_updates`` (0: constant). The cars still act on
 their own observations and messages, so the labels come from the states the
 learner visits (DAgger's, with the learner in control from the start) and the
 trained policy needs no teacher at execution. Why: on TJ10 no model learns,
 from the returns, which car will enter its next cell, while the same network
 trained by cross-entropy on the rule's actions reaches 0.67 crash-free in
 1000 steps (``experiments/results/tj_diagnosis`` §5); with the teacher at a
-constant weight 1, Monte-Carlo control takes SARNet there to 0.65 crash-free
-in 8M env steps, yielding in 99.6 % of the contested states
-(``experiments/results/tj_fast/probes/tj10_sarnet_teacher/``). Metrics:
+constant weight (1, or 16 in the ``tj_fast`` preset), Monte-Carlo control takes
+SARNet there to 0.65 crash-free in 8M env steps (3 seeds), yielding in 99.6 %
+of the contested states (``experiments/results/tj_fast/``). Metrics:
 ``loss/imitation``, ``coeff/imitation``, ``teacher/agreement`` and
 ``teacher/recall`` (on the car-steps where the rule brakes).
 

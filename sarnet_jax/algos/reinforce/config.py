@@ -19,6 +19,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+from envs.traffic_junction.teacher import TEACHERS as _TEACHER_FNS
 from sarnet_jax.algos.td3.config import TeamModel
 from sarnet_jax.training.config import (
     Config,
@@ -46,9 +47,11 @@ UPDATES = ("reinforce", "ppo", "mc_control")
 GATE_TARGETS = ("team", "own")
 #: Monte-Carlo control's regression targets (``ReinforceConfig.q_bootstrap``)
 Q_BOOTSTRAPS = ("none", "max", "expected")
-#: the privileged teachers a run can imitate (``ReinforceConfig.teacher``; the
-#: traffic junction's :data:`envs.traffic_junction.teacher.TEACHERS`)
-TEACHERS = ("none", "yield_rule")
+#: the privileged teachers a run can imitate (``ReinforceConfig.teacher``): "none" and
+#: the names of the traffic junction's registry, :data:`envs.traffic_junction.teacher.TEACHERS`
+TEACHERS = ("none", *_TEACHER_FNS)
+#: the distributions Monte-Carlo control's imitation term can train (``ReinforceConfig.imitation_target``)
+IMITATION_TARGETS = ("boltzmann", "behaviour")
 #: the traffic junction's per-step ``info`` keys the trainer reads when present;
 #: an environment without them (the particle environments) has every slot alive,
 #: no slot completing, and no success metric (:func:`~.train.make_context`)
@@ -291,7 +294,7 @@ class ReinforceConfig(Config):
             )
         check_float(self.explore_eps, "explore_eps", low=0.0, high=1.0, owner=own)
         check_choice(self.teacher, "teacher", TEACHERS, owner=own)
-        check_choice(self.imitation_target, "imitation_target", ("boltzmann", "behaviour"), owner=own)
+        check_choice(self.imitation_target, "imitation_target", IMITATION_TARGETS, owner=own)
         check_float(self.imitation_coeff, "imitation_coeff", low=0.0, owner=own)
         if self.teacher != "none" and self.update == "ppo":
             raise ConfigError(
