@@ -15,7 +15,7 @@ import pytest
 
 from envs.traffic_junction.teacher import yield_rule
 from sarnet_jax.algos.reinforce import sarnet_preset
-from sarnet_jax.algos.reinforce.losses import imitation_loss
+from sarnet_jax.algos.reinforce.losses import imitation_loss, teacher_label_weights
 from sarnet_jax.algos.reinforce.schedules import coefficients
 from sarnet_jax.algos.reinforce.state import HParams
 from sarnet_jax.algos.td3 import TeamModel
@@ -43,6 +43,7 @@ def test_imitation_weight_anneals_to_zero_and_is_off_without_a_teacher():
         (dict(teacher="yield_rule", update="ppo"), r"ReinforceConfig\.teacher='yield_rule' needs update="),
         (dict(teacher="yield_rule", imitation_anneal_updates=-1), r"ReinforceConfig\.imitation_anneal_updates"),
         (dict(imitation_target="greedy"), r"ReinforceConfig\.imitation_target must be one of"),
+        (dict(teacher="yield_rule", imitation_brake_weight=0.0), r"ReinforceConfig\.imitation_brake_weight"),
         (
             dict(teacher="yield_rule", env="simple_spread"),
             r"ReinforceConfig\.teacher='yield_rule' is a traffic-junction rule",
@@ -63,6 +64,25 @@ def test_imitation_loss_against_numpy():
     assert float(imitation_loss(jnp.asarray(logp), jnp.zeros_like(jnp.asarray(mask)))) == 0.0
 
 
+def test_brake_weighted_imitation_against_numpy():
+    rng = np.random.default_rng(4)
+    shape = (6, 3, 4)
+    logp = -rng.uniform(0.0, 3.0, shape).astype(np.float32)
+    alive = rng.uniform(size=shape) < 0.7
+    teacher = (rng.uniform(size=shape) < 0.1).astype(np.int32)  # rare brakes, as on the junction
+    for w in (1.0, 8.0, 0.5):
+        weights = np.where(teacher != 0, w, 1.0) * alive
+        want = -(logp * weights).sum() / weights.sum()
+        got_w = teacher_label_weights(jnp.asarray(teacher), jnp.asarray(alive), w)
+        np.testing.assert_allclose(np.asarray(got_w), weights, rtol=1e-6)
+        assert float(imitation_loss(jnp.asarray(logp), got_w)) == pytest.approx(want, rel=1e-6)
+    # weight 1 is the plain mean over the cars that acted
+    plain = imitation_loss(jnp.asarray(logp), jnp.asarray(alive, jnp.float32))
+    assert float(
+        imitation_loss(jnp.asarray(logp), teacher_label_weights(jnp.asarray(teacher), jnp.asarray(alive), 1.0))
+    ) == pytest.approx(float(plain), rel=1e-6)
+
+
 @pytest.mark.parametrize("loss_mask", ["pre", "post"])
 def test_records_loss_adds_the_weighted_term_over_the_cars_that_acted(loss_mask):
     from sarnet_jax.algos.reinforce import StepRecord
@@ -73,6 +93,7 @@ def test_records_loss_adds_the_weighted_term_over_the_cars_that_acted(loss_mask)
     alive = rng.uniform(size=shape) < 0.6
     next_alive = alive ^ (rng.uniform(size=shape) < 0.3)  # differs from the pre-step mask
     teacher_lp = -rng.uniform(0.0, 2.0, shape).astype(np.float32)
+    teacher_action = (rng.uniform(size=shape) < 0.3).astype(np.int32)
     f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
     records = StepRecord(
         log_prob=f(np.full(shape, -0.7)),
@@ -86,7 +107,7 @@ def test_records_loss_adds_the_weighted_term_over_the_cars_that_acted(loss_mask)
         completed=jnp.zeros(shape, bool),
         success=jnp.ones(shape[:2], bool),
         crashes=jnp.zeros(shape[:2], jnp.int32),
-        teacher_action=jnp.zeros(shape, jnp.int32),
+        teacher_action=jnp.asarray(teacher_action),
         teacher_log_prob=f(teacher_lp),
     )
     cfg = sarnet_preset(loss_mask=loss_mask, teacher="yield_rule", imitation_coeff=0.5)
@@ -97,6 +118,10 @@ def test_records_loss_adds_the_weighted_term_over_the_cars_that_acted(loss_mask)
     assert float(with_teacher.imitation_loss) == pytest.approx(want, rel=1e-5)
     assert float(with_teacher.loss) == pytest.approx(float(without.loss) + 0.5 * want, rel=1e-5)
     assert without.imitation_loss is None
+    # the brakes' weight comes from the traced hyperparameters
+    weighted, _, _ = records_loss(cfg, records, hp.replace(imitation_brake_weight=jnp.float32(4.0)), episode_len=4)
+    w = alive * np.where(teacher_action != 0, 4.0, 1.0)
+    assert float(weighted.imitation_loss) == pytest.approx(-(teacher_lp * w).sum() / w.sum(), rel=1e-5)
 
 
 @pytest.fixture(scope="module")

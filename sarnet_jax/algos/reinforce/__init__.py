@@ -92,7 +92,8 @@ default; REINFORCE and Monte-Carlo control): at every step of the training
 rollouts the traffic junction's centralised yielding rule
 (:func:`envs.traffic_junction.teacher.yield_rule`) reads the true state and
 names its action for every car; the loss adds ``imitation_coeff ·
-mean(−log π(a_teacher))`` over the cars that acted, ``π`` the policy
+mean(−log π(a_teacher))`` over the cars that acted (the rule's brakes
+weighted by ``imitation_brake_weight`` against 1 for GAS), ``π`` the policy
 (Monte-Carlo control: ``softmax(Q/τ)``, or the ε-soft behaviour policy the
 cars act from with ``imitation_target="behaviour"``), the weight annealed to 0
 over ``imitation_anneal_updates`` (0: constant). The cars still act on
@@ -105,8 +106,9 @@ trained by cross-entropy on the rule's actions reaches 0.67 crash-free in
 constant weight (1, or 16 in the ``tj_fast`` preset), Monte-Carlo control takes
 SARNet there to 0.65 crash-free in 8M env steps (3 seeds), yielding in 99.6 %
 of the contested states (``experiments/results/tj_fast/``). Metrics:
-``loss/imitation``, ``coeff/imitation``, ``teacher/agreement`` and
-``teacher/recall`` (on the car-steps where the rule brakes).
+``loss/imitation``, ``coeff/imitation``, ``teacher/agreement``,
+``teacher/recall`` (on the car-steps where the rule brakes) and
+``teacher/brakes`` (the share of car-steps where it does).
 
 Environments without the junction's ``info`` keys (alive / is_completed /
 success; e.g. ``simple_spread`` with discrete actions, or ``jaxmarl`` with

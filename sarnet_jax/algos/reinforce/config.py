@@ -213,6 +213,11 @@ class ReinforceConfig(Config):
     explore_eps_final: float = traced(0.0)
     #: the imitation term's starting weight (``teacher``; 0 switches it off)
     imitation_coeff: float = traced(0.0)
+    #: the weight of a car-step whose teacher action is not 0 (on the junction: the
+    #: rule's BRAKEs, about 3 % of the labels) against 1 for action 0 (GAS) inside the
+    #: imitation term, a weighted mean (``Σ w·(−log π(a_t)) / Σ w``), so the rare
+    #: brakes are not outvoted; 1: the plain mean
+    imitation_brake_weight: float = traced(1.0)
 
     # ------------------------------------------------------- optimiser (static)
     optimizer: str = "adam"
@@ -296,6 +301,7 @@ class ReinforceConfig(Config):
         check_choice(self.teacher, "teacher", TEACHERS, owner=own)
         check_choice(self.imitation_target, "imitation_target", IMITATION_TARGETS, owner=own)
         check_float(self.imitation_coeff, "imitation_coeff", low=0.0, owner=own)
+        check_positive(self.imitation_brake_weight, "imitation_brake_weight", owner=own)
         if self.teacher != "none" and self.update == "ppo":
             raise ConfigError(
                 f"{own}.teacher={self.teacher!r} needs update='reinforce' or 'mc_control' (PPO's "

@@ -139,6 +139,15 @@ def imitation_loss(teacher_log_prob: jax.Array, mask: jax.Array) -> jax.Array:
     return -jnp.sum(mask * teacher_log_prob) / jnp.maximum(jnp.sum(mask), 1.0)
 
 
+def teacher_label_weights(teacher_action: jax.Array, alive: jax.Array, brake_weight: float | jax.Array) -> jax.Array:
+    """``[T, B, N]`` weights of the imitation term's entries: ``brake_weight`` where
+    the teacher's action is not 0 (the junction's BRAKE), 1 where it is 0, and 0
+    on the slots that did not act (``alive`` False); :func:`imitation_loss` with
+    them as its mask is the weighted mean ``Σ w·(−log π) / Σ w``."""
+    weight = jnp.where(teacher_action != 0, jnp.asarray(brake_weight, jnp.float32), jnp.float32(1.0))
+    return alive.astype(jnp.float32) * weight
+
+
 def reinforce_loss(
     log_prob: jax.Array,
     value: jax.Array,

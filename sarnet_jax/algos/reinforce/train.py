@@ -51,6 +51,7 @@ from sarnet_jax.algos.reinforce.losses import (
     gae_advantages,
     imitation_loss,
     reinforce_loss,
+    teacher_label_weights,
     total,
     value_regression,
 )
@@ -144,7 +145,8 @@ def records_loss(
     none is configured) weighs the policy, entropy and imitation terms; with
     a teacher (``records.teacher_log_prob``) the loss adds ``coeffs.imitation
     ·`` :func:`~.losses.imitation_loss` over the cars that acted (the pre-step
-    alive mask, whatever ``loss_mask``: a dead slot's action is ignored)."""
+    alive mask, whatever ``loss_mask``: a dead slot's action is ignored), the
+    teacher's brakes weighted by ``hparams.imitation_brake_weight``."""
     coeffs = coefficients(config, hparams, 0) if coeffs is None else coeffs
     steps, num_envs = records.reward.shape[:2]
     em = episode_mask(episode_len, steps // episode_len, num_envs)
@@ -174,7 +176,9 @@ def records_loss(
         terms = terms.replace(loss=terms.loss + hparams.value_coeff * gate_l, value_loss=terms.value_loss + gate_l)
     if records.teacher_log_prob is not None:
         # a teacher's labels at the visited states (``teacher``; privileged, centralised training only)
-        imitation = imitation_loss(records.teacher_log_prob, records.alive.astype(jnp.float32))
+        # brakes weighted by ``imitation_brake_weight`` against GAS (1: the plain mean)
+        weights = teacher_label_weights(records.teacher_action, records.alive, hparams.imitation_brake_weight)
+        imitation = imitation_loss(records.teacher_log_prob, weights)
         terms = terms.replace(loss=terms.loss + coeffs.imitation * imitation, imitation_loss=imitation)
     return terms, returns, mask
 
@@ -221,8 +225,9 @@ def update_metrics(
     the training episodes' statistics, the loss terms, the gradient norm, the
     scheduled coefficients, the add rate and IC3Net's talk rate; with a
     teacher, the imitation term and weight, the share of alive car-steps whose
-    action was the teacher's (``teacher/agreement``) and that share where the
-    teacher's action was not 0 (``teacher/recall``: on the junction, its brakes)."""
+    action was the teacher's (``teacher/agreement``), that share where the
+    teacher's action was not 0 (``teacher/recall``: on the junction, its brakes)
+    and the share of those (``teacher/brakes``)."""
     metrics = {
         **{f"train/{k}": v for k, v in episode_stats(records, ctx.episode_len).items()},
         "loss/total": terms.loss,
@@ -246,6 +251,7 @@ def update_metrics(
         # how often the acting policy took the teacher's action, and where the teacher left action 0 (GAS)
         metrics["teacher/agreement"] = jnp.sum(agree) / jnp.maximum(jnp.sum(alive), 1.0)
         metrics["teacher/recall"] = jnp.sum(agree * taught) / jnp.maximum(jnp.sum(taught), 1.0)
+        metrics["teacher/brakes"] = jnp.sum(taught) / jnp.maximum(jnp.sum(alive), 1.0)
     if records.gate is not None:
         alive = records.alive.astype(jnp.float32)
         metrics["comm_rate"] = jnp.sum(records.gate * alive) / jnp.maximum(jnp.sum(alive), 1.0)
