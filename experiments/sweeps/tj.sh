@@ -24,6 +24,11 @@ for n in "${names[@]}"; do
     # (the trainer's default), ranked by the greedy evaluation (the later --metric wins)
     tj10_teacher) run tj10_teacher experiments/sweeps/tj/tj10_sarnet_teacher.json \
                     --grid imitation_coeff=1,4,16,64 --metric eval/success ;;
+    # the same preset (weight 16) with the rule's brakes (about 3 % of the labels) weighted 4/16/36 against
+    # GAS inside the imitation term; seeds 0-2, so each point is a 3-seed result
+    tj10_brake_weight) run tj10_brake_weight experiments/sweeps/tj/tj10_sarnet_teacher.json \
+                         --set imitation_coeff=16 --grid imitation_brake_weight=4,16,36 --metric eval/success \
+                         --seeds 0,1,2 ;;
     *) echo "unknown sweep $n"; exit 2 ;;
   esac
 done
