@@ -7,6 +7,7 @@ the same equality on a tiny real TD3 configuration.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import math
@@ -222,6 +223,25 @@ def test_write_json_markdown_and_reproducible_configs(full, tmp_path):
     md = (tmp_path / "sweep.md").read_text()
     assert "| rank | point | lr | momentum | mean | std | seed 0 | seed 3 | seed 5 |" in md
     assert md.count("\n| ") == 1 + len(full.points)
+    assert (tmp_path / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and "curves.png" in md
+    assert "env_steps" not in top  # the toy trainer reports no env steps: the curves run over segments
+
+
+def test_curves_use_the_env_steps_curve_and_redraw_from_sweep_json(full, tmp_path):
+    from sarnet_jax.sweep import plot as plot_mod
+
+    steps = np.broadcast_to(np.arange(1, CONFIG.num_segments + 1) * 100.0, full.metrics["loss"].shape)
+    with_steps = dataclasses.replace(full, metrics={**full.metrics, "env_steps": steps})
+    data = with_steps.to_dict()
+    assert data["ranking"][0]["env_steps"]["3"] == [100.0 * (i + 1) for i in range(CONFIG.num_segments)]
+    (tmp_path / "sweep.json").write_text(json.dumps(data))
+    assert plot_mod.main([str(tmp_path)]) == 0  # the command that redraws an older sweep's curves
+    assert (tmp_path / "curves.png").stat().st_size > 0
+    scalar = dict(data, ranking=[dict(r, curve={"0": 1.0}) for r in data["ranking"]])
+    with pytest.raises(ValueError, match="no per-segment curve"):
+        plot_mod.plot_sweep(scalar, tmp_path / "x.png")
+    with pytest.raises(SystemExit, match="sweep.json does not exist"):
+        plot_mod.main([str(tmp_path / "missing")])
 
 
 def test_cli_main(tmp_path, capsys):

@@ -71,9 +71,14 @@ class SweepResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-able summary: ranking, per-seed scores, every metric's final
-        value per run, the ranking metric's curve per run, configs, timing."""
+        value per run, the ranking metric's curve per run (and the trainer's
+        ``env_steps`` curve, the x axis of ``curves.png``, when it reports one
+        per segment), configs, timing."""
         finals = {name: _last_value(v) for name, v in self.metrics.items()}
         curves = self.metrics[self.metric]
+        steps = self.metrics.get("env_steps")
+        if steps is not None and np.ndim(steps) != 3:
+            steps = None
         return {
             "metric": self.metric,
             "mode": self.mode,
@@ -91,6 +96,11 @@ class SweepResult:
                         for name, vals in finals.items()
                     },
                     "curve": {str(s): _jsonable(c) for s, c in zip(self.seeds, curves[row["point"]])},
+                    **(
+                        {}
+                        if steps is None
+                        else {"env_steps": {str(s): _jsonable(c) for s, c in zip(self.seeds, steps[row["point"]])}}
+                    ),
                 }
                 for row in self.rows()
             ],
@@ -126,21 +136,34 @@ class SweepResult:
             "`make_trainer(Config.from_json(...)).train(jax.random.key(s), HParams.from_config(config))`.",
             "",
         ]
+        if np.ndim(self.metrics[self.metric]) == 3:
+            lines += [
+                f"Curves: `curves.png` (`{self.metric}` of every run per segment; "
+                "redraw with `python -m sarnet_jax.sweep.plot <dir>`).",
+                "",
+            ]
         return "\n".join(lines)
 
     def write(self, out_dir: str | Path) -> Path:
-        """Write ``sweep.json``, ``sweep.md`` and ``configs/point_<p>.json``
-        under ``out_dir`` (process 0 only on multi-host); return the directory."""
+        """Write ``sweep.json``, ``sweep.md``, ``configs/point_<p>.json`` and,
+        when the ranking metric has a per-segment curve, ``curves.png``
+        (:func:`~sarnet_jax.sweep.plot.plot_sweep`) under ``out_dir`` (process 0
+        only on multi-host); return the directory."""
         from sarnet_jax.sharding import is_main_process
 
         out = Path(out_dir)
         if not is_main_process():
             return out
         (out / "configs").mkdir(parents=True, exist_ok=True)
-        (out / "sweep.json").write_text(json.dumps(self.to_dict(), indent=1, allow_nan=False) + "\n")
+        summary = self.to_dict()
+        (out / "sweep.json").write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
         (out / "sweep.md").write_text(self.to_markdown())
         for p, cfg in enumerate(self.configs):
             (out / "configs" / f"point_{p}.json").write_text(cfg.to_json() + "\n")
+        if np.ndim(self.metrics[self.metric]) == 3:
+            from sarnet_jax.sweep.plot import plot_sweep
+
+            plot_sweep(summary, out / "curves.png")
         return out
 
 
