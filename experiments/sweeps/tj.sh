@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The traffic-junction sweeps (easy junction, 5 cars, CommNet, REINFORCE with
 # batch-normalised advantages; tj10_teacher: TJ10 SARNet, Monte-Carlo control with
-# the yielding rule's imitation term), run with the project's sweep tool; results
-# land in experiments/results/sweeps/tj/. Usage: bash experiments/sweeps/tj.sh [NAME ...]
+# the yielding rule's imitation term; tj10_brake_weight and tj10_teacher_mix: the
+# same with the rule's brakes weighted, or with the rule driving some of the cars),
+# run with the project's sweep tool; results land in experiments/results/sweeps/tj/. Usage: bash experiments/sweeps/tj.sh [NAME ...]
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 export JAX_PLATFORMS=cpu
@@ -29,6 +30,11 @@ for n in "${names[@]}"; do
     tj10_brake_weight) run tj10_brake_weight experiments/sweeps/tj/tj10_sarnet_teacher.json \
                          --set imitation_coeff=16 --grid imitation_brake_weight=4,16,36 --metric eval/success \
                          --seeds 0,1,2 ;;
+    # the same preset (weight 16, brakes unweighted) with DAgger's β: the rule drives each car with
+    # probability 0.3/0.6 at the start, annealed to 0 over 500 of the 1,000 updates; seeds 0-2
+    tj10_teacher_mix) run tj10_teacher_mix experiments/sweeps/tj/tj10_sarnet_teacher.json \
+                        --set imitation_coeff=16 --set teacher_mix_anneal_updates=500 \
+                        --grid teacher_mix=0.3,0.6 --metric eval/success --seeds 0,1,2 ;;
     *) echo "unknown sweep $n"; exit 2 ;;
   esac
 done

@@ -109,11 +109,36 @@ def _is_orphaned_loop_callback(unraisable: Any) -> bool:
     return "call_soon_threadsafe" in names
 
 
+#: the step directories a restore failed to read in this process (their orphaned
+#: read tasks' errors are dropped by :class:`_OrphanedReadFilter`)
+_FAILED_READS: set[str] = set()
+
+
+class _OrphanedReadFilter(logging.Filter):
+    """On a corrupt file orbax's restore raises the first failed read; the
+    other reads of that restore fail too, and their asyncio tasks, never
+    awaited, are logged at garbage collection as ``Task exception was never
+    retrieved`` with a traceback each (on the ``asyncio`` logger, how often
+    depends on timing). Drops exactly those records: the message, and an
+    exception whose text names a step directory a restore failed to read
+    (:data:`_FAILED_READS`); every other asyncio record passes."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if not str(record.msg).startswith("Task exception was never retrieved") or not record.exc_info:
+            return True
+        text = str(record.exc_info[1])
+        return not any(where in text for where in _FAILED_READS)
+
+
 def _silence_orphaned_loop_callbacks() -> None:
     """Install (once) an ``sys.unraisablehook`` that drops exactly the errors
-    of :func:`_is_orphaned_loop_callback` and passes everything else on. They
-    arrive while and after a failed restore returns, so the filter is installed
-    before every restore and stays."""
+    of :func:`_is_orphaned_loop_callback` and passes everything else on, and
+    the ``asyncio`` logger's :class:`_OrphanedReadFilter`. They arrive while
+    and after a failed restore returns, so the filters are installed before
+    every restore and stay."""
+    asyncio_log = logging.getLogger("asyncio")
+    if not any(isinstance(f, _OrphanedReadFilter) for f in asyncio_log.filters):
+        asyncio_log.addFilter(_OrphanedReadFilter())
     previous = sys.unraisablehook
     if getattr(previous, "_sarnet_filter", False):
         return
@@ -290,6 +315,8 @@ class Checkpointer:
                 ),
             )
         except Exception as err:  # orbax/tensorstore raise many types on corrupt files
+            # the restore's other reads failed too; their tasks' errors name this directory
+            _FAILED_READS.add(str(Path(self.directory) / str(step)) + os.sep)
             raise CheckpointError(f"{where} could not be read: {_short(err)}") from err
 
     def restore(self, step: int, template: Any) -> tuple[Any, Any]:

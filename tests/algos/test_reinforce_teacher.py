@@ -29,6 +29,11 @@ def test_imitation_weight_anneals_to_zero_and_is_off_without_a_teacher():
     hp = HParams.from_config(cfg)
     got = [float(coefficients(cfg, hp, u).imitation) for u in (0, 5, 10, 40)]
     np.testing.assert_allclose(got, [2.0, 1.0, 0.0, 0.0], atol=1e-6)
+    mixed = cfg.replace(teacher_mix=0.8, teacher_mix_anneal_updates=4)
+    got = [float(coefficients(mixed, HParams.from_config(mixed), u).teacher_mix) for u in (0, 1, 4, 9)]
+    np.testing.assert_allclose(got, [0.8, 0.6, 0.0, 0.0], atol=1e-6)
+    reinforce = sarnet_preset(teacher="yield_rule", imitation_coeff=1.0)  # no β outside Monte-Carlo control
+    assert float(coefficients(reinforce, HParams.from_config(reinforce).replace(teacher_mix=1.0), 0).teacher_mix) == 0
     constant = cfg.replace(imitation_anneal_updates=0)
     assert float(coefficients(constant, hp, 1000).imitation) == pytest.approx(2.0)
     assert float(coefficients(sarnet_preset(), HParams.from_config(sarnet_preset()), 0).imitation) == 0.0
@@ -44,6 +49,10 @@ def test_imitation_weight_anneals_to_zero_and_is_off_without_a_teacher():
         (dict(teacher="yield_rule", imitation_anneal_updates=-1), r"ReinforceConfig\.imitation_anneal_updates"),
         (dict(imitation_target="greedy"), r"ReinforceConfig\.imitation_target must be one of"),
         (dict(teacher="yield_rule", imitation_brake_weight=0.0), r"ReinforceConfig\.imitation_brake_weight"),
+        (dict(teacher_mix=0.5), r"ReinforceConfig\.teacher_mix=0\.5 needs a teacher and update='mc_control'"),
+        (dict(teacher="yield_rule", teacher_mix=0.5), r"ReinforceConfig\.teacher_mix=0\.5 needs a teacher"),
+        (dict(teacher="yield_rule", update="mc_control", teacher_mix=1.5), r"ReinforceConfig\.teacher_mix must be"),
+        (dict(teacher_mix_anneal_updates=-2), r"ReinforceConfig\.teacher_mix_anneal_updates"),
         (
             dict(teacher="yield_rule", env="simple_spread"),
             r"ReinforceConfig\.teacher='yield_rule' is a traffic-junction rule",
@@ -238,3 +247,53 @@ def test_monte_carlo_control_imitates_the_boltzmann_policy_unless_told_the_behav
     behaviour = np.log((1 - eps) * soft + eps / q.shape[-1])
     np.testing.assert_allclose(np.asarray(outs["behaviour"][0].log_probs), behaviour, rtol=1e-4, atol=1e-5)
     np.testing.assert_array_equal(np.asarray(outs["boltzmann"][0].action), np.asarray(outs["behaviour"][0].action))
+
+
+def test_teacher_driven_steps_execute_the_rule_and_regress_its_action_value(tiny_teacher_run):
+    """DAgger's β (``teacher_mix``): β = 1 hands every car to the rule, with
+    ``Q(s, a_rule)`` as the regressed value; β = 0 leaves the learner's step
+    bit for bit; a training update reports the driven share near β."""
+    from sarnet_jax.algos.reinforce.rollout import act_mc_control, rollout_step, teacher_driven
+    from sarnet_jax.algos.reinforce.state import StepCarry
+    from sarnet_jax.algos.reinforce.train import update_step
+    from sarnet_jax.rollout import reset_envs
+
+    cfg, trainer = tiny_teacher_run
+    ctx = trainer.context
+    hp = HParams.from_config(cfg)
+    params = trainer.init(jax.random.key(0)).train.params
+    obs, state = reset_envs(ctx.env, ctx.env_params.replace(epoch=jnp.int32(10_000)), jax.random.key(1), 8)
+    model_carry = ctx.model.initial_carry((8,), ctx.num_agents)
+    _, out = act_mc_control(
+        ctx, hp.q_temperature, hp.explore_eps, params, model_carry, obs[ctx.team], state.alive, jax.random.key(3)
+    )
+    rule = jnp.asarray(1 - np.asarray(out.action), jnp.int32)  # disagrees everywhere
+    q = np.asarray(out.q_values)
+    full, driven = teacher_driven(out.replace(teacher_mix=jnp.float32(1.0)), rule, jax.random.key(5))
+    assert np.asarray(driven).all()
+    np.testing.assert_array_equal(np.asarray(full.action), np.asarray(rule))
+    np.testing.assert_allclose(np.asarray(full.value), np.take_along_axis(q, np.asarray(rule)[..., None], -1)[..., 0])
+    none, driven = teacher_driven(out.replace(teacher_mix=jnp.float32(0.0)), rule, jax.random.key(5))
+    assert not np.asarray(driven).any()
+    np.testing.assert_array_equal(np.asarray(none.action), np.asarray(out.action))
+    np.testing.assert_array_equal(np.asarray(none.value), np.asarray(out.value))
+
+    # in the rollout: β = 1 executes the rule's action; β = 0 records what the learner alone would
+    carry = StepCarry(env_state=state, obs=obs[ctx.team], model_carry=model_carry, t=jnp.int32(0))
+
+    def step(mix):
+        act = functools.partial(act_mc_control, ctx, hp.q_temperature, hp.explore_eps, **mix)
+        return jax.jit(functools.partial(rollout_step, ctx, act, params, ctx.env_params))(carry, jax.random.key(6))
+
+    _, rec1 = step({"teacher_mix": jnp.float32(1.0)})
+    np.testing.assert_array_equal(np.asarray(rec1.action), np.asarray(rec1.teacher_action))
+    assert np.asarray(rec1.teacher_driven).all()
+    (_, rec0), (_, alone) = step({"teacher_mix": jnp.float32(0.0)}), step({})
+    assert alone.teacher_driven is None and not np.asarray(rec0.teacher_driven).any()
+    for name in ("action", "value", "log_prob", "reward", "teacher_log_prob"):
+        np.testing.assert_array_equal(np.asarray(getattr(rec0, name)), np.asarray(getattr(alone, name)), err_msg=name)
+
+    one = jax.jit(functools.partial(update_step, ctx))
+    _, metrics = one(trainer.init(jax.random.key(7), hp.replace(teacher_mix=jnp.float32(0.5))))
+    assert float(metrics["coeff/teacher_mix"]) == pytest.approx(0.5)
+    assert 0.4 < float(metrics["teacher/driven"]) < 0.6

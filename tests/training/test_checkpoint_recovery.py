@@ -7,6 +7,7 @@ The CLI end to end (issue 14's reproduction B) is ``tests/test_checkpoint_resume
 from __future__ import annotations
 
 import asyncio
+import os
 import sys
 import types
 from pathlib import Path
@@ -142,6 +143,36 @@ def test_orphaned_event_loop_callbacks_are_silenced_and_nothing_else(monkeypatch
     hook(orphan)
     hook(other)
     assert seen == [other_err]
+
+
+def test_a_failed_restores_unretrieved_read_tasks_are_not_logged_and_other_records_are(monkeypatch):
+    """The ``asyncio`` logger's records of a corrupt checkpoint's other failed
+    reads (``Task exception was never retrieved``, naming the step directory)
+    are dropped; the same message about another error, and other asyncio
+    records, still reach the handlers."""
+    import logging
+
+    monkeypatch.setattr(ckpt_mod, "_FAILED_READS", {"/runs/c/checkpoints/9" + os.sep})
+    ckpt_mod._silence_orphaned_loop_callbacks()
+    asyncio_log = logging.getLogger("asyncio")
+    assert sum(isinstance(f, ckpt_mod._OrphanedReadFilter) for f in asyncio_log.filters) == 1
+
+    def record(msg, err):
+        exc_info = (type(err), err, None) if err is not None else None
+        return logging.LogRecord("asyncio", logging.ERROR, __file__, 1, msg, None, exc_info)
+
+    orphan = ValueError('OUT_OF_RANGE: Error reading ".train.w" at local file "/runs/c/checkpoints/9/state/": bad')
+    unrelated = ValueError('OUT_OF_RANGE: Error reading ".train.w" at local file "/runs/d/checkpoints/9/state/"')
+    kept = [
+        r.exc_info[1] if r.exc_info else r.msg
+        for r in (
+            record("Task exception was never retrieved\nfuture: <Task finished>", orphan),
+            record("Task exception was never retrieved\nfuture: <Task finished>", unrelated),
+            record("Executing <Task pending> took 0.2 seconds", None),
+        )
+        if asyncio_log.filter(r)
+    ]
+    assert kept == [unrelated, "Executing <Task pending> took 0.2 seconds"]
 
 
 # ------------------------------------------------- a part of another layout

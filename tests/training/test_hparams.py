@@ -26,7 +26,7 @@ TD3_TRACED = (
 REINFORCE_TRACED = (
     "gamma reward_scale mean_ratio value_coeff entropy_coeff entropy_final entropy_target entropy_coeff_lr "
     "learning_rate learning_rate_final gae_lambda clip_eps value_clip_eps q_temperature q_temperature_final "
-    "explore_eps explore_eps_final imitation_coeff"
+    "explore_eps explore_eps_final imitation_coeff imitation_brake_weight teacher_mix"
 ).split()
 
 

@@ -108,7 +108,11 @@ SARNet there to 0.65 crash-free in 8M env steps (3 seeds), yielding in 99.6 %
 of the contested states (``experiments/results/tj_fast/``). Metrics:
 ``loss/imitation``, ``coeff/imitation``, ``teacher/agreement``,
 ``teacher/recall`` (on the car-steps where the rule brakes) and
-``teacher/brakes`` (the share of car-steps where it does).
+``teacher/brakes`` (the share of car-steps where it does). With Monte-Carlo
+control, ``teacher_mix`` (DAgger's β, annealed over
+``teacher_mix_anneal_updates``) also lets the rule drive each car with
+probability β at the training steps (``teacher/driven``); the action values
+regress on the returns of the actions executed.
 
 Environments without the junction's ``info`` keys (alive / is_completed /
 success; e.g. ``simple_spread`` with discrete actions, or ``jaxmarl`` with

@@ -167,6 +167,9 @@ class ReinforceConfig(Config):
     #: anneal ``imitation_coeff`` linearly to 0 over this many updates, then hold
     #: it at 0 (0: a constant weight)
     imitation_anneal_updates: int = 0
+    #: anneal ``teacher_mix`` linearly to 0 over this many updates, then hold it
+    #: at 0 (0: a constant share)
+    teacher_mix_anneal_updates: int = 0
     #: Monte-Carlo control: the distribution the imitation term trains.
     #: ``"boltzmann"``: ``softmax(Q/τ)``, whose greedy action evaluation takes;
     #: ``"behaviour"``: the ε-soft behaviour policy the actions were drawn from,
@@ -218,6 +221,13 @@ class ReinforceConfig(Config):
     #: imitation term, a weighted mean (``Σ w·(−log π(a_t)) / Σ w``), so the rare
     #: brakes are not outvoted; 1: the plain mean
     imitation_brake_weight: float = traced(1.0)
+    #: DAgger's β, a documented deviation (Monte-Carlo control with a ``teacher``):
+    #: the probability that a car executes the teacher's action instead of its own
+    #: at a training step (drawn per car and step). The action values still regress
+    #: on the returns of the actions executed, so Q sees what yielding earns while
+    #: the learner is still a poor driver; evaluation never mixes. 0: the learner
+    #: alone (the runs before this option)
+    teacher_mix: float = traced(0.0)
 
     # ------------------------------------------------------- optimiser (static)
     optimizer: str = "adam"
@@ -254,6 +264,7 @@ class ReinforceConfig(Config):
             "explore_anneal_updates",
             "q_temperature_anneal_updates",
             "imitation_anneal_updates",
+            "teacher_mix_anneal_updates",
         ):
             check_int(getattr(self, name), name, minimum=0, owner=own)
         check_divides(self.epochs_per_segment, "epochs_per_segment", self.num_epochs, "num_epochs", owner=own)
@@ -302,6 +313,13 @@ class ReinforceConfig(Config):
         check_choice(self.imitation_target, "imitation_target", IMITATION_TARGETS, owner=own)
         check_float(self.imitation_coeff, "imitation_coeff", low=0.0, owner=own)
         check_positive(self.imitation_brake_weight, "imitation_brake_weight", owner=own)
+        check_float(self.teacher_mix, "teacher_mix", low=0.0, high=1.0, owner=own)
+        if self.teacher_mix > 0 and (self.teacher == "none" or self.update != "mc_control"):
+            raise ConfigError(
+                f"{own}.teacher_mix={self.teacher_mix} needs a teacher and update='mc_control' (got "
+                f"teacher={self.teacher!r}, update={self.update!r}): a policy gradient cannot use actions "
+                "its policy did not draw; use teacher_mix=0"
+            )
         if self.teacher != "none" and self.update == "ppo":
             raise ConfigError(
                 f"{own}.teacher={self.teacher!r} needs update='reinforce' or 'mc_control' (PPO's "

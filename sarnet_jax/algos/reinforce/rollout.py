@@ -45,6 +45,12 @@ class Act:
       term reads (differentiable): the policy's, or Monte-Carlo control's
       ``softmax(Q/τ)`` (its ε-soft behaviour policy with
       ``imitation_target="behaviour"``); None for the constant policy.
+    - ``q_values``: Monte-Carlo control: ``[..., A]`` the action values
+      ``Q(s, ·)`` (differentiable), from which a step the teacher drives reads
+      ``Q(s, a)`` of the executed action; else None.
+    - ``teacher_mix``: Monte-Carlo control with a teacher: DAgger's β, the
+      probability that :func:`rollout_step` hands each car's action to the
+      teacher; None: the learner acts alone.
     """
 
     action: jax.Array
@@ -55,6 +61,8 @@ class Act:
     bootstrap: jax.Array | None = None
     gate_value: jax.Array | None = None
     log_probs: jax.Array | None = None
+    q_values: jax.Array | None = None
+    teacher_mix: jax.Array | None = None
 
 
 #: ``act(params, carry, obs, alive, key) -> (carry, Act)``
@@ -140,6 +148,8 @@ def act_mc_control(
     obs: jax.Array,
     alive: jax.Array,
     key: jax.Array,
+    *,
+    teacher_mix: jax.Array | None = None,
 ):
     """One training step of Monte-Carlo control: the model's logits are the
     action values ``Q(s, ·)``; the action is drawn from
@@ -157,7 +167,12 @@ def act_mc_control(
     of the model's own sample, and ``Q_g(s, g)`` is returned as
     ``gate_value``: the two heads share the state's target (one λ-return
     bootstrapped from the action head), as the branches of a factored
-    action-value network do. Evaluation takes argmax of both heads."""
+    action-value network do. Evaluation takes argmax of both heads.
+
+    ``teacher_mix`` (β, with a teacher) is passed on in the :class:`Act` with
+    the action values: :func:`rollout_step` then lets the teacher drive each
+    car with probability β and takes ``Q(s, a)`` of the action executed; the
+    log-probability and entropy stay those of the learner's own draw."""
     key_model, key_action = jax.random.split(key)
     carry, out = ctx.model.apply(params, carry, obs, alive, key_model, True)
     logits = behaviour_logits(out.logits, temperature, eps)
@@ -184,6 +199,8 @@ def act_mc_control(
         log_probs=logits
         if ctx.config.imitation_target == "behaviour"
         else jax.nn.log_softmax(out.logits / temperature, axis=-1),
+        q_values=out.logits,
+        teacher_mix=teacher_mix,
     )
 
 
@@ -203,6 +220,19 @@ def _detach_every(carry: Any, t: jax.Array, gap: int) -> Any:
     return jax.tree.map(lambda x: jnp.where(detach, jax.lax.stop_gradient(x), x), carry)
 
 
+def teacher_driven(out: Act, teacher_action: jax.Array, key: jax.Array) -> tuple[Act, jax.Array]:
+    """DAgger's mixture (``teacher_mix``): each car executes ``teacher_action``
+    (``int32[E, N]``) with probability ``out.teacher_mix`` (β), else its own
+    ``out.action``; the returned :class:`Act` carries the executed action and
+    ``Q(s, a)`` of it (``out.q_values``), so the value term regresses the
+    action values of what was done. Returns ``(act, driven bool[E, N])``. At β
+    = 0 the action and value are the learner's, bit for bit."""
+    driven = jax.random.bernoulli(key, out.teacher_mix, out.action.shape)
+    action = jnp.where(driven, teacher_action.astype(out.action.dtype), out.action)
+    value = jnp.take_along_axis(out.q_values, action[..., None], axis=-1)[..., 0]
+    return out.replace(action=action, value=value), driven
+
+
 def rollout_step(
     ctx: Context,
     act: ActFn,
@@ -220,27 +250,32 @@ def rollout_step(
     ``carry``), so that a re-evaluation of any subset of the environments
     redraws the same train-time noise (PPO)."""
     model_carry = _detach_every(carry.model_carry, carry.t, ctx.config.detach_gap)
+    # the teacher reads the state the cars act in (privileged: training only)
+    teacher_action = None if ctx.teacher is None else ctx.teacher(carry.env_state)
 
     def team_act(params, model_carry, obs, alive, key_act):
         if replayable:
             key_act = jax.random.split(key_act, carry.obs.shape[0])
         model_carry, out = act(params, model_carry, obs[ctx.team], alive[ctx.team], key_act)
-        return model_carry, {ctx.team: out.action}, (out, key_act)
+        driven = None
+        if out.teacher_mix is not None and teacher_action is not None:
+            out, driven = teacher_driven(out, teacher_action, jax.random.fold_in(key_act, 2))
+        return model_carry, {ctx.team: out.action}, (out, key_act, driven)
 
     new_carry, tr = rollouts.act_and_step(
         ctx.env, env_params, team_act, params, {ctx.team: carry.obs}, carry.env_state, model_carry, key
     )
-    out, key_act = tr.aux
+    out, key_act, driven = tr.aux
     alive, action, info, rewards = tr.alive[ctx.team], out.action, tr.step.info, tr.step.rewards
     if ctx.has_success:
         success = info["success"]
         crashes = info["crashes"] if "crashes" in info else jnp.zeros(alive.shape[:1], jnp.int32)
     else:
         success = crashes = None
-    teacher_action = teacher_log_prob = None
-    if ctx.teacher is not None and out.log_probs is not None:
-        # the teacher reads the state the cars acted in (privileged: training only)
-        teacher_action = ctx.teacher(carry.env_state)
+    teacher_log_prob = None
+    if teacher_action is not None and out.log_probs is None:
+        teacher_action = None  # a constant policy (the always-GAS baseline) learns nothing from labels
+    if teacher_action is not None:
         teacher_log_prob = jnp.take_along_axis(out.log_probs, teacher_action[..., None], axis=-1)[..., 0]
     record = StepRecord(
         log_prob=out.log_prob,
@@ -261,6 +296,7 @@ def rollout_step(
         carry=model_carry if replayable else None,
         teacher_action=teacher_action,
         teacher_log_prob=teacher_log_prob,
+        teacher_driven=driven,
     )
     next_carry = StepCarry(env_state=tr.step.state, obs=tr.step.obs[ctx.team], model_carry=new_carry, t=carry.t + 1)
     return next_carry, record

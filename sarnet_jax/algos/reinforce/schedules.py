@@ -27,6 +27,8 @@ class Coefficients:
     q_temperature: jax.Array
     #: the imitation term's weight (``teacher``)
     imitation: jax.Array
+    #: DAgger's β: the share of car-steps the teacher drives (``teacher_mix``)
+    teacher_mix: jax.Array
 
 
 def _anneal(start: jax.Array, end: jax.Array, done: jax.Array, length: int) -> jax.Array:
@@ -97,7 +99,10 @@ def coefficients(
       over the first ``q_temperature_anneal_updates``;
     - imitation weight (``teacher``): ``imitation_coeff`` → 0 linearly over the
       first ``imitation_anneal_updates`` updates, then 0 (constant when the
-      anneal length is 0); 0 without a teacher."""
+      anneal length is 0); 0 without a teacher;
+    - DAgger's β (``teacher_mix``): likewise to 0 over the first
+      ``teacher_mix_anneal_updates`` updates; 0 without a teacher or outside
+      Monte-Carlo control."""
     u = jnp.asarray(updates, jnp.int32)
     warm = config.value_warmup_updates
     warmed = (u >= warm).astype(jnp.float32)
@@ -115,8 +120,11 @@ def coefficients(
     lr = _anneal(hparams.learning_rate, hparams.learning_rate_final, after, config.lr_anneal_updates)
     temperature = _anneal(hparams.q_temperature, hparams.q_temperature_final, u, config.q_temperature_anneal_updates)
     imitation = _anneal(hparams.imitation_coeff, jnp.float32(0.0), u, config.imitation_anneal_updates)
+    mix = _anneal(hparams.teacher_mix, jnp.float32(0.0), u, config.teacher_mix_anneal_updates)
     if config.teacher == "none":
         imitation = jnp.float32(0.0)
+    if config.teacher == "none" or config.update != "mc_control":
+        mix = jnp.float32(0.0)
     return Coefficients(
         policy=policy_on,
         entropy=policy_on * entropy,
@@ -124,4 +132,5 @@ def coefficients(
         explore_eps=eps,
         q_temperature=temperature,
         imitation=jnp.asarray(imitation, jnp.float32),
+        teacher_mix=jnp.asarray(mix, jnp.float32),
     )

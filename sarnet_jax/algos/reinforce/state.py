@@ -117,6 +117,9 @@ class StepRecord:
     #: ``[E, N]`` its log-probability under the acting distribution (differentiable); else None
     teacher_action: jax.Array | None = None
     teacher_log_prob: jax.Array | None = None
+    #: Monte-Carlo control with ``teacher_mix``: ``bool[E, N]`` the car-steps the teacher drove
+    #: (``action`` is then the teacher's); else None
+    teacher_driven: jax.Array | None = None
 
 
 # ------------------------------------------------------------ static context

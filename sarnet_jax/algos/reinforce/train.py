@@ -190,7 +190,9 @@ def update_loss(
     loss (differentiable in ``params``) with its terms and the records."""
     cfg = ctx.config
     if cfg.update == "mc_control":
-        act = functools.partial(act_mc_control, ctx, coeffs.q_temperature, coeffs.explore_eps)
+        # with a teacher, DAgger's β rides along (0 unless ``teacher_mix``: the learner drives)
+        mix = {} if ctx.teacher is None else {"teacher_mix": coeffs.teacher_mix}
+        act = functools.partial(act_mc_control, ctx, coeffs.q_temperature, coeffs.explore_eps, **mix)
     else:
         act = functools.partial(act_policy, ctx, True, False)
     records = rollout_episodes(ctx, act, params, env_params, key, cfg.num_envs, cfg.episodes_per_update)
@@ -227,7 +229,10 @@ def update_metrics(
     teacher, the imitation term and weight, the share of alive car-steps whose
     action was the teacher's (``teacher/agreement``), that share where the
     teacher's action was not 0 (``teacher/recall``: on the junction, its brakes)
-    and the share of those (``teacher/brakes``)."""
+    and the share of those (``teacher/brakes``), all over the car-steps the
+    learner drove; with Monte-Carlo control also DAgger's β
+    (``coeff/teacher_mix``) and the share of car-steps the teacher drove
+    (``teacher/driven``)."""
     metrics = {
         **{f"train/{k}": v for k, v in episode_stats(records, ctx.episode_len).items()},
         "loss/total": terms.loss,
@@ -244,6 +249,12 @@ def update_metrics(
     }
     if records.teacher_action is not None:
         alive = records.alive.astype(jnp.float32)
+        if records.teacher_driven is not None:
+            # agreement and recall of the learner's own choices: the teacher's steps agree trivially
+            driven = records.teacher_driven.astype(jnp.float32) * alive
+            metrics["coeff/teacher_mix"] = coeffs.teacher_mix
+            metrics["teacher/driven"] = jnp.sum(driven) / jnp.maximum(jnp.sum(alive), 1.0)
+            alive = alive - driven
         agree = (records.action == records.teacher_action).astype(jnp.float32) * alive
         taught = alive * (records.teacher_action != 0)
         metrics["coeff/imitation"] = coeffs.imitation
