@@ -31,10 +31,10 @@ for n in "${names[@]}"; do
                          --set imitation_coeff=16 --grid imitation_brake_weight=4,16,36 --metric eval/success \
                          --seeds 0,1,2 ;;
     # the same preset (weight 16, brakes unweighted) with DAgger's β: the rule drives each car with
-    # probability 0.3/0.6 at the start, annealed to 0 over 500 of the 1,000 updates; seeds 0-2
+    # probability 0.5 at the start, annealed to 0 over 500 of the 1,000 updates; seeds 0-2
     tj10_teacher_mix) run tj10_teacher_mix experiments/sweeps/tj/tj10_sarnet_teacher.json \
                         --set imitation_coeff=16 --set teacher_mix_anneal_updates=500 \
-                        --grid teacher_mix=0.3,0.6 --metric eval/success --seeds 0,1,2 ;;
+                        --grid teacher_mix=0.5 --metric eval/success --seeds 0,1,2 ;;
     *) echo "unknown sweep $n"; exit 2 ;;
   esac
 done
