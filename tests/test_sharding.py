@@ -184,7 +184,7 @@ def test_seeds_of_a_run_are_split_over_the_cpu_cores(tmp_path):
     out = json.loads(next(line for line in proc.stdout.splitlines() if line.startswith("RESULT"))[len("RESULT") :])
     assert out["layout"] == {"1": 1, "2": 1, "3": 3, "6": 3}
     assert out["state_devices"] == 3
-    drop = ("wall_s", "time_s", "steps_per_s")  # timings
+    drop = ("wall_s", "time_s", "steps_per_s", "peak_rss")  # timings and memory
     clean = lambda rows: [{k: v for k, v in r.items() if not any(d in k for d in drop)} for r in rows]
     whole, part = clean(out["whole"]), clean(out["part"])
     assert len(whole) == 4 and len(part) == 4

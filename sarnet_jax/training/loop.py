@@ -26,6 +26,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -86,6 +87,22 @@ def check_finite(metrics: dict[str, float], segment: int, keys: Sequence[str] | 
 
 #: the CSV column of host wall-clock seconds since the run started (:func:`run`)
 WALL_KEY = "wall_s"
+#: the CSV column of the process's peak resident memory so far, GiB (:func:`peak_rss_gib`)
+RSS_KEY = "peak_rss_gib"
+
+
+def peak_rss_gib() -> float:
+    """The process's peak resident set size so far in GiB (``getrusage``;
+    NaN where the platform has none): on a CPU the device arrays live in it,
+    so a run's memory, and what a checkpoint save adds, shows up here
+    before the operating system's out-of-memory killer ends the run."""
+    try:
+        import resource
+    except ImportError:  # pragma: no cover - Windows
+        return math.nan
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    # kilobytes on Linux, bytes on macOS
+    return round(peak / (2**30 if sys.platform == "darwin" else 2**20), 3)
 
 
 class CSVLogger:
@@ -235,9 +252,11 @@ def run(
     - ``csv_path``: one CSV row of flattened metrics per segment, plus
       ``wall_s`` (:data:`WALL_KEY`): host seconds since this call started,
       continued from the last kept row when resuming, so a resumed log reads
-      as one run; the first segment's includes its compilation. Only the CSV
-      has it: ``RunResult.history`` holds the metrics alone (a resumed run's
-      rows equal the uninterrupted run's bit for bit).
+      as one run; the first segment's includes its compilation; and
+      ``peak_rss_gib`` (:data:`RSS_KEY`), the process's peak memory so far
+      (a checkpoint save's shows in the next row). Only the CSV has them:
+      ``RunResult.history`` holds the metrics alone (a resumed run's rows
+      equal the uninterrupted run's bit for bit).
     - ``tensorboard``: also write TensorBoard scalars to ``<csv dir>/tb``;
       None (default): when ``tensorboardX`` is installed and ``csv_path`` is set.
     - ``postfix_keys``: metric names shown live on the progress bar.
@@ -272,7 +291,9 @@ def run(
             result.history.append(row)
             result.segments_done = segment + 1
             if logger is not None:
-                logger.log({**row, WALL_KEY: round(wall_offset + time.perf_counter() - clock, 3)})
+                logger.log(
+                    {**row, WALL_KEY: round(wall_offset + time.perf_counter() - clock, 3), RSS_KEY: peak_rss_gib()}
+                )
             if tb is not None:
                 tb.log(row)
             if bar is not None:

@@ -129,6 +129,9 @@ def test_killed_run_resumes_exactly(tmp_path):
     # the CSV's wall clock runs on across the resume (the history has none: it equals the uninterrupted run's)
     walls = [float(r["wall_s"]) for r in rows]
     assert walls == sorted(walls) and walls[0] >= 0.0 and "wall_s" not in rest.history[0]
+    # and so does the process's peak memory (a high-water mark: it never falls)
+    peaks = [float(r["peak_rss_gib"]) for r in rows]
+    assert peaks == sorted(peaks) and peaks[0] > 0.0 and "peak_rss_gib" not in rest.history[0]
     assert ck.latest_step() == 5
     ck.close()
 
