@@ -30,6 +30,10 @@ for n in "${names[@]}"; do
     tj10_brake_weight) run tj10_brake_weight experiments/sweeps/tj/tj10_sarnet_teacher.json \
                          --set imitation_coeff=16 --grid imitation_brake_weight=4,16,36 --metric eval/success \
                          --seeds 0,1,2 ;;
+    # tj10_brake_weight needs about 13 GB (its process, whatever the plan's estimate says): beside a
+    # second such sweep on a 24 GB machine it was OOM-killed after 101 min; this is the cut-down run
+    tj10_brake16) run tj10_brake16 experiments/sweeps/tj/tj10_sarnet_teacher.json \
+                    --set imitation_coeff=16 --grid imitation_brake_weight=16 --metric eval/success --seeds 0,1 ;;
     # the same preset (weight 16, brakes unweighted) with DAgger's β: the rule drives each car with
     # probability 0.5 at the start, annealed to 0 over 500 of the 1,000 updates; seeds 0-2
     tj10_teacher_mix) run tj10_teacher_mix experiments/sweeps/tj/tj10_sarnet_teacher.json \
