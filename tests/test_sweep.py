@@ -211,6 +211,7 @@ def test_write_json_markdown_and_reproducible_configs(full, tmp_path):
     full.write(tmp_path)
     data = json.loads((tmp_path / "sweep.json").read_text())
     assert data["metric"] == "loss" and data["seeds"] == SEEDS
+    assert data["timing"]["peak_rss_gib"] > 0.0  # the process's real memory, next to the plan's estimate
     ranking = data["ranking"]
     assert [r["point"] for r in ranking] == full.order
     top = ranking[0]

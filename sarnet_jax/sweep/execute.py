@@ -4,6 +4,7 @@ program, sized to the device memory (see the package docstring)."""
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 import zlib
@@ -18,6 +19,7 @@ from sarnet_jax.sweep.result import SweepResult, nan_reduce, rank, run_scores
 from sarnet_jax.sweep.space import Space, space_points
 from sarnet_jax.sweep.target import point_configs, resolve_target
 from sarnet_jax.training.config import Config
+from sarnet_jax.training.loop import peak_rss_gib
 from sarnet_jax.validation import check_int
 
 
@@ -228,6 +230,9 @@ def sweep(
             "memory_budget_bytes": None if max_parallel is not None else int(budget),
             "devices": [str(d) for d in mesh.devices.flat],
             "processes": jax.process_count(),
+            # what the process really held (on a CPU the device arrays live in it), next to the plan's
+            # estimate: TJ10 sweeps have held 13.4 GB against 2 × 3.89 GiB planned
+            "peak_rss_gib": rss if math.isfinite(rss := peak_rss_gib()) else None,
         },
         plan=plan,
     )

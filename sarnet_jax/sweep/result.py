@@ -115,7 +115,12 @@ class SweepResult:
             f"{len(self.points)} points × {len(self.seeds)} seeds (seeds {self.seeds}); "
             f"{self.plan.num_calls} call(s) of {self.plan.groups_per_call} group(s) × "
             f"{self.plan.seeds_per_group} seed(s) over {self.plan.num_devices} device(s); "
-            f"compile {self.timing['compile_s']:.1f} s, run {self.timing['run_s']:.1f} s.",
+            f"compile {self.timing['compile_s']:.1f} s, run {self.timing['run_s']:.1f} s"
+            + (
+                f", peak resident memory {self.timing['peak_rss_gib']:.2f} GiB."
+                if self.timing.get("peak_rss_gib") is not None
+                else "."
+            ),
             "",
             "| rank | point | "
             + " | ".join(names)
