@@ -17,6 +17,11 @@ from typing import Any
 import numpy as np
 
 
+def _series(per_seed: Mapping[str, Any]) -> list[np.ndarray]:
+    """``{seed: [values, None for NaN]}`` (as ``sweep.json`` stores them) → float arrays."""
+    return [np.array([np.nan if v is None else v for v in c], float) for c in per_seed.values()]
+
+
 def _label(values: Mapping[str, Any], mean: Any) -> str:
     point = ", ".join(f"{k}={v}" for k, v in values.items())
     return f"{point} ({'nan' if mean is None else f'{mean:.3g}'})"
@@ -40,9 +45,9 @@ def plot_sweep(summary: Mapping[str, Any], path: str | os.PathLike, *, title: st
     steps_known = all("env_steps" in r for r in ranking)
     for i, row in enumerate(ranking):
         colour = colours[i % len(colours)]
-        curves = [np.array([np.nan if v is None else v for v in c], float) for c in row["curve"].values()]
+        curves = _series(row["curve"])
         if steps_known:
-            xs = [np.array([np.nan if v is None else v for v in c], float) for c in row["env_steps"].values()]
+            xs = _series(row["env_steps"])
         else:
             xs = [np.arange(1, len(c) + 1, dtype=float) for c in curves]
         for x, y in zip(xs, curves):

@@ -50,6 +50,12 @@ class SweepResult:
         return nan_reduce(np.nanstd, self.scores)
 
     @property
+    def has_curves(self) -> bool:
+        """The ranking metric has one value per segment (``[P, S, num_segments]``),
+        so ``curves.png`` can be drawn."""
+        return np.ndim(self.metrics[self.metric]) == 3
+
+    @property
     def best(self) -> tuple[dict[str, Any], Config]:
         """The best point's values and its config."""
         return self.points[self.order[0]], self.configs[self.order[0]]
@@ -141,7 +147,7 @@ class SweepResult:
             "`make_trainer(Config.from_json(...)).train(jax.random.key(s), HParams.from_config(config))`.",
             "",
         ]
-        if np.ndim(self.metrics[self.metric]) == 3:
+        if self.has_curves:
             lines += [
                 f"Curves: `curves.png` (`{self.metric}` of every run per segment; "
                 "redraw with `python -m sarnet_jax.sweep.plot <dir>`).",
@@ -165,7 +171,7 @@ class SweepResult:
         (out / "sweep.md").write_text(self.to_markdown())
         for p, cfg in enumerate(self.configs):
             (out / "configs" / f"point_{p}.json").write_text(cfg.to_json() + "\n")
-        if np.ndim(self.metrics[self.metric]) == 3:
+        if self.has_curves:
             from sarnet_jax.sweep.plot import plot_sweep
 
             plot_sweep(summary, out / "curves.png")

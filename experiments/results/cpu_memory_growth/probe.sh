@@ -7,5 +7,5 @@ env "$@" JAX_PLATFORMS=cpu python -m sarnet_jax sweep --algo reinforce --config 
   --grid imitation_brake_weight=16 > /tmp/memprobe_$name.log 2>&1 &
 pid=$!
 while kill -0 $pid 2>/dev/null; do
-  c=$(pgrep -P $pid | head -1); echo "$(date +%H:%M:%S) $(ps -o rss= -p ${c:-$pid})"; sleep 10
+  echo "$(date +%H:%M:%S) $(ps -o rss= -p $pid)"; sleep 10  # env execs python: $pid is the run
 done > /tmp/memprobe_$name.rss
