@@ -184,6 +184,7 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
         taught, plain = cells[f"{j}/{row}-teacher"], cells[f"{j}/{row}"]
         t, p = taught.config, plain.config
         assert (t.teacher, t.imitation_coeff) == ("yield_rule", configs.TJ_IMITATION_COEFF) and p.teacher == "none"
+        assert (t.imitation_brake_weight, p.imitation_brake_weight) == (configs.TJ_IMITATION_BRAKE_WEIGHT, 1.0)
         assert t.imitation_anneal_updates == 0 and dict(t.env_kwargs)["route_onehot"] is True
         assert taught.paper == plain.paper and "yielding rule" in taught.note and "imitation" in taught.label
         assert t.imitation_target == configs.TJ_IMITATION_TARGET
@@ -193,6 +194,7 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
                 imitation_coeff=0.0,
                 imitation_anneal_updates=0,
                 imitation_target=p.imitation_target,
+                imitation_brake_weight=1.0,
                 env_kwargs=p.env_kwargs,
             )
             == p

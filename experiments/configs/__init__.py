@@ -584,7 +584,8 @@ def cells(
                         )
                         + f"; {envs_k} envs per update; a privileged teacher: a cross-entropy toward the "
                         f"centralised yielding rule's actions at the visited states, a constant weight "
-                        f"{TJ_IMITATION_COEFF} (training only), and the route id as a one-hot",
+                        f"{TJ_IMITATION_COEFF} (training only), the rule's brakes weighted "
+                        f"{TJ_IMITATION_BRAKE_WEIGHT}× inside it, and the route id as a one-hot",
                     )
                 if m == "ic3net":
                     add(
@@ -658,6 +659,15 @@ def tj_update_envs(env: str, **env_kwargs: Any) -> int:
 #: sooner and ends at weight 1's mean (0.650 against 0.655 crash-free). Annealed to 0 over the run,
 #: weight 1 had not left that plateau at 4.6M of 8M steps.
 TJ_IMITATION_COEFF = 16.0
+#: the ``*-teacher`` rows' weight of the rule's brakes inside the imitation term
+#: (``ReinforceConfig.imitation_brake_weight``): a car-step where the rule brakes counts 16 GAS
+#: car-steps. At the plain mean (1) the brakes are about 2.5 % of the labels, too few to lift
+#: P(brake) over ½ where the rule brakes, and every imitation weight gave the same always-GAS
+#: greedy evaluation for the first 2.1M steps; at 16 TJ10 SARNet passes 0.85 at 1.8M and 2.1M
+#: steps and ends at 0.870 / 0.931 on 2 seeds against the brake-weight-1 row's 0.760 / 0.612 on the
+#: same seeds (``experiments/results/sweeps/tj/tj10_brake16``). The brake-weight-1 rows are kept
+#: under ``experiments/results/tj_fast/probes/*_brake1``
+TJ_IMITATION_BRAKE_WEIGHT = 16.0
 #: the ``*-teacher`` rows' imitation target (``ReinforceConfig.imitation_target``): the trainer's
 #: default ``softmax(Q/τ)``. The first TJ10 rows (weight 1, the ε-soft behaviour policy) are kept
 #: under ``experiments/results/tj_fast/probes/``
@@ -744,7 +754,8 @@ def fast_tj_config(
 
     ``teacher`` (a labelled deviation, the ``*-teacher`` rows): the imitation
     term toward the centralised yielding rule (``ReinforceConfig.teacher =
-    "yield_rule"``, a constant weight :data:`TJ_IMITATION_COEFF`: privileged
+    "yield_rule"``, a constant weight :data:`TJ_IMITATION_COEFF`, the rule's brakes
+    weighted :data:`TJ_IMITATION_BRAKE_WEIGHT` inside it: privileged
     labels in training, none at execution) and the route
     as a one-hot in the observation (``route_onehot``, the same information as
     IC3Net's ``route_id / (npath − 1)``, in a layout the model learns from
@@ -791,7 +802,12 @@ def fast_tj_config(
         )
     if teacher:
         kwargs["route_onehot"] = True
-        preset.update(teacher="yield_rule", imitation_coeff=TJ_IMITATION_COEFF, imitation_target=TJ_IMITATION_TARGET)
+        preset.update(
+            teacher="yield_rule",
+            imitation_coeff=TJ_IMITATION_COEFF,
+            imitation_target=TJ_IMITATION_TARGET,
+            imitation_brake_weight=TJ_IMITATION_BRAKE_WEIGHT,
+        )
     base = sarnet_preset(env=env, env_kwargs=kwargs, model=spec, **preset)
     epoch_steps = _steps_per_update(base) * base.updates_per_epoch
     curr_start, curr_end = (steps // epoch_steps for steps in FAST_TJ_CURRICULUM_STEPS)
