@@ -2,6 +2,13 @@
 
 __version__ = "0.1.0"
 
+# before any JAX computation starts XLA:CPU's threads: fewer malloc arenas, so the resident memory
+# of a long jitted call stops growing (sarnet_jax/_malloc.py); a bad SARNET_JAX_MALLOC_ARENAS is
+# reported here, at import, with the variable named
+from sarnet_jax import _malloc
+
+_malloc.limit_malloc_arenas()
+
 
 def __getattr__(name: str):
     # ``sarnet_jax.sweep`` (the sweep package): imported on first use so that
