@@ -106,9 +106,9 @@ trained by cross-entropy on the rule's actions reaches 0.67 crash-free in
 constant weight (1, or 16 in the ``tj_fast`` preset), Monte-Carlo control takes
 SARNet there to 0.65 crash-free in 8M env steps (3 seeds), yielding in 99.6 %
 of the contested states (``experiments/results/tj_fast/``); with the rule's
-brakes weighted 16 against GAS (``imitation_brake_weight``) two seeds reach
-0.87 and 0.93 in the training-time evaluation
-(``experiments/results/sweeps/tj/tj10_brake16``). Metrics:
+brakes weighted 16 against GAS (``imitation_brake_weight``, the preset's
+since) 0.924 ± 0.042 over 3 seeds, the table's evaluation (paper 0.948;
+``experiments/results/sweeps/tj/tj10_brake16`` and ``tj_fast/``). Metrics:
 ``loss/imitation``, ``coeff/imitation``, ``teacher/agreement``,
 ``teacher/recall`` (on the car-steps where the rule brakes) and
 ``teacher/brakes`` (the share of car-steps where it does). With Monte-Carlo
