@@ -3,7 +3,7 @@
 __version__ = "0.1.0"
 
 # before any JAX computation starts XLA:CPU's threads: fewer malloc arenas, so the resident memory
-# of a long jitted call stops growing (sarnet_jax/_malloc.py); a bad SARNET_JAX_MALLOC_ARENAS is
+# of a long multi-device jitted call grows half as fast (sarnet_jax/_malloc.py); a bad SARNET_JAX_MALLOC_ARENAS is
 # reported here, at import, with the variable named
 from sarnet_jax import _malloc
 

@@ -1,11 +1,13 @@
 """Fewer glibc malloc arenas for long CPU runs, set when ``sarnet_jax`` is imported.
 
 glibc gives each thread that contends for the heap its own arena, up to 8 per
-core. XLA:CPU's thread pool then spreads the short-lived buffers of a long
-jitted call over many arenas, and the freed pages are not returned: resident
-memory grows for as long as the call runs (about 0.2 GB/min on a 2-run TJ10
-sweep at 16 arenas; ``experiments/results/cpu_memory_growth/``), until the
-kernel's OOM killer ends the process. Two arenas cut that growth about 3×.
+core. While one long jitted call runs on 2 XLA:CPU devices (the ``sarnet-jax``
+command's one device per core), the process's resident memory grows for as
+long as the call runs: about 0.25 GB/min on a 2-run TJ10 sweep at glibc's 16
+arenas, until the kernel's OOM killer ends the process. Two arenas halve that
+slope; on one device the same sweep does not grow at all
+(``experiments/results/cpu_memory_growth/``, which also times the limit's cost:
+segment-time ratios of 0.95–1.19 on one device, too noisy to say more).
 
 The limit only takes effect for arenas not yet created, so it is set here,
 on import, before JAX starts its backend (importing ``jax`` starts nothing;
@@ -18,7 +20,6 @@ outside glibc (macOS, musl).
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import os
 import sys
 
@@ -61,8 +62,8 @@ def limit_malloc_arenas(environ: dict[str, str] | os._Environ = os.environ) -> i
     if n is None or not sys.platform.startswith("linux"):
         return None
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        ok = libc.mallopt(_M_ARENA_MAX, n) == 1
+        # the process's own symbols: libc is loaded already (find_library would run ldconfig at import)
+        ok = ctypes.CDLL(None).mallopt(_M_ARENA_MAX, n) == 1
     except (OSError, AttributeError):  # not glibc (musl has no mallopt)
         return None
     applied = n if ok else None
