@@ -666,7 +666,8 @@ TJ_IMITATION_COEFF = 16.0
 #: greedy evaluation for the first 2.1M steps; at 16 TJ10 SARNet passes 0.85 at 1.8M and 2.1M
 #: steps and ends at 0.870 / 0.931 on 2 seeds against the brake-weight-1 row's 0.760 / 0.612 on the
 #: same seeds (``experiments/results/sweeps/tj/tj10_brake16``); the 3-seed row, the table's
-#: evaluation: 0.924 ± 0.042 crash-free (brake weight 1: 0.650 ± 0.171). CommNet, which does not fit
+#: evaluation: 0.924 ± 0.042 crash-free (brake weight 1: 0.650 ± 0.171), at 12M steps 0.946 ± 0.006
+#: (paper 0.9481). CommNet, which does not fit
 #: the rule, over-brakes with it: 0.000 against 0.035 (``tj_fast`` notes). The brake-weight-1 rows are kept
 #: under ``experiments/results/tj_fast/probes/*_brake1``
 TJ_IMITATION_BRAKE_WEIGHT = 16.0

@@ -107,7 +107,8 @@ constant weight (1, or 16 in the ``tj_fast`` preset), Monte-Carlo control takes
 SARNet there to 0.65 crash-free in 8M env steps (3 seeds), yielding in 99.6 %
 of the contested states (``experiments/results/tj_fast/``); with the rule's
 brakes weighted 16 against GAS (``imitation_brake_weight``, the preset's
-since) 0.924 ± 0.042 over 3 seeds, the table's evaluation (paper 0.948;
+since) 0.924 ± 0.042 over 3 seeds at 8M steps and 0.946 ± 0.006 at 12M, the
+table's evaluation (paper 0.948;
 ``experiments/results/sweeps/tj/tj10_brake16`` and ``tj_fast/``). Metrics:
 ``loss/imitation``, ``coeff/imitation``, ``teacher/agreement``,
 ``teacher/recall`` (on the car-steps where the rule brakes) and
