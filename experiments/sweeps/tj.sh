@@ -2,7 +2,8 @@
 # The traffic-junction sweeps (easy junction, 5 cars, CommNet, REINFORCE with
 # batch-normalised advantages; tj10_teacher: TJ10 SARNet, Monte-Carlo control with
 # the yielding rule's imitation term; tj10_brake_weight and tj10_teacher_mix: the
-# same with the rule's brakes weighted, or with the rule driving some of the cars),
+# same with the rule's brakes weighted, or with the rule driving some of the cars;
+# tj10_commnet_head128: TJ10 CommNet with a head layer),
 # run with the project's sweep tool; results land in experiments/results/sweeps/tj/. Usage: bash experiments/sweeps/tj.sh [NAME ...]
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -39,6 +40,11 @@ for n in "${names[@]}"; do
     tj10_teacher_mix) run tj10_teacher_mix experiments/sweeps/tj/tj10_sarnet_teacher.json \
                         --set imitation_coeff=16 --set teacher_mix_anneal_updates=500 \
                         --grid teacher_mix=0.5 --metric eval/success --seeds 0,1,2 ;;
+    # CommNet does not fit the rule at the preset (linear head: imitation loss stalls at 0.22-0.26, and the
+    # brake weight makes it over-brake): the preset with a 128-unit head layer (TarMAC's TJ fix), brakes
+    # weighted 4 or 16; seed 0, so each point is a 1-seed probe
+    tj10_commnet_head128) run tj10_commnet_head128 experiments/sweeps/tj/tj10_commnet_teacher_head128.json \
+                            --grid imitation_brake_weight=4,16 --metric eval/success ;;
     *) echo "unknown sweep $n"; exit 2 ;;
   esac
 done
