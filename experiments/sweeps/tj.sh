@@ -41,10 +41,10 @@ for n in "${names[@]}"; do
                         --set imitation_coeff=16 --set teacher_mix_anneal_updates=500 \
                         --grid teacher_mix=0.5 --metric eval/success --seeds 0,1,2 ;;
     # CommNet does not fit the rule at the preset (linear head: imitation loss stalls at 0.22-0.26, and the
-    # brake weight makes it over-brake): the preset with a 128-unit head layer (TarMAC's TJ fix), brakes
-    # weighted 4 or 16; seed 0, so each point is a 1-seed probe
+    # brake weight makes it over-brake): the preset (brakes weighted 16) with a 128-unit head layer,
+    # TarMAC's TJ fix; seed 0, a 1-seed probe (add imitation_brake_weight values to the grid for more)
     tj10_commnet_head128) run tj10_commnet_head128 experiments/sweeps/tj/tj10_commnet_teacher_head128.json \
-                            --grid imitation_brake_weight=4,16 --metric eval/success ;;
+                            --grid imitation_brake_weight=16 --metric eval/success ;;
     *) echo "unknown sweep $n"; exit 2 ;;
   esac
 done
