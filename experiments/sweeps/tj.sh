@@ -43,7 +43,14 @@ for n in "${names[@]}"; do
     # CommNet does not fit the rule at the preset (linear head: imitation loss stalls at 0.22-0.26, and the
     # brake weight makes it over-brake): the preset (brakes weighted 16) with a 128-unit head layer,
     # TarMAC's TJ fix; seed 0, a 1-seed probe (add imitation_brake_weight values to the grid for more)
-    tj10_commnet_head128) run tj10_commnet_head128 experiments/sweeps/tj/tj10_commnet_teacher_head128.json \
+    # (tj10_commnet_teacher.json: the tj_fast/tj10/commnet-scaled-envs200-teacher preset at 8M steps)
+    tj10_commnet_head128) run tj10_commnet_head128 experiments/sweeps/tj/tj10_commnet_teacher.json \
+                            --set 'model={"name": "commnet", "kwargs": {"head_units": 128}}' \
+                            --grid imitation_brake_weight=16 --metric eval/success ;;
+    # the same preset with a second communication pass per step (IC3Net's comm_passes): a follower can
+    # then hear what the car ahead heard; seed 0
+    tj10_commnet_rounds2) run tj10_commnet_rounds2 experiments/sweeps/tj/tj10_commnet_teacher.json \
+                            --set 'model={"name": "commnet", "kwargs": {"rounds": 2}}' \
                             --grid imitation_brake_weight=16 --metric eval/success ;;
     *) echo "unknown sweep $n"; exit 2 ;;
   esac
