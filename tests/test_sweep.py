@@ -226,6 +226,17 @@ def test_write_json_markdown_and_reproducible_configs(full, tmp_path):
     assert md.count("\n| ") == 1 + len(full.points)
     assert (tmp_path / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and "curves.png" in md
     assert "env_steps" not in top  # the toy trainer reports no env steps: the curves run over segments
+    # every run's per-segment metrics, in a run directory's metrics.csv format (seed i of SEEDS as [i])
+    from sarnet_jax.rundir import read_metrics
+
+    p = ranking[-1]["point"]
+    rows = read_metrics(tmp_path / "runs" / f"point_{p}")
+    assert [r["segment"] for r in rows] == [1.0, 2.0, 3.0]
+    for i in range(len(SEEDS)):
+        np.testing.assert_allclose([r[f"loss[{i}]"] for r in rows], full.metrics["loss"][p, i], rtol=1e-6)
+    assert {k.split("[")[0] for k in rows[0]} == {"segment", *full.metrics}
+    assert all((tmp_path / "runs" / f"point_{q}" / "metrics.csv").exists() for q in range(len(full.points)))
+    assert "runs/point_<p>/metrics.csv" in md
 
 
 def test_curves_use_the_env_steps_curve_and_redraw_from_sweep_json(full, tmp_path):

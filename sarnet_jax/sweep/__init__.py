@@ -41,8 +41,9 @@ same compiled program.
 The result (:class:`SweepResult`) keeps every metric for every run
 (``[P, S, num_segments]``), scores each run by a chosen metric (mean of its
 last ``last`` segments, NaN-aware), ranks points by their mean over seeds and
-writes ``sweep.json``, ``sweep.md`` and one reproducible config JSON per
-point.
+writes ``sweep.json``, ``sweep.md``, one reproducible config JSON per
+point and, for per-segment metrics, ``curves.png`` and each point's
+``runs/point_<p>/metrics.csv``.
 
 Modules: :mod:`~.space` (grids, random draws), :mod:`~.target` (the trainer
 and its traced fields), :mod:`~.plan` (the device layout), :mod:`~.execute`

@@ -150,15 +150,43 @@ class SweepResult:
         if self.has_curves:
             lines += [
                 f"Curves: `curves.png` (`{self.metric}` of every run per segment; "
-                "redraw with `python -m sarnet_jax.sweep.plot <dir>`).",
+                "redraw with `python -m sarnet_jax.sweep.plot <dir>`). Every metric of every run per "
+                "segment: `runs/point_<p>/metrics.csv` (a run directory's format; column `name[i]` is the "
+                "i-th seed of the list above).",
                 "",
             ]
         return "\n".join(lines)
 
+    def segment_rows(self, point: int) -> list[dict[str, float]]:
+        """Point ``point``'s per-segment metrics as the rows of a run
+        directory's ``metrics.csv`` (``segment`` from 1, then every metric
+        with one value per segment; a run's extra axes and the seed axis
+        flattened as a multi-seed run's are: ``name[i]`` is the i-th seed of
+        :attr:`seeds` (C order over the trailing axes after it). Empty when the
+        ranking metric has no per-segment curve (a trainer that reports finals
+        only)."""
+        if not self.has_curves:
+            return []
+        from sarnet_jax.training.loop import flatten_metrics
+
+        segments = np.shape(self.metrics[self.metric])[2]
+        per_segment = {
+            name: np.moveaxis(np.asarray(v)[point], 1, 0)  # [S, T, ...] -> [T, S, ...]
+            for name, v in sorted(self.metrics.items())
+            if np.ndim(v) >= 3 and np.shape(v)[2] == segments
+        }
+        return [
+            {"segment": t + 1, **flatten_metrics({name: v[t] for name, v in per_segment.items()})}
+            for t in range(segments)
+        ]
+
     def write(self, out_dir: str | Path) -> Path:
         """Write ``sweep.json``, ``sweep.md``, ``configs/point_<p>.json`` and,
         when the ranking metric has a per-segment curve, ``curves.png``
-        (:func:`~sarnet_jax.sweep.plot.plot_sweep`) under ``out_dir`` (process 0
+        (:func:`~sarnet_jax.sweep.plot.plot_sweep`) and every point's
+        per-segment metrics, ``runs/point_<p>/metrics.csv`` (:meth:`segment_rows`;
+        read with :func:`sarnet_jax.rundir.read_metrics`, drawn with
+        :func:`sarnet_jax.render.plot_curves`) under ``out_dir`` (process 0
         only on multi-host); return the directory."""
         from sarnet_jax.sharding import is_main_process
 
@@ -173,8 +201,14 @@ class SweepResult:
             (out / "configs" / f"point_{p}.json").write_text(cfg.to_json() + "\n")
         if self.has_curves:
             from sarnet_jax.sweep.plot import plot_sweep
+            from sarnet_jax.training.loop import CSVLogger
 
             plot_sweep(summary, out / "curves.png")
+            for p in range(len(self.points)):
+                log = CSVLogger(out / "runs" / f"point_{p}" / "metrics.csv")
+                for row in self.segment_rows(p):
+                    log.log(row)
+                log.close()
         return out
 
 
