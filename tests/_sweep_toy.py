@@ -2,7 +2,9 @@
 
 Noisy minibatch SGD with momentum on a random linear-regression problem:
 ``make_trainer(config).train(key, hparams) -> (state, metrics)`` with
-``metrics["loss"]: [num_segments]``. Compiles in well under a second, so the
+``metrics["loss"]: [num_segments]``, the scan of ``train_segment`` over
+``init(key, hparams)`` (the project's segment interface, so a sweep runs it
+segment by segment by default). Compiles in well under a second, so the
 sweep machinery (planning, chunking, sharding) can be tested exhaustively;
 the TD3 equality test covers a real trainer.
 """
@@ -54,16 +56,18 @@ class State:
     velocity: jax.Array  # [dim]
     w_true: jax.Array  # [dim]
     key: jax.Array
+    hparams: HParams
 
 
 @dataclasses.dataclass(frozen=True)
 class Trainer:
     config: ToyConfig
 
-    def init(self, key: jax.Array) -> State:
+    def init(self, key: jax.Array, hparams: HParams | None = None) -> State:
         key, key_true = jax.random.split(key)
         dim = self.config.dim
-        return State(jnp.zeros(dim), jnp.zeros(dim), jax.random.normal(key_true, (dim,)), key)
+        hp = HParams.from_config(self.config) if hparams is None else hparams
+        return State(jnp.zeros(dim), jnp.zeros(dim), jax.random.normal(key_true, (dim,)), key, hp)
 
     def _step(self, hp: HParams, state: State, _: Any) -> tuple[State, jax.Array]:
         key, key_x, key_y = jax.random.split(state.key, 3)
@@ -82,9 +86,11 @@ class Trainer:
             "stats": {"w_norm": jnp.linalg.norm(state.w)},
         }
 
+    def train_segment(self, state: State) -> tuple[State, dict[str, jax.Array]]:
+        return self._segment(state.hparams, state, None)
+
     def train(self, key: jax.Array, hparams: HParams | None = None) -> tuple[State, dict[str, jax.Array]]:
-        hp = HParams.from_config(self.config) if hparams is None else hparams
-        return jax.lax.scan(lambda s, x: self._segment(hp, s, x), self.init(key), None, self.config.num_segments)
+        return jax.lax.scan(lambda s, _: self.train_segment(s), self.init(key, hparams), None, self.config.num_segments)
 
 
 def make_trainer(config: ToyConfig) -> Trainer:

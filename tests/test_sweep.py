@@ -141,6 +141,72 @@ def test_swept_point_equals_individual_run(full):
     assert not np.allclose(full.metrics["loss"][0], full.metrics["loss"][1])
 
 
+def test_segmented_and_one_call_runs_agree(full, capsys):
+    # the default runs the toy segment by segment (it has init/train_segment); one call is the other path
+    assert sweep_mod.execute.segment_api(make_trainer(CONFIG), CONFIG) == CONFIG.num_segments
+    one_call = sarnet_jax.sweep.sweep(CONFIG, SPACE, SEEDS, metric="loss", mode="min", last=2, segmented=False)
+    for name in full.metrics:
+        assert one_call.metrics[name].shape == full.metrics[name].shape
+        np.testing.assert_allclose(one_call.metrics[name], full.metrics[name], rtol=1e-6, atol=1e-7, err_msg=name)
+    assert one_call.order == full.order
+    sarnet_jax.sweep.sweep(CONFIG, {"lr": [0.1]}, 1, metric="loss", verbose=True)
+    err = capsys.readouterr().err
+    assert [line for line in err.splitlines() if "segment" in line][-1].startswith("sweep: call 1/1, segment 3, ")
+
+
+def test_segmented_needs_the_segment_interface():
+    class WholeRunOnly:  # a trainer of a user's own with train() alone
+        def __init__(self, config):
+            self.inner = make_trainer(config)
+
+        def train(self, key, hparams=None):
+            return self.inner.train(key, hparams)
+
+    assert sweep_mod.execute.segment_api(WholeRunOnly(CONFIG), CONFIG) is None
+    with pytest.raises(ValueError, match="segmented=True needs a trainer with init/train_segment"):
+        sarnet_jax.sweep.sweep(CONFIG, {"lr": [0.1]}, 1, metric="loss", make_trainer=WholeRunOnly, segmented=True)
+    alone = sarnet_jax.sweep.sweep(CONFIG, {"lr": [0.1]}, [3], metric="loss", make_trainer=WholeRunOnly)
+    reference = individual_run(CONFIG.replace(lr=0.1), 3)["loss"]
+    np.testing.assert_allclose(alone.metrics["loss"][0, 0], reference, rtol=1e-6)
+
+
+def test_a_killed_segmented_sweep_keeps_its_segments(tmp_path, monkeypatch):
+    from sarnet_jax.rundir import read_metrics
+
+    class Killed(Exception):  # stands for the kill (an OOM, a ^C) between two segments
+        pass
+
+    progress_cls = sweep_mod.execute._Progress
+    original = progress_cls.update
+    calls = []
+
+    def update_then_kill(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        calls.append(1)
+        if len(calls) == 5:  # call 2 (one run per call), after its second segment
+            raise Killed
+
+    monkeypatch.setattr(progress_cls, "update", update_then_kill)
+    with pytest.raises(Killed):
+        sarnet_jax.sweep.sweep(
+            CONFIG, {"lr": [0.02, 0.1]}, [0], metric="loss", max_parallel=1, devices=jax.devices()[:1], out_dir=tmp_path
+        )
+    progress = json.loads((tmp_path / "progress.json").read_text())
+    assert progress["call"] == 2 and progress["calls"] == 2 and progress["segments_done_in_call"] == 2
+    curves = {r["point"]: r["curve"] for r in progress["runs"]}
+    assert sorted(curves) == [0, 1] and len(curves[0]) == 3 and len(curves[1]) == 2
+    for point, segments in ((0, 3), (1, 2)):
+        rows = read_metrics(tmp_path / "runs" / f"point_{point}")
+        reference = individual_run(CONFIG.replace(lr=[0.02, 0.1][point]), 0)["loss"][:segments]
+        np.testing.assert_allclose([r["loss[0]"] for r in rows], reference, rtol=1e-6)
+    assert not (tmp_path / "sweep.json").exists()
+    # run to the end, the full result replaces the record of progress
+    monkeypatch.setattr(progress_cls, "update", original)
+    sarnet_jax.sweep.sweep(CONFIG, {"lr": [0.02, 0.1]}, [0], metric="loss", out_dir=tmp_path)
+    assert (tmp_path / "sweep.json").exists() and not (tmp_path / "progress.json").exists()
+    assert len(read_metrics(tmp_path / "runs" / "point_1")) == CONFIG.num_segments
+
+
 def test_ranking_and_scores(full):
     tail = full.metrics["loss"][:, :, -2:].mean(-1)
     np.testing.assert_allclose(full.scores, tail)

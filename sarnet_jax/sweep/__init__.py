@@ -36,7 +36,10 @@ multiple of the device count (the last call is padded with copies of a real
 group, whose results are dropped). When the runs would not fit in device
 memory (estimated from the compiled program's ``memory_analysis()``) or
 exceed ``max_parallel`` per device, they are split into several calls of the
-same compiled program.
+same compiled program. A trainer with the segment interface (``init``,
+``warmup``, ``train_segment``: both of the project's) runs each call one
+segment at a time, so the host reports progress and a killed sweep keeps the
+segments it finished (``progress.json``, ``runs/point_<p>/metrics.csv``).
 
 The result (:class:`SweepResult`) keeps every metric for every run
 (``[P, S, num_segments]``), scores each run by a chosen metric (mean of its

@@ -55,6 +55,43 @@ def make_block_fn(trainer: Any) -> Callable[[Any, Any], Any]:
     return jax.vmap(per_seed, in_axes=(0, 0))
 
 
+def segment_api(trainer: Any, config: Any) -> int | None:
+    """``config.num_segments`` when ``trainer`` has the project's segment
+    interface (``init(key, hparams) -> state``, optional ``warmup(state)``,
+    ``train_segment(state) -> (state, metrics)``, ``train`` their scan), so a
+    sweep can run it one segment per call; else None (one call per run)."""
+    segments = getattr(config, "num_segments", None)
+    if not (callable(getattr(trainer, "init", None)) and callable(getattr(trainer, "train_segment", None))):
+        return None
+    if isinstance(segments, bool) or not isinstance(segments, int) or segments < 1:
+        return None
+    return segments
+
+
+def make_segment_fns(trainer: Any) -> tuple[Callable[[Any, Any], Any], Callable[[Any], Any]]:
+    """The segmented counterpart of :func:`make_block_fn`: ``start(key_data
+    [G, S_c, *key], hparams leaves [G]) -> state [G, S_c, ...]`` (init, then
+    the trainer's warm-up) and ``segment(state) -> (state, metrics [G, S_c,
+    ...])``, one training segment of every run; ``train`` is ``start``
+    followed by ``num_segments`` of ``segment``."""
+    import jax
+
+    warmup = getattr(trainer, "warmup", None)
+
+    def start(key_data, hparams):
+        state = trainer.init(jax.random.wrap_key_data(key_data), hparams)
+        return state if warmup is None else warmup(state)
+
+    def segment(state):
+        state, metrics = trainer.train_segment(state)
+        return state, _flat(metrics) if isinstance(metrics, Mapping) else metrics
+
+    def nested(fn, in_axes_seed, in_axes_group):
+        return jax.vmap(jax.vmap(fn, in_axes=in_axes_seed), in_axes=in_axes_group)
+
+    return nested(start, (0, None), (0, 0)), nested(segment, 0, 0)
+
+
 def sweep(
     config: Config,
     space: Space,
@@ -70,6 +107,7 @@ def sweep(
     make_trainer: Callable[[Config], Any] | None = None,
     hparams_from_config: Callable[[Config], Any] | None = None,
     verbose: bool = False,
+    segmented: bool | None = None,
 ) -> SweepResult:
     """Run every point of ``space`` with every seed, in as few jit calls as fit.
 
@@ -91,7 +129,16 @@ def sweep(
         of every host).
       out_dir: if given, write the result there (:meth:`SweepResult.write`).
       make_trainer, hparams_from_config: override :func:`resolve_target`.
-      verbose: print the plan and timings.
+      verbose: print the plan, timings and (segmented) each segment's progress.
+      segmented: run each call one training segment at a time (a jitted
+        ``start`` and a jitted ``segment`` program; :func:`segment_api`)
+        instead of the whole run in one program. The numbers are the same
+        (up to float rounding: the programs differ); what changes is that the
+        host sees every segment: ``verbose`` prints its progress, and with
+        ``out_dir`` every run's per-segment metrics so far are written after
+        each segment (``progress.json``, ``runs/point_<p>/metrics.csv``), so
+        a sweep that is killed keeps what it had trained. Default (None): when
+        the trainer has the segment interface.
 
     Returns:
       :class:`SweepResult`.
@@ -129,7 +176,24 @@ def sweep(
         budget = sharding.min_over_processes(sharding.device_memory_budget(sharding.local_device(mesh.devices.flat)))
     say = verbose and sharding.is_main_process()
 
+    probe_trainer = target.make_trainer(config)
+    num_segments = segment_api(probe_trainer, config)
+    if segmented and num_segments is None:
+        raise ValueError(
+            f"sweep: segmented=True needs a trainer with init/train_segment and a config with num_segments; "
+            f"{type(probe_trainer).__name__} / {type(config).__name__} has not"
+        )
+    segmented = num_segments is not None if segmented is None else bool(segmented)
+    del probe_trainer
+
+    def check_metric(out_info: Any) -> None:
+        """The ranking metric must be among the outputs (checked before paying for the compile)."""
+        if not isinstance(out_info, Mapping) or metric not in out_info:
+            names = sorted(out_info) if isinstance(out_info, Mapping) else type(out_info).__name__
+            raise ValueError(f"sweep: metric {metric!r} is not among the trainer's metrics {names}")
+
     def compile_plan(plan: Plan):
+        """The call's compiled program(s): ``(run,)``, or ``(start, segment)`` when segmented."""
         keys_shape = jax.ShapeDtypeStruct(
             (plan.groups_per_call, plan.seeds_per_group, *key_data.shape[1:]), key_data.dtype, sharding=shard
         )
@@ -138,16 +202,22 @@ def sweep(
         )
         # A fresh trainer per compile: a trainer may cache trace-time values
         # (e.g. jitted initialisers), which must not leak between traces.
-        block_fn = make_block_fn(target.make_trainer(config))
-        fn = jax.jit(block_fn, in_shardings=(shard, shard), out_shardings=shard)
+        trainer = target.make_trainer(config)
         with sharding.env_shards_vmapped():  # the runs hold the devices; a PPO run's env shards stay on its own
-            lowered = fn.lower(keys_shape, hp_shape)
-        # Check the ranking metric before paying for the compile.
-        out_info = lowered.out_info
-        if not isinstance(out_info, Mapping) or metric not in out_info:
-            names = sorted(out_info) if isinstance(out_info, Mapping) else type(out_info).__name__
-            raise ValueError(f"sweep: metric {metric!r} is not among the trainer's metrics {names}")
-        return lowered.compile()
+            if not segmented:
+                fn = jax.jit(make_block_fn(trainer), in_shardings=(shard, shard), out_shardings=shard)
+                lowered = fn.lower(keys_shape, hp_shape)
+                check_metric(lowered.out_info)
+                return (lowered.compile(),)
+            start_fn, segment_fn = make_segment_fns(trainer)
+            start = jax.jit(start_fn, in_shardings=(shard, shard), out_shardings=shard)
+            state_shape = jax.eval_shape(start, keys_shape, hp_shape)
+            state_shape = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=shard), state_shape)
+            # the state is donated: one segment's input buffers hold the next one's output
+            segment = jax.jit(segment_fn, in_shardings=(shard,), out_shardings=shard, donate_argnums=0)
+            lowered_segment = segment.lower(state_shape)
+            check_metric(lowered_segment.out_info[1])
+            return start.lower(keys_shape, hp_shape).compile(), lowered_segment.compile()
 
     # ---- plan: fit the memory budget (or the user's cap), one compile per try
     compile_s = 0.0
@@ -156,7 +226,8 @@ def sweep(
         start = time.perf_counter()
         compiled = compile_plan(plan)
         compile_s += time.perf_counter() - start
-        needed = memory_bytes(compiled)
+        sizes = [memory_bytes(c) for c in compiled]
+        needed = None if None in sizes else max(sizes)
         if max_parallel is not None or needed is None or needed <= budget or plan.runs_per_device == 1:
             break
         # Every run of a call holds its own state: scale the capacity down.
@@ -196,6 +267,7 @@ def sweep(
 
     # ---- run the calls
     outputs = []
+    progress = _Progress(out_dir, plan, seed_list, metric, say) if segmented else None
     start = time.perf_counter()
     for call in range(plan.num_calls):
         groups = [min(call * plan.groups_per_call + g, plan.num_groups - 1) for g in range(plan.groups_per_call)]
@@ -203,7 +275,17 @@ def sweep(
         seed_idx = np.array([[plan.group(g)[1] + j for j in range(plan.seeds_per_group)] for g in groups])
         block_keys = sharding.put_global(key_data[seed_idx], shard)
         block_hp = sharding.put_global(jax.tree.map(lambda x: x[point_idx], hparams), shard)
-        outputs.append(sharding.gather(compiled(block_keys, block_hp)))
+        if not segmented:
+            outputs.append(sharding.gather(compiled[0](block_keys, block_hp)))
+            continue
+        state = compiled[0](block_keys, block_hp)
+        per_segment = []
+        for t in range(num_segments):
+            state, seg_metrics = compiled[1](state)
+            per_segment.append(sharding.gather(seg_metrics))
+            progress.update(call, groups, per_segment, time.perf_counter() - start)
+        del state  # the last segment's state is not part of the result
+        outputs.append({name: np.stack([m[name] for m in per_segment], axis=2) for name in per_segment[0]})
     run_s = time.perf_counter() - start
 
     # ---- reassemble [P, S, ...], dropping the padded groups
@@ -238,7 +320,91 @@ def sweep(
     )
     if out_dir is not None:
         result.write(out_dir)
+        if progress is not None:
+            progress.finish()
     return result
+
+
+class _Progress:
+    """A segmented sweep's running record: a progress line per segment
+    (``verbose``) and, with an output directory, after every segment
+    ``progress.json`` (calls and segments done, elapsed seconds, the ranking
+    metric's curve so far of every run started) and each started point's
+    ``runs/point_<p>/metrics.csv`` (its seeds so far; a seed not yet run is
+    empty), so a killed sweep keeps what it trained. :meth:`finish` removes
+    ``progress.json`` once the full result is written."""
+
+    def __init__(self, out_dir: str | Path | None, plan: Plan, seeds: list[int], metric: str, say: bool):
+        from sarnet_jax.sharding import is_main_process
+
+        self.out = None if out_dir is None or not is_main_process() else Path(out_dir)
+        self.plan, self.seeds, self.metric, self.say = plan, seeds, metric, say
+        #: (point, seed index) -> {metric name: [segments so far, ...]}
+        self.runs: dict[tuple[int, int], dict[str, np.ndarray]] = {}
+
+    def update(self, call: int, groups: list[int], per_segment: list[dict[str, Any]], elapsed: float) -> None:
+        plan, done = self.plan, len(per_segment)
+        if self.say:
+            print(
+                f"sweep: call {call + 1}/{plan.num_calls}, segment {done}, {elapsed:.0f} s", file=sys.stderr, flush=True
+            )
+        if self.out is None:
+            return
+        stacked = {name: np.stack([m[name] for m in per_segment], axis=2) for name in per_segment[0]}
+        touched = set()
+        for g_pos, group in enumerate(groups[: plan.num_groups - call * plan.groups_per_call]):
+            point, first = plan.group(group)
+            for j in range(plan.seeds_per_group):
+                self.runs[(point, first + j)] = {name: v[g_pos, j] for name, v in stacked.items()}
+            touched.add(point)
+        from sarnet_jax.sweep.result import point_rows
+        from sarnet_jax.training.loop import CSVLogger
+
+        for point in sorted(touched):
+            rows = point_rows(self._point_metrics(point))
+            log = CSVLogger(self.out / "runs" / f"point_{point}" / "metrics.csv")
+            for row in rows:
+                log.log(row)
+            log.close()
+        summary = {
+            "calls": plan.num_calls,
+            "call": call + 1,
+            "segments_done_in_call": done,
+            "elapsed_s": elapsed,
+            "metric": self.metric,
+            "runs": [
+                {"point": p, "seed": self.seeds[s], "curve": [_num(x) for x in np.ravel(r[self.metric])]}
+                for (p, s), r in sorted(self.runs.items())
+            ],
+        }
+        self.out.mkdir(parents=True, exist_ok=True)
+        tmp = self.out / "progress.json.tmp"
+        tmp.write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n")
+        tmp.replace(self.out / "progress.json")
+
+    def _point_metrics(self, point: int) -> dict[str, np.ndarray]:
+        """``{name: [S, T, ...]}`` of ``point``: its runs so far (``T``: the
+        furthest of them), NaN for a seed not yet run or a segment it has not
+        reached."""
+        runs = {s: r for (p, s), r in self.runs.items() if p == point}
+        first = next(iter(runs.values()))
+        segments = max(np.shape(r[self.metric])[0] for r in runs.values())
+        out = {}
+        for name, v in first.items():
+            full = np.full((len(self.seeds), segments, *np.shape(v)[1:]), np.nan)
+            for s, r in runs.items():
+                full[s, : np.shape(r[name])[0]] = r[name]
+            out[name] = full
+        return out
+
+    def finish(self) -> None:
+        if self.out is not None:
+            (self.out / "progress.json").unlink(missing_ok=True)
+
+
+def _num(x: Any) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
 
 
 def _seed_list(seeds: int | Sequence[int]) -> list[int]:

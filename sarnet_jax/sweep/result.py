@@ -167,18 +167,14 @@ class SweepResult:
         only)."""
         if not self.has_curves:
             return []
-        from sarnet_jax.training.loop import flatten_metrics
-
         segments = np.shape(self.metrics[self.metric])[2]
-        per_segment = {
-            name: np.moveaxis(np.asarray(v)[point], 1, 0)  # [S, T, ...] -> [T, S, ...]
-            for name, v in sorted(self.metrics.items())
-            if np.ndim(v) >= 3 and np.shape(v)[2] == segments
-        }
-        return [
-            {"segment": t + 1, **flatten_metrics({name: v[t] for name, v in per_segment.items()})}
-            for t in range(segments)
-        ]
+        return point_rows(
+            {
+                name: np.asarray(v)[point]
+                for name, v in self.metrics.items()
+                if np.ndim(v) >= 3 and v.shape[2] == segments
+            }
+        )
 
     def write(self, out_dir: str | Path) -> Path:
         """Write ``sweep.json``, ``sweep.md``, ``configs/point_<p>.json`` and,
@@ -210,6 +206,18 @@ class SweepResult:
                     log.log(row)
                 log.close()
         return out
+
+
+def point_rows(per_seed: dict[str, np.ndarray]) -> list[dict[str, float]]:
+    """``{name: [S, T, ...]}`` (one point's runs, every metric per segment) →
+    one ``metrics.csv`` row per segment: ``segment`` from 1, then the
+    metrics flattened as a multi-seed run's are (``name[i]``: seed i, C order
+    over the trailing axes after it)."""
+    from sarnet_jax.training.loop import flatten_metrics
+
+    segments = min(np.shape(v)[1] for v in per_seed.values())
+    moved = {name: np.moveaxis(np.asarray(v), 1, 0) for name, v in sorted(per_seed.items())}  # [T, S, ...]
+    return [{"segment": t + 1, **flatten_metrics({name: v[t] for name, v in moved.items()})} for t in range(segments)]
 
 
 def nan_reduce(fn: Callable, x: np.ndarray) -> np.ndarray:
