@@ -52,6 +52,9 @@ for n in "${names[@]}"; do
     tj10_commnet_rounds2) run tj10_commnet_rounds2 experiments/sweeps/tj/tj10_commnet_teacher.json \
                             --set 'model={"name": "commnet", "kwargs": {"rounds": 2}}' \
                             --grid imitation_brake_weight=16 --metric eval/success ;;
+    # the same preset with the rule's brakes weighted 4 instead of 16 (CommNet over-brakes at 16); seed 0
+    tj10_commnet_brake4) run tj10_commnet_brake4 experiments/sweeps/tj/tj10_commnet_teacher.json \
+                           --grid imitation_brake_weight=4 --metric eval/success ;;
     *) echo "unknown sweep $n"; exit 2 ;;
   esac
 done
