@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from sarnet_jax.sweep.plan import Plan, format_bytes, make_plan, memory_bytes
-from sarnet_jax.sweep.result import SweepResult, nan_reduce, rank, run_scores
+from sarnet_jax.sweep.result import SweepResult, _jsonable, nan_reduce, point_rows, rank, run_scores, write_point_csv
 from sarnet_jax.sweep.space import Space, space_points
 from sarnet_jax.sweep.target import point_configs, resolve_target
 from sarnet_jax.training.config import Config
@@ -357,15 +357,8 @@ class _Progress:
             for j in range(plan.seeds_per_group):
                 self.runs[(point, first + j)] = {name: v[g_pos, j] for name, v in stacked.items()}
             touched.add(point)
-        from sarnet_jax.sweep.result import point_rows
-        from sarnet_jax.training.loop import CSVLogger
-
         for point in sorted(touched):
-            rows = point_rows(self._point_metrics(point))
-            log = CSVLogger(self.out / "runs" / f"point_{point}" / "metrics.csv")
-            for row in rows:
-                log.log(row)
-            log.close()
+            write_point_csv(self.out, point, point_rows(self._point_metrics(point)))
         summary = {
             "calls": plan.num_calls,
             "call": call + 1,
@@ -373,7 +366,7 @@ class _Progress:
             "elapsed_s": elapsed,
             "metric": self.metric,
             "runs": [
-                {"point": p, "seed": self.seeds[s], "curve": [_num(x) for x in np.ravel(r[self.metric])]}
+                {"point": p, "seed": self.seeds[s], "curve": _jsonable(np.ravel(r[self.metric]))}
                 for (p, s), r in sorted(self.runs.items())
             ],
         }
@@ -400,11 +393,6 @@ class _Progress:
     def finish(self) -> None:
         if self.out is not None:
             (self.out / "progress.json").unlink(missing_ok=True)
-
-
-def _num(x: Any) -> float | None:
-    x = float(x)
-    return x if math.isfinite(x) else None
 
 
 def _seed_list(seeds: int | Sequence[int]) -> list[int]:

@@ -197,14 +197,10 @@ class SweepResult:
             (out / "configs" / f"point_{p}.json").write_text(cfg.to_json() + "\n")
         if self.has_curves:
             from sarnet_jax.sweep.plot import plot_sweep
-            from sarnet_jax.training.loop import CSVLogger
 
             plot_sweep(summary, out / "curves.png")
             for p in range(len(self.points)):
-                log = CSVLogger(out / "runs" / f"point_{p}" / "metrics.csv")
-                for row in self.segment_rows(p):
-                    log.log(row)
-                log.close()
+                write_point_csv(out, p, self.segment_rows(p))
         return out
 
 
@@ -218,6 +214,16 @@ def point_rows(per_seed: dict[str, np.ndarray]) -> list[dict[str, float]]:
     segments = min(np.shape(v)[1] for v in per_seed.values())
     moved = {name: np.moveaxis(np.asarray(v), 1, 0) for name, v in sorted(per_seed.items())}  # [T, S, ...]
     return [{"segment": t + 1, **flatten_metrics({name: v[t] for name, v in moved.items()})} for t in range(segments)]
+
+
+def write_point_csv(out: Path, point: int, rows: list[dict[str, float]]) -> None:
+    """``rows`` (:func:`point_rows`) as ``out/runs/point_<point>/metrics.csv``, replacing it."""
+    from sarnet_jax.training.loop import CSVLogger
+
+    log = CSVLogger(out / "runs" / f"point_{point}" / "metrics.csv")
+    for row in rows:
+        log.log(row)
+    log.close()
 
 
 def nan_reduce(fn: Callable, x: np.ndarray) -> np.ndarray:
