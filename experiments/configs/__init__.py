@@ -292,7 +292,7 @@ def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[
     elif table == "tj_fast":  # the junction cells' paper numbers are Table 2's (none for easy)
         # a value-scaled row (with or without TarMAC's head layer) stands next to its model's;
         # so does a row at fewer environments per update, with or without the teacher
-        name = re.sub(r"-envs\d+(-teacher)?$", "", name)
+        name = re.sub(r"-envs\d+(-teacher(-w64)?)?$", "", name)
         table, name = "table2", name.removesuffix(f"-head{TJ_HEAD_UNITS}").removesuffix("-scaled")
     return {label: PAPER_NUMBERS.get((table, name, label)) for label, _ in columns}
 
@@ -587,6 +587,18 @@ def cells(
                         f"{TJ_IMITATION_COEFF} (training only), the rule's brakes weighted "
                         f"{TJ_IMITATION_BRAKE_WEIGHT}× inside it, and the route id as a one-hot",
                     )
+                    add(
+                        f"{cell}/{row}-teacher-w64",
+                        f"{label} {MODELS[m]} (MC control, value scale {TJ_VALUE_SCALE}"
+                        + (f", a {head}-unit head layer" if head else "")
+                        + f", {envs_k} envs, imitation of the yielding rule, actor widths 64)",
+                        "reinforce",
+                        scaled(head_units=head, num_envs=envs_k, teacher=True, fast_widths=True),
+                        TJ_EVAL,
+                        TJ_COLUMNS,
+                        paper_budget,
+                        out[-1].note + "; the actor at widths 64 instead of the paper's 128 (fast_widths)",
+                    )
                 if m == "ic3net":
                     add(
                         f"{cell}/ic3net-learned-gate",
@@ -702,6 +714,7 @@ def fast_tj_config(
     head_units: int = 0,
     num_envs: int | None = None,
     teacher: bool = False,
+    fast_widths: bool = False,
 ) -> Config:
     """The fast traffic-junction preset: Monte-Carlo control with Q(λ) targets.
 
@@ -762,7 +775,13 @@ def fast_tj_config(
     labels in training, none at execution) and the route
     as a one-hot in the observation (``route_onehot``, the same information as
     IC3Net's ``route_id / (npath − 1)``, in a layout the model learns from
-    sooner: ``experiments/results/tj_diagnosis`` §5)."""
+    sooner: ``experiments/results/tj_diagnosis`` §5).
+
+    ``fast_widths`` (a labelled deviation, the ``*-teacher-w64`` rows): the
+    actor at :data:`FAST_MODEL`'s widths (64) instead of the paper's 128. Without
+    the teacher the narrower actor leaves always-GAS later
+    (``experiments/results/tj_fast_w64/``); with it the imitation term, not the
+    escape, drives the first updates, and a TJ20 segment costs about half."""
     from sarnet_jax.algos.reinforce import sarnet_preset
     from sarnet_jax.algos.td3 import TeamModel
 
@@ -776,6 +795,8 @@ def fast_tj_config(
                 f"fast_tj_config: head_units is for TarMAC, CommNet and IC3Net (linear heads), got {model!r}"
             )
         spec = TeamModel(model, {**spec.kwargs, "head_units": head_units})
+    if fast_widths:
+        spec = TeamModel(model, {**spec.kwargs, **_fast_widths(model)})
     if gate == "learned" and model != "ic3net":
         raise ValueError(f"fast_tj_config: only ic3net has a gate, got gate='learned' for {model!r}")
     if not (isinstance(value_scale, (int, float)) and value_scale > 0):
