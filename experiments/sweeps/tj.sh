@@ -3,7 +3,7 @@
 # batch-normalised advantages; tj10_teacher: TJ10 SARNet, Monte-Carlo control with
 # the yielding rule's imitation term; tj10_brake_weight and tj10_teacher_mix: the
 # same with the rule's brakes weighted, or with the rule driving some of the cars;
-# tj10_commnet_head128: TJ10 CommNet with a head layer),
+# tj10_commnet_*: TJ10 CommNet probes: a head layer, two passes, brake weight, pooling),
 # run with the project's sweep tool; results land in experiments/results/sweeps/tj/. Usage: bash experiments/sweeps/tj.sh [NAME ...]
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -55,6 +55,15 @@ for n in "${names[@]}"; do
     # the same preset with the rule's brakes weighted 4 instead of 16 (CommNet over-brakes at 16); seed 0
     tj10_commnet_brake4) run tj10_commnet_brake4 experiments/sweeps/tj/tj10_commnet_teacher.json \
                            --grid imitation_brake_weight=4 --metric eval/success ;;
+    # the same preset (brakes weighted 16) with the received hidden states summed, or max-pooled, instead
+    # of averaged (CommNetConfig.pool, a deviation): a feature of one car is not diluted by the number
+    # of others; seed 0
+    tj10_commnet_sum) run tj10_commnet_sum experiments/sweeps/tj/tj10_commnet_teacher.json \
+                        --set 'model={"name": "commnet", "kwargs": {"pool": "sum"}}' \
+                        --grid imitation_brake_weight=16 --metric eval/success ;;
+    tj10_commnet_max) run tj10_commnet_max experiments/sweeps/tj/tj10_commnet_teacher.json \
+                        --set 'model={"name": "commnet", "kwargs": {"pool": "max"}}' \
+                        --grid imitation_brake_weight=16 --metric eval/success ;;
     *) echo "unknown sweep $n"; exit 2 ;;
   esac
 done

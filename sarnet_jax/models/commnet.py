@@ -11,6 +11,12 @@ hidden states of the other live **teammates** (the original SARNet code's
 cross-team leak is not reproduced); a dead receiver gets a zero message.
 
 - ``commnet``: ``g ≡ 1``.
+- ``pool`` (both models; a labelled deviation unless ``"mean"``, the
+  original): how the senders' ``g_j h_j`` are pooled into ``c_i``. ``"sum"``
+  drops the ``1 / max(n_i, 1)`` (a feature of one car is not diluted by how
+  many others are on the grid), ``"max"`` takes the elementwise maximum over
+  the talking live senders (0 with none): whether *any* other car holds a
+  feature, whatever their number.
 - ``ic3net``: ``g_j`` is agent ``j``'s binary communication gate, chosen at the
   previous step by a gate head ``W_g h^{t-1}`` (2 logits, index 1 = talk) and
   kept in the carry; as in IC3Net it masks both what ``j`` sends and what it
@@ -61,6 +67,9 @@ from sarnet_jax.models.layers import (
 )
 from sarnet_jax.validation import check_int
 
+#: CommNet's message pooling choices (``CommNetConfig.pool``); ``"mean"`` is the original's
+POOLS = ("mean", "sum", "max")
+
 
 @dataclass(frozen=True)
 class CommNetConfig:
@@ -81,6 +90,9 @@ class CommNetConfig:
     """A ReLU layer of this width under the logits and value heads (0: none, the
     heads linear in ``h`` as the original; a deviation otherwise, the counterpart
     of SARNet's action unit)."""
+    pool: str = "mean"
+    """How the received hidden states are pooled (:data:`POOLS`): ``"mean"`` (the
+    original), ``"sum"`` or ``"max"`` (deviations; :func:`commnet_message`)."""
     obs_layout: ObsLayout | None = None
     """A compact observation's layout (set by the trainers from the environment's
     ``compact_layout()``); None: the observation is the one-hot/dense layout itself."""
@@ -90,6 +102,7 @@ class CommNetConfig:
         check_keep_prob(self, "message_keep")
         check_int(self.head_units, "head_units", minimum=0, owner=type(self).__name__)
         check_obs_layout(self)
+        check_choice(self, "pool", POOLS)
 
 
 @dataclass(frozen=True)
@@ -117,6 +130,9 @@ class IC3NetConfig:
     """A ReLU layer of this width under the logits and value heads (0: none, the
     heads linear in ``h`` as the original; a deviation otherwise, the counterpart
     of SARNet's action unit)."""
+    pool: str = "mean"
+    """How the received hidden states are pooled (:data:`POOLS`): ``"mean"`` (the
+    original), ``"sum"`` or ``"max"`` (deviations; :func:`commnet_message`)."""
     obs_layout: ObsLayout | None = None
     """A compact observation's layout (set by the trainers from the environment's
     ``compact_layout()``); None: the observation is the one-hot/dense layout itself."""
@@ -126,6 +142,7 @@ class IC3NetConfig:
         check_keep_prob(self, "message_keep")
         check_int(self.head_units, "head_units", minimum=0, owner=type(self).__name__)
         check_obs_layout(self)
+        check_choice(self, "pool", POOLS)
         check_choice(self, "gate", ("learned", "always"))
         check_choice(self, "gate_mode", ("gumbel", "sample"))
         if not isinstance(self.gate_temperature, (int, float)) or not self.gate_temperature > 0:
@@ -147,12 +164,24 @@ class IC3NetCarry:
     gate: jax.Array
 
 
-def commnet_message(h: jax.Array, alive: jax.Array, gate: jax.Array | None) -> jax.Array:
-    """``c_i = g_i Σ_{j≠i alive} g_j h_j / max(n_i, 1)``: ``h [..., N, H] -> [..., N, H]``."""
+def commnet_message(h: jax.Array, alive: jax.Array, gate: jax.Array | None, pool: str = "mean") -> jax.Array:
+    """The message ``c_i`` each agent receives: ``h [..., N, H] -> [..., N, H]``.
+
+    ``pool="mean"``: ``c_i = g_i Σ_{j≠i alive} g_j h_j / max(n_i, 1)`` (the
+    original); ``"sum"``: the same without the divisor; ``"max"``:
+    ``c_i = g_i max_{j≠i alive, g_j > 0} g_j h_j`` elementwise, 0 where no other
+    live agent talks. ``gate [..., N]`` (None: everyone talks) is 0/1 forward;
+    its straight-through gradient flows through ``g_j h_j`` in every pool."""
     mask = pair_mask(alive, include_self=False)
-    count = mask.sum(axis=-1).astype(h.dtype)
     send = jnp.ones(alive.shape, h.dtype) if gate is None else gate
-    message = mean_of_senders(h, send, mask, count)
+    if pool == "max":
+        sent = h * send[..., :, None]  # [..., N(senders), H]
+        member = mask & (send > 0)[..., None, :]  # [..., i, j]
+        pooled = jnp.where(member[..., None], sent[..., None, :, :], -jnp.inf).max(axis=-2)
+        message = jnp.where(member.any(axis=-1)[..., None], pooled, 0.0)
+    else:
+        count = mask.sum(axis=-1).astype(h.dtype) if pool == "mean" else jnp.ones(alive.shape, h.dtype)
+        message = mean_of_senders(h, send, mask, count)
     return message if gate is None else message * gate[..., None]
 
 
@@ -167,6 +196,7 @@ class _GatedCommNetCell(nn.Module):
     message_keep: float = 1.0
     rounds: int = 1
     head_units: int = 0
+    pool: str = "mean"
 
     @nn.compact
     def __call__(
@@ -187,7 +217,7 @@ class _GatedCommNetCell(nn.Module):
             applied_gate = jnp.ones(alive.shape, jnp.float32)
         h, c, _ = message_lstm_step(
             core,
-            lambda h: (commnet_message(h, alive, applied_gate), None),
+            lambda h: (commnet_message(h, alive, applied_gate, self.pool), None),
             # round 0's C keeps the one-pass name, so one pass has one-pass parameters
             [dense(self.encoder_units, "message_proj" + (f"_{r}" if r else "")) for r in range(self.rounds)],
             core.encode(obs),
@@ -249,6 +279,7 @@ def make_commnet(**config) -> Model:
             cfg.message_keep,
             cfg.rounds,
             cfg.head_units,
+            cfg.pool,
         ),
         LSTMCarry,
         {"h": cfg.lstm_units, "c": cfg.lstm_units},
@@ -272,6 +303,7 @@ def make_ic3net(**config) -> Model:
             cfg.message_keep,
             cfg.rounds,
             cfg.head_units,
+            cfg.pool,
         ),
         IC3NetCarry,
         {"h": cfg.lstm_units, "c": cfg.lstm_units, "gate": None},

@@ -51,17 +51,23 @@ def _tarmac_message(p, h, alive):
     return message, attention
 
 
-def _commnet_message(h, alive, gate):
+def _commnet_message(h, alive, gate, pool="mean"):
     n = h.shape[0]
     message = np.zeros_like(h)
     for i in range(n):
         others = [j for j in range(n) if j != i and alive[j]]
-        if alive[i] and others:
-            message[i] = gate[i] * sum(gate[j] * h[j] for j in others) / len(others)
+        if not (alive[i] and others):
+            continue
+        if pool == "max":
+            talking = [gate[j] * h[j] for j in others if gate[j] > 0]
+            message[i] = gate[i] * np.max(talking, axis=0) if talking else 0.0
+        else:
+            total = sum(gate[j] * h[j] for j in others)
+            message[i] = gate[i] * total / (len(others) if pool == "mean" else 1)
     return message
 
 
-def numpy_message_lstm_step(p, kind, h, c, obs, alive, gate, rounds):
+def numpy_message_lstm_step(p, kind, h, c, obs, alive, gate, rounds, pool="mean"):
     """One step of TarMAC (``kind="tarmac"``) or CommNet/IC3Net (``"commnet"``, gates ``[N]``)."""
     x = np.maximum(_linear(p["core"]["encoder"]["dense"], obs), 0.0)
     attention = None
@@ -69,7 +75,7 @@ def numpy_message_lstm_step(p, kind, h, c, obs, alive, gate, rounds):
         if kind == "tarmac":
             message, attention = _tarmac_message(p["message"], h, alive)
         else:
-            message = _commnet_message(h, alive, gate)
+            message = _commnet_message(h, alive, gate, pool)
         # CommNet/IC3Net: one C per pass (C_k); TarMAC: one C shared by the rounds
         proj = p.get(f"message_proj_{r}", p["message_proj"]) if r else p["message_proj"]
         h, c = _lstm(p["core"]["lstm"]["gates"], x + _linear(proj, message), h, c)
@@ -143,6 +149,62 @@ def test_commnet_passes_match_numpy(name):
     # one pass of the same parameters differs: the second pass is not a no-op
     one = numpy_message_lstm_step(p64, "commnet", h, c, obs, alive, gate, rounds=1)
     assert not np.allclose(one["h"], ref["h"], atol=1e-3)
+
+
+@pytest.mark.parametrize("pool", ["mean", "sum", "max"])
+def test_commnet_message_pools_match_numpy(pool):
+    """Every pool against the loop reference, with dead agents, closed gates, a
+    receiver with no live sender, and negative states (max must not floor at 0)."""
+    from sarnet_jax.models.commnet import commnet_message
+
+    rng = np.random.default_rng(7)
+    h = rng.normal(size=(3, 5, 4)) - 0.5
+    alive = np.array([[1, 0, 1, 1, 1], [1, 1, 1, 1, 1], [0, 0, 1, 0, 0]], bool)
+    gate = np.array([[1, 1, 0, 1, 1], [1, 1, 1, 1, 1], [1, 1, 1, 1, 1]], np.float64)
+    got = commnet_message(jnp.asarray(h, jnp.float32), jnp.asarray(alive), jnp.asarray(gate, jnp.float32), pool)
+    ref = np.stack([_commnet_message(h[b], alive[b], gate[b], pool) for b in range(3)])
+    np.testing.assert_allclose(np.asarray(got), ref, atol=1e-6)
+    assert np.all(np.asarray(got)[2] == 0.0)  # the lone car hears nothing in any pool
+    if pool == "max":
+        assert (ref[1] < 0).any()
+    # the gradient reaches the senders' states and stays finite
+    grad = jax.grad(lambda x: commnet_message(x, jnp.asarray(alive), None, pool).sum())(jnp.asarray(h, jnp.float32))
+    assert np.isfinite(np.asarray(grad)).all() and np.abs(np.asarray(grad)[1]).sum() > 0
+
+
+@pytest.mark.parametrize("name,pool", [("commnet", "sum"), ("commnet", "max"), ("ic3net", "max")])
+def test_commnet_pool_model_matches_numpy(name, pool):
+    """The pool option through a whole model step (IC3Net with sampled gates)."""
+    from sarnet_jax.models import make
+
+    extra = {"gate": "learned", "gate_mode": "sample"} if name == "ic3net" else {}
+    model = make(name, encoder_units=6, lstm_units=7, pool=pool, **extra)
+    rng = np.random.default_rng(5)
+    params = jax.tree.map(
+        lambda x: jnp.asarray(np.asarray(x) + 0.3 * rng.normal(size=x.shape), jnp.float32),
+        model.init(jax.random.key(0), OBS, ACT, N),
+    )
+    p64 = jax.tree.map(lambda x: np.asarray(x, np.float64), params)
+    zero = model.initial_carry((), N)
+    h, c = (0.5 * rng.normal(size=zero.h.shape) for _ in range(2))
+    gate = np.array([1.0, 0.0, 1.0, 1.0]) if name == "ic3net" else np.ones(N)
+    carry = zero.replace(h=jnp.asarray(h, jnp.float32), c=jnp.asarray(c, jnp.float32))
+    if name == "ic3net":
+        carry = carry.replace(gate=jnp.asarray(gate, jnp.float32))
+    obs, alive = rng.normal(size=(N, OBS)), np.array([1, 1, 0, 1], bool)
+    ref = numpy_message_lstm_step(p64, "commnet", h, c, obs, alive, gate, rounds=1, pool=pool)
+    carry, out = model.apply(params, carry, jnp.asarray(obs, jnp.float32), alive, None, False)
+    np.testing.assert_allclose(carry.h, ref["h"], atol=1e-5, rtol=1e-5)
+    np.testing.assert_allclose(out.logits, ref["logits"], atol=1e-5, rtol=1e-5)
+    mean = numpy_message_lstm_step(p64, "commnet", h, c, obs, alive, gate, rounds=1)
+    assert not np.allclose(mean["h"], ref["h"], atol=1e-4)  # the pool is not a no-op
+
+
+def test_commnet_pool_rejects_unknown():
+    from sarnet_jax.models import make
+
+    with pytest.raises(ValueError, match="pool"):
+        make("commnet", pool="median")
 
 
 def test_ic3net_always_equals_commnet(harness):
