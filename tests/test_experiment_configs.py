@@ -18,12 +18,13 @@ EXPECTED_CELLS = {
     "attention": 1,
     "fast": 20,
     "ppo": 10,
-    "tj_fast": 68,
+    "tj_fast": 86,
 }
 # table2: 10 predator-prey cells, 15 junction cells and IC3Net's learned-gate row for each junction size;
 # tj_fast: four junctions × 5 models, each with its value-scaled row, IC3Net's learned-gate row and TarMAC's
 # value-scaled row with a head layer for each; on TJ10 / TJ20 each model's value-scaled row (TarMAC's with
-# the head layer) also at fewer environments per update, and that row again with the teacher
+# the head layer) also at fewer environments per update, and that row again with the teacher, the teacher
+# row at actor widths 64 (5 × 2) and CommNet's and IC3Net's teacher rows sum- and max-pooled (2 × 2 × 2)
 
 
 @pytest.mark.parametrize("table", configs.TABLES)
@@ -97,8 +98,20 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
         for m in configs.MODELS
     }
     teacher_rows = {f"{r}-teacher" for r in envs_rows}
+    w64_rows = {f"{r}-w64" for r in teacher_rows}
+    pool_rows = {
+        f"{r}-pool{pool}"
+        for r in teacher_rows
+        for pool in ("sum", "max")
+        if r.split("/")[1].startswith(("commnet", "ic3net"))
+    }
+    assert len(pool_rows) == 8
     assert sorted(cells) == sorted(
-        {f"{e}/{m}" for e in ("easy", "tj6", "tj10", "tj20") for m in rows} | envs_rows | teacher_rows
+        {f"{e}/{m}" for e in ("easy", "tj6", "tj10", "tj20") for m in rows}
+        | envs_rows
+        | teacher_rows
+        | w64_rows
+        | pool_rows
     )
     for j in ("tj6", "tj10", "tj20"):
         assert all(cells[f"{j}/{m}"].paper == table2[f"{j}/{m}"].paper for m in configs.MODELS)
@@ -199,6 +212,19 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
             )
             == p
         )
+    # the w64 and pool rows: the teacher row with the actor's widths, or CommNet's pooling, changed; nothing else
+    for name, kwargs in (
+        ("tj20/sarnet-scaled-envs100-teacher-w64", {"encoder_units": 64, "lstm_units": 64, "action_units": 64}),
+        ("tj10/tarmac-scaled-head128-envs200-teacher-w64", {"head_units": 128, "encoder_units": 64, "lstm_units": 64}),
+        ("tj10/commnet-scaled-envs200-teacher-poolsum", {"pool": "sum"}),
+        ("tj20/ic3net-scaled-envs100-teacher-poolmax", {"gate": "always", "pool": "max"}),
+    ):
+        row, teacher = cells[name], cells[name.rsplit("-", 1)[0]]
+        assert row.config.model.kwargs == kwargs and row.paper == teacher.paper
+        assert row.config.replace(model=teacher.config.model) == teacher.config
+        assert row.note.startswith(teacher.note) and row.note != teacher.note
+    with pytest.raises(ValueError, match="pool is for CommNet and IC3Net"):
+        configs.fast_tj_config("tj10", {}, "sarnet", budget=10**7, pool="sum")
     quick = configs.cells("tj_fast", quick=True, models=("commnet",))
     assert all(q.config.num_envs == 4 and q.config.update == "mc_control" for q in quick)
 
@@ -468,11 +494,17 @@ def test_cells_option_selects_a_whole_name_alone_and_substrings_broadly():
         "tj10/ic3net-scaled",
         "tj10/ic3net-scaled-envs200",
         "tj10/ic3net-scaled-envs200-teacher",
+        "tj10/ic3net-scaled-envs200-teacher-w64",
+        "tj10/ic3net-scaled-envs200-teacher-poolsum",
+        "tj10/ic3net-scaled-envs200-teacher-poolmax",
         "tj10/ic3net-learned-gate",
         "tj20/ic3net",
         "tj20/ic3net-scaled",
         "tj20/ic3net-scaled-envs100",
         "tj20/ic3net-scaled-envs100-teacher",
+        "tj20/ic3net-scaled-envs100-teacher-w64",
+        "tj20/ic3net-scaled-envs100-teacher-poolsum",
+        "tj20/ic3net-scaled-envs100-teacher-poolmax",
         "tj20/ic3net-learned-gate",
     ]
     assert names(["tj10/sarnet-scaled"]) == ["tj10/sarnet-scaled"]  # a whole name, not its envs row

@@ -292,7 +292,7 @@ def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[
     elif table == "tj_fast":  # the junction cells' paper numbers are Table 2's (none for easy)
         # a value-scaled row (with or without TarMAC's head layer) stands next to its model's;
         # so does a row at fewer environments per update, with or without the teacher
-        name = re.sub(r"-envs\d+(-teacher(-w64)?)?$", "", name)
+        name = re.sub(r"-envs\d+(-teacher(-w64|-pool\w+)?)?$", "", name)
         table, name = "table2", name.removesuffix(f"-head{TJ_HEAD_UNITS}").removesuffix("-scaled")
     return {label: PAPER_NUMBERS.get((table, name, label)) for label, _ in columns}
 
@@ -599,6 +599,19 @@ def cells(
                         paper_budget,
                         out[-1].note + "; the actor at widths 64 instead of the paper's 128 (fast_widths)",
                     )
+                    for pool in ("sum", "max") if m in ("commnet", "ic3net") else ():
+                        add(
+                            f"{cell}/{row}-teacher-pool{pool}",
+                            f"{label} {MODELS[m]} (MC control, value scale {TJ_VALUE_SCALE}, {envs_k} envs, "
+                            f"imitation of the yielding rule, {pool}-pooled messages)",
+                            "reinforce",
+                            scaled(num_envs=envs_k, teacher=True, pool=pool),
+                            TJ_EVAL,
+                            TJ_COLUMNS,
+                            paper_budget,
+                            out[-2].note + f"; the received hidden states {pool}-pooled instead of averaged "
+                            "(CommNetConfig.pool)",
+                        )
                 if m == "ic3net":
                     add(
                         f"{cell}/ic3net-learned-gate",
@@ -715,6 +728,7 @@ def fast_tj_config(
     num_envs: int | None = None,
     teacher: bool = False,
     fast_widths: bool = False,
+    pool: str = "mean",
 ) -> Config:
     """The fast traffic-junction preset: Monte-Carlo control with Q(λ) targets.
 
@@ -781,7 +795,11 @@ def fast_tj_config(
     actor at :data:`FAST_MODEL`'s widths (64) instead of the paper's 128. Without
     the teacher the narrower actor leaves always-GAS later
     (``experiments/results/tj_fast_w64/``); with it the imitation term, not the
-    escape, drives the first updates, and a TJ20 segment costs about half."""
+    escape, drives the first updates, and a TJ20 segment costs about half.
+
+    ``pool`` (CommNet and IC3Net; a labelled deviation unless ``"mean"``, the
+    ``*-teacher-pool*`` rows): how their messages pool the other cars' hidden
+    states (``CommNetConfig.pool``: ``"sum"`` or ``"max"`` instead of the mean)."""
     from sarnet_jax.algos.reinforce import sarnet_preset
     from sarnet_jax.algos.td3 import TeamModel
 
@@ -797,6 +815,10 @@ def fast_tj_config(
         spec = TeamModel(model, {**spec.kwargs, "head_units": head_units})
     if fast_widths:
         spec = TeamModel(model, {**spec.kwargs, **_fast_widths(model)})
+    if pool != "mean":
+        if model not in ("commnet", "ic3net"):
+            raise ValueError(f"fast_tj_config: pool is for CommNet and IC3Net, got pool={pool!r} for {model!r}")
+        spec = TeamModel(model, {**spec.kwargs, "pool": pool})
     if gate == "learned" and model != "ic3net":
         raise ValueError(f"fast_tj_config: only ic3net has a gate, got gate='learned' for {model!r}")
     if not (isinstance(value_scale, (int, float)) and value_scale > 0):
