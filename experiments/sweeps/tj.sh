@@ -64,6 +64,11 @@ for n in "${names[@]}"; do
     tj10_commnet_max) run tj10_commnet_max experiments/sweeps/tj/tj10_commnet_teacher.json \
                         --set 'model={"name": "commnet", "kwargs": {"pool": "max"}}' \
                         --grid imitation_brake_weight=16 --metric eval/success ;;
+    # TJ20 SARNet at the fast widths with the teacher (tj20_sarnet_w64_teacher.json: the
+    # tj_fast/tj20/sarnet-scaled-envs100-teacher-w64 preset at 8M steps), the rule's brakes weighted 4
+    # instead of 16: on TJ20 they are about 1.5 % of the labels (TJ10: 2.5-4 %); seed 0
+    tj20_sarnet_w64_brake4) run tj20_sarnet_w64_brake4 experiments/sweeps/tj/tj20_sarnet_w64_teacher.json \
+                              --grid imitation_brake_weight=4 --metric eval/success ;;
     *) echo "unknown sweep $n"; exit 2 ;;
   esac
 done
