@@ -799,7 +799,10 @@ def fast_tj_config(
 
     ``pool`` (CommNet and IC3Net; a labelled deviation unless ``"mean"``, the
     ``*-teacher-pool*`` rows): how their messages pool the other cars' hidden
-    states (``CommNetConfig.pool``: ``"sum"`` or ``"max"`` instead of the mean)."""
+    states (``CommNetConfig.pool``: ``"sum"`` or ``"max"`` instead of the mean).
+    On TJ10 CommNet at 8M steps neither fits the rule: 0.058 and 0.023
+    crash-free against the mean's 0.000, all three over-braking
+    (``experiments/results/sweeps/tj``, ``tj10_commnet_sum`` / ``_max``)."""
     from sarnet_jax.algos.reinforce import sarnet_preset
     from sarnet_jax.algos.td3 import TeamModel
 
