@@ -795,7 +795,10 @@ def fast_tj_config(
     actor at :data:`FAST_MODEL`'s widths (64) instead of the paper's 128. Without
     the teacher the narrower actor leaves always-GAS later
     (``experiments/results/tj_fast_w64/``); with it the imitation term, not the
-    escape, drives the first updates, and a TJ20 segment costs about half.
+    escape, drives the first updates, and a TJ20 segment costs about half. TJ10
+    SARNet at 12M steps, 3 seeds: 0.942 ± 0.018 crash-free against width 128's
+    0.946 ± 0.006, in about 29 min alone against 47; TJ20 at 8M: 0.526 ± 0.161
+    (``experiments/results/tj_fast``).
 
     ``pool`` (CommNet and IC3Net; a labelled deviation unless ``"mean"``, the
     ``*-teacher-pool*`` rows): how their messages pool the other cars' hidden
