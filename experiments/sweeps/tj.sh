@@ -69,6 +69,9 @@ for n in "${names[@]}"; do
     # instead of 16: on TJ20 they are about 1.5 % of the labels (TJ10: 2.5-4 %); seed 0
     tj20_sarnet_w64_brake4) run tj20_sarnet_w64_brake4 experiments/sweeps/tj/tj20_sarnet_w64_teacher.json \
                               --grid imitation_brake_weight=4 --metric eval/success ;;
+    # the same point on seeds 1 and 2 (seed 0 above): a 3-seed reading of weight 4 on TJ20
+    tj20_sarnet_w64_brake4_s12) run tj20_sarnet_w64_brake4_s12 experiments/sweeps/tj/tj20_sarnet_w64_teacher.json \
+                                  --grid imitation_brake_weight=4 --metric eval/success --seeds 1,2 ;;
     *) echo "unknown sweep $n"; exit 2 ;;
   esac
 done
