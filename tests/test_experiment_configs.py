@@ -223,6 +223,7 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
         assert row.config.model.kwargs == kwargs and row.paper == teacher.paper
         assert row.config.replace(model=teacher.config.model) == teacher.config
         assert row.note.startswith(teacher.note) and row.note != teacher.note
+        assert ("fast_widths" in row.note) == name.endswith("-w64")  # each note names its own change only
     with pytest.raises(ValueError, match="pool is for CommNet and IC3Net"):
         configs.fast_tj_config("tj10", {}, "sarnet", budget=10**7, pool="sum")
     quick = configs.cells("tj_fast", quick=True, models=("commnet",))

@@ -569,48 +569,48 @@ def cells(
                         + f"; {envs_k} envs per update (TJ6's {TJ_UPDATE_STEPS} env steps per update: "
                         f"{FAST_TJ['num_envs'] // envs_k}× the updates of {FAST_TJ['num_envs']} envs)",
                     )
-                    add(
-                        f"{cell}/{row}-teacher",
+                    # the teacher row, then the same at actor widths 64 and (CommNet, IC3Net) with pooled messages
+                    teacher_label = (
                         f"{label} {MODELS[m]} (MC control, value scale {TJ_VALUE_SCALE}"
                         + (f", a {head}-unit head layer" if head else "")
-                        + f", {envs_k} envs, imitation of the yielding rule)",
-                        "reinforce",
-                        scaled(head_units=head, num_envs=envs_k, teacher=True),
-                        TJ_EVAL,
-                        TJ_COLUMNS,
-                        paper_budget,
+                        + f", {envs_k} envs, imitation of the yielding rule"
+                    )
+                    teacher_note = (
                         (head_note if head else scaled_note).replace(
                             f"fast_tj_config: {FAST_TJ['num_envs']} envs", f"fast_tj_config: {envs_k} envs", 1
                         )
                         + f"; {envs_k} envs per update; a privileged teacher: a cross-entropy toward the "
                         f"centralised yielding rule's actions at the visited states, a constant weight "
                         f"{TJ_IMITATION_COEFF} (training only), the rule's brakes weighted "
-                        f"{TJ_IMITATION_BRAKE_WEIGHT}× inside it, and the route id as a one-hot",
+                        f"{TJ_IMITATION_BRAKE_WEIGHT}× inside it, and the route id as a one-hot"
                     )
-                    add(
-                        f"{cell}/{row}-teacher-w64",
-                        f"{label} {MODELS[m]} (MC control, value scale {TJ_VALUE_SCALE}"
-                        + (f", a {head}-unit head layer" if head else "")
-                        + f", {envs_k} envs, imitation of the yielding rule, actor widths 64)",
-                        "reinforce",
-                        scaled(head_units=head, num_envs=envs_k, teacher=True, fast_widths=True),
-                        TJ_EVAL,
-                        TJ_COLUMNS,
-                        paper_budget,
-                        out[-1].note + "; the actor at widths 64 instead of the paper's 128 (fast_widths)",
-                    )
-                    for pool in ("sum", "max") if m in ("commnet", "ic3net") else ():
+                    variants = [
+                        ("", "", {}, ""),
+                        (
+                            "-w64",
+                            ", actor widths 64",
+                            {"fast_widths": True},
+                            "; the actor at widths 64 instead of the paper's 128 (fast_widths)",
+                        ),
+                    ] + [
+                        (
+                            f"-pool{pool}",
+                            f", {pool}-pooled messages",
+                            {"pool": pool},
+                            f"; the received hidden states {pool}-pooled instead of averaged (CommNetConfig.pool)",
+                        )
+                        for pool in (("sum", "max") if m in ("commnet", "ic3net") else ())
+                    ]
+                    for suffix, label_extra, variant, note_extra in variants:
                         add(
-                            f"{cell}/{row}-teacher-pool{pool}",
-                            f"{label} {MODELS[m]} (MC control, value scale {TJ_VALUE_SCALE}, {envs_k} envs, "
-                            f"imitation of the yielding rule, {pool}-pooled messages)",
+                            f"{cell}/{row}-teacher{suffix}",
+                            teacher_label + label_extra + ")",
                             "reinforce",
-                            scaled(num_envs=envs_k, teacher=True, pool=pool),
+                            scaled(head_units=head, num_envs=envs_k, teacher=True, **variant),
                             TJ_EVAL,
                             TJ_COLUMNS,
                             paper_budget,
-                            out[-2].note + f"; the received hidden states {pool}-pooled instead of averaged "
-                            "(CommNetConfig.pool)",
+                            teacher_note + note_extra,
                         )
                 if m == "ic3net":
                     add(
