@@ -15,6 +15,13 @@ run() {  # name, base config, extra args...
   /usr/bin/time -f "$name wall %e s" python -m sarnet_jax sweep --algo reinforce --config "$base" --seeds 1 \
     --metric train/success --last 3 --out "$out/$name" "$@"
 }
+commnet_probe() {  # name, brake weight[, CommNet kwargs as JSON]: a 1-seed probe of the TJ10 CommNet teacher preset
+  local name=$1 weight=$2 kwargs=${3:-}
+  # (tj10_commnet_teacher.json: the tj_fast/tj10/commnet-scaled-envs200-teacher preset at 8M steps)
+  run "$name" experiments/sweeps/tj/tj10_commnet_teacher.json \
+    ${kwargs:+--set "model={\"name\": \"commnet\", \"kwargs\": $kwargs}"} \
+    --grid imitation_brake_weight="$weight" --metric eval/success
+}
 names=("$@"); [ ${#names[@]} -eq 0 ] && names=(entropy_const gamma easy01_anneal)
 for n in "${names[@]}"; do
   case $n in
@@ -43,27 +50,17 @@ for n in "${names[@]}"; do
     # CommNet does not fit the rule at the preset (linear head: imitation loss stalls at 0.22-0.26, and the
     # brake weight makes it over-brake): the preset (brakes weighted 16) with a 128-unit head layer,
     # TarMAC's TJ fix; seed 0, a 1-seed probe (add imitation_brake_weight values to the grid for more)
-    # (tj10_commnet_teacher.json: the tj_fast/tj10/commnet-scaled-envs200-teacher preset at 8M steps)
-    tj10_commnet_head128) run tj10_commnet_head128 experiments/sweeps/tj/tj10_commnet_teacher.json \
-                            --set 'model={"name": "commnet", "kwargs": {"head_units": 128}}' \
-                            --grid imitation_brake_weight=16 --metric eval/success ;;
+    tj10_commnet_head128) commnet_probe tj10_commnet_head128 16 '{"head_units": 128}' ;;
     # the same preset with a second communication pass per step (IC3Net's comm_passes): a follower can
     # then hear what the car ahead heard; seed 0
-    tj10_commnet_rounds2) run tj10_commnet_rounds2 experiments/sweeps/tj/tj10_commnet_teacher.json \
-                            --set 'model={"name": "commnet", "kwargs": {"rounds": 2}}' \
-                            --grid imitation_brake_weight=16 --metric eval/success ;;
+    tj10_commnet_rounds2) commnet_probe tj10_commnet_rounds2 16 '{"rounds": 2}' ;;
     # the same preset with the rule's brakes weighted 4 instead of 16 (CommNet over-brakes at 16); seed 0
-    tj10_commnet_brake4) run tj10_commnet_brake4 experiments/sweeps/tj/tj10_commnet_teacher.json \
-                           --grid imitation_brake_weight=4 --metric eval/success ;;
+    tj10_commnet_brake4) commnet_probe tj10_commnet_brake4 4 ;;
     # the same preset (brakes weighted 16) with the received hidden states summed, or max-pooled, instead
     # of averaged (CommNetConfig.pool, a deviation): a feature of one car is not diluted by the number
     # of others; seed 0
-    tj10_commnet_sum) run tj10_commnet_sum experiments/sweeps/tj/tj10_commnet_teacher.json \
-                        --set 'model={"name": "commnet", "kwargs": {"pool": "sum"}}' \
-                        --grid imitation_brake_weight=16 --metric eval/success ;;
-    tj10_commnet_max) run tj10_commnet_max experiments/sweeps/tj/tj10_commnet_teacher.json \
-                        --set 'model={"name": "commnet", "kwargs": {"pool": "max"}}' \
-                        --grid imitation_brake_weight=16 --metric eval/success ;;
+    tj10_commnet_sum) commnet_probe tj10_commnet_sum 16 '{"pool": "sum"}' ;;
+    tj10_commnet_max) commnet_probe tj10_commnet_max 16 '{"pool": "max"}' ;;
     # TJ20 SARNet at the fast widths with the teacher (tj20_sarnet_w64_teacher.json: the
     # tj_fast/tj20/sarnet-scaled-envs100-teacher-w64 preset at 8M steps), the rule's brakes weighted 4
     # instead of 16: on TJ20 they are about 1.5 % of the labels (TJ10: 2.5-4 %); seed 0
