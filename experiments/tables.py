@@ -19,6 +19,7 @@ cell's run directory, evaluates every seed with the paper's protocol
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import json
 import shutil
@@ -62,7 +63,51 @@ def parser(table: str) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="output directory")
     p.add_argument("--truncated", action="store_true", help="also report the publication-time int()-truncated sums")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument(
+        "--extend",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="train each cell on from its shorter finished run in the results directory DIR (its checkpoints "
+        "and segment size kept: the result is that run trained to --budget); a cell DIR lacks trains from scratch",
+    )
     return p
+
+
+def extended_cell(cell: configs.Cell, source: Path, out: Path) -> configs.Cell:
+    """``cell`` trained on from the run of it in the results directory
+    ``source`` (``source/runs/<cell>``, checkpoints included): the stored
+    config with the cell's length, so :func:`sarnet_jax.runs.train` extends
+    that run exactly. The stored run keeps its segment size (where the cell's
+    budget would pick another one), and must otherwise be the cell's config.
+    Its run directory is copied to ``out/runs/<cell>``, unless ``out`` holds
+    that run already (a resumed extension). A cell without a run in
+    ``source`` comes back as it is."""
+    slug = _slug(cell.name)
+    src, dst = source / "runs" / slug, out / "runs" / slug
+    if not (src / "config.json").exists():
+        return cell
+    spec = runs.algo(cell.algo)
+    if spec.length_field is None:
+        raise SystemExit(f"--extend: {cell.algo} has no length field to extend")
+    stored = rundir.read_config(src / "config.json", spec.config_cls)
+    try:
+        config = stored.replace(**{spec.length_field: getattr(cell.config, spec.length_field)})
+    except ValueError as err:  # ConfigError: e.g. the stored segment size does not divide the new length
+        raise SystemExit(f"--extend: {src} cannot be trained to {cell.name}'s budget: {err}") from err
+    if configs.env_steps_of(config) != configs.env_steps_of(cell.config):
+        raise SystemExit(
+            f"--extend: at {src}'s {spec.segment_field}={getattr(stored, spec.segment_field)}, "
+            f"{cell.name} would train {configs.env_steps_of(config)} env steps, not {configs.env_steps_of(cell.config)}"
+        )
+    other = [f for f in runs.differing_fields(config, cell.config) if f != spec.segment_field]
+    if other:
+        raise SystemExit(f"--extend: {src} is not a run of {cell.name}: fields {', '.join(other)} differ")
+    if not (dst / "config.json").exists():
+        if not rundir.checkpoint_steps(src):
+            raise SystemExit(f"--extend: {src} holds no checkpoint to train on from")
+        shutil.copytree(src, dst)
+    return dataclasses.replace(cell, config=config)
 
 
 def select_cells(table_cells: Sequence[configs.Cell], wanted: Sequence[str]) -> list[configs.Cell]:
@@ -94,6 +139,10 @@ def run_table(table: str, argv: Sequence[str] | None = None) -> dict[str, Any]:
             raise SystemExit(f"--cells {args.cells!r} matches no cell of {table}")
     out = args.out or (Path("runs") / "quick" / table if args.quick else RESULTS / table)
     out.mkdir(parents=True, exist_ok=True)
+    if args.extend is not None:
+        if args.extend.resolve() == out.resolve():
+            raise SystemExit("--extend: DIR must not be the output directory (the shorter run is kept as it is)")
+        table_cells = [extended_cell(c, args.extend, out) for c in table_cells]
     results: dict[str, Any] = {
         "table": table,
         "command": rundir.command_line(f"python -m experiments.{table}", argv),
@@ -122,6 +171,9 @@ def run_cell(
     slug = _slug(cell.name)
     seeds = tuple(range(num_seeds))
     print(f"[{cell.table}] {cell.name}: {num_seeds} seed(s), {cell.budget} env steps each")
+    meta_path = out / "runs" / slug / "run.json"
+    # a resumed or extended run: its earlier calls' training time counts too
+    prior = rundir.read_run_json(meta_path) if meta_path.exists() else {}
     t0 = time.time()
     outcome = runs.train(
         cell.config,
@@ -130,7 +182,8 @@ def run_cell(
         progress=progress,
         checkpoint_every=max(1, cell.config.num_segments // 4),
     )
-    train_wall = time.time() - t0
+    train_wall = prior.get("wall_time_s", 0.0) + time.time() - t0
+    length_changes = rundir.read_run_json(meta_path).get("length_changes", [])
     a = runs.algo(cell.algo)
     params = a.actor_params(cell.config, outcome.runner_state)
     protocol = cell.eval.replace(truncate=truncated) if truncated else cell.eval
@@ -152,6 +205,7 @@ def run_cell(
         "columns": [list(c) for c in cell.columns],
         "paper": dict(cell.paper),
         "note": cell.note,
+        **({"length_changes": length_changes} if length_changes else {}),
         "per_seed": per_seed,
         "aggregate": aggregate_metrics(per_seed),
     }

@@ -185,6 +185,15 @@ def train(
     to reach, counting resumed ones. ``on_segment(done, metrics, runner_state)``
     is the host loop's hook (e.g. TD3's periodic evaluation).
 
+    A ``config`` that differs from the stored one in the algorithm's
+    :attr:`~AlgoSpec.length_field` only (``num_epochs``, ``total_env_steps``)
+    changes the run's length: a finished 8M-step run given the 12M-step config
+    trains on from its last checkpoint to 12M steps, exactly as the 12M-step
+    run would have (no schedule reads the length). ``config.json`` then holds
+    the new config and ``run.json``'s ``length_changes`` records each change
+    (field, old and new value, the segment it took effect at); a length below
+    the checkpoints already held is a :class:`ConfigError`.
+
     Everything is checked before anything is written or compiled: the seeds
     (ints in ``[0, 2**31)``), ``num_segments`` / ``checkpoint_every`` (>= 1),
     a ``run_dir`` that cannot be a directory (:class:`RunDirError`), a damaged
@@ -200,12 +209,17 @@ def train(
     checkpoint_every = check_int(checkpoint_every, "checkpoint_every", owner="train")
     out = check_run_dir_usable(run_dir)
     meta_path, config_path = out / "run.json", out / "config.json"
+    length_change = None
     if config_path.exists():
         stored = read_config(config_path, type(config))
         if stored != config:
-            raise ConfigError(
-                f"train: {config_path} holds a different config; resume with that config or use a new run directory"
-            )
+            length_change = _length_change(a, stored, config)
+            if length_change is None:
+                fields = ", ".join(differing_fields(stored, config))
+                raise ConfigError(
+                    f"train: {config_path} holds a different config (fields {fields}); "
+                    "resume with that config or use a new run directory"
+                )
     meta = read_run_json(meta_path) if meta_path.exists() else {}
     if meta.get("seeds", list(seeds)) != list(seeds):
         raise ConfigError(f"train: {meta_path} was trained with seeds {meta['seeds']}, not {list(seeds)}")
@@ -215,6 +229,21 @@ def train(
             f"train: num_segments={num_segments} is below the {done[-1]} segments {out} already holds "
             f"(checkpoint {done[-1]}); ask for at least {done[-1]} or use a new run directory"
         )
+    if num_segments is None and length_change is not None and done and config.num_segments < done[-1]:
+        field, old, new = length_change
+        raise ConfigError(
+            f"train: {field}={new} makes {config.num_segments} segments, below the {done[-1]} segments {out} "
+            f"already holds at {field}={old}; ask for at least {done[-1]} segments or use a new run directory"
+        )
+    if length_change is not None:
+        # the run goes on (or stops earlier) under the new length: every other
+        # field is the stored one, and no schedule reads the length, so the
+        # segments after the checkpoint are those the longer run would train
+        field, old, new = length_change
+        config_path.write_text(config.to_json())
+        extensions = list(meta.get("length_changes", []))
+        extensions.append({"field": field, "from": old, "to": new, "at_segment": done[-1] if done else 0})
+        meta["length_changes"] = extensions
     out = prepare_run_dir(out, config)
     meta.update(
         {
@@ -263,6 +292,21 @@ def train(
     )
     write_json(meta_path, meta)
     return TrainOutcome(out, config, seeds, result, wall)
+
+
+def differing_fields(a: Any, b: Any) -> list[str]:
+    """The names of the top-level fields where configs ``a`` and ``b`` differ."""
+    return [f.name for f in dataclasses.fields(a) if getattr(a, f.name) != getattr(b, f.name)]
+
+
+def _length_change(spec: AlgoSpec, stored: Any, config: Any) -> tuple[str, Any, Any] | None:
+    """``(field, stored value, new value)`` when ``config`` differs from
+    ``stored`` in the algorithm's :attr:`~AlgoSpec.length_field` only, else
+    ``None``."""
+    field = spec.length_field
+    if field is None or differing_fields(stored, config) != [field]:
+        return None
+    return field, getattr(stored, field), getattr(config, field)
 
 
 def run(
@@ -413,6 +457,7 @@ __all__ = [
     "algo",
     "algo_of",
     "compiled",
+    "differing_fields",
     "load",
     "seed_keys",
     "train",

@@ -37,7 +37,16 @@ class AlgoSpec:
     - ``eval_config(config) -> EvalConfig``: the paper's protocol for its environment;
     - ``postfix_keys(config)``: metrics shown on the progress bar;
     - ``curve_keys(config)``: metrics plotted as learning curves;
-    - ``finite_keys``: metric prefixes the NaN guard checks.
+    - ``finite_keys``: metric prefixes the NaN guard checks;
+    - ``length_field``: the config field that sets how long a run trains
+      (``num_segments`` derives from it and nothing else does: no schedule
+      reads it), so a run directory may be resumed with a config that differs
+      in this field only, which extends (or, above its checkpoints, shortens)
+      the run exactly (:func:`sarnet_jax.runs.train`);
+    - ``segment_field``: the config field that sets how much one
+      ``train_segment`` trains (the logging and checkpoint cadence; it also
+      sets where the per-segment evaluation draws its key, so runs at two
+      cadences are different samples, not the same run).
     """
 
     name: str
@@ -51,6 +60,8 @@ class AlgoSpec:
     postfix_keys: Callable[[Any], tuple[str, ...]]
     curve_keys: Callable[[Any], tuple[str, ...]]
     finite_keys: tuple[str, ...] = ("loss/",)
+    length_field: str | None = None
+    segment_field: str | None = None
 
 
 def names() -> tuple[str, ...]:

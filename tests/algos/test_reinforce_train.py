@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sarnet_jax import runs
+from sarnet_jax import rundir, runs
 from sarnet_jax.algos.reinforce import make_trainer, sarnet_preset
 from sarnet_jax.algos.reinforce.rollout import act_policy, rollout_episodes
 from sarnet_jax.algos.reinforce.state import curriculum_params
@@ -101,8 +101,33 @@ def test_resume_reproduces_the_uninterrupted_run(full_run, tmp_path):
         assert a == b  # bitwise identical metrics
     for a, b in zip(jax.tree.leaves(full.runner_state.train.params), jax.tree.leaves(rest.runner_state.train.params)):
         np.testing.assert_array_equal(a, b)
-    with pytest.raises(ConfigError, match="holds a different config"):
+    with pytest.raises(ConfigError, match=r"holds a different config \(fields learning_rate\)"):
         run(LEARN.replace(learning_rate=1e-2), tmp_path, progress=False)
+
+
+def test_a_longer_config_extends_the_finished_run_exactly(full_run, tmp_path):
+    """A finished 2-epoch run given the 4-epoch config trains epochs 3-4 from
+    its checkpoint, bit for bit the segments the uninterrupted run trained (no
+    schedule reads ``num_epochs``), and records the change; a length below the
+    checkpoints, or a change of any other field with it, is refused."""
+    _, full = full_run
+    short, long = LEARN.replace(num_epochs=2), LEARN.replace(num_epochs=4)
+    assert run(short, tmp_path, seed=3, progress=False).segments_done == 2
+    rest = run(long, tmp_path, seed=3, progress=False)
+    assert [r["segment"] for r in rest.history] == [3, 4]
+    for a, b in zip(full.history[2:], rest.history):
+        assert a == b
+    for a, b in zip(jax.tree.leaves(full.runner_state.train.params), jax.tree.leaves(rest.runner_state.train.params)):
+        np.testing.assert_array_equal(a, b)
+    assert rundir.read_config(tmp_path / "config.json", type(long)) == long
+    meta = rundir.read_run_json(tmp_path / "run.json")
+    assert meta["length_changes"] == [{"field": "num_epochs", "from": 2, "to": 4, "at_segment": 2}]
+    assert meta["segments_done"] == 4 and meta["wall_time_s"] > 0
+    with pytest.raises(ConfigError, match=r"num_epochs=2 makes 2 segments, below the 4 segments"):
+        run(short, tmp_path, seed=3, progress=False)
+    with pytest.raises(ConfigError, match=r"fields num_epochs, learning_rate"):
+        run(LEARN.replace(num_epochs=6, learning_rate=1e-2), tmp_path, seed=3, progress=False)
+    assert rundir.read_config(tmp_path / "config.json", type(long)) == long  # a refused call writes nothing
 
 
 @pytest.mark.slow

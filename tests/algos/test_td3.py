@@ -330,3 +330,10 @@ def test_run_entry_writes_logs_checkpoints_and_resumes(tmp_path):
     assert again.history == [] and again.segments_done == cfg.num_segments
     with pytest.raises(ConfigError, match="different config"):
         td3_run(cfg.replace(gamma=0.9), tmp_path, progress=False)
+    # a longer total_env_steps goes on from the last checkpoint (no second warm-up)
+    longer = cfg.replace(total_env_steps=cfg.total_env_steps + 2 * cfg.segment_chunks * cfg.steps_per_round)
+    assert longer.num_segments == cfg.num_segments + 2
+    more = td3_run(longer, tmp_path, progress=False)
+    assert [r["segment"] for r in more.history] == [cfg.num_segments + 1, cfg.num_segments + 2]
+    assert more.history[0]["env_steps"] == first.history[-1]["env_steps"] + cfg.segment_chunks * cfg.steps_per_round
+    assert load_config(tmp_path) == longer

@@ -45,6 +45,8 @@ SPEC = AlgoSpec(
     eval_config=lambda config: TJ_EVAL if _on_junction(config) else EvalConfig(),
     postfix_keys=_keys,
     curve_keys=_curve_keys,
+    segment_field="epochs_per_segment",
+    length_field="num_epochs",
 )
 
 __all__ = ["SPEC"]

@@ -27,6 +27,8 @@ SPEC = AlgoSpec(
     postfix_keys=lambda config: (*_returns(config)[:1], "loss/actor"),
     curve_keys=lambda config: (*_returns(config), "loss/critic", "loss/actor"),
     finite_keys=("loss/", "q/"),
+    segment_field="segment_chunks",
+    length_field="total_env_steps",
 )
 
 __all__ = ["SPEC"]
