@@ -158,3 +158,43 @@ def test_recorded_command_lines_quote_each_argument_so_they_rerun_as_they_ran():
         "python -m experiments.fast --cells cn6/sarnet"
     )
     assert rundir.command_line("python -m x", []) == "python -m x"
+
+
+def test_tables_extend_trains_a_cell_on_from_its_shorter_run(tmp_path):
+    """``--extend``: a cell trained on from the same cell's shorter finished run
+    takes that run's config at the cell's length, copies its run directory
+    (checkpoints included), trains only the new segments and reports the
+    whole run's training time and its length change; a run of another config,
+    or one whose segment size cannot reach the budget, is refused."""
+    import dataclasses
+
+    from experiments import configs, tables
+
+    short = next(c for c in configs.cells("tj_fast", quick=True, models=("commnet",)) if c.name == "easy/commnet")
+    src, out = tmp_path / "short", tmp_path / "long"
+    first = tables.run_cell(short, 1, src, progress=False)
+    assert first["config"]["num_epochs"] == 2 and "length_changes" not in first
+    config = short.config.replace(num_epochs=4, epochs_per_segment=2)  # what a longer budget picks
+    long = dataclasses.replace(short, config=config, budget=2 * short.budget)
+    ext = tables.extended_cell(long, src, out)
+    assert ext.config == short.config.replace(num_epochs=4)  # the stored segment size kept
+    assert (out / "runs" / "easy_commnet" / "checkpoints").is_dir()
+    res = tables.run_cell(ext, 1, out, progress=False)
+    assert res["length_changes"] == [{"field": "num_epochs", "from": 2, "to": 4, "at_segment": 2}]
+    assert res["env_steps_per_seed"] == [2 * first["env_steps_per_seed"][0]]
+    assert res["train_wall_time_s"] > first["train_wall_time_s"]
+    rows = (out / "runs" / "easy_commnet" / "metrics.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["1", "2", "3", "4"]
+    assert tables.extended_cell(long, tmp_path / "nothing", out) is long  # no shorter run: trains from scratch
+    with pytest.raises(SystemExit, match="fields learning_rate differ"):
+        tables.extended_cell(dataclasses.replace(long, config=config.replace(learning_rate=0.5)), src, tmp_path / "x")
+    coarse = tmp_path / "coarse" / "runs" / "easy_commnet"  # a stored run at 2 epochs per segment
+    coarse.mkdir(parents=True)
+    (coarse / "config.json").write_text(short.config.replace(epochs_per_segment=2).to_json())
+    odd = dataclasses.replace(long, config=config.replace(num_epochs=3, epochs_per_segment=3))
+    with pytest.raises(SystemExit, match="epochs_per_segment=2 must divide"):
+        tables.extended_cell(odd, tmp_path / "coarse", tmp_path / "y")
+    with pytest.raises(SystemExit, match="holds no checkpoint"):
+        tables.extended_cell(
+            dataclasses.replace(long, config=config.replace(epochs_per_segment=2)), tmp_path / "coarse", tmp_path / "z"
+        )
