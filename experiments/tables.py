@@ -314,6 +314,13 @@ def markdown(results: dict[str, Any], table_cells: Sequence[configs.Cell]) -> st
     ]
     notes = sorted({c.note for c in table_cells if c.note and c.name in results["cells"]})
     lines += [f"- {n}." for n in notes]
+    for name, res in results["cells"].items():
+        for change in res.get("length_changes", []):
+            lines.append(
+                f"- `{name}` was trained on from a shorter run: {change['field']} {change['from']} → "
+                f"{change['to']} at segment {change['at_segment']} (`--extend`; the run the longer budget "
+                "trains, at the shorter run's segment size, bit for bit)."
+            )
     walls = [r["train_wall_time_s"] for r in results["cells"].values()]
     if walls:
         lines.append(f"- Training wall time: {sum(walls) / 60:.1f} min over {len(walls)} cells.")

@@ -183,6 +183,9 @@ def test_tables_extend_trains_a_cell_on_from_its_shorter_run(tmp_path):
     assert res["length_changes"] == [{"field": "num_epochs", "from": 2, "to": 4, "at_segment": 2}]
     assert res["env_steps_per_seed"] == [2 * first["env_steps_per_seed"][0]]
     assert res["train_wall_time_s"] > first["train_wall_time_s"]
+    meta = {"table": "tj_fast", "command": "x", "git_commit": "c", "date": "d", "seeds": [0]}
+    text = tables.markdown({**meta, "cells": {"easy/commnet": res}}, [ext])
+    assert "`easy/commnet` was trained on from a shorter run: num_epochs 2 → 4 at segment 2" in text
     rows = (out / "runs" / "easy_commnet" / "metrics.csv").read_text().splitlines()
     assert [r.split(",")[0] for r in rows[1:]] == ["1", "2", "3", "4"]
     assert tables.extended_cell(long, tmp_path / "nothing", out) is long  # no shorter run: trains from scratch
