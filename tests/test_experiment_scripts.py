@@ -5,7 +5,9 @@ protocol, writes the table outputs, then records and plots the attention."""
 from __future__ import annotations
 
 import json
+import shutil
 
+import jax
 import pytest
 from PIL import Image
 
@@ -160,7 +162,18 @@ def test_recorded_command_lines_quote_each_argument_so_they_rerun_as_they_ran():
     assert rundir.command_line("python -m x", []) == "python -m x"
 
 
-def test_tables_extend_trains_a_cell_on_from_its_shorter_run(tmp_path):
+@pytest.fixture(scope="module")
+def quick_junction_run(tmp_path_factory):
+    """A finished quick ``easy/commnet`` cell (1 seed, 2 epochs) in a results
+    directory: ``(cell, results dir, run_cell's result)``."""
+    from experiments import configs, tables
+
+    cell = next(c for c in configs.cells("tj_fast", quick=True, models=("commnet",)) if c.name == "easy/commnet")
+    src = tmp_path_factory.mktemp("short")
+    return cell, src, tables.run_cell(cell, 1, src, progress=False)
+
+
+def test_tables_extend_trains_a_cell_on_from_its_shorter_run(quick_junction_run, tmp_path):
     """``--extend``: a cell trained on from the same cell's shorter finished run
     takes that run's config at the cell's length, copies its run directory
     (checkpoints included), trains only the new segments and reports the
@@ -168,11 +181,10 @@ def test_tables_extend_trains_a_cell_on_from_its_shorter_run(tmp_path):
     or one whose segment size cannot reach the budget, is refused."""
     import dataclasses
 
-    from experiments import configs, tables
+    from experiments import tables
 
-    short = next(c for c in configs.cells("tj_fast", quick=True, models=("commnet",)) if c.name == "easy/commnet")
-    src, out = tmp_path / "short", tmp_path / "long"
-    first = tables.run_cell(short, 1, src, progress=False)
+    short, src, first = quick_junction_run
+    out = tmp_path / "long"
     assert first["config"]["num_epochs"] == 2 and "length_changes" not in first
     config = short.config.replace(num_epochs=4, epochs_per_segment=2)  # what a longer budget picks
     long = dataclasses.replace(short, config=config, budget=2 * short.budget)
@@ -201,3 +213,32 @@ def test_tables_extend_trains_a_cell_on_from_its_shorter_run(tmp_path):
         tables.extended_cell(
             dataclasses.replace(long, config=config.replace(epochs_per_segment=2)), tmp_path / "coarse", tmp_path / "z"
         )
+
+
+def test_tj_paper_rate_reproduces_the_table_then_evaluates_at_the_max_rate(quick_junction_run, tmp_path):
+    """The re-evaluation at the curriculum's final stage is the table's own
+    figure, seed for seed; the second evaluation runs at ``add_rate_max``."""
+    from experiments import tj_paper_rate
+
+    cell, src, first = quick_junction_run
+    results = tmp_path / "table"  # a results directory: the run and results.json naming its protocol
+    shutil.copytree(src / "runs", results / "runs")
+    (results / "results.json").write_text(json.dumps({"cells": {"easy/commnet": first}}))
+    res = tj_paper_rate.main([str(results), "--out", str(tmp_path / "out")])
+    (run,) = res["runs"].values()
+    assert run["at_final"]["per_seed"] == first["per_seed"]
+    assert run["max_rate"] == pytest.approx(cell.config.env_kwargs["add_rate_max"])
+    assert run["final_rate"] < run["max_rate"]  # the quick curriculum never reaches its max
+    assert set(run["at_max"]["per_seed"]) == set(first["per_seed"])
+    assert run["eval"] == cell.eval.to_dict()
+    # always-GAS: crash-free without cars, crashing on a busy junction
+    import envs
+
+    env, params = envs.make("traffic_junction", difficulty="easy", num_cars=5)
+    key = jax.random.key(0)
+    assert tj_paper_rate.always_gas(env, tj_paper_rate.at_rate(params, 0.0), key, 64) == 1.0
+    assert tj_paper_rate.always_gas(env, tj_paper_rate.at_rate(params, 0.5), key, 64) < 0.5
+    text = (tmp_path / "out" / "README.md").read_text()
+    assert "python -m experiments.tj_paper_rate" in text and "`table/easy_commnet`" in text
+    with pytest.raises(SystemExit, match="no run with a checkpoint"):
+        tj_paper_rate.main([str(results), "--cells", "nothing", "--out", str(tmp_path / "x")])

@@ -642,7 +642,8 @@ def cells(
 EASY_JUNCTION = {"difficulty": "easy", "num_cars": 5, "dim": 6, "max_steps": 20}
 #: IC3Net's add-rate curricula per difficulty: easy 0.1 → 0.3 (its README), medium 0.05 → 0.2 and
 #: hard 0.02 → 0.05 (the README's medium line read as the typo it is: ``traffic_junction.md`` §1.10);
-#: the original's floor to 0.01 ends them at 0.29 / 0.19 / 0.05
+#: the original's floor to 0.01 ends them at 0.29 / 0.20 / 0.04 in the fast preset's curricula (the
+#: accumulated rate falls just short of 0.3 and 0.05; IC3Net's 1000 increments end hard at 0.05)
 TJ_ADD_RATES = {"easy": (0.1, 0.3), "medium": (0.05, 0.2), "hard": (0.02, 0.05)}
 #: when the fast junction preset's add-rate curriculum ramps, in environment steps, so that every
 #: junction gets the same training before and during it: 0.8M → 8M steps, epochs 10 → 100 on the easy
@@ -756,8 +757,10 @@ def fast_tj_config(
       (:data:`FAST_TJ_CURRICULUM_STEPS`: epochs 10 → 100 on TJ6, 5 → 50 on
       TJ10, 2 → 25 on TJ20), where the paper's junctions run at their fixed
       rate from the start; the protocol evaluates at the curriculum's final
-      rate (0.29 / 0.19 / 0.05, the original's floor to 0.01; the paper's
-      fixed rates are 0.3 / 0.2 / 0.05).
+      rate (0.29 / 0.20 / 0.04, the original's floor to 0.01 of a rate
+      accumulated over the curriculum's epochs; the paper's fixed rates are 0.3 / 0.2 /
+      0.05, at which ``experiments.tj_paper_rate`` re-evaluates a trained
+      cell).
 
     ``budget``: environment steps (whole epochs of 10 updates × 400
     environments × the episode length). ``gate`` (IC3Net only): ``"always"``
