@@ -92,17 +92,16 @@ def extended_cell(cell: configs.Cell, source: Path, out: Path) -> configs.Cell:
         raise SystemExit(f"--extend: {cell.algo} has no length field to extend")
     stored = rundir.read_config(src / "config.json", spec.config_cls)
     try:
-        config = stored.replace(**{spec.length_field: getattr(cell.config, spec.length_field)})
-    except ValueError as err:  # ConfigError: e.g. the stored segment size does not divide the new length
+        config = runs.continued_config(stored, cell.config)
+    except ValueError as err:  # ConfigError: the stored segment size cannot reach the cell's length
         raise SystemExit(f"--extend: {src} cannot be trained to {cell.name}'s budget: {err}") from err
-    if configs.env_steps_of(config) != configs.env_steps_of(cell.config):
-        raise SystemExit(
-            f"--extend: at {src}'s {spec.segment_field}={getattr(stored, spec.segment_field)}, "
-            f"{cell.name} would train {configs.env_steps_of(config)} env steps, not {configs.env_steps_of(cell.config)}"
-        )
-    other = [f for f in runs.differing_fields(config, cell.config) if f != spec.segment_field]
-    if other:
-        raise SystemExit(f"--extend: {src} is not a run of {cell.name}: fields {', '.join(other)} differ")
+    if config is None:
+        other = [
+            f for f in runs.differing_fields(stored, cell.config) if f not in (spec.length_field, spec.segment_field)
+        ]
+        if other:
+            raise SystemExit(f"--extend: {src} is not a run of {cell.name}: fields {', '.join(other)} differ")
+        config = stored  # the same length (at most the segment size differs): an ordinary resume
     if not (dst / "config.json").exists():
         if not rundir.checkpoint_steps(src):
             raise SystemExit(f"--extend: {src} holds no checkpoint to train on from")

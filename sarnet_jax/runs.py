@@ -309,6 +309,33 @@ def _length_change(spec: AlgoSpec, stored: Any, config: Any) -> tuple[str, Any, 
     return field, getattr(stored, field), getattr(config, field)
 
 
+def continued_config(stored: Config, config: Config) -> Config | None:
+    """The config that trains the run stored with ``stored`` on to
+    ``config``'s length: ``stored`` with ``config``'s
+    :attr:`~AlgoSpec.length_field`, keeping the stored
+    :attr:`~AlgoSpec.segment_field` (a longer budget may pick a coarser
+    segment; the run's checkpoints count the stored one). ``None`` when the
+    two differ in any other field (they are not the same run) or not at all;
+    a :class:`ConfigError` when the stored segment size cannot reach
+    ``config``'s length (the message names both)."""
+    spec = algo_of(config)
+    diff = set(differing_fields(stored, config))
+    if spec.length_field is None or spec.length_field not in diff:
+        return None
+    if not diff <= {spec.length_field, spec.segment_field}:
+        return None
+    length, segment = spec.length_field, spec.segment_field
+    candidate = stored.replace(**{length: getattr(config, length)})  # ConfigError if the segment does not divide it
+    units = lambda c: c.num_segments * (getattr(c, segment) if segment else 1)
+    if units(candidate) != units(config):
+        new_segment = getattr(config, segment)
+        raise ConfigError(
+            f"at the stored {segment}={getattr(stored, segment)}, {length}={getattr(config, length)} trains "
+            f"{units(candidate)} {segment} units, not the {units(config)} it trains at {segment}={new_segment}"
+        )
+    return candidate
+
+
 def run(
     config: Config,
     run_dir: str | os.PathLike,
@@ -457,6 +484,7 @@ __all__ = [
     "algo",
     "algo_of",
     "compiled",
+    "continued_config",
     "differing_fields",
     "load",
     "seed_keys",

@@ -78,6 +78,26 @@ def test_train_again_resumes_instead_of_retraining(tj_run, capsys):
     assert (tj_run / "metrics.csv").read_text() == before
 
 
+def test_train_with_a_longer_length_trains_the_run_on(tj_run, tmp_path, capsys):
+    """The same command with more epochs (and the coarser segment a longer
+    budget might pick) trains 2 more segments at the run's own segment size."""
+    import shutil
+
+    run_dir = tmp_path / "tj"
+    shutil.copytree(tj_run, run_dir)
+    args = _tj_train_args(run_dir) + ["--no-eval", "--no-render", "--set", "epochs_per_segment=2"]
+    args[args.index("num_epochs=2")] = "num_epochs=4"
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "extending" in out and "num_epochs 2 -> 4 (epochs_per_segment=1)" in out and "trained 4 segments" in out
+    meta = json.loads((run_dir / "run.json").read_text())
+    assert meta["length_changes"] == [{"field": "num_epochs", "from": 2, "to": 4, "at_segment": 2}]
+    assert [r["segment"] for r in rundir.read_metrics(run_dir)] == [1, 2, 3, 4]
+    args[args.index("num_epochs=4")] = "num_epochs=5"  # 5 epochs at the run's 1 per segment: fine; at 2: refused
+    args[args.index("epochs_per_segment=2")] = "epochs_per_segment=5"
+    assert main(args) == 0 and "trained 5 segments" in capsys.readouterr().out
+
+
 def test_eval_and_render_commands(tj_run, tmp_path, capsys):
     assert main(["eval", str(tj_run), "--envs", "2", "--rounds", "1", "--greedy"]) == 0
     out = capsys.readouterr().out

@@ -135,6 +135,20 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"--segments {args.segments} is below the {done[-1]} segments {run_dir} already holds; "
             f"pass --segments {done[-1]} or more, or another --run-dir"
         )
+    if (run_dir / "config.json").exists():
+        # a longer budget for a finished run trains it on (at its own segment size)
+        stored = rundir.read_config(run_dir / "config.json", type(config))
+        try:
+            longer = runs.continued_config(stored, config)
+        except ValueError as err:
+            raise UsageError(f"{run_dir} cannot be trained on to this length: {err}") from err
+        if longer is not None:
+            spec = runs.algo_of(config)
+            print(
+                f"extending {run_dir}: {spec.length_field} {getattr(stored, spec.length_field)} -> "
+                f"{getattr(longer, spec.length_field)} ({spec.segment_field}={getattr(longer, spec.segment_field)})"
+            )
+            config = longer
     print(f"training {name} ({runs.algo_of(config).name}) in {run_dir}, seeds {list(seeds)}")
     outcome = runs.train(
         config,
