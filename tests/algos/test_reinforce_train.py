@@ -130,6 +130,23 @@ def test_a_longer_config_extends_the_finished_run_exactly(full_run, tmp_path):
     assert rundir.read_config(tmp_path / "config.json", type(long)) == long  # a refused call writes nothing
 
 
+def test_the_segment_program_does_not_read_the_run_length():
+    """The extension above is exact only while nothing but ``num_segments``
+    reads ``num_epochs``: the traced init and segment are the same program at
+    two lengths (a schedule that read it would change them)."""
+    from sarnet_jax.algos.reinforce.spec import SPEC
+
+    assert SPEC.length_field == "num_epochs"
+    key = jax.random.key(0)
+
+    def programs(cfg):
+        t = make_trainer(cfg)
+        state = jax.eval_shape(t.init, key)
+        return [str(jax.make_jaxpr(t.init)(key)), str(jax.make_jaxpr(t.train_segment)(state))]
+
+    assert programs(TINY) == programs(TINY.replace(num_epochs=3 * TINY.num_epochs))
+
+
 @pytest.mark.slow
 def test_vmap_over_seeds_matches_single_runs():
     cfg = TINY.replace(num_envs=4, eval_envs=4, num_epochs=3)

@@ -337,3 +337,21 @@ def test_run_entry_writes_logs_checkpoints_and_resumes(tmp_path):
     assert [r["segment"] for r in more.history] == [cfg.num_segments + 1, cfg.num_segments + 2]
     assert more.history[0]["env_steps"] == first.history[-1]["env_steps"] + cfg.segment_chunks * cfg.steps_per_round
     assert load_config(tmp_path) == longer
+
+
+def test_the_segment_program_does_not_read_the_run_length():
+    """``runs.train`` extends a run by its length field alone, which is exact
+    only while nothing but ``num_segments`` reads ``total_env_steps``: the
+    traced init, warm-up and segment are the same program at two lengths."""
+    from sarnet_jax.algos.td3.spec import SPEC
+
+    short, long = tiny_config(), tiny_config(total_env_steps=tiny_config().total_env_steps * 3)
+    assert SPEC.length_field == "total_env_steps" and long.num_segments > short.num_segments
+    key = jax.random.key(0)
+
+    def programs(cfg):
+        t = make_trainer(cfg)
+        state = jax.eval_shape(t.init, key)
+        return [str(jax.make_jaxpr(t.init)(key)), str(jax.make_jaxpr(t.train_segment)(state))]
+
+    assert programs(short) == programs(long)
