@@ -16,7 +16,8 @@ rates: the curriculum's last (which reproduces the table's figure) and its
 ``python -m experiments.tj_paper_rate --out DIR RESULTS_DIR...``: every run
 under ``RESULTS_DIR/runs/`` with a checkpoint; ``--cells`` keeps the runs
 whose directory name contains one of its strings. Writes ``DIR/results.json``
-and ``DIR/README.md``.
+and ``DIR/README.md``; runs an earlier call wrote to ``DIR`` are kept (one
+evaluated again is replaced).
 """
 
 from __future__ import annotations
@@ -111,9 +112,11 @@ def markdown(results: dict[str, Any]) -> str:
     lines = [
         "# Traffic junction at the curriculum's intended final add rate",
         "",
-        f"Command: `{results['command']}`  ",
-        f"Commit: `{results['git_commit']}`, date {results['date']}, {results['wall_time_s']:.0f} s.",
-        "",
+        *[
+            f"Command (runs {', '.join(part['runs'])}): `{part['command']}`, commit `{part['git_commit']}`, "
+            f"date {part['date']}, {part['wall_time_s']:.0f} s.\n"
+            for part in results["parts"]
+        ],
         "Each run's latest checkpoint, evaluated with its table's protocol (`tj_fast`: 4,000 greedy episodes per "
         "seed; evaluation key 10,000 + seed) at the rate the table used (the curriculum's last stage, after the "
         "original's flooring to 0.01) and at the curriculum's `add_rate_max` (the paper's fixed rate). "
@@ -157,18 +160,24 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     if not found:
         raise SystemExit("no run with a checkpoint matches")
     t0 = time.time()
-    results: dict[str, Any] = {
+    # an earlier call's runs stay (re-evaluated ones are replaced): one table over several calls
+    path = args.out / "results.json"
+    results: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {"parts": [], "runs": {}}
+    part = {
         "command": rundir.command_line("python -m experiments.tj_paper_rate", argv),
         "git_commit": rundir.git_commit(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "runs": {},
+        "runs": list(found),
     }
     args.out.mkdir(parents=True, exist_ok=True)
     for name, (d, protocol) in found.items():
         print(f"[tj_paper_rate] {name}")
         results["runs"][name] = evaluate_run(d, protocol)
-    results["wall_time_s"] = time.time() - t0
-    rundir.write_json(args.out / "results.json", results)
+    part["wall_time_s"] = time.time() - t0
+    for earlier in results["parts"]:
+        earlier["runs"] = [r for r in earlier["runs"] if r not in found]
+    results["parts"] = [p for p in results["parts"] if p["runs"]] + [part]
+    rundir.write_json(path, results)
     (args.out / "README.md").write_text(markdown(results))
     print(f"wrote {args.out / 'results.json'} and {args.out / 'README.md'}")
     return results
