@@ -294,7 +294,7 @@ def diagnose(run_dir: str, policy: str, num_envs: int, seed: int, add_rate: floa
     env, env_params = run.env
     env_params = protocol_env_params(env_params)
     if add_rate is not None:
-        env_params = env_params.replace(add_rate_schedule=jnp.asarray([add_rate], jnp.float32), epoch=jnp.int32(0))
+        env_params = env_params.fixed_rate(add_rate)
     act, carry0 = actor(run, policy, env)
     rec = rollout(env, env_params, act, carry0, jax.random.key(seed), num_envs)
     return {

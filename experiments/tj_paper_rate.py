@@ -41,11 +41,6 @@ from sarnet_jax.seed_stats import aggregate_metrics, format_ci
 METRICS = (("crash-free", "crash_free"), ("steps before first crash", "success_steps"))
 
 
-def at_rate(env_params: Any, rate: float) -> Any:
-    """``env_params`` with the add rate fixed at ``rate`` (no curriculum)."""
-    return env_params.replace(add_rate_schedule=jnp.asarray([rate], jnp.float32), epoch=jnp.int32(0))
-
-
 def always_gas(env: Any, env_params: Any, key: jax.Array, episodes: int) -> float:
     """Crash-free fraction of ``episodes`` episodes in which every car always
     presses GAS: the level a policy that never brakes reaches."""
@@ -76,13 +71,13 @@ def evaluate_run(run_dir: Path, protocol: EvalConfig = TJ_EVAL) -> dict[str, Any
     if not is_traffic_junction(env):
         raise SystemExit(f"{run_dir} is not a traffic-junction run")
     final = protocol_env_params(env_params)
-    rates = {"at_final": final, "at_max": at_rate(env_params, float(run.config.env_kwargs["add_rate_max"]))}
+    rates = {"at_final": final, "at_max": env_params.fixed_rate(float(run.config.env_kwargs["add_rate_max"]))}
     keys = runs.seed_keys([10_000 + s for s in run.seeds])
     out: dict[str, Any] = {
         "run_dir": str(run_dir),
         "checkpoint_segment": run.step,
         "seeds": list(run.seeds),
-        "env_steps_per_seed": rundir.read_run_json(run_dir / "run.json").get("env_steps_per_seed"),
+        "env_steps_per_seed": run.meta.get("env_steps_per_seed"),
         "eval": protocol.to_dict(),
     }
     several = len(run.seeds) > 1

@@ -142,6 +142,10 @@ def test_protocol_evaluates_a_curriculum_at_its_final_stage_and_mc_control_greed
     assert int(final.epoch) == params.add_rate_schedule.shape[0] - 1 and float(final.add_rate()) == pytest.approx(0.29)
     _, fixed = envs.make("tj6")
     assert float(protocol_env_params(fixed).add_rate()) == pytest.approx(0.3)
+    # the curriculum's max as a fixed rate (what experiments.tj_paper_rate evaluates at), at every epoch
+    at_max = params.fixed_rate(0.3)
+    assert at_max.add_rate_schedule.shape == (1,) and int(at_max.epoch) == 0
+    assert float(at_max.replace(epoch=jnp.int32(5)).add_rate()) == pytest.approx(0.3)
     _, cn = envs.make("cooperative_navigation", num_agents=3)
     assert protocol_env_params(cn) is cn  # no curriculum: unchanged
     # the junction's protocol samples actions, except for Monte-Carlo control, whose logits are Q-values

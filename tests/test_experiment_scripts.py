@@ -236,8 +236,8 @@ def test_tj_paper_rate_reproduces_the_table_then_evaluates_at_the_max_rate(quick
 
     env, params = envs.make("traffic_junction", difficulty="easy", num_cars=5)
     key = jax.random.key(0)
-    assert tj_paper_rate.always_gas(env, tj_paper_rate.at_rate(params, 0.0), key, 64) == 1.0
-    assert tj_paper_rate.always_gas(env, tj_paper_rate.at_rate(params, 0.5), key, 64) < 0.5
+    assert tj_paper_rate.always_gas(env, params.fixed_rate(0.0), key, 64) == 1.0
+    assert tj_paper_rate.always_gas(env, params.fixed_rate(0.5), key, 64) < 0.5
     text = (tmp_path / "out" / "README.md").read_text()
     assert "python -m experiments.tj_paper_rate" in text and "`table/easy_commnet`" in text
     # a second call adds its runs to the same output, keeping the first call's

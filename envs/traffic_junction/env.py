@@ -59,6 +59,10 @@ class TrafficJunctionParams(EnvParams):
         unchanged for a fixed rate): the setting a curriculum trains toward."""
         return self.replace(epoch=jnp.asarray(self.add_rate_schedule.shape[-1] - 1, jnp.int32))
 
+    def fixed_rate(self, rate: float) -> TrafficJunctionParams:
+        """These params with the add rate fixed at ``rate`` (no curriculum)."""
+        return self.replace(add_rate_schedule=jnp.asarray([rate], jnp.float32), epoch=jnp.asarray(0, jnp.int32))
+
 
 @struct.dataclass
 class TrafficJunctionState(EnvState):
