@@ -800,7 +800,8 @@ def fast_tj_config(
     (``experiments/results/tj_fast_w64/``); with it the imitation term, not the
     escape, drives the first updates, and a TJ20 segment costs about half. TJ10
     SARNet at 12M steps, 3 seeds: 0.942 ± 0.018 crash-free against width 128's
-    0.946 ± 0.006, in about 29 min alone against 47; TJ20 at 8M: 0.526 ± 0.161
+    0.946 ± 0.006, in about 29 min alone against 47; TJ20 at 16M: 0.891 ± 0.049
+    at the table's rate 0.04 and 0.793 ± 0.069 at the paper's 0.05
     (``experiments/results/tj_fast``).
 
     ``pool`` (CommNet and IC3Net; a labelled deviation unless ``"mean"``, the
