@@ -16,10 +16,11 @@ EXPECTED_CELLS = {
     "deception": 5,
     "memory": 2,
     "attention": 1,
-    "fast": 20,
+    "fast": 30,
     "ppo": 10,
     "tj_fast": 86,
 }
+# fast: 4 cells × 5 models and each predator-prey cell's distance-shaped row (2 × 5);
 # table2: 10 predator-prey cells, 15 junction cells and IC3Net's learned-gate row for each junction size;
 # tj_fast: four junctions × 5 models, each with its value-scaled row, IC3Net's learned-gate row and TarMAC's
 # value-scaled row with a head layer for each; on TJ10 / TJ20 each model's value-scaled row (TarMAC's with
@@ -55,7 +56,8 @@ def test_table1_cells_cover_the_paper_grid():
 
 def test_fast_cells_stand_next_to_the_paper_and_the_quickstart_is_one():
     fast = {c.name: c for c in configs.cells("fast")}
-    assert set(fast) == {f"{g}/{m}" for g in ("cn6", "cn10", "pp6v2", "pp12v4") for m in configs.MODELS}
+    plain = {f"{g}/{m}" for g in ("cn6", "cn10", "pp6v2", "pp12v4") for m in configs.MODELS}
+    assert set(fast) == plain | {f"{g}/{m}-shaped" for g in ("pp6v2", "pp12v4") for m in configs.MODELS}
     table1 = {c.name: c for c in configs.cells("table1")}
     assert fast["cn6/sarnet"].paper == table1["cn6/sarnet"].paper and fast["cn6/sarnet"].paper["Reward"] == -12.39
     assert fast["pp12v4/tarmac"].paper["# captures"] == 23.33
@@ -65,6 +67,11 @@ def test_fast_cells_stand_next_to_the_paper_and_the_quickstart_is_one():
     pp = fast["pp6v2/sarnet"].config
     assert "occupancy_penalty" not in pp.env_kwargs and pp.model_for("prey").name == "commnet"
     assert (pp.num_envs, pp.update_every, pp.batch_size, pp.critic_units) == (32, 1, 32, 64)
+    # the shaped row is the same preset with the predators' distance shaping, next to the same paper number
+    shaped = fast["pp6v2/sarnet-shaped"]
+    assert shaped.config.env_kwargs == {**pp.env_kwargs, "distance_shaping": configs.PP_DISTANCE_SHAPING}
+    assert shaped.config.replace(env_kwargs=pp.env_kwargs) == pp
+    assert shaped.paper == fast["pp6v2/sarnet"].paper and shaped.paper["# captures"] == 17.51
     # the TD3 quickstart is the fast preset's CN N = 3 SARNet instance
     q = configs.quickstart_td3_config()
     assert q == configs.fast_td3_config("cooperative_navigation", {"num_agents": 3}, "sarnet", budget=q.total_env_steps)

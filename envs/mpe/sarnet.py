@@ -244,10 +244,17 @@ class PredatorPreyParams(MPEParams):
     - ``shared_capture_reward``: 1.0 gives every predator the team total
       (+10 per touching predator–prey pair, as the original 3-vs-1 scenario);
       0.0 gives each predator only the prey touching it (6/12/15-predator ones).
+    - ``distance_shaping``: 0.0 (the original). A weight ``w > 0`` adds
+      ``-w · min_k |p_i - p_k|`` (predator ``i``'s distance to its nearest prey)
+      to predator ``i``'s reward, or every predator the team's sum of those
+      terms under ``shared_capture_reward``: upstream MPE's ``shape`` option of
+      ``simple_tag`` (weight 0.1, off there and in SARNet's code). A training
+      reward only: the benchmark (captures) and the prey's reward are unchanged.
     """
 
     capture_reward: float = 10.0
     shared_capture_reward: float = 0.0
+    distance_shaping: float = 0.0
 
 
 #: (predators, prey) -> landmarks, landmarks/adv/good observed, shared reward, radii
@@ -319,13 +326,14 @@ class PredatorPrey(MPEEnv):
         self._is_adv = np.arange(n) < num_predators
         self._not_self = ~np.eye(n, dtype=bool)
 
-    def make_params(self, max_steps: int = 100) -> PredatorPreyParams:
+    def make_params(self, max_steps: int = 100, distance_shaping: float = 0.0) -> PredatorPreyParams:
         p, q = self._team_sizes["predators"], self._team_sizes["prey"]
         r_pred, r_prey = self.config["sizes"]
         return PredatorPreyParams(
             max_steps=max_steps,
             landmark_spawn=0.9,
             shared_capture_reward=float(self.config["shared"]),
+            distance_shaping=float(distance_shaping),
             **core.physics_arrays(
                 np.array([r_pred] * p + [r_prey] * q),
                 np.full(self.n_landmarks, 0.2),
@@ -353,19 +361,22 @@ class PredatorPrey(MPEEnv):
         ]
         return self.split_teams(jnp.concatenate(parts, axis=-1))
 
+    def _pair_dist(self, state: MPEState) -> jax.Array:
+        """``float32[P, Q]``: distance from predator ``i`` to prey ``k``."""
+        sp, sq = self.team_slices["predators"], self.team_slices["prey"]
+        return core.dist_xy(*core.rel_xy(state.p_pos[sp], state.p_pos[sq]))
+
     def _touching(self, state: MPEState, params: MPEParams) -> jax.Array:
         """``bool[P, Q]``: predator ``i`` touches prey ``k``."""
         sp, sq = self.team_slices["predators"], self.team_slices["prey"]
-        d = core.dist_xy(*core.rel_xy(state.p_pos[sp], state.p_pos[sq]))
-        return d < params.size[sp][:, None] + params.size[sq][None, :]
+        return self._pair_dist(state) < params.size[sp][:, None] + params.size[sq][None, :]
 
     def rewards_and_benchmark(self, state: MPEState, params: PredatorPreyParams):
         touch = self._touching(state, params).astype(jnp.float32)
         captures = jnp.sum(touch, axis=1)
-        total = jnp.sum(captures)
-        pred = params.capture_reward * jnp.where(
-            params.shared_capture_reward > 0.5, jnp.full_like(captures, total), captures
-        )
+        # per predator: captures, minus the optional distance shaping (0 in the original)
+        own = params.capture_reward * captures - params.distance_shaping * jnp.min(self._pair_dist(state), axis=1)
+        pred = jnp.where(params.shared_capture_reward > 0.5, jnp.full_like(own, jnp.sum(own)), own)
         p_prey = state.p_pos[self.team_slices["prey"]]
         prey = -params.capture_reward * jnp.sum(touch, axis=0) - jnp.sum(boundary_penalty(jnp.abs(p_prey)), axis=-1)
         bench = {"predators": {"captures": captures}, "prey": {"captures": jnp.zeros_like(prey)}}
@@ -373,10 +384,20 @@ class PredatorPrey(MPEEnv):
 
 
 def make_predator_prey(
-    num_predators: int = 3, num_prey: int = 1, max_steps: int = 100, original_obs: bool = True
+    num_predators: int = 3,
+    num_prey: int = 1,
+    max_steps: int = 100,
+    original_obs: bool = True,
+    distance_shaping: float = 0.0,
 ) -> tuple[PredatorPrey, PredatorPreyParams]:
+    """Predator-prey and its params. ``distance_shaping`` (0: the original)
+    adds ``-w · (distance to the nearest prey)`` to each predator's training
+    reward (see :class:`PredatorPreyParams`); the benchmark is unchanged."""
+    value = distance_shaping
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0.0 <= float(value) < float("inf"):
+        raise ValueError(f"predator_prey: distance_shaping must be a finite number >= 0, got {value!r}")
     env = PredatorPrey(num_predators, num_prey, original_obs=original_obs)
-    return env, env.make_params(max_steps=max_steps)
+    return env, env.make_params(max_steps=max_steps, distance_shaping=float(value))
 
 
 # ============================================================ physical deception

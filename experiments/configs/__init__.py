@@ -288,7 +288,7 @@ _FAST_PAPER = {"cn": "table1", "pp": "table2"}
 
 def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[str, float | None]:
     if table in ("fast", "ppo"):  # a fast preset stands next to the paper's number for its cell
-        table = _FAST_PAPER[name[:2]]
+        table, name = _FAST_PAPER[name[:2]], name.removesuffix("-shaped")
     elif table == "tj_fast":  # the junction cells' paper numbers are Table 2's (none for easy)
         # a value-scaled row (with or without TarMAC's head layer) stands next to its model's;
         # so does a row at fewer environments per update, with or without the teacher
@@ -299,6 +299,8 @@ def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[
 
 #: what every ``fast`` cell's note says
 FAST_NOTE = "fast TD3 preset (fast_td3_config: 32 envs, update every step, batch 32, widths 64, critic 64)"
+#: the ``pp*/<model>-shaped`` cells' ``distance_shaping`` (upstream MPE's ``simple_tag`` weight)
+PP_DISTANCE_SHAPING = 0.1
 #: what every ``ppo`` cell's note says
 PPO_NOTE = (
     "PPO, not the paper's TD3 (fast_ppo_config: discrete actions, 64 envs, widths 64; "
@@ -484,6 +486,23 @@ def cells(
                     PP_COLUMNS,
                     PAPER_BUDGET,
                     FAST_NOTE + "; prey: CommNet, trained alongside",
+                )
+                add(
+                    f"pp{p}v{q}/{m}-shaped",
+                    f"PP {p}v{q} {MODELS[m]} (fast, shaped)",
+                    "td3",
+                    fast(
+                        "predator_prey",
+                        {"num_predators": p, "num_prey": q, "distance_shaping": PP_DISTANCE_SHAPING},
+                        m,
+                        team_models={"prey": prey},
+                    ),
+                    MPE_EVAL,
+                    PP_COLUMNS,
+                    PAPER_BUDGET,
+                    FAST_NOTE + "; prey: CommNet, trained alongside; predators trained with "
+                    f"-{PP_DISTANCE_SHAPING} × (distance to the nearest prey) added to their reward "
+                    "(upstream MPE's shape option; the benchmark is unchanged)",
                 )
     elif table == "ppo":  # Table 1's cells with the fast PPO preset
         for n in (6, 10):

@@ -120,6 +120,27 @@ def test_predator_prey_rewards_shared_and_individual():
     np.testing.assert_allclose(rew6["prey"], [-10 - pen0, -2 * min(np.exp(2 * 1.2 - 2), 10)], rtol=1e-5)
 
 
+def test_predator_prey_distance_shaping_adds_the_nearest_prey_distance_to_the_predators_only():
+    rng = np.random.default_rng(0)
+    for (p, q), shared in (((6, 2), False), ((3, 1), True)):
+        env, p0 = envs.make("predator_prey", num_predators=p, num_prey=q)
+        _, pw = envs.make("predator_prey", num_predators=p, num_prey=q, distance_shaping=np.float32(0.25))
+        assert p0.distance_shaping == 0.0 and pw.distance_shaping == 0.25
+        pos = rng.uniform(-1.0, 1.0, size=(p + q + env.n_landmarks, 2))
+        pos[p] = pos[0] + [0.05, 0.0]  # a capture, so the capture reward is in the sum too
+        d = np.linalg.norm(pos[:p, None] - pos[None, p : p + q], axis=-1).min(axis=1)  # [predator]
+        shaping = np.full(p, d.sum()) if shared else d  # the team sum under the shared reward
+        rew0, bench0 = jax.jit(env.rewards_and_benchmark)(_state(pos.tolist()), p0)
+        rew, bench = jax.jit(env.rewards_and_benchmark)(_state(pos.tolist()), pw)
+        assert float(np.sum(bench0["predators"]["captures"])) >= 1.0
+        np.testing.assert_allclose(rew["predators"], rew0["predators"] - 0.25 * shaping, rtol=1e-5, atol=1e-5)
+        np.testing.assert_array_equal(rew["prey"], rew0["prey"])  # the prey's reward is the original
+        jax.tree.map(np.testing.assert_array_equal, bench, bench0)  # the benchmark never changes
+    for bad in (-0.1, float("nan"), float("inf"), True, "0.1"):
+        with pytest.raises(ValueError, match="distance_shaping must be a finite number >= 0"):
+            envs.make("predator_prey", num_predators=6, num_prey=2, distance_shaping=bad)
+
+
 def test_predator_prey_observation_quirk_switch():
     """A predator observer with 3 "adv" slots and 1 "good" slot: the original
     if/elif puts the 4th-nearest predator into the "good" slot, the corrected
