@@ -91,6 +91,21 @@ def test_config_json_round_trip():
     assert TD3Config.from_json(cfg.to_json()) == cfg
 
 
+def test_curve_keys_add_the_first_teams_benchmark():
+    from sarnet_jax.algos.td3.spec import SPEC
+
+    pp = TD3Config(env="predator_prey", env_kwargs={"num_predators": 6, "num_prey": 2, "distance_shaping": 0.1})
+    assert SPEC.curve_keys(pp) == (
+        "return/predators",
+        "return/prey",
+        "benchmark/predators/captures",
+        "loss/critic",
+        "loss/actor",
+    )
+    cn = SPEC.curve_keys(TD3Config(env_kwargs={"num_agents": 3}))
+    assert cn[1:5] == tuple(f"benchmark/agents/{k}" for k in ("collisions", "min_dist", "occupied", "reward"))
+
+
 def test_paper_defaults():
     cfg = TD3Config(env_kwargs={"num_agents": 6})
     assert (cfg.num_envs, cfg.chunk_len, cfg.buffer_capacity, cfg.learning_starts) == (200, 10, 100_000, 10_000)
@@ -326,6 +341,10 @@ def test_run_entry_writes_logs_checkpoints_and_resumes(tmp_path):
     assert load_config(tmp_path) == cfg
     assert (tmp_path / "metrics.csv").read_text().count("\n") == cfg.num_segments + 1
     assert (tmp_path / "eval.csv").read_text().count("\n") == cfg.num_segments // 2 + 1
+    # the probe has no benchmark: its curves are the returns and losses, all of them logged
+    from sarnet_jax.algos.td3.spec import SPEC
+
+    assert set(SPEC.curve_keys(cfg)) <= set(first.history[-1])
     again = td3_run(cfg, tmp_path, progress=False)  # everything done: resumes at the end
     assert again.history == [] and again.segments_done == cfg.num_segments
     with pytest.raises(ConfigError, match="different config"):

@@ -9,10 +9,21 @@ from sarnet_jax.algos.td3.config import TD3Config
 from sarnet_jax.algos.td3.state import HParams
 from sarnet_jax.algos.td3.train import make_trainer
 from sarnet_jax.evaluate import EvalConfig, td3_policy
+from sarnet_jax.rollout import benchmark_keys
 
 
 def _returns(config: Any) -> tuple[str, ...]:
     return tuple(f"return/{t}" for t in config_env(config)[0].teams)
+
+
+def _benchmark_keys(config: Any) -> tuple[str, ...]:
+    """The first team's benchmark quantities as logged (``benchmark/<team>/<name>``,
+    the training episodes' means; none for an environment without a benchmark):
+    what the tables report, where the return is a training reward (shaped or
+    reweighted) that they do not."""
+    env, env_params = config_env(config)
+    team = env.teams[0]
+    return tuple(f"benchmark/{team}/{name}" for name in benchmark_keys(env, env_params)[team])
 
 
 SPEC = AlgoSpec(
@@ -25,7 +36,7 @@ SPEC = AlgoSpec(
     eval_params=lambda runner: runner.train.actor,
     eval_config=lambda config: EvalConfig(),
     postfix_keys=lambda config: (*_returns(config)[:1], "loss/actor"),
-    curve_keys=lambda config: (*_returns(config), "loss/critic", "loss/actor"),
+    curve_keys=lambda config: (*_returns(config), *_benchmark_keys(config), "loss/critic", "loss/actor"),
     finite_keys=("loss/", "q/"),
     segment_field="segment_chunks",
     length_field="total_env_steps",
