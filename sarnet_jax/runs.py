@@ -98,8 +98,9 @@ def _compiled(algo_name: str, config_json: str, vmapped: bool, devices: int = 1)
     trainer = a.make_trainer(config)
     wrap = jax.vmap if vmapped else (lambda f: f)
     warmup = trainer.warmup if trainer.has_warmup else None
-    # CPU buffers cannot be donated (jax warns and copies), so donate elsewhere only
-    donate = (0,) if jax.default_backend() != "cpu" else ()
+    # the segment's input state is donated (on every backend, the CPU's included): its buffers
+    # hold the output, so a run keeps one state in memory, not two (a TD3 replay buffer is GBs)
+    donate = (0,)
     shard_mesh = env_shard_mesh(_env_shards(config))
     if shard_mesh is not None:  # one data-parallel run over these devices: its state replicated on each
         spec = NamedSharding(shard_mesh, PartitionSpec())
