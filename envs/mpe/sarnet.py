@@ -20,6 +20,7 @@ reading in which the "good" slots hold only agents of the other kind.
 from __future__ import annotations
 
 import numbers
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -189,6 +190,14 @@ class CooperativeNavigation(MPEEnv):
         return {"agents": reward}, {"agents": bench}
 
 
+def reward_weight(scenario: str, name: str, value: Any) -> float:
+    """``value`` as a training-reward weight: a finite real number >= 0 (not a
+    bool), else a ``ValueError`` naming ``scenario`` and ``name``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0.0 <= float(value) < float("inf"):
+        raise ValueError(f"{scenario}: {name} must be a finite number >= 0, got {value!r}")
+    return float(value)
+
+
 def make_cooperative_navigation(
     num_agents: int = 6,
     occupancy: str = "paper",
@@ -217,9 +226,8 @@ def make_cooperative_navigation(
     benchmark, and so every evaluation metric, is unchanged."""
     if not isinstance(discrete_actions, bool):
         raise ValueError(f"cooperative_navigation: discrete_actions must be a bool, got {discrete_actions!r}")
-    for name, value in (("occupancy_penalty", occupancy_penalty), ("coverage_weight", coverage_weight)):
-        if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0.0 <= float(value) < float("inf"):
-            raise ValueError(f"cooperative_navigation: {name} must be a finite number >= 0, got {value!r}")
+    occupancy_penalty = reward_weight("cooperative_navigation", "occupancy_penalty", occupancy_penalty)
+    coverage_weight = reward_weight("cooperative_navigation", "coverage_weight", coverage_weight)
     env = CooperativeNavigation(
         num_agents,
         num_landmarks_observed=num_landmarks_observed,
@@ -229,8 +237,8 @@ def make_cooperative_navigation(
     return env, env.make_params(
         occupancy=occupancy,
         max_steps=max_steps,
-        occupancy_penalty=float(occupancy_penalty),
-        coverage_weight=float(coverage_weight),
+        occupancy_penalty=occupancy_penalty,
+        coverage_weight=coverage_weight,
     )
 
 
@@ -393,11 +401,9 @@ def make_predator_prey(
     """Predator-prey and its params. ``distance_shaping`` (0: the original)
     adds ``-w · (distance to the nearest prey)`` to each predator's training
     reward (see :class:`PredatorPreyParams`); the benchmark is unchanged."""
-    value = distance_shaping
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not 0.0 <= float(value) < float("inf"):
-        raise ValueError(f"predator_prey: distance_shaping must be a finite number >= 0, got {value!r}")
+    shaping = reward_weight("predator_prey", "distance_shaping", distance_shaping)
     env = PredatorPrey(num_predators, num_prey, original_obs=original_obs)
-    return env, env.make_params(max_steps=max_steps, distance_shaping=float(value))
+    return env, env.make_params(max_steps=max_steps, distance_shaping=shaping)
 
 
 # ============================================================ physical deception
