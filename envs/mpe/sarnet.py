@@ -374,16 +374,18 @@ class PredatorPrey(MPEEnv):
         sp, sq = self.team_slices["predators"], self.team_slices["prey"]
         return core.dist_xy(*core.rel_xy(state.p_pos[sp], state.p_pos[sq]))
 
-    def _touching(self, state: MPEState, params: MPEParams) -> jax.Array:
-        """``bool[P, Q]``: predator ``i`` touches prey ``k``."""
+    def _touching(self, dist: jax.Array, params: MPEParams) -> jax.Array:
+        """``bool[P, Q]``: predator ``i`` touches prey ``k``, from their distances ``dist``
+        (:meth:`_pair_dist`)."""
         sp, sq = self.team_slices["predators"], self.team_slices["prey"]
-        return self._pair_dist(state) < params.size[sp][:, None] + params.size[sq][None, :]
+        return dist < params.size[sp][:, None] + params.size[sq][None, :]
 
     def rewards_and_benchmark(self, state: MPEState, params: PredatorPreyParams):
-        touch = self._touching(state, params).astype(jnp.float32)
+        dist = self._pair_dist(state)  # one computation for the captures and the shaping
+        touch = self._touching(dist, params).astype(jnp.float32)
         captures = jnp.sum(touch, axis=1)
         # per predator: captures, minus the optional distance shaping (0 in the original)
-        own = params.capture_reward * captures - params.distance_shaping * jnp.min(self._pair_dist(state), axis=1)
+        own = params.capture_reward * captures - params.distance_shaping * jnp.min(dist, axis=1)
         pred = jnp.where(params.shared_capture_reward > 0.5, jnp.full_like(own, jnp.sum(own)), own)
         p_prey = state.p_pos[self.team_slices["prey"]]
         prey = -params.capture_reward * jnp.sum(touch, axis=0) - jnp.sum(boundary_penalty(jnp.abs(p_prey)), axis=-1)
