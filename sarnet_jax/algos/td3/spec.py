@@ -12,18 +12,20 @@ from sarnet_jax.evaluate import EvalConfig, td3_policy
 from sarnet_jax.rollout import benchmark_keys
 
 
-def _returns(config: Any) -> tuple[str, ...]:
-    return tuple(f"return/{t}" for t in config_env(config)[0].teams)
+def _returns(env: Any) -> tuple[str, ...]:
+    return tuple(f"return/{t}" for t in env.teams)
 
 
-def _benchmark_keys(config: Any) -> tuple[str, ...]:
-    """The first team's benchmark quantities as logged (``benchmark/<team>/<name>``,
-    the training episodes' means; none for an environment without a benchmark):
-    what the tables report, where the return is a training reward (shaped or
+def _curve_keys(config: Any) -> tuple[str, ...]:
+    """The returns, the first team's benchmark quantities as logged
+    (``benchmark/<team>/<name>``, the training episodes' means; none for an
+    environment without a benchmark) and the losses. The benchmark is what the
+    tables report, where the return is a training reward (shaped or
     reweighted) that they do not."""
-    env, env_params = config_env(config)
+    env, env_params = config_env(config)  # resolved once for both
     team = env.teams[0]
-    return tuple(f"benchmark/{team}/{name}" for name in benchmark_keys(env, env_params)[team])
+    bench = tuple(f"benchmark/{team}/{name}" for name in benchmark_keys(env, env_params)[team])
+    return (*_returns(env), *bench, "loss/critic", "loss/actor")
 
 
 SPEC = AlgoSpec(
@@ -35,8 +37,8 @@ SPEC = AlgoSpec(
     actor_params=lambda config, runner: runner.train.actor,
     eval_params=lambda runner: runner.train.actor,
     eval_config=lambda config: EvalConfig(),
-    postfix_keys=lambda config: (*_returns(config)[:1], "loss/actor"),
-    curve_keys=lambda config: (*_returns(config), *_benchmark_keys(config), "loss/critic", "loss/actor"),
+    postfix_keys=lambda config: (*_returns(config_env(config)[0])[:1], "loss/actor"),
+    curve_keys=_curve_keys,
     finite_keys=("loss/", "q/"),
     segment_field="segment_chunks",
     length_field="total_env_steps",
