@@ -16,11 +16,12 @@ EXPECTED_CELLS = {
     "deception": 5,
     "memory": 2,
     "attention": 1,
-    "fast": 30,
+    "fast": 50,
     "ppo": 10,
     "tj_fast": 86,
 }
-# fast: 4 cells × 5 models and each predator-prey cell's distance-shaped row (2 × 5);
+# fast: 4 cells × 5 models, each predator-prey cell's distance-shaped row (2 × 5) and each plain cell's
+# shared-trunk row (4 × 5);
 # table2: 10 predator-prey cells, 15 junction cells and IC3Net's learned-gate row for each junction size;
 # tj_fast: four junctions × 5 models, each with its value-scaled row, IC3Net's learned-gate row and TarMAC's
 # value-scaled row with a head layer for each; on TJ10 / TJ20 each model's value-scaled row (TarMAC's with
@@ -57,7 +58,8 @@ def test_table1_cells_cover_the_paper_grid():
 def test_fast_cells_stand_next_to_the_paper_and_the_quickstart_is_one():
     fast = {c.name: c for c in configs.cells("fast")}
     plain = {f"{g}/{m}" for g in ("cn6", "cn10", "pp6v2", "pp12v4") for m in configs.MODELS}
-    assert set(fast) == plain | {f"{g}/{m}-shaped" for g in ("pp6v2", "pp12v4") for m in configs.MODELS}
+    shaped_names = {f"{g}/{m}-shaped" for g in ("pp6v2", "pp12v4") for m in configs.MODELS}
+    assert set(fast) == plain | shaped_names | {f"{c}-trunk" for c in plain}
     table1 = {c.name: c for c in configs.cells("table1")}
     assert fast["cn6/sarnet"].paper == table1["cn6/sarnet"].paper and fast["cn6/sarnet"].paper["Reward"] == -12.39
     assert fast["pp12v4/tarmac"].paper["# captures"] == 23.33
@@ -72,6 +74,10 @@ def test_fast_cells_stand_next_to_the_paper_and_the_quickstart_is_one():
     assert shaped.config.env_kwargs == {**pp.env_kwargs, "distance_shaping": configs.PP_DISTANCE_SHAPING}
     assert shaped.config.replace(env_kwargs=pp.env_kwargs) == pp
     assert shaped.paper == fast["pp6v2/sarnet"].paper and shaped.paper["# captures"] == 17.51
+    # the trunk row is the same preset with the shared-trunk critic on a shared batch, next to the same number
+    trunk = fast["cn10/commnet-trunk"]
+    assert trunk.config == cn.replace(critic_arch="shared_trunk", shared_batch=True)
+    assert trunk.paper == fast["cn10/commnet"].paper and trunk.label == "CN N=10 CommNet (fast, shared trunk)"
     # the TD3 quickstart is the fast preset's CN N = 3 SARNet instance
     q = configs.quickstart_td3_config()
     assert q == configs.fast_td3_config("cooperative_navigation", {"num_agents": 3}, "sarnet", budget=q.total_env_steps)

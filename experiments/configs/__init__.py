@@ -288,7 +288,7 @@ _FAST_PAPER = {"cn": "table1", "pp": "table2"}
 
 def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[str, float | None]:
     if table in ("fast", "ppo"):  # a fast preset stands next to the paper's number for its cell
-        table, name = _FAST_PAPER[name[:2]], name.removesuffix("-shaped")
+        table, name = _FAST_PAPER[name[:2]], name.removesuffix("-trunk").removesuffix("-shaped")
     elif table == "tj_fast":  # the junction cells' paper numbers are Table 2's (none for easy)
         # a value-scaled row (with or without TarMAC's head layer) stands next to its model's;
         # so does a row at fewer environments per update, with or without the teacher
@@ -299,6 +299,12 @@ def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[
 
 #: what every ``fast`` cell's note says
 FAST_NOTE = "fast TD3 preset (fast_td3_config: 32 envs, update every step, batch 32, widths 64, critic 64)"
+#: what the fast table's ``*-trunk`` cells change on the fast preset
+FAST_TRUNK = {"critic_arch": "shared_trunk", "shared_batch": True}
+FAST_TRUNK_NOTE = (
+    "one shared-trunk critic (a twin Dense + GRU over the global input, a linear head per agent and twin) "
+    "on one shared batch per update round, instead of per-agent twin critics on per-agent batches"
+)
 #: the ``pp*/<model>-shaped`` cells' ``distance_shaping`` (upstream MPE's ``simple_tag`` weight)
 PP_DISTANCE_SHAPING = 0.1
 #: what every ``ppo`` cell's note says
@@ -504,6 +510,18 @@ def cells(
                     f"-{PP_DISTANCE_SHAPING} × (distance to the nearest prey) added to their reward "
                     "(upstream MPE's shape option; the benchmark is unchanged)",
                 )
+        # every plain cell again with the shared-trunk critic on a shared batch (the compute deviation)
+        for cell in [c for c in out if "-" not in c.name]:
+            add(
+                f"{cell.name}-trunk",
+                cell.label.replace("(fast)", "(fast, shared trunk)"),
+                "td3",
+                cell.config.replace(**FAST_TRUNK),
+                MPE_EVAL,
+                cell.columns,
+                PAPER_BUDGET,
+                cell.note + "; " + FAST_TRUNK_NOTE,
+            )
     elif table == "ppo":  # Table 1's cells with the fast PPO preset
         for n in (6, 10):
             for m in chosen:

@@ -61,6 +61,14 @@ Deviations from the original code, each deliberate:
    per round and, with ``actor_update="mean"``, the team's actor unroll too;
    target-action and own-action noise are then drawn once for the shared
    batch. Uniform replay only.
+10. ``critic_arch="shared_trunk"`` (off by default): instead of two critics
+    per agent, one twin trunk (Dense + GRU over the global input) shared by
+    every agent, with a linear head per agent and twin. Each head is trained
+    on its agent's loss, the trunk on the sum of the agents' losses. With a
+    shared batch the trunk runs once per batch for the targets and the critic
+    step instead of once per agent (the actor losses still run it once per
+    agent: each puts its own fresh action into the input). The replay keeps
+    one trunk state per chunk instead of ``N``.
 
 Public API: :class:`TD3Config`, :class:`TeamModel`, :func:`make_train`,
 :func:`make_trainer` (a :class:`~sarnet_jax.training.trainer.Trainer`: init / warmup /

@@ -34,10 +34,12 @@ from sarnet_jax.training.config import (
 )
 from sarnet_jax.training.hparams import traced
 
-__all__ = ["ACTOR_UPDATES", "TD3Config", "TeamModel"]
+__all__ = ["ACTOR_UPDATES", "CRITIC_ARCHS", "TD3Config", "TeamModel"]
 
 #: values of :attr:`TD3Config.actor_update`
 ACTOR_UPDATES = ("per_agent", "mean")
+#: values of :attr:`TD3Config.critic_arch` (the layouts of :mod:`sarnet_jax.algos.td3.critic`)
+CRITIC_ARCHS = ("per_agent", "shared_trunk")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,6 +84,11 @@ class TD3Config(Config):
     #: with ``actor_update="mean"`` the team's actor unroll too (a deviation; uniform
     #: replay only)
     shared_batch: bool = False
+    #: the critics' layout: ``"per_agent"`` (the original: twin critics per agent) or
+    #: ``"shared_trunk"`` (one twin Dense + GRU trunk over the global input for every
+    #: agent, a linear head per agent and twin: with ``shared_batch`` the trunk runs once
+    #: per batch instead of once per agent; a deviation, see :mod:`~sarnet_jax.algos.td3.critic`)
+    critic_arch: str = "per_agent"
     #: total environment steps (``num_envs`` × vectorised steps), warm-up included
     total_env_steps: int = 5_000_000
     #: chunk rounds (``chunk_len`` vectorised steps + their updates) per ``train_segment``
@@ -149,6 +156,7 @@ class TD3Config(Config):
             )
         check_choice(self.action_mode, "action_mode", ACTION_MODES, owner=own)
         check_choice(self.actor_update, "actor_update", ACTOR_UPDATES, owner=own)
+        check_choice(self.critic_arch, "critic_arch", CRITIC_ARCHS, owner=own)
         check_float(self.gamma, "gamma", low=0.0, high=1.0, owner=own)
         check_float(self.tau, "tau", low=0.0, high=1.0, low_inclusive=False, owner=own)
         for name in ("actor_lr", "critic_lr", "max_grad_norm", "gumbel_temperature"):

@@ -86,7 +86,7 @@ def fresh_acting_carry(ctx: Context, num_envs: int) -> ActingCarry:
     """Zero actor and critic states for ``num_envs`` environments."""
     return ActingCarry(
         actor={t: ctx.models[t].initial_carry((num_envs,), ctx.team_sizes[t]) for t in ctx.teams},
-        critic=jnp.zeros((num_envs, ctx.num_agents, 2, ctx.config.critic_units)),
+        critic=jnp.zeros((num_envs, ctx.critic_groups, 2, ctx.config.critic_units)),
     )
 
 

@@ -43,7 +43,8 @@ class Chunk:
     - ``terminated``, ``truncated``: ``bool[T]``;
     - ``actor_carry[team]`` / ``actor_carry_next[team]``: model carries
       ``[n, ...]`` before step 0 and after step 0 (before any reset);
-    - ``critic_carry`` / ``critic_carry_next``: ``[N, 2, U]``, likewise.
+    - ``critic_carry`` / ``critic_carry_next``: ``[N_c, 2, U]``, likewise
+      (``N_c = N``, or 1 for the shared trunk: ``Context.critic_groups``).
     """
 
     obs: dict[str, jax.Array]
@@ -62,7 +63,8 @@ class Chunk:
 @struct.dataclass
 class TrainState:
     """Networks and optimisers. Actor trees are dicts keyed by team; critic
-    leaves and the critic optimiser state are ``[N, 2, ...]``; with
+    leaves and the critic optimiser state are ``[N, 2, ...]`` (the shared
+    trunk's: ``{"trunk": [2, ...], "heads": [N, 2, ...]}``); with
     ``actor_update="per_agent"`` a team's actor optimiser state is stacked
     ``[n, ...]`` (one Adam state per agent over the shared parameters)."""
 
@@ -151,6 +153,11 @@ class Context:
     @property
     def critic_input_dim(self) -> int:
         return sum(self.team_sizes[t] * (self.obs_dims[t] + self.action_dims[t]) for t in self.teams)
+
+    @property
+    def critic_groups(self) -> int:
+        """The critic state's group axis: ``N``, or 1 for the shared trunk."""
+        return 1 if self.config.critic_arch == "shared_trunk" else self.num_agents
 
     def agent_slice(self, team: str) -> slice:
         return slice(self.offsets[team], self.offsets[team] + self.team_sizes[team])

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 
 from sarnet_jax import rollout as rollouts
 from sarnet_jax.algos.td3.config import TD3Config
-from sarnet_jax.algos.td3.critic import critic_init
+from sarnet_jax.algos.td3.critic import critic_init, map_critic_vars
 from sarnet_jax.algos.td3.replay import (
     replay_add,
     replay_init,
@@ -115,7 +115,7 @@ def _empty_chunk(ctx: Context) -> Chunk:
     cfg, steps = ctx.config, ctx.config.chunk_len
     per_team = lambda f: {t: f(t) for t in ctx.teams}
     carry = per_team(lambda t: ctx.models[t].initial_carry((), ctx.team_sizes[t]))
-    critic = jnp.zeros((ctx.num_agents, 2, cfg.critic_units))
+    critic = jnp.zeros((ctx.critic_groups, 2, cfg.critic_units))
     return Chunk(
         obs=per_team(lambda t: jnp.zeros((steps, ctx.team_sizes[t], ctx.obs_dims[t]))),
         actions=per_team(lambda t: jnp.zeros((steps, ctx.team_sizes[t], ctx.action_dims[t]))),
@@ -141,14 +141,14 @@ def init_runner(ctx: Context, key: jax.Array, hparams: HParams | None = None) ->
         t: ctx.models[t].init(k, ctx.obs_dims[t], ctx.action_dims[t], ctx.team_sizes[t])
         for t, k in zip(ctx.teams, jax.random.split(key_actor, len(ctx.teams)))
     }
-    critic = critic_init(key_critic, ctx.critic_input_dim, cfg.critic_units, ctx.num_agents)
+    critic = critic_init(key_critic, ctx.critic_input_dim, cfg.critic_units, ctx.num_agents, cfg.critic_arch)
     train = TrainState(
         actor=actor,
         actor_target=jax.tree.map(jnp.copy, actor),
         actor_opt={t: actor_opt_init(ctx, t, actor[t]) for t in ctx.teams},
         critic=critic,
         critic_target=jax.tree.map(jnp.copy, critic),
-        critic_opt=jax.vmap(jax.vmap(ctx.critic_optimizer.init))(critic),
+        critic_opt=map_critic_vars(ctx.critic_optimizer.init, critic),
         updates=jnp.int32(0),
         actor_updates=jnp.int32(0),
     )

@@ -16,8 +16,12 @@ import jax.numpy as jnp
 from flax import struct
 
 from sarnet_jax.algos.td3.critic import (
+    agent_critic,
     critic_input,
     critic_unroll_one,
+    is_shared_trunk,
+    map_critic_vars,
+    twin_q_all,
     twin_unroll,
 )
 from sarnet_jax.algos.td3.losses import (
@@ -77,7 +81,7 @@ class Batch:
     valid: jax.Array  # [T, N, B]
     actor_carry: dict[str, Any]
     actor_carry_next: dict[str, Any]
-    critic_carry: jax.Array  # [N, B, N, 2, U]
+    critic_carry: jax.Array  # [N_b, B, N_c, 2, U] (N_c = N, or 1 for the shared trunk)
     critic_carry_next: jax.Array
     weights: jax.Array
 
@@ -122,9 +126,12 @@ def _per_agent(x: jax.Array, num_agents: int, axis: int = 1) -> jax.Array:
 
 
 def _own_critic_carry(carry: jax.Array, twin: int | None = None) -> jax.Array:
-    """``[N_b, B, N, 2, U]`` → agent p's own state in its batch ``[N, B, 2, U]``
-    (or ``[N, B, U]`` for one ``twin``)."""
-    if carry.shape[0] == carry.shape[2]:
+    """``[N_b, B, N_c, 2, U]`` → the state agent p's critics start from in its
+    batch, ``[N, B, 2, U]`` (or ``[N, B, U]`` for one ``twin``); the shared
+    trunk's state (``N_c = 1``) stays per batch, ``[N_b, B, 2, U]``."""
+    if carry.shape[2] == 1:  # one state group: the shared trunk's (or a one-agent run's)
+        out = carry[:, :, 0]
+    elif carry.shape[0] == carry.shape[2]:
         own = jnp.arange(carry.shape[0])
         out = carry[own, :, own]  # advanced indices split by a slice lead: [N, B, 2, U]
     else:  # shared batch
@@ -166,10 +173,13 @@ def target_actions(
 def critic_targets(ctx: Context, train: TrainState, hparams: HParams, batch: Batch, key: jax.Array) -> jax.Array:
     """``y: [N, T, B]``, each agent's TD target on its own batch."""
     next_actions = target_actions(ctx, train, hparams, batch, key)
-    # [T, N, B, D]; with a shared batch the target actor ran once, for all agents
-    x_next = _per_agent(critic_input(batch.next_obs, next_actions, ctx.teams), ctx.num_agents)
-    h0 = _own_critic_carry(batch.critic_carry_next)  # [N, B, 2, U]
-    q_next, _ = jax.vmap(twin_unroll, in_axes=(0, 0, 1))(train.critic_target, h0, x_next)  # [N, 2, T, B]
+    # [T, N_b, B, D]; with a shared batch the target actor ran once, for all agents (and the
+    # shared trunk runs once too; per-agent critics each need the batch)
+    x_next = critic_input(batch.next_obs, next_actions, ctx.teams)
+    if not is_shared_trunk(train.critic_target):
+        x_next = _per_agent(x_next, ctx.num_agents)
+    h0 = _own_critic_carry(batch.critic_carry_next)  # [N or N_b, B, 2, U]
+    q_next = twin_q_all(train.critic_target, h0, x_next)  # [N, 2, T, B]
     swap = lambda x: jnp.moveaxis(x, 1, 0)  # [T, N, B] -> [N, T, B]
     return jax.vmap(td_target, in_axes=(0, 0, 0, 0, None))(
         swap(batch.rewards),
@@ -190,10 +200,19 @@ def _agent_critic_loss(params, h0, x, y, valid, weights, q_reg):
 def critic_optimizer_step(ctx: Context, critic: Tree, grads: Tree, opt_state: Tree, lr: jax.Array) -> tuple[Tree, Tree]:
     """Adam step of all ``[N, 2]`` critics, vmapped over agents *and* twins so
     the per-variable clip sees each twin's own variables (the original's
-    separate Q1 and Q2 steps); Adam itself is elementwise."""
-    step = functools.partial(optimizer_step, ctx.critic_optimizer)
-    both = jax.vmap(jax.vmap(step, in_axes=(0, 0, 0, None)), in_axes=(0, 0, 0, None))
-    return both(critic, grads, opt_state, lr)
+    separate Q1 and Q2 steps); Adam itself is elementwise. The shared trunk's
+    variables are clipped per twin, its heads per agent and twin."""
+    step = lambda p, g, s: optimizer_step(ctx.critic_optimizer, p, g, s, lr)  # noqa: E731
+    return map_critic_vars(step, critic, grads, opt_state, outputs=2)
+
+
+def _trunk_critic_loss(params, h0, x, y, valid, weights, q_reg):
+    """Every agent's twin loss on the shared trunk, summed over agents (each
+    head gets its own agent's gradient, the trunk their sum); ``x: [T, N_b, B,
+    D]``, ``h0: [N_b, B, 2, U]``, ``y``/``valid``: ``[N, T, B]``, ``weights: [N, B]``."""
+    q = twin_q_all(params, h0, x)  # [N, 2, T, B]
+    loss, abs_err = jax.vmap(critic_loss, in_axes=(0, 0, 0, 0, None))(q, y, valid, weights, q_reg)
+    return jnp.sum(loss), (loss, q, abs_err)
 
 
 def critic_update(
@@ -202,12 +221,17 @@ def critic_update(
     """One Adam step of every agent's twin critics; returns the new state,
     metrics and ``|δ|: [N, 2, T, B]``."""
     n = ctx.num_agents
-    x = jnp.moveaxis(_per_agent(critic_input(batch.obs, batch.actions, ctx.teams), n), 1, 0)  # [N, T, B, D]
-    valid = jnp.moveaxis(_per_agent(batch.valid, n), 1, 0)
-    grad_fn = jax.vmap(jax.value_and_grad(_agent_critic_loss, has_aux=True), in_axes=(0, 0, 0, 0, 0, 0, None))
-    (loss, (q, abs_err)), grads = grad_fn(
-        train.critic, _own_critic_carry(batch.critic_carry), x, y, valid, _per_agent(batch.weights, n, 0), hparams.q_reg
-    )
+    x = critic_input(batch.obs, batch.actions, ctx.teams)  # [T, N_b, B, D]
+    valid = jnp.moveaxis(_per_agent(batch.valid, n), 1, 0)  # [N, T, B]
+    weights = _per_agent(batch.weights, n, 0)
+    h0 = _own_critic_carry(batch.critic_carry)
+    if is_shared_trunk(train.critic):
+        grad_fn = jax.value_and_grad(_trunk_critic_loss, has_aux=True)
+        (_, (loss, q, abs_err)), grads = grad_fn(train.critic, h0, x, y, valid, weights, hparams.q_reg)
+    else:
+        x = jnp.moveaxis(_per_agent(x, n), 1, 0)  # [N, T, B, D]
+        grad_fn = jax.vmap(jax.value_and_grad(_agent_critic_loss, has_aux=True), in_axes=(0, 0, 0, 0, 0, 0, None))
+        (loss, (q, abs_err)), grads = grad_fn(train.critic, h0, x, y, valid, weights, hparams.q_reg)
     critic, critic_opt = critic_optimizer_step(ctx, train.critic, grads, train.critic_opt, hparams.critic_lr)
     metrics = {
         "loss/critic": jnp.mean(loss),
@@ -248,8 +272,8 @@ def _team_actor_batches(ctx: Context, team: str, critic: Tree, batch: Batch, key
         alive=agent_major(batch.alive[team]),
         valid=agent_major(batch.valid),
         actor_carry=jax.tree.map(lambda x: _per_agent(x, total, 0)[sl], batch.actor_carry[team]),
-        q1=jax.tree.map(lambda p: p[sl, 0], critic),
-        q1_carry=_own_critic_carry(batch.critic_carry, twin=0)[sl],
+        q1=agent_critic(critic, sl, 0),
+        q1_carry=_per_agent(_own_critic_carry(batch.critic_carry, twin=0), total, 0)[sl],
         key=jax.random.split(key, n),
     )
 
