@@ -89,8 +89,10 @@ def test_parse_space_arg():
 
 
 def test_bad_points_are_rejected_naming_the_field():
-    with pytest.raises(ConfigError, match=r"ToyConfig\.batch is static"):
-        sarnet_jax.sweep.sweep(CONFIG, {"batch": [4, 8]}, 1, metric="loss")
+    with pytest.raises(
+        ConfigError, match=r"static values \{'batch': 0\} \(points \[1\]\) are invalid: ToyConfig\.batch"
+    ):
+        sarnet_jax.sweep.sweep(CONFIG, {"batch": [4, 0]}, 1, metric="loss")
     with pytest.raises(ConfigError, match="has no field 'learning_rate'"):
         sarnet_jax.sweep.sweep(CONFIG, {"learning_rate": [0.1]}, 1, metric="loss")
     with pytest.raises(ConfigError, match=r"point 1 \{'lr': -0\.1\} is invalid: ToyConfig\.lr"):
@@ -404,3 +406,47 @@ def test_td3_swept_point_equals_individual_run():
     _, alone = jax.jit(lambda k, h: make_td3(config).train(k, h))(jax.random.key(1), TD3HParams.from_config(point))
     for name, value in alone.items():
         np.testing.assert_allclose(result.metrics[name][1, 1], np.asarray(value), rtol=1e-5, atol=1e-6, err_msg=name)
+
+
+# ------------------------------------------------------------ static fields
+def test_static_fields_are_swept_one_program_per_group(tmp_path, capsys):
+    """A static field (``batch``: it sets the shapes) next to a traced one:
+    one compiled program per batch size, the groups one after another, merged
+    in the grid's order; every run is the individual run of its point."""
+    space = {"batch": [4, 8], "lr": [0.05, 0.1]}
+    result = sarnet_jax.sweep.sweep(CONFIG, space, [0, 3], metric="loss", mode="min", out_dir=tmp_path, verbose=True)
+    assert "static group 2/2 of ToyConfig {'batch': 8}: 2 point(s)" in capsys.readouterr().err
+    assert result.points == space_points(space) and result.plan is None
+    assert [g["values"] for g in result.static_groups] == [{"batch": 4}, {"batch": 8}]
+    assert [g["points"] for g in result.static_groups] == [[0, 1], [2, 3]]
+    assert all(g["plan"]["num_points"] == 2 for g in result.static_groups)
+    for p, point in enumerate(result.points):
+        assert result.configs[p] == CONFIG.replace(**point)
+        for s, seed in enumerate([0, 3]):
+            _, alone = jax.jit(lambda k, hp, c=result.configs[p]: make_trainer(c).train(k, hp))(
+                jax.random.key(seed), HParams.from_config(result.configs[p])
+            )
+            np.testing.assert_allclose(result.metrics["loss"][p, s], np.asarray(alone["loss"]), rtol=1e-6, atol=1e-7)
+    assert not np.allclose(result.metrics["loss"][0], result.metrics["loss"][2])  # the batch size reached the trainer
+    data = json.loads((tmp_path / "sweep.json").read_text())
+    assert data["plan"] is None and [g["values"] for g in data["static_groups"]] == [{"batch": 4}, {"batch": 8}]
+    assert sorted(r["point"] for r in data["ranking"]) == [0, 1, 2, 3]
+    md = (tmp_path / "sweep.md").read_text()
+    assert "2 static groups, one compiled program each" in md and "| 1 | batch=8 | 2, 3 |" in md
+    assert (tmp_path / "runs" / "point_3" / "metrics.csv").exists() and not (tmp_path / "partial").exists()
+
+
+def test_a_static_field_only_sweep_and_a_random_space_group_by_value():
+    result = sarnet_jax.sweep.sweep(CONFIG, {"dim": [2, 3]}, 1, metric="loss", mode="min", segmented=False)
+    assert [g["values"] for g in result.static_groups] == [{"dim": 2}, {"dim": 3}]
+    assert result.metrics["loss"].shape == (2, 1, CONFIG.num_segments)
+    points = space_points(Random({"batch": Choice((4, 8)), "lr": Uniform(0.01, 0.1)}, 5, 0))
+    result = sarnet_jax.sweep.sweep(CONFIG, points, 1, metric="loss", mode="min")
+    for g in result.static_groups:
+        assert all(points[p]["batch"] == g["values"]["batch"] for p in g["points"])
+    assert sorted(p for g in result.static_groups for p in g["points"]) == list(range(5))
+
+
+def test_a_static_field_that_changes_the_ranking_curve_is_refused():
+    with pytest.raises(ValueError, match="ranking metric 'loss' has different shapes in the static groups"):
+        sarnet_jax.sweep.sweep(CONFIG, {"num_segments": [2, 3]}, 1, metric="loss")

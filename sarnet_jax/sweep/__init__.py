@@ -48,6 +48,12 @@ writes ``sweep.json``, ``sweep.md``, one reproducible config JSON per
 point and, for per-segment metrics, ``curves.png`` and each point's
 ``runs/point_<p>/metrics.csv``.
 
+Static fields (widths, batch sizes, ``shared_batch``, ``env_kwargs``, ...)
+can be swept in the same space: the points are split by their static
+values, each group is one sweep of its own compiled program, the groups run
+one after another and their results are merged in the space's order (the
+result's ``static_groups`` record each group's plan and timing).
+
 Modules: :mod:`~.space` (grids, random draws), :mod:`~.target` (the trainer
 and its traced fields), :mod:`~.plan` (the device layout), :mod:`~.execute`
 (:func:`sweep`), :mod:`~.result` (:class:`SweepResult`), :mod:`~.cli` (the

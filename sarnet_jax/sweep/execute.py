@@ -3,8 +3,10 @@ program, sized to the device memory (see the package docstring)."""
 
 from __future__ import annotations
 
+import functools
 import json
 import math
+import shutil
 import sys
 import time
 import zlib
@@ -17,8 +19,8 @@ import numpy as np
 from sarnet_jax.sweep.plan import Plan, format_bytes, make_plan, memory_bytes
 from sarnet_jax.sweep.result import SweepResult, _jsonable, nan_reduce, point_rows, rank, run_scores, write_point_csv
 from sarnet_jax.sweep.space import Space, space_points
-from sarnet_jax.sweep.target import point_configs, resolve_target
-from sarnet_jax.training.config import Config
+from sarnet_jax.sweep.target import StaticGroup, point_configs, resolve_target, static_groups
+from sarnet_jax.training.config import Config, ConfigError
 from sarnet_jax.training.loop import peak_rss_gib
 from sarnet_jax.validation import check_int
 
@@ -142,14 +144,20 @@ def sweep(
 
     Returns:
       :class:`SweepResult`.
+
+    Static fields (those that set shapes or the compiled program: widths,
+    batch sizes, ``shared_batch``, ``critic_arch``, ``env_kwargs``, ...) may be
+    swept too: the points are split by their static values
+    (:func:`~sarnet_jax.sweep.target.static_groups`) and each group is one
+    sweep of its own compiled program over its traced values, the groups one
+    after another; the result merges them in the order of ``space``'s points
+    (its ``static_groups`` records each group's plan and timing). A segmented
+    sweep with ``out_dir`` writes its progress under
+    ``out_dir/partial/static_<g>/`` until the merged result is written.
     """
-    import jax
-
-    from sarnet_jax import sharding
-
     target = resolve_target(config, make_trainer, hparams_from_config)
     points = space_points(space)
-    configs = point_configs(config, points, target.traced_fields)
+    groups = static_groups(config, points, target.traced_fields)
     seed_list = _seed_list(seeds)
     check_int(last, "last", maximum=None, owner="sweep")
     if mode not in ("max", "min"):
@@ -158,6 +166,136 @@ def sweep(
         check_int(memory_budget, "memory_budget", maximum=None, owner="sweep")
     if max_parallel is not None:
         check_int(max_parallel, "max_parallel", maximum=None, owner="sweep")
+    run = functools.partial(
+        _sweep_traced,
+        target=target,
+        seed_list=seed_list,
+        metric=metric,
+        mode=mode,
+        last=last,
+        max_parallel=max_parallel,
+        memory_budget=memory_budget,
+        devices=devices,
+        verbose=verbose,
+        segmented=segmented,
+    )
+    if len(groups) == 1 and not groups[0].values:  # every swept field is traced: one program
+        return run(config, points, out_dir=out_dir)
+    own = type(config).__name__
+    results = []
+    for g, group in enumerate(groups):
+        try:
+            group_config = config.replace(**group.values)
+        except ConfigError as err:
+            raise ConfigError(
+                f"sweep: static values {group.values} (points {list(group.points)}) are invalid: {err}"
+            ) from err
+        if verbose:
+            print(
+                f"sweep: static group {g + 1}/{len(groups)} of {own} {group.values}: {len(group.points)} point(s)",
+                file=sys.stderr,
+            )
+        traced = [{k: v for k, v in points[i].items() if k not in group.values} for i in group.points]
+        partial = None if out_dir is None else Path(out_dir) / "partial" / f"static_{g}"
+        results.append(run(group_config, traced, out_dir=partial, write=False))
+    result = merge_static_groups(points, groups, results)
+    if out_dir is not None:
+        result.write(out_dir)
+        shutil.rmtree(Path(out_dir) / "partial", ignore_errors=True)
+    return result
+
+
+def merge_static_groups(
+    points: list[dict[str, Any]], groups: Sequence[StaticGroup], results: Sequence[SweepResult]
+) -> SweepResult:
+    """One :class:`SweepResult` over ``points`` from each static group's own
+    (their points in the groups' order). Metrics are merged where every group
+    has them with the same shape beyond ``[P_g, S]``; the ranking metric must
+    be one of them (a static field that changes the number of segments cannot
+    be ranked in one table); the others are listed in
+    ``timing["unmerged_metrics"]``."""
+    first = results[0]
+    index = [i for group in groups for i in group.points]  # row k of the groups' rows is point index[k]
+    inverse = np.argsort(index)
+    shapes = {
+        name: {np.shape(r.metrics[name])[1:] if name in r.metrics else None for r in results} for name in first.metrics
+    }
+    merged, unmerged = {}, []
+    for name, seen in shapes.items():
+        if len(seen) != 1 or None in seen:
+            unmerged.append(name)
+            continue
+        merged[name] = np.concatenate([r.metrics[name] for r in results])[inverse]
+    if first.metric not in merged:
+        detail = {str(g.values): np.shape(r.metrics.get(first.metric)) for g, r in zip(groups, results)}
+        raise ValueError(
+            f"sweep: the ranking metric {first.metric!r} has different shapes in the static groups {detail}; "
+            "sweep the static values that change it (e.g. the number of segments) separately"
+        )
+    configs = [c for r in results for c in r.configs]
+    scores = np.concatenate([r.scores for r in results])[inverse]
+    rss = [r.timing.get("peak_rss_gib") for r in results if r.timing.get("peak_rss_gib") is not None]
+    memory = [r.timing.get("memory_per_device_bytes") for r in results if r.timing.get("memory_per_device_bytes")]
+    timing = {
+        "compile_s": sum(r.timing["compile_s"] for r in results),
+        "run_s": sum(r.timing["run_s"] for r in results),
+        "memory_per_device_bytes": max(memory) if memory else None,
+        "memory_budget_bytes": first.timing.get("memory_budget_bytes"),
+        "devices": first.timing.get("devices"),
+        "processes": first.timing.get("processes"),
+        "peak_rss_gib": max(rss) if rss else None,
+        "unmerged_metrics": sorted(unmerged),
+    }
+    return SweepResult(
+        points=[dict(p) for p in points],
+        configs=[configs[j] for j in inverse],
+        seeds=first.seeds,
+        metrics=merged,
+        metric=first.metric,
+        mode=first.mode,
+        last=first.last,
+        scores=scores,
+        order=rank(nan_reduce(np.nanmean, scores), first.mode),
+        timing=timing,
+        plan=None,
+        static_groups=[
+            {
+                "values": g.values,
+                "points": list(g.points),
+                "plan": r.plan_dict(),
+                "compile_s": r.timing["compile_s"],
+                "run_s": r.timing["run_s"],
+            }
+            for g, r in zip(groups, results)
+        ],
+    )
+
+
+def _sweep_traced(
+    config: Config,
+    points: list[dict[str, Any]],
+    *,
+    target: Any,
+    seed_list: list[int],
+    metric: str,
+    mode: str,
+    last: int,
+    max_parallel: int | None,
+    memory_budget: int | None,
+    devices: Sequence[Any] | None,
+    out_dir: str | Path | None,
+    verbose: bool,
+    segmented: bool | None,
+    write: bool = True,
+) -> SweepResult:
+    """:func:`sweep` over points that differ in traced fields only (one
+    compiled program); ``write=False`` keeps ``out_dir`` for the progress
+    files of a segmented run and writes no result there."""
+    import jax
+
+    from sarnet_jax import sharding
+
+    configs = point_configs(config, points, target.traced_fields)
 
     # Host-side inputs: one HParams per point, one key per seed (identical on every process).
     hparams = jax.tree.map(
@@ -319,7 +457,8 @@ def sweep(
         plan=plan,
     )
     if out_dir is not None:
-        result.write(out_dir)
+        if write:
+            result.write(out_dir)
         if progress is not None:
             progress.finish()
     return result

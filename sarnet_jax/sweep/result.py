@@ -25,6 +25,9 @@ class SweepResult:
       (per segment: ``[P, S, num_segments]``).
     - ``scores: [P, S]`` the ranking metric per run; ``order``: point indices
       best first (NaN scores last).
+    - ``plan``: the device layout of the one compiled program; ``None`` for a
+      sweep over static fields, whose ``static_groups`` hold each group's
+      values, points, plan and timing (one compiled program each).
     """
 
     points: list[dict[str, Any]]
@@ -37,7 +40,14 @@ class SweepResult:
     scores: np.ndarray
     order: list[int]
     timing: dict[str, Any]
-    plan: Plan
+    plan: Plan | None
+    static_groups: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+
+    def plan_dict(self) -> dict[str, Any] | None:
+        """The plan as JSON (with its derived call count and padding)."""
+        if self.plan is None:
+            return None
+        return {**dataclasses.asdict(self.plan), "num_calls": self.plan.num_calls, "padding": self.plan.padding}
 
     @property
     def mean(self) -> np.ndarray:
@@ -91,7 +101,8 @@ class SweepResult:
             "last_segments": self.last,
             "seeds": self.seeds,
             "config_class": f"{type(self.configs[0]).__module__}.{type(self.configs[0]).__qualname__}",
-            "plan": {**dataclasses.asdict(self.plan), "num_calls": self.plan.num_calls, "padding": self.plan.padding},
+            "plan": self.plan_dict(),
+            **({"static_groups": _plain(self.static_groups)} if self.static_groups else {}),
             "timing": self.timing,
             "ranking": [
                 {
@@ -114,13 +125,18 @@ class SweepResult:
 
     def to_markdown(self) -> str:
         names = list(self.points[0])
+        if self.plan is not None:
+            layout = (
+                f"{self.plan.num_calls} call(s) of {self.plan.groups_per_call} group(s) × "
+                f"{self.plan.seeds_per_group} seed(s) over {self.plan.num_devices} device(s)"
+            )
+        else:
+            layout = f"{len(self.static_groups)} static groups, one compiled program each, one after another"
         lines = [
             f"# Sweep: {type(self.configs[0]).__name__}, ranked by `{self.metric}` ({self.mode}, "
             f"mean of the last {self.last} segment(s), then over seeds)",
             "",
-            f"{len(self.points)} points × {len(self.seeds)} seeds (seeds {self.seeds}); "
-            f"{self.plan.num_calls} call(s) of {self.plan.groups_per_call} group(s) × "
-            f"{self.plan.seeds_per_group} seed(s) over {self.plan.num_devices} device(s); "
+            f"{len(self.points)} points × {len(self.seeds)} seeds (seeds {self.seeds}); {layout}; "
             f"compile {self.timing['compile_s']:.1f} s, run {self.timing['run_s']:.1f} s"
             + (
                 f", peak resident memory {self.timing['peak_rss_gib']:.2f} GiB."
@@ -141,6 +157,19 @@ class SweepResult:
             cells += [_fmt(row["mean"]), _fmt(row["std"])]
             cells += [_fmt(v) for v in row["per_seed"].values()]
             lines.append("| " + " | ".join(cells) + " |")
+        if self.static_groups:
+            lines += ["", "| static group | values | points | compile s | run s |", "|---|---|---|---:|---:|"]
+            for g, group in enumerate(self.static_groups):
+                values = ", ".join(f"{k}={_fmt(v)}" for k, v in group["values"].items())
+                points = ", ".join(str(p) for p in group["points"])
+                lines.append(f"| {g} | {values} | {points} | {group['compile_s']:.1f} | {group['run_s']:.1f} |")
+            if self.timing.get("unmerged_metrics"):
+                lines += [
+                    "",
+                    "Metrics whose shapes differ between the groups (not merged): "
+                    + ", ".join(f"`{m}`" for m in self.timing["unmerged_metrics"])
+                    + ".",
+                ]
         lines += [
             "",
             "Reproduce point `p`, seed `s`: `configs/point_<p>.json` holds its full config; run it with "
@@ -240,6 +269,11 @@ def _last_value(x: np.ndarray) -> np.ndarray:
     if x.ndim > 2:
         x = x[:, :, -1]
     return x.reshape(x.shape[0], x.shape[1], -1).mean(-1)
+
+
+def _plain(x: Any) -> Any:
+    """Plain JSON values from a structure of Python and numpy values."""
+    return json.loads(json.dumps(x, default=lambda o: o.item() if hasattr(o, "item") else repr(o)))
 
 
 def _jsonable(x: Any) -> Any:

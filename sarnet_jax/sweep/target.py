@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import json
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -85,3 +86,33 @@ def point_configs(config: Config, points: Sequence[Mapping[str, Any]], traced_fi
         except ConfigError as err:
             raise ConfigError(f"sweep: point {i} {dict(point)} is invalid: {err}") from err
     return out
+
+
+@dataclasses.dataclass(frozen=True)
+class StaticGroup:
+    """The points of a sweep that share their values of the swept static
+    fields (one compiled program runs them): ``values`` those fields' values
+    (empty when every swept field is traced), ``points`` the points' indices."""
+
+    values: dict[str, Any]
+    points: tuple[int, ...]
+
+
+def static_groups(
+    config: Config, points: Sequence[Mapping[str, Any]], traced_fields: Sequence[str]
+) -> list[StaticGroup]:
+    """Split ``points`` by their values of the swept fields that are *not*
+    traced (widths, batch sizes, ``shared_batch``, ``env_kwargs``, ...), in order
+    of first appearance; unknown fields are rejected naming them."""
+    config_fields = {f.name for f in dataclasses.fields(config)}
+    own = type(config).__name__
+    for name in points[0]:
+        if name not in config_fields:
+            raise ConfigError(f"sweep: {own} has no field {name!r}; traced fields are {sorted(traced_fields)}")
+    static = [name for name in points[0] if name not in traced_fields]
+    groups: dict[str, tuple[dict[str, Any], list[int]]] = {}
+    for i, point in enumerate(points):
+        values = {name: point[name] for name in static}
+        key = json.dumps(values, sort_keys=True, default=repr)
+        groups.setdefault(key, (values, []))[1].append(i)
+    return [StaticGroup(values, tuple(idx)) for values, idx in groups.values()]
