@@ -16,8 +16,11 @@ from flax import struct
 import envs
 from envs.base import EnvParams, EnvState, MultiAgentEnv
 from envs.spaces import Box
+from sarnet_jax.algos.td3 import TD3Config, TeamModel
 
 NAME = "td3_probe"
+#: the probe tests' actor widths
+TINY = {"encoder_units": 8, "lstm_units": 8}
 
 
 @struct.dataclass
@@ -78,3 +81,27 @@ class ProbeEnv(MultiAgentEnv):
 def register() -> None:
     if NAME not in envs.registered():
         envs.register(NAME, lambda max_steps=4: (ProbeEnv(), ProbeParams(max_steps=max_steps)))
+
+
+def probe_config(red: str = "rmaddpg", blue: str = "commnet", **changes) -> TD3Config:
+    """A tiny TD3 config on the probe (``red``'s and ``blue``'s models at
+    :data:`TINY` widths): 4 environments, 2-step chunks, batch 4, critics of 8
+    units, warm-up 2 chunk rounds and 4 segments of 2 unless ``changes`` say
+    otherwise."""
+    base = dict(
+        env=NAME,
+        model=TeamModel(red, TINY),
+        team_models={"blue": TeamModel(blue, TINY)},
+        num_envs=4,
+        chunk_len=2,
+        buffer_capacity=64,
+        learning_starts=8,
+        batch_size=4,
+        update_every=1,
+        critic_units=8,
+        segment_chunks=2,
+        total_env_steps=4 * 2 * (2 + 4 * 2),
+        eval_envs=8,
+    )
+    base.update(changes)
+    return TD3Config(**base)

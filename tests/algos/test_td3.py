@@ -22,27 +22,11 @@ from sarnet_jax.training import Checkpointer, ConfigError, NonFiniteMetricError,
 
 _td3_probe.register()
 
-TINY = {"encoder_units": 8, "lstm_units": 8}
+TINY = _td3_probe.TINY
 
 
 def tiny_config(**changes) -> TD3Config:
-    base = dict(
-        env="td3_probe",
-        model=TeamModel("rmaddpg", TINY),
-        team_models={"blue": TeamModel("commnet", TINY)},
-        num_envs=4,
-        chunk_len=2,
-        buffer_capacity=64,
-        learning_starts=8,
-        batch_size=4,
-        update_every=1,
-        critic_units=8,
-        segment_chunks=2,
-        total_env_steps=4 * 2 * (2 + 4 * 2),  # warm-up 2 rounds + 4 segments of 2
-        eval_envs=8,
-    )
-    base.update(changes)
-    return TD3Config(**base)
+    return _td3_probe.probe_config(**changes)
 
 
 @pytest.fixture(scope="module")
@@ -298,16 +282,26 @@ def test_vmapped_train_equals_single_runs():
             np.testing.assert_allclose(batched[k][i], m[k], rtol=1e-5, atol=1e-6, err_msg=k)
 
 
-# the continuous probe (~30 s) is slow; the discrete one keeps a learning run in the default suite
+# the continuous probe (~30 s) is slow; the discrete ones keep learning runs in the default suite
+TRUNK = {"critic_arch": "shared_trunk", "shared_batch": True}
+
+
 @pytest.mark.parametrize(
-    "mode,before_max,after_min",
-    [("discrete", -1.0, -0.3), pytest.param("continuous", -0.5, -0.1, marks=pytest.mark.slow)],
+    "mode,changes,before_max,after_min",
+    [
+        ("discrete", {}, -1.0, -0.3),
+        ("discrete", TRUNK, -1.0, -0.3),
+        pytest.param("continuous", {}, -0.5, -0.1, marks=pytest.mark.slow),
+    ],
 )
-def test_probe_learning_in_both_action_modes(mode, before_max, after_min):
+def test_probe_learning_in_both_action_modes(mode, changes, before_max, after_min):
     """Both action modes learn the probe bandit (optimum: return 0) in 400
-    updates. Measured (seed 0): discrete −1.221 → −0.151, continuous −0.637 →
-    −0.017 (−0.852 → −0.011 when this test was written; the untrained policy's
-    return has since moved, the learning has not). At the default learning rates (1e-3) and 8 critic units neither
+    updates, and so does the shared-trunk critic on a shared batch. Measured
+    (seed 0): discrete −1.086 → −0.145 (−1.221 → −0.151 when this test was
+    written), with the shared trunk −1.086 → −0.186 (per-agent batches:
+    −0.169); continuous −0.637 → −0.017 (−0.852 → −0.011 when this test was
+    written; the untrained policy's return has since moved, the learning has
+    not). At the default learning rates (1e-3) and 8 critic units neither
     mode moves in this budget (the critic's readout must first travel to
     Q ≈ −2 at Adam's ~lr per step), which is why an earlier version of this
     test recorded the continuous mode as not learning."""
@@ -321,6 +315,7 @@ def test_probe_learning_in_both_action_modes(mode, before_max, after_min):
         critic_lr=1e-2,
         actor_lr=3e-3,
         total_env_steps=16 * 2 * (2 + 200 * 2),
+        **changes,
     )
     trainer = make_trainer(cfg)
     runner = jax.jit(trainer.init)(jax.random.key(0))

@@ -18,28 +18,16 @@ from sarnet_jax.training.optim import clip_by_norm_per_variable
 
 _td3_probe.register()
 
-TINY = {"encoder_units": 8, "lstm_units": 8}
+TINY = _td3_probe.TINY
 
 
 def _config(**changes) -> TD3Config:
     base = dict(
-        env="td3_probe",
-        model=TeamModel("commnet", TINY),
-        team_models={"blue": TeamModel("rmaddpg", TINY)},
-        num_envs=4,
-        chunk_len=2,
-        buffer_capacity=64,
-        learning_starts=8,
-        batch_size=4,
-        update_every=1,
-        critic_units=8,
-        segment_chunks=2,
         total_env_steps=4 * 2 * 6,
         eval_envs=4,
         actor_lr=3e-2,  # large steps, so the order of the agents' steps matters measurably
     )
-    base.update(changes)
-    return TD3Config(**base)
+    return _td3_probe.probe_config("commnet", "rmaddpg", **{**base, **changes})
 
 
 @pytest.fixture(scope="module")
@@ -234,15 +222,24 @@ def test_acting_samples_the_ic3net_gate_and_evaluation_does_not():
     np.testing.assert_array_equal(np.asarray(out.gate), 0.0)
 
 
+@pytest.fixture(scope="module")
+def trunk_runner():
+    """A warm runner with the shared-trunk critic (its replay holds one trunk state per chunk)."""
+    trainer = make_trainer(_config(critic_arch="shared_trunk"))
+    return jax.jit(lambda k: trainer.warmup(trainer.init(k)))(jax.random.key(0))
+
+
+@pytest.mark.parametrize("critic_arch", ["per_agent", "shared_trunk"])
 @pytest.mark.parametrize("actor_update", ["mean", "per_agent"])
-def test_shared_batch_equals_per_agent_batches_drawing_the_same_indices(probe, actor_update):
+def test_shared_batch_equals_per_agent_batches_drawing_the_same_indices(probe, trunk_runner, actor_update, critic_arch):
     """A shared batch ([1, B]) gives the update that per-agent batches give
-    when every agent draws the same indices ([N, B], equal rows). Continuous
-    actions without target smoothing and models without dropout make the
-    update deterministic (the noise of a shared batch is drawn once for all
-    agents, not per agent: the one intended difference)."""
-    _, _, runner, _ = probe
-    det = dict(action_mode="continuous", target_noise=0.0, actor_update=actor_update)
+    when every agent draws the same indices ([N, B], equal rows); with the
+    shared trunk, the trunk then runs once instead of once per batch.
+    Continuous actions without target smoothing and models without dropout
+    make the update deterministic (the noise of a shared batch is drawn once
+    for all agents, not per agent: the one intended difference)."""
+    runner = probe[2] if critic_arch == "per_agent" else trunk_runner
+    det = dict(action_mode="continuous", target_noise=0.0, actor_update=actor_update, critic_arch=critic_arch)
     shared_ctx = make_trainer(_config(**det, shared_batch=True)).context
     own_ctx = make_trainer(_config(**det)).context
     rows = jnp.array([[0, 3, 5, 7]])

@@ -64,3 +64,26 @@ def test_two_team_environments_with_mixed_models(env, kwargs, teams):
     trainer, metrics = _trace(env, kwargs, _small("rmaddpg"), team_models, action_mode="continuous", prioritized=True)
     assert {f"return/{t}" for t in team_names} <= set(metrics)
     assert trainer.context.models[team_names[0]].name == "sarnet"
+
+
+@pytest.mark.parametrize(
+    "env, kwargs, teams",
+    [
+        ("cooperative_navigation", {"num_agents": 3}, {}),
+        ("predator_prey", {"num_predators": 3, "num_prey": 1}, {"prey": _small("commnet")}),
+        ("physical_deception", {"num_agents": 4, "num_adversaries": 1}, {"adversaries": _small("commnet")}),
+    ],
+)
+def test_the_shared_trunk_critic_on_every_particle_environment(env, kwargs, teams):
+    """``critic_arch="shared_trunk"`` (one trunk for both teams' agents, their heads
+    on it), with and without a shared batch: the same metrics as the per-agent critics."""
+    _, plain = _trace(env, kwargs, _small("sarnet"), teams)
+    for shared_batch in (False, True):
+        trainer, metrics = _trace(
+            env, kwargs, _small("sarnet"), teams, critic_arch="shared_trunk", shared_batch=shared_batch
+        )
+        assert set(metrics) == set(plain)
+        runner = jax.eval_shape(trainer.init, jax.random.key(0))
+        n = trainer.context.num_agents
+        assert runner.train.critic["heads"]["w_out"].shape == (n, 2, 8)
+        assert runner.buffer.data.critic_carry.shape[1:] == (1, 2, 8)

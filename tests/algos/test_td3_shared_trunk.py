@@ -1,8 +1,10 @@
 """The shared-trunk critic (``TD3Config.critic_arch="shared_trunk"``): its
 equations against a plain numpy GRU, its gradients against the per-agent
 critics it equals when every agent's critic is the trunk plus its own head,
-the shared batch against per-agent batches drawing the same indices, and a
-learning run on the two-team probe (team ``red``: 2 agents, ``blue``: 1)."""
+and the replay's and optimiser's layout, on the two-team probe (team
+``red``: 2 agents, ``blue``: 1). The shared batch against per-agent batches
+drawing the same indices is in ``test_td3_actor_update`` (for both critic
+layouts), the learning run on the probe in ``test_td3``."""
 
 from __future__ import annotations
 
@@ -12,41 +14,18 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sarnet_jax.algos.td3 import TD3Config, TeamModel, make_trainer
+from sarnet_jax.algos.td3 import TD3Config, make_trainer
 from sarnet_jax.algos.td3 import critic as td3_critic
 from sarnet_jax.algos.td3 import update as td3_update
-from sarnet_jax.algos.td3.replay import replay_gather
 from sarnet_jax.training import ConfigError
 
 _td3_probe.register()
 
-TINY = {"encoder_units": 8, "lstm_units": 8}
+TINY = _td3_probe.TINY
 
 
 def _config(**changes) -> TD3Config:
-    base = dict(
-        env="td3_probe",
-        model=TeamModel("commnet", TINY),
-        team_models={"blue": TeamModel("rmaddpg", TINY)},
-        num_envs=4,
-        chunk_len=2,
-        buffer_capacity=64,
-        learning_starts=8,
-        batch_size=4,
-        update_every=1,
-        critic_units=8,
-        segment_chunks=2,
-        total_env_steps=4 * 2 * 6,
-        eval_envs=4,
-        critic_arch="shared_trunk",
-    )
-    base.update(changes)
-    return TD3Config(**base)
-
-
-def _tree_close(a, b, **kw):
-    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
-        np.testing.assert_allclose(np.asarray(x), np.asarray(y), **kw)
+    return _td3_probe.probe_config("commnet", "rmaddpg", **{"critic_arch": "shared_trunk", **changes})
 
 
 def _sigmoid(x):
@@ -151,67 +130,6 @@ def test_replay_and_optimiser_hold_one_trunk_state(warm):
     assert {x.shape[:2] for x in jax.tree.leaves(opt["heads"]) if x.ndim >= 2} == {(3, 2)}
 
 
-@pytest.mark.parametrize("actor_update", ["mean", "per_agent"])
-def test_shared_batch_equals_per_agent_batches_drawing_the_same_indices(warm, actor_update):
-    """On the shared trunk, a shared batch ([1, B]: the trunk runs once) gives
-    the update that per-agent batches give when every agent draws the same
-    indices ([N, B]: the trunk runs on each); deterministic as in
-    ``test_td3_actor_update``'s counterpart (continuous actions, no target noise)."""
-    _, runner = warm
-    det = dict(action_mode="continuous", target_noise=0.0, actor_update=actor_update)
-    shared_ctx = make_trainer(_config(**det, shared_batch=True)).context
-    own_ctx = make_trainer(_config(**det)).context
-    rows = jnp.array([[0, 3, 5, 7]])
-    train = runner.train
-    hparams = runner.hparams.replace(target_noise=jnp.float32(0.0))
-    if actor_update == "mean":
-        train = train.replace(actor_opt={t: own_ctx.actor_optimizer.init(train.actor[t]) for t in own_ctx.teams})
-
-    def update(ctx, idx):
-        batch = td3_update.make_batch(ctx, replay_gather(runner.buffer, idx), jnp.ones(idx.shape))
-        y = td3_update.critic_targets(ctx, train, hparams, batch, jax.random.key(1))
-        new, metrics, _ = td3_update.critic_update(ctx, train, hparams, batch, y)
-        new, loss = td3_update.actor_update(ctx, new, hparams, batch, jax.random.key(2))
-        return y, new, loss
-
-    shared = jax.jit(lambda: update(shared_ctx, rows))()
-    own = jax.jit(lambda: update(own_ctx, jnp.repeat(rows, 3, axis=0)))()
-    np.testing.assert_allclose(np.asarray(shared[0]), np.asarray(own[0]), rtol=1e-5, atol=1e-6)
-    _tree_close(shared[1].critic, own[1].critic, rtol=1e-5, atol=1e-6)
-    _tree_close(shared[1].actor, own[1].actor, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(float(shared[2]), float(own[2]), rtol=1e-5)
-
-
 def test_unknown_critic_arch_is_rejected_naming_the_field():
     with pytest.raises(ConfigError, match="TD3Config.critic_arch must be one of"):
         _config(critic_arch="shared").validate()
-
-
-def test_shared_trunk_learns_the_probe():
-    """The probe bandit (optimum 0) with the shared trunk and a shared batch,
-    the setting of the probe-learning test in ``test_td3.py`` otherwise.
-    Measured (seed 0): −1.086 → −0.186 (the shared trunk with per-agent
-    batches: −0.169; the per-agent critics: −0.145)."""
-    cfg = _config(
-        action_mode="discrete",
-        model=TeamModel("rmaddpg", TINY),
-        team_models={"blue": TeamModel("commnet", TINY)},
-        eval_envs=8,
-        num_envs=16,
-        batch_size=32,
-        learning_starts=32,
-        buffer_capacity=256,
-        critic_units=32,
-        critic_lr=1e-2,
-        actor_lr=3e-3,
-        shared_batch=True,
-        segment_chunks=2,
-        total_env_steps=16 * 2 * (2 + 200 * 2),
-    )
-    trainer = make_trainer(cfg)
-    runner = jax.jit(trainer.init)(jax.random.key(0))
-    ev = jax.jit(trainer.evaluate)
-    before = float(ev(runner.train.actor, jax.random.key(9))["return/red"])
-    runner, _ = jax.jit(trainer.train)(jax.random.key(0))
-    after = float(ev(runner.train.actor, jax.random.key(9))["return/red"])
-    assert before < -0.9 and after > -0.3, (before, after)
