@@ -9,7 +9,7 @@ only ratios measured side by side are reported), compile time excluded,
 are counted from its jaxpr (``bench_train.matmul_flops``).
 
 Usage: ``python -m experiments.bench_critic_arch [--cells pp6v2/sarnet cn6/sarnet]
-[--segment-chunks 2] [--rounds 5] [--out experiments/results/bench_critic_arch]``.
+[--segment-chunks 2] [--rounds 5] [--out experiments/results/bench_critic_arch] [--quick]``.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import argparse
 import dataclasses
 import json
 import statistics
+import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -33,14 +34,14 @@ VARIANTS: dict[str, dict[str, Any]] = {
 }
 
 
-def _fast_config(cell: str, budget: int, segment_chunks: int) -> Any:
+def _fast_config(cell: str, budget: int, segment_chunks: int, quick: bool = False) -> Any:
     from experiments import configs
 
-    (found,) = [c for c in configs.cells("fast", budget=budget) if c.name == cell]
+    (found,) = [c for c in configs.cells("fast", budget=budget, quick=quick) if c.name == cell]
     return dataclasses.replace(found.config, segment_chunks=segment_chunks)
 
 
-def bench_cell(cell: str, budget: int, segment_chunks: int, rounds: int) -> dict[str, Any]:
+def bench_cell(cell: str, budget: int, segment_chunks: int, rounds: int, quick: bool = False) -> dict[str, Any]:
     """Median seconds per segment, env steps per second and matmul GFLOP of
     every variant on ``cell``; ratios to ``per_agent``."""
     from experiments.bench_train import matmul_flops
@@ -48,7 +49,7 @@ def bench_cell(cell: str, budget: int, segment_chunks: int, rounds: int) -> dict
 
     programs, rows = {}, {}
     for name, changes in VARIANTS.items():
-        cfg = dataclasses.replace(_fast_config(cell, budget, segment_chunks), **changes)
+        cfg = dataclasses.replace(_fast_config(cell, budget, segment_chunks, quick), **changes)
         cfg.validate()
         trainer = make_trainer(cfg)
         runner = jax.block_until_ready(jax.jit(lambda k, t=trainer: t.warmup(t.init(k)))(jax.random.key(0)))
@@ -102,6 +103,7 @@ def to_markdown(report: dict[str, Any]) -> str:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     from experiments.bench_suite import _git_commit, machine_info
+    from sarnet_jax.rundir import command_line
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--cells", nargs="+", default=["pp6v2/sarnet", "cn6/sarnet"])
@@ -109,18 +111,21 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--segment-chunks", type=int, default=2)
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--out", default="experiments/results/bench_critic_arch")
+    parser.add_argument("--quick", action="store_true", help="smoke mode: the cells' tiny quick configs")
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = parser.parse_args(argv)
     start = time.perf_counter()
     info = machine_info()
     report = {
-        "command": "python -m experiments.bench_critic_arch " + " ".join(argv or []),
+        "command": command_line("python -m experiments.bench_critic_arch", argv),
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "commit": _git_commit(),
         "machine": f"{info.get('cpu')} ({info.get('cpu_count')} cores)",
         "machine_info": info,
         "segment_chunks": args.segment_chunks,
         "rounds": args.rounds,
-        "cells": {c: bench_cell(c, args.budget, args.segment_chunks, args.rounds) for c in args.cells},
+        "quick": args.quick,
+        "cells": {c: bench_cell(c, args.budget, args.segment_chunks, args.rounds, args.quick) for c in args.cells},
     }
     report["wall_s"] = time.perf_counter() - start
     out = Path(args.out)

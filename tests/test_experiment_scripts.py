@@ -54,6 +54,19 @@ def test_ppo_shards_bench_times_every_variant_side_by_side(tmp_path):
     assert "| 2 |" in (tmp_path / "README.md").read_text()
 
 
+@pytest.mark.slow  # a benchmark's smoke run (three compiles of a tiny TD3 segment): out of the default suite
+def test_critic_arch_bench_times_every_layout_side_by_side(tmp_path):
+    from experiments import bench_critic_arch
+
+    report = bench_critic_arch.main(["--quick", "--cells", "cn6/sarnet", "--rounds", "2", "--out", str(tmp_path)])
+    rows = report["cells"]["cn6/sarnet"]
+    assert list(rows) == list(bench_critic_arch.VARIANTS) and rows["per_agent"]["time_vs_per_agent"] == 1.0
+    assert all(len(r["wall_s"]) == 2 and r["gflop"] > 0 for r in rows.values())
+    assert rows["shared_trunk"]["gflop"] < rows["shared_batch"]["gflop"] < rows["per_agent"]["gflop"]
+    assert report["command"].endswith("--rounds 2 --out " + str(tmp_path))
+    assert "| cn6/sarnet | shared_trunk |" in (tmp_path / "bench.md").read_text()
+
+
 def test_model_flops_counts_the_first_layer_and_the_gradient(tmp_path):
     from experiments import model_flops
 
