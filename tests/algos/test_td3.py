@@ -282,7 +282,7 @@ def test_vmapped_train_equals_single_runs():
             np.testing.assert_allclose(batched[k][i], m[k], rtol=1e-5, atol=1e-6, err_msg=k)
 
 
-# the continuous probe (~30 s) is slow; the discrete ones keep learning runs in the default suite
+# the continuous probe (~30 s) is slow; the discrete one keeps a learning run in the default suite
 TRUNK = {"critic_arch": "shared_trunk", "shared_batch": True}
 
 
@@ -290,7 +290,8 @@ TRUNK = {"critic_arch": "shared_trunk", "shared_batch": True}
     "mode,changes,before_max,after_min",
     [
         ("discrete", {}, -1.0, -0.3),
-        ("discrete", TRUNK, -1.0, -0.3),
+        # the shared trunk's run (~25 s) is slow too; its equations, gradients and update run by default
+        pytest.param("discrete", TRUNK, -1.0, -0.3, marks=pytest.mark.slow),
         pytest.param("continuous", {}, -0.5, -0.1, marks=pytest.mark.slow),
     ],
 )
