@@ -66,14 +66,22 @@ def resolve_target(
     return Target(make_trainer, hparams_from_config, tuple(f.name for f in dataclasses.fields(probe)))
 
 
+def _check_known_fields(config: Config, points: Sequence[Mapping[str, Any]], traced_fields: Sequence[str]) -> None:
+    """Every swept field is a field of ``config`` (rejected naming it otherwise)."""
+    config_fields = {f.name for f in dataclasses.fields(config)}
+    for name in points[0]:
+        if name not in config_fields:
+            raise ConfigError(
+                f"sweep: {type(config).__name__} has no field {name!r}; traced fields are {sorted(traced_fields)}"
+            )
+
+
 def point_configs(config: Config, points: Sequence[Mapping[str, Any]], traced_fields: Sequence[str]) -> list[Config]:
     """``config.replace(**point)`` for every point, after checking that each
     swept field is a traced hyperparameter (shapes must stay static)."""
-    config_fields = {f.name for f in dataclasses.fields(config)}
+    _check_known_fields(config, points, traced_fields)
     own = type(config).__name__
     for name in points[0]:
-        if name not in config_fields:
-            raise ConfigError(f"sweep: {own} has no field {name!r}; traced fields are {sorted(traced_fields)}")
         if name not in traced_fields:
             raise ConfigError(
                 f"sweep: {own}.{name} is static (it sets shapes or the compiled program) and cannot be "
@@ -104,11 +112,7 @@ def static_groups(
     """Split ``points`` by their values of the swept fields that are *not*
     traced (widths, batch sizes, ``shared_batch``, ``env_kwargs``, ...), in order
     of first appearance; unknown fields are rejected naming them."""
-    config_fields = {f.name for f in dataclasses.fields(config)}
-    own = type(config).__name__
-    for name in points[0]:
-        if name not in config_fields:
-            raise ConfigError(f"sweep: {own} has no field {name!r}; traced fields are {sorted(traced_fields)}")
+    _check_known_fields(config, points, traced_fields)
     static = [name for name in points[0] if name not in traced_fields]
     groups: dict[str, tuple[dict[str, Any], list[int]]] = {}
     for i, point in enumerate(points):
