@@ -55,7 +55,7 @@ from flax import struct
 
 from envs.spaces import Box, Discrete
 from sarnet_jax import rollout
-from sarnet_jax.models.base import Model, ModelOutput
+from sarnet_jax.models.base import Model, ModelOutput, foreign_states
 from sarnet_jax.rollout import EpisodeSums
 from sarnet_jax.training.actions import env_action, policy_action
 from sarnet_jax.training.config import Config, check_int
@@ -157,7 +157,13 @@ class Policy:
         new_carry, actions, outputs = {}, {}, {}
         for team in self.teams:
             new_carry[team], out = self.models[team].apply(
-                params[team], carry[team], obs[team], alive[team], None, False
+                params[team],
+                carry[team],
+                obs[team],
+                alive[team],
+                None,
+                False,
+                foreign=foreign_states(self.models, carry, team),
             )
             actions[team] = logits_to_action(keys[team], out.logits, self.modes[team])
             outputs[team] = out

@@ -16,7 +16,7 @@ EXPECTED_CELLS = {
     "deception": 5,
     "memory": 2,
     "attention": 1,
-    "fast": 50,
+    "fast": 60,
     "ppo": 10,
     "tj_fast": 86,
 }
@@ -59,7 +59,8 @@ def test_fast_cells_stand_next_to_the_paper_and_the_quickstart_is_one():
     fast = {c.name: c for c in configs.cells("fast")}
     plain = {f"{g}/{m}" for g in ("cn6", "cn10", "pp6v2", "pp12v4") for m in configs.MODELS}
     shaped_names = {f"{g}/{m}-shaped" for g in ("pp6v2", "pp12v4") for m in configs.MODELS}
-    assert set(fast) == plain | shaped_names | {f"{c}-trunk" for c in plain}
+    orig_names = {f"{g}/{m}-origprey" for g in ("pp6v2", "pp12v4") for m in configs.MODELS}
+    assert set(fast) == plain | shaped_names | orig_names | {f"{c}-trunk" for c in plain}
     table1 = {c.name: c for c in configs.cells("table1")}
     assert fast["cn6/sarnet"].paper == table1["cn6/sarnet"].paper and fast["cn6/sarnet"].paper["Reward"] == -12.39
     assert fast["pp12v4/tarmac"].paper["# captures"] == 23.33
@@ -74,6 +75,17 @@ def test_fast_cells_stand_next_to_the_paper_and_the_quickstart_is_one():
     assert shaped.config.env_kwargs == {**pp.env_kwargs, "distance_shaping": configs.PP_DISTANCE_SHAPING}
     assert shaped.config.replace(env_kwargs=pp.env_kwargs) == pp
     assert shaped.paper == fast["pp6v2/sarnet"].paper and shaped.paper["# captures"] == 17.51
+    # the origprey rows: the prey (and a CommNet predator team) with the original's cross-team message
+    orig = fast["pp6v2/sarnet-origprey"]
+    prey = orig.config.model_for("prey")
+    assert prey.name == "commnet" and dict(prey.kwargs) == {
+        "encoder_units": 64,
+        "lstm_units": 64,
+        "foreign_senders": True,
+    }
+    assert orig.config.replace(team_models=pp.team_models) == pp and orig.paper == fast["pp6v2/sarnet"].paper
+    assert fast["pp12v4/commnet-origprey"].config.model.kwargs["foreign_senders"] is True
+    assert "foreign_senders" not in fast["pp12v4/ic3net-origprey"].config.model.kwargs
     # the trunk row is the same preset with the shared-trunk critic on a shared batch, next to the same number
     trunk = fast["cn10/commnet-trunk"]
     assert trunk.config == cn.replace(critic_arch="shared_trunk", shared_batch=True)

@@ -288,7 +288,8 @@ _FAST_PAPER = {"cn": "table1", "pp": "table2"}
 
 def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[str, float | None]:
     if table in ("fast", "ppo"):  # a fast preset stands next to the paper's number for its cell
-        table, name = _FAST_PAPER[name[:2]], name.removesuffix("-trunk").removesuffix("-shaped")
+        table = _FAST_PAPER[name[:2]]
+        name = name.removesuffix("-trunk").removesuffix("-shaped").removesuffix("-origprey")
     elif table == "tj_fast":  # the junction cells' paper numbers are Table 2's (none for easy)
         # a value-scaled row (with or without TarMAC's head layer) stands next to its model's;
         # so does a row at fewer environments per update, with or without the teacher
@@ -304,6 +305,12 @@ FAST_TRUNK = {"critic_arch": "shared_trunk", "shared_batch": True}
 FAST_TRUNK_NOTE = (
     "one shared-trunk critic (a twin Dense + GRU over the global input, a linear head per agent and twin) "
     "on one shared batch per update round, instead of per-agent twin critics on per-agent batches"
+)
+#: what the fast table's ``pp*/<model>-origprey`` cells change on the fast preset
+ORIGPREY_NOTE = (
+    "prey: CommNet at the fast widths, trained alongside, with the original code's cross-team message "
+    "(foreign_senders: each prey's message also sums every predator's hidden state, over the prey team's "
+    "size - 1; a CommNet predator team likewise sums the prey's), as the paper's numbers were made"
 )
 #: the ``pp*/<model>-shaped`` cells' ``distance_shaping`` (upstream MPE's ``simple_tag`` weight)
 PP_DISTANCE_SHAPING = 0.1
@@ -480,7 +487,7 @@ def cells(
                     PAPER_BUDGET,
                     FAST_NOTE + "; trained on the benchmark reward",
                 )
-        prey = _prey_model()
+        prey, prey_x = _prey_model(), _prey_model(cross_team=True)
         for p, q in ((6, 2), (12, 4)):
             for m in chosen:
                 add(
@@ -509,6 +516,18 @@ def cells(
                     FAST_NOTE + "; prey: CommNet, trained alongside; predators trained with "
                     f"-{PP_DISTANCE_SHAPING} × (distance to the nearest prey) added to their reward "
                     "(upstream MPE's shape option; the benchmark is unchanged)",
+                )
+                add(
+                    f"pp{p}v{q}/{m}-origprey",
+                    f"PP {p}v{q} {MODELS[m]} (fast, the original's cross-team CommNet)",
+                    "td3",
+                    _cross_team(
+                        fast("predator_prey", {"num_predators": p, "num_prey": q}, m, team_models={"prey": prey_x})
+                    ),
+                    MPE_EVAL,
+                    PP_COLUMNS,
+                    PAPER_BUDGET,
+                    FAST_NOTE + "; " + ORIGPREY_NOTE,
                 )
         # every plain cell again with the shared-trunk critic on a shared batch (the compute deviation)
         for cell in [c for c in out if "-" not in c.name]:
@@ -943,10 +962,25 @@ def small_tj_config(model: str = "commnet", gate: str = "always") -> Config:
     )
 
 
-def _prey_model() -> Any:
+def _prey_model(cross_team: bool = False) -> Any:
+    """The predator-prey cells' prey: CommNet at the paper's widths, or with
+    ``cross_team`` the original code's cross-team CommNet (``foreign_senders``)
+    at the fast widths, which the predators' hidden states it sums must match."""
     from sarnet_jax.algos.td3 import TeamModel
 
+    if cross_team:
+        return TeamModel("commnet", {**_fast_widths("commnet"), "foreign_senders": True})
     return TeamModel("commnet")
+
+
+def _cross_team(config: Any) -> Any:
+    """``config`` with its predators as the original code builds them next to
+    a cross-team prey: a CommNet predator team also sums the prey's states
+    (the same bug, both ways); every other model reads only its team."""
+    spec = config.model
+    if spec.name != "commnet":
+        return config
+    return config.replace(model=spec.replace(kwargs={**spec.kwargs, "foreign_senders": True}))
 
 
 #: the fast presets' actor widths (half the paper's 128) (``action_units`` for SARNet only)

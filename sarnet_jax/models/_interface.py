@@ -101,6 +101,7 @@ def build_model(
     rng_streams: tuple[str, ...] = (),
     accepts_gate_action: bool = False,
     explore_streams: tuple[str, ...] = (),
+    foreign_width: int | None = None,
 ) -> Model:
     """Wrap a cell into a :class:`Model`.
 
@@ -119,6 +120,9 @@ def build_model(
       explore_streams: the subset of ``rng_streams`` that is exploration noise
         of the acting policy (IC3Net's gate), drawn by ``apply(..., explore=True)``
         even when ``train=False`` (no dropout).
+      foreign_width: the width of the other teams' hidden states the cell reads
+        (``apply(..., foreign=f)``, passed on to the cell as ``foreign=f``), or
+        None: the cell reads none and ``foreign`` is rejected.
     """
     if not set(explore_streams) <= set(rng_streams):
         raise ValueError(f"explore_streams {explore_streams} must be a subset of rng_streams {rng_streams}")
@@ -186,6 +190,7 @@ def build_model(
         *,
         gate_action: jax.Array | None = None,
         explore: bool = False,
+        foreign: jax.Array | None = None,
     ) -> tuple[Any, ModelOutput]:
         """One time step for every agent (see :mod:`sarnet_jax.models.base`).
 
@@ -197,6 +202,9 @@ def build_model(
         ``explore=True`` (static) draws the policy's exploration noise (IC3Net's
         gate is sampled, not argmax) from ``key`` without train-time noise
         (no dropout): the acting and target passes of an off-policy trainer.
+        ``foreign: [..., M, foreign_width]`` (a model with ``foreign_width``
+        only, and required there): the other teams' hidden states at the
+        previous step (:func:`~sarnet_jax.models.base.foreign_states`).
         """
         if not isinstance(train, bool):
             raise TypeError(f"{name}.apply: train must be a Python bool (static), got {type(train).__name__}")
@@ -229,6 +237,22 @@ def build_model(
                 )
         if not isinstance(explore, bool):
             raise TypeError(f"{name}.apply: explore must be a Python bool (static), got {type(explore).__name__}")
+        extra = {}
+        if foreign_width is None and foreign is not None:
+            raise ValueError(f"{name}.apply: foreign is only meaningful for a model that reads other teams' states")
+        if foreign_width is not None:
+            if foreign is None:
+                raise ValueError(
+                    f"{name}.apply: this model reads the other teams' hidden states (foreign_senders); pass "
+                    "foreign=[..., M, H] (sarnet_jax.models.foreign_states)"
+                )
+            foreign = jnp.asarray(foreign, jnp.float32)
+            if foreign.ndim != obs.ndim or foreign.shape[:-2] != obs.shape[:-2] or foreign.shape[-1] != foreign_width:
+                raise ValueError(
+                    f"{name}.apply: foreign must have shape obs.shape[:-2] + (M, {foreign_width}) = "
+                    f"{obs.shape[:-2]} + (M, {foreign_width}), got {foreign.shape}"
+                )
+            extra["foreign"] = foreign
         rngs = {}
         streams = rng_streams if train else (explore_streams if explore else ())
         if streams:
@@ -240,7 +264,14 @@ def build_model(
             rngs = {s: keys[s] for s in streams}
         cell = make_cell(action_dim_of(params))
         return cell.apply(
-            {"params": params}, carry, obs.astype(jnp.float32), alive.astype(bool), train, gate_action, rngs=rngs
+            {"params": params},
+            carry,
+            obs.astype(jnp.float32),
+            alive.astype(bool),
+            train,
+            gate_action,
+            rngs=rngs,
+            **extra,
         )
 
     def set_gate(carry: Any, gate: jax.Array) -> Any:
@@ -261,6 +292,7 @@ def build_model(
         apply=apply,
         config=config,
         set_gate=set_gate if accepts_gate_action else None,
+        foreign_width=foreign_width,
     )
 
 

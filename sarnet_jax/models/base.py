@@ -20,14 +20,20 @@ trainer:
   applies replaced by ``g``, for a trainer that decides the gate outside the
   model from ``ModelOutput.gate_logits`` (Monte-Carlo control's behaviour
   policy on the gate's action values); ``set_gate`` is None for every other model.
+- A model with ``foreign_width`` set (CommNet with ``foreign_senders``, the
+  original SARNet code's cross-team message) also reads the other teams'
+  hidden states: ``apply(..., foreign=f)`` with ``f: [..., M, foreign_width]``
+  (:func:`foreign_states` builds it from every team's carry), and refuses to
+  run without it; every other model rejects ``foreign``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import jax
+import jax.numpy as jnp
 from flax import struct
 
 
@@ -66,3 +72,21 @@ class Model:
     config: Any = None
     #: ``(carry, gate [..., N]) -> carry`` for a learned, sampled gate (see the module docstring), else None
     set_gate: Callable[[Any, jax.Array], Any] | None = None
+    #: width of the other teams' hidden states ``apply(..., foreign=...)`` reads, or None (reads none)
+    foreign_width: int | None = None
+
+
+def foreign_states(models: Mapping[str, Model], carry: Mapping[str, Any], team: str) -> jax.Array | None:
+    """What ``models[team]`` reads from the other teams, or None when it reads nothing.
+
+    ``carry[t]``: every team's carry, leaves ``[..., n_t, ...]`` on common
+    leading axes. Returns the other teams' LSTM hidden states ``h`` (every
+    model's carry has one) concatenated along the agent axis in team order,
+    ``[..., M, H]``, M the other teams' agents. As in the original code, these
+    are data the reader cannot change: no gradient flows back to their team."""
+    if models[team].foreign_width is None:
+        return None
+    others = [jax.lax.stop_gradient(carry[t].h) for t in models if t != team]
+    if not others:
+        raise ValueError(f"{models[team].name} of team {team!r} reads the other teams' hidden states; there are none")
+    return jnp.concatenate(others, axis=-2)

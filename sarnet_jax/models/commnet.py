@@ -7,8 +7,20 @@ Both are the recurrent CommNet of the IC3Net codebase (``traffic_junction.md``
     (h_i, c_i)^t = LSTM(x_i + C c_i, (h_i, c_i)^{t-1})
 
 with logits and value linear in ``h``. Messages are the *previous* step's
-hidden states of the other live **teammates** (the original SARNet code's
-cross-team leak is not reproduced); a dead receiver gets a zero message.
+hidden states of the other live **teammates**; a dead receiver gets a zero
+message.
+
+- ``foreign_senders`` (CommNet only, off by default): the original SARNet
+  code's cross-team message (``sarnet_original.md`` §3 and §8, bug 4). Its
+  CommNet sums the previous hidden states of *every* other agent of the
+  environment, both teams, and divides by the team's size − 1:
+
+      c_i = (Σ_{j ≠ i teammates} h_j^{t-1} + Σ_{k other teams} h_k^{t-1}) / max(n_i, 1)
+
+  The other teams' states are inputs (``apply(..., foreign=...)``), never
+  trained through. In predator-prey the prey's CommNet, with 2 prey, reads
+  the other prey plus the sum of the 6 predators' states (divided by 1):
+  the paper's PP numbers were made with this prey.
 
 - ``commnet``: ``g ≡ 1``.
 - ``pool`` (both models; a labelled deviation unless ``"mean"``, the
@@ -96,6 +108,12 @@ class CommNetConfig:
     obs_layout: ObsLayout | None = None
     """A compact observation's layout (set by the trainers from the environment's
     ``compact_layout()``); None: the observation is the one-hot/dense layout itself."""
+    foreign_senders: bool = False
+    """Also sum the other teams' hidden states into every message, over the
+    team's own divisor (the original SARNet code's cross-team message, bug 4;
+    see the module docstring). The other teams' LSTMs must be ``lstm_units``
+    wide. A faithful-reproduction flag, off by default (messages between
+    teammates only, as the paper describes)."""
 
     def __post_init__(self) -> None:
         check_positive_ints(self, "encoder_units", "lstm_units", "rounds")
@@ -103,6 +121,12 @@ class CommNetConfig:
         check_int(self.head_units, "head_units", minimum=0, owner=type(self).__name__)
         check_obs_layout(self)
         check_choice(self, "pool", POOLS)
+        if not isinstance(self.foreign_senders, bool):
+            raise ValueError(f"CommNetConfig.foreign_senders must be a bool, got {self.foreign_senders!r}")
+        if self.foreign_senders and self.pool == "max":
+            raise ValueError(
+                "CommNetConfig.foreign_senders=True sums the other teams' states: it needs pool='mean' or 'sum'"
+            )
 
 
 @dataclass(frozen=True)
@@ -164,14 +188,32 @@ class IC3NetCarry:
     gate: jax.Array
 
 
-def commnet_message(h: jax.Array, alive: jax.Array, gate: jax.Array | None, pool: str = "mean") -> jax.Array:
+def commnet_message(
+    h: jax.Array,
+    alive: jax.Array,
+    gate: jax.Array | None,
+    pool: str = "mean",
+    foreign: jax.Array | None = None,
+) -> jax.Array:
     """The message ``c_i`` each agent receives: ``h [..., N, H] -> [..., N, H]``.
 
     ``pool="mean"``: ``c_i = g_i Σ_{j≠i alive} g_j h_j / max(n_i, 1)`` (the
     original); ``"sum"``: the same without the divisor; ``"max"``:
     ``c_i = g_i max_{j≠i alive, g_j > 0} g_j h_j`` elementwise, 0 where no other
     live agent talks. ``gate [..., N]`` (None: everyone talks) is 0/1 forward;
-    its straight-through gradient flows through ``g_j h_j`` in every pool."""
+    its straight-through gradient flows through ``g_j h_j`` in every pool.
+    ``foreign [..., M, H]`` (``"mean"``/``"sum"`` without a gate): other
+    teams' states, summed into every live receiver's numerator (the original
+    SARNet code's cross-team message; the divisor stays the team's)."""
+    if foreign is not None:
+        if gate is not None or pool == "max":
+            raise ValueError("commnet_message: foreign states need pool 'mean' or 'sum' and no gate")
+        count = pair_mask(alive, include_self=False).sum(axis=-1).astype(h.dtype)
+        count = count if pool == "mean" else jnp.ones(alive.shape, h.dtype)
+        numerator = commnet_message(h, alive, None, pool="sum") + jnp.where(
+            alive[..., None], foreign.sum(axis=-2)[..., None, :], 0.0
+        )
+        return numerator / jnp.maximum(count, 1.0)[..., None]
     mask = pair_mask(alive, include_self=False)
     send = jnp.ones(alive.shape, h.dtype) if gate is None else gate
     if pool == "max":
@@ -206,6 +248,7 @@ class _GatedCommNetCell(nn.Module):
         alive: jax.Array,
         train: bool,
         gate_action: jax.Array | None,
+        foreign: jax.Array | None = None,
     ) -> tuple[LSTMCarry | IC3NetCarry, ModelOutput]:
         core = RecurrentCore(self.encoder_units, self.lstm_units, self.obs_layout, name="core")
         learned = self.gate_config is not None and self.gate_config.gate == "learned"
@@ -217,7 +260,7 @@ class _GatedCommNetCell(nn.Module):
             applied_gate = jnp.ones(alive.shape, jnp.float32)
         h, c, _ = message_lstm_step(
             core,
-            lambda h: (commnet_message(h, alive, applied_gate, self.pool), None),
+            lambda h: (commnet_message(h, alive, applied_gate, self.pool, foreign), None),
             # round 0's C keeps the one-pass name, so one pass has one-pass parameters
             [dense(self.encoder_units, "message_proj" + (f"_{r}" if r else "")) for r in range(self.rounds)],
             core.encode(obs),
@@ -284,6 +327,7 @@ def make_commnet(**config) -> Model:
         LSTMCarry,
         {"h": cfg.lstm_units, "c": cfg.lstm_units},
         rng_streams=dropout_streams(cfg.message_keep),
+        foreign_width=cfg.lstm_units if cfg.foreign_senders else None,
     )
 
 

@@ -379,6 +379,11 @@ class ReinforceConfig(Config):
         spec = self.model
         model = make_model_checked(spec, where=f"{own}.model")
         cfg = model.config
+        if model.foreign_width is not None:
+            raise ConfigError(
+                f"{own}.model.kwargs['foreign_senders']=True reads other teams' hidden states; the on-policy "
+                "trainer trains a single team (the cross-team message is a TD3 predator-prey reproduction flag)"
+            )
         if getattr(cfg, "gate", None) == "learned" and getattr(cfg, "gate_mode", None) != "sample":
             raise ConfigError(
                 f"{own}.model: a learned {spec.name} gate must use gate_mode='sample' under {self.update} "

@@ -216,9 +216,25 @@ class TD3Config(Config):
                 f"{own}.chunk_len={self.chunk_len} must divide the episode length "
                 f"max_steps={episode} of {self.env!r} so chunks align with episodes"
             )
-        for team in env.teams:
-            where = f"{own}.team_models[{team!r}]" if team in self.team_models else f"{own}.model"
-            make_model_checked(self.model_for(team), where=where)
+        where = {t: f"{own}.team_models[{t!r}]" if t in self.team_models else f"{own}.model" for t in env.teams}
+        built = {t: make_model_checked(self.model_for(t), where=where[t]) for t in env.teams}
+        for team, model in built.items():
+            if model.foreign_width is None:
+                continue
+            # a cross-team message sums the other teams' hidden states into this team's: same widths
+            others = {t: int(m.initial_carry((), 1).h.shape[-1]) for t, m in built.items() if t != team}
+            if not others:
+                raise ConfigError(
+                    f"{where[team]}.kwargs['foreign_senders']=True reads the other teams' hidden states; "
+                    f"{self.env!r} has the one team {team!r}"
+                )
+            wrong = {t: w for t, w in others.items() if w != model.foreign_width}
+            if wrong:
+                raise ConfigError(
+                    f"{where[team]}.kwargs['foreign_senders']=True sums the other teams' hidden states into "
+                    f"its {model.foreign_width}-wide messages; team(s) {wrong} have other LSTM widths "
+                    "(give them lstm_units the same)"
+                )
 
     # ------------------------------------------------------------- derived
     def model_for(self, team: str) -> TeamModel:

@@ -37,18 +37,23 @@ def unroll_actor(
     key: jax.Array | None,
     train: bool,
     explore: bool = False,
+    foreign: jax.Array | None = None,
 ) -> tuple[jax.Array, Any]:
     """Run a team actor over ``obs: [T, ..., n, obs_dim]`` from ``carry``.
 
     Returns ``(logits [T, ..., n, A], carries [T, ...])`` with ``carries[t]``
     the carry after step t. ``key`` may be None when neither ``train`` nor
-    ``explore`` (the model's exploration noise, e.g. IC3Net's sampled gate) is set."""
+    ``explore`` (the model's exploration noise, e.g. IC3Net's sampled gate) is set.
+    ``foreign: [..., M, H]``: the other teams' hidden states for a model that
+    reads them (:func:`sarnet_jax.models.foreign_states` of the stored
+    carries), held fixed over the unroll: the original unrolls only the
+    team's own agents and feeds the others' stored states at every step."""
     steps = obs.shape[0]
     keys = jax.random.split(key, steps) if key is not None else None
 
     def body(c, inputs):
         o, a, k = inputs
-        c, out = model.apply(params, c, o, a, k, train, explore=explore)
+        c, out = model.apply(params, c, o, a, k, train, explore=explore, foreign=foreign)
         return c, (out.logits, c)
 
     _, (logits, carries) = jax.lax.scan(body, carry, (obs, alive, keys))
@@ -71,7 +76,14 @@ def _act(
     for team in ctx.teams:
         key_model, key_action = jax.random.split(act_keys[team])
         actor_after[team], out = ctx.models[team].apply(
-            train.actor[team], carry.actor[team], obs[team], alive[team], key_model, False, explore=True
+            train.actor[team],
+            carry.actor[team],
+            obs[team],
+            alive[team],
+            key_model,
+            False,
+            explore=True,
+            foreign=models.foreign_states(ctx.models, carry.actor, team),
         )
         actions[team] = policy_action(
             key_action, out.logits, cfg.action_mode, temperature=hparams.gumbel_temperature, noise=hparams.explore_noise

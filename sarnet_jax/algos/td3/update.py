@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from sarnet_jax import models
 from sarnet_jax.algos.td3.critic import (
     agent_critic,
     critic_input,
@@ -158,6 +159,7 @@ def target_actions(
             key_model,
             False,
             explore=True,
+            foreign=models.foreign_states(ctx.models, batch.actor_carry_next, team),
         )
         out[team] = policy_action(
             key_action,
@@ -255,6 +257,7 @@ class AgentActorBatch:
     alive: jax.Array  # bool[T, B, n] of p's team
     valid: jax.Array  # [T, B]
     actor_carry: Any  # [B, n, ...]
+    foreign: jax.Array | None  # [B, M, H] the other teams' stored states, for a model that reads them
     q1: Tree  # p's first critic, leaves without the [N, 2] axes
     q1_carry: jax.Array  # [B, U]
     key: jax.Array
@@ -272,6 +275,9 @@ def _team_actor_batches(ctx: Context, team: str, critic: Tree, batch: Batch, key
         alive=agent_major(batch.alive[team]),
         valid=agent_major(batch.valid),
         actor_carry=jax.tree.map(lambda x: _per_agent(x, total, 0)[sl], batch.actor_carry[team]),
+        foreign=jax.tree.map(
+            lambda x: _per_agent(x, total, 0)[sl], models.foreign_states(ctx.models, batch.actor_carry, team)
+        ),
         q1=agent_critic(critic, sl, 0),
         q1_carry=_per_agent(_own_critic_carry(batch.critic_carry, twin=0), total, 0)[sl],
         key=jax.random.split(key, n),
@@ -281,7 +287,9 @@ def _team_actor_batches(ctx: Context, team: str, critic: Tree, batch: Batch, key
 def team_actor_logits(ctx: Context, team: str, actor_params: Tree, ab: AgentActorBatch) -> jax.Array:
     """The team actor unrolled (dropout on) over one agent's batch: ``[T, B, n, A]``."""
     key_net, _ = jax.random.split(ab.key)
-    logits, _ = unroll_actor(ctx.models[team], actor_params, ab.actor_carry, ab.obs[team], ab.alive, key_net, True)
+    logits, _ = unroll_actor(
+        ctx.models[team], actor_params, ab.actor_carry, ab.obs[team], ab.alive, key_net, True, foreign=ab.foreign
+    )
     return logits
 
 
