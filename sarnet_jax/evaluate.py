@@ -55,7 +55,7 @@ from flax import struct
 
 from envs.spaces import Box, Discrete
 from sarnet_jax import rollout
-from sarnet_jax.models.base import Model, ModelOutput, foreign_states
+from sarnet_jax.models.base import Model, ModelOutput, foreign_kwargs, foreign_states
 from sarnet_jax.rollout import EpisodeSums
 from sarnet_jax.training.actions import env_action, policy_action
 from sarnet_jax.training.config import Config, check_int
@@ -163,7 +163,7 @@ class Policy:
                 alive[team],
                 None,
                 False,
-                foreign=foreign_states(self.models, carry, team),
+                **foreign_kwargs(foreign_states(self.models, carry, team)),
             )
             actions[team] = logits_to_action(keys[team], out.logits, self.modes[team])
             outputs[team] = out

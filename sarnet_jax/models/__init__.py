@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import fields
 from typing import Any, Callable
 
-from sarnet_jax.models.base import Model, ModelOutput, foreign_states
+from sarnet_jax.models.base import Model, ModelOutput, foreign_kwargs, foreign_states
 from sarnet_jax.models.commnet import CommNetConfig, IC3NetCarry, IC3NetConfig, make_commnet, make_ic3net
 from sarnet_jax.models.layers import LSTMCarry
 from sarnet_jax.models.rmaddpg import RMADDPGConfig, make_rmaddpg
@@ -70,6 +70,7 @@ __all__ = [
     "SARNetConfig",
     "TarMACConfig",
     "config_class",
+    "foreign_kwargs",
     "foreign_states",
     "make",
     "registered",

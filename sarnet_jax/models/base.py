@@ -90,3 +90,9 @@ def foreign_states(models: Mapping[str, Model], carry: Mapping[str, Any], team: 
     if not others:
         raise ValueError(f"{models[team].name} of team {team!r} reads the other teams' hidden states; there are none")
     return jnp.concatenate(others, axis=-2)
+
+
+def foreign_kwargs(foreign: jax.Array | None) -> dict[str, jax.Array]:
+    """``apply``'s keyword for :func:`foreign_states`' result: ``{}`` when None,
+    so models that read no other team (a user's own included) are called as before."""
+    return {} if foreign is None else {"foreign": foreign}

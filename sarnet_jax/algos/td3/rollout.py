@@ -53,7 +53,7 @@ def unroll_actor(
 
     def body(c, inputs):
         o, a, k = inputs
-        c, out = model.apply(params, c, o, a, k, train, explore=explore, foreign=foreign)
+        c, out = model.apply(params, c, o, a, k, train, explore=explore, **models.foreign_kwargs(foreign))
         return c, (out.logits, c)
 
     _, (logits, carries) = jax.lax.scan(body, carry, (obs, alive, keys))
@@ -83,7 +83,7 @@ def _act(
             key_model,
             False,
             explore=True,
-            foreign=models.foreign_states(ctx.models, carry.actor, team),
+            **models.foreign_kwargs(models.foreign_states(ctx.models, carry.actor, team)),
         )
         actions[team] = policy_action(
             key_action, out.logits, cfg.action_mode, temperature=hparams.gumbel_temperature, noise=hparams.explore_noise
