@@ -80,6 +80,15 @@ def test_parse_space_arg():
     assert parse_space_arg("gamma=uniform:0.9:0.99") == ("gamma", Uniform(0.9, 0.99))
     assert parse_space_arg("lr=loguniform:1e-4:1e-2") == ("lr", LogUniform(1e-4, 1e-2))
     assert parse_space_arg("tau=choice:0.01,0.05") == ("tau", Choice((0.01, 0.05)))
+    # a JSON array holds values with commas of their own (mappings)
+    assert parse_space_arg('env_kwargs=[{"num_agents": 3}, {"num_agents": 6}]') == (
+        "env_kwargs",
+        [{"num_agents": 3}, {"num_agents": 6}],
+    )
+    with pytest.raises(ValueError, match="must be a JSON array"):
+        parse_space_arg("env_kwargs=[{1}]")
+    with pytest.raises(ValueError, match="empty"):
+        parse_space_arg("x=[]")
     with pytest.raises(ValueError, match="name=values"):
         parse_space_arg("lr")
     with pytest.raises(ValueError, match="low:high"):
@@ -360,6 +369,15 @@ def test_add_cli_registers_a_sweep_subcommand():
     )
     assert args.command == "sweep" and callable(args.func)
     assert sweep_mod.build_space(args) == Grid({"actor_lr": [1e-3, 3e-4]})
+    # a nested config field's values are built as the config holds them (a TeamModel, not a dict)
+    from sarnet_jax.algos.td3 import TD3Config, TeamModel
+
+    prey = '{"prey": {"name": "commnet", "kwargs": {"foreign_senders": true}}}'
+    args = parser.parse_args(["sweep", "--grid", f"team_models=[{prey}, {{}}]", "--metric", "m", "--out", "x"])
+    space = sweep_mod.build_space(args, TD3Config)
+    assert space == Grid({"team_models": [{"prey": TeamModel("commnet", {"foreign_senders": True})}, {}]})
+    raw = sweep_mod.build_space(args).values["team_models"][0]["prey"]
+    assert raw == {"name": "commnet", "kwargs": {"foreign_senders": True}}
     args = parser.parse_args(
         [
             "sweep",

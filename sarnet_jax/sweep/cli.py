@@ -4,7 +4,9 @@ chunked and sharded (``sarnet-jax sweep``, ``python -m sarnet_jax.sweep``)."""
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
+import typing
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -13,7 +15,7 @@ from sarnet_jax.algos import registry
 from sarnet_jax.sweep.execute import sweep
 from sarnet_jax.sweep.result import SweepResult
 from sarnet_jax.sweep.space import Choice, Grid, Random, Space, literal, parse_space_arg
-from sarnet_jax.training.config import Config, ConfigError
+from sarnet_jax.training.config import Config, ConfigError, from_plain
 
 
 def _config_class(algo: str) -> type[Config]:
@@ -82,20 +84,33 @@ def add_cli(subparsers: Any) -> argparse.ArgumentParser:
     return parser
 
 
-def build_space(args: argparse.Namespace) -> Space:
+def build_space(args: argparse.Namespace, config_cls: type[Config] | None = None) -> Space:
+    """The space of ``--grid`` or ``--random`` items; with ``config_cls``, listed
+    values are rebuilt as that config's fields hold them (a mapping given for
+    a nested config field, e.g. ``team_models``, becomes that config)."""
     if bool(args.grid) == bool(args.random):
         raise ValueError("sweep: give either --grid items or --random items (not both, not neither)")
+    typed = (lambda name, values: values) if config_cls is None else functools.partial(_typed_values, config_cls)
     if args.grid:
         axes = dict(parse_space_arg(item) for item in args.grid)
         bad = [k for k, v in axes.items() if not isinstance(v, list)]
         if bad:
             raise ValueError(f"sweep: --grid {bad} must be value lists, not distributions (use --random)")
-        return Grid(axes)
+        return Grid({name: typed(name, values) for name, values in axes.items()})
     dists = {}
     for item in args.random:
         name, dist = parse_space_arg(item)
-        dists[name] = Choice(tuple(dist)) if isinstance(dist, list) else dist
+        dists[name] = Choice(tuple(typed(name, dist))) if isinstance(dist, list) else dist
     return Random(dists, args.num_points, args.space_seed)
+
+
+def _typed_values(config_cls: type[Config], name: str, values: list[Any]) -> list[Any]:
+    """``values`` of field ``name`` as ``config_cls.from_dict`` would build them
+    (an unknown name is left to the sweep's own check, which names it)."""
+    hints = typing.get_type_hints(config_cls)
+    if name not in hints:
+        return values
+    return [from_plain(hints[name], v) for v in values]
 
 
 def build_config(args: argparse.Namespace) -> Config:
@@ -115,9 +130,10 @@ def run_cli(args: argparse.Namespace) -> SweepResult:
     if args.distributed:
         sharding.initialize(auto=True)
     seeds = [int(s) for s in args.seeds.split(",")] if "," in args.seeds else int(args.seeds)
+    config = build_config(args)
     result = sweep(
-        build_config(args),
-        build_space(args),
+        config,
+        build_space(args, type(config)),
         seeds,
         metric=args.metric,
         mode=args.mode,

@@ -106,7 +106,7 @@ class SweepResult:
             "timing": self.timing,
             "ranking": [
                 {
-                    **row,
+                    **_plain(row),
                     "config": self.configs[row["point"]].to_dict(),
                     "final": {
                         name: {str(s): _jsonable(v) for s, v in zip(self.seeds, vals[row["point"]])}
@@ -272,8 +272,17 @@ def _last_value(x: np.ndarray) -> np.ndarray:
 
 
 def _plain(x: Any) -> Any:
-    """Plain JSON values from a structure of Python and numpy values."""
-    return json.loads(json.dumps(x, default=lambda o: o.item() if hasattr(o, "item") else repr(o)))
+    """Plain JSON values from a structure of Python and numpy values (a nested
+    config, e.g. a swept ``TeamModel``, as its ``to_dict()``)."""
+    return json.loads(json.dumps(x, default=_plain_default))
+
+
+def _plain_default(o: Any) -> Any:
+    from sarnet_jax.training.config import Config
+
+    if isinstance(o, Config):
+        return o.to_dict()
+    return o.item() if hasattr(o, "item") else repr(o)
 
 
 def _jsonable(x: Any) -> Any:

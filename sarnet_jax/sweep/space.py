@@ -141,13 +141,25 @@ def parse_space_arg(text: str) -> tuple[str, list[Any] | Distribution]:
 
     ``name=v1,v2,...`` is a grid axis; ``name=uniform:lo:hi``,
     ``name=loguniform:lo:hi`` and ``name=choice:v1,v2`` are distributions.
-    Values are JSON literals (numbers, true/false) or strings."""
+    Values are JSON literals (numbers, true/false) or strings; ``name=[...]``
+    is a JSON array of values, for values that hold commas themselves
+    (mappings such as ``env_kwargs=[{"num_agents": 3}, {"num_agents": 6}]``)."""
     if "=" not in text:
         raise ValueError(f"space item {text!r} must look like name=values")
     name, spec = text.split("=", 1)
     name, spec = name.strip(), spec.strip()
     if not name or not spec:
         raise ValueError(f"space item {text!r}: empty name or values")
+    if spec.startswith("["):
+        try:
+            values = json.loads(spec)
+        except json.JSONDecodeError as err:
+            raise ValueError(
+                f"space item {text!r}: a value list starting with '[' must be a JSON array: {err}"
+            ) from err
+        if not isinstance(values, list) or not values:
+            raise ValueError(f"space item {text!r}: the JSON array of values is empty")
+        return name, values
     kind, _, rest = spec.partition(":")
     if kind in ("uniform", "loguniform"):
         bounds = rest.split(":")

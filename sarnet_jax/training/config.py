@@ -131,7 +131,7 @@ class Config:
         if unknown:
             raise ConfigError(f"{cls.__name__}: unknown field(s) {sorted(unknown)}; known: {sorted(fields)}")
         hints = typing.get_type_hints(cls)
-        kwargs = {name: _from_plain(hints[name], value) for name, value in data.items()}
+        kwargs = {name: from_plain(hints[name], value) for name, value in data.items()}
         return cls(**kwargs)
 
     @classmethod
@@ -149,7 +149,7 @@ def _to_plain(value: Any) -> Any:
     return value
 
 
-def _from_plain(hint: Any, value: Any) -> Any:
+def from_plain(hint: Any, value: Any) -> Any:
     """Rebuild ``value`` (parsed JSON) according to the annotation ``hint``."""
     origin = typing.get_origin(hint)
     args = typing.get_args(hint)
@@ -159,17 +159,17 @@ def _from_plain(hint: Any, value: Any) -> Any:
         for arg in args:
             if arg is type(None):
                 continue
-            return _from_plain(arg, value)
+            return from_plain(arg, value)
     if isinstance(hint, type) and issubclass(hint, Config) and isinstance(value, Mapping):
         return hint.from_dict(value)
     if origin in (dict, Mapping, typing.Mapping) or hint in (dict, Mapping):
         value_hint = args[1] if len(args) == 2 else Any
-        return {k: _from_plain(value_hint, v) for k, v in value.items()}
+        return {k: from_plain(value_hint, v) for k, v in value.items()}
     if origin is tuple or hint is tuple:
         if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(_from_plain(args[0], v) for v in value)
+            return tuple(from_plain(args[0], v) for v in value)
         if args:
-            return tuple(_from_plain(a, v) for a, v in zip(args, value))
+            return tuple(from_plain(a, v) for a, v in zip(args, value))
         return tuple(value)
     return value
 
