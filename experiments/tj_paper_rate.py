@@ -30,7 +30,6 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from sarnet_jax import rundir, runs
@@ -41,25 +40,17 @@ from sarnet_jax.seed_stats import aggregate_metrics, format_ci
 METRICS = (("crash-free", "crash_free"), ("steps before first crash", "success_steps"))
 
 
-def always_gas(env: Any, env_params: Any, key: jax.Array, episodes: int) -> float:
+def always_gas(config: Any, env_params: Any, key: jax.Array, episodes: int) -> float:
     """Crash-free fraction of ``episodes`` episodes in which every car always
-    presses GAS: the level a policy that never brakes reaches."""
+    presses GAS (the trainer's constant-action evaluation,
+    :func:`sarnet_jax.algos.reinforce.rollout.evaluate_fixed`, of the run's
+    ``config`` at ``env_params``): the level a policy that never brakes reaches."""
+    from sarnet_jax.algos.reinforce import make_trainer
+    from sarnet_jax.algos.reinforce.rollout import evaluate_fixed
 
-    def episode(key):
-        k0, key = jax.random.split(key)
-        _, state = env.reset(k0, env_params)
-
-        def body(carry, k):
-            state, crashed = carry
-            gas = jnp.zeros((env.num_agents("agents"),), jnp.int32)
-            _, state, _, _, _, info = env.step(k, state, {"agents": gas}, env_params)
-            return (state, crashed | (info["crashes"].sum() > 0)), None
-
-        (_, crashed), _ = jax.lax.scan(body, (state, False), jax.random.split(key, env_params.max_steps))
-        return crashed
-
-    crashed = jax.jit(jax.vmap(episode))(jax.random.split(key, episodes))
-    return 1.0 - float(jnp.mean(crashed))
+    ctx = make_trainer(config).context
+    fixed = jax.jit(lambda k, p: evaluate_fixed(ctx, 0, k, episodes, p))
+    return float(fixed(key, env_params)["success"])
 
 
 def evaluate_run(run_dir: Path, protocol: EvalConfig = TJ_EVAL) -> dict[str, Any]:
@@ -86,7 +77,7 @@ def evaluate_run(run_dir: Path, protocol: EvalConfig = TJ_EVAL) -> dict[str, Any
         evaluate = make_evaluate(env, params, run.policy, protocol, seeds=several)
         metrics = jax.device_get(evaluate(run.params, keys))
         per_seed = {k: np.atleast_1d(np.asarray(v, np.float64)).tolist() for k, v in sorted(metrics.items())}
-        gas = always_gas(env, params, jax.random.key(20_000), protocol.num_envs * protocol.num_rounds)
+        gas = always_gas(run.config, params, jax.random.key(20_000), protocol.num_envs * protocol.num_rounds)
         out[name] = {"per_seed": per_seed, "aggregate": aggregate_metrics(per_seed), "always_gas_crash_free": gas}
     return out
 

@@ -245,12 +245,12 @@ def test_tj_paper_rate_reproduces_the_table_then_evaluates_at_the_max_rate(quick
     assert set(run["at_max"]["per_seed"]) == set(first["per_seed"])
     assert run["eval"] == cell.eval.to_dict()
     # always-GAS: crash-free without cars, crashing on a busy junction
-    import envs
+    from sarnet_jax.algos.reinforce import make_trainer
 
-    env, params = envs.make("traffic_junction", difficulty="easy", num_cars=5)
+    params = make_trainer(cell.config).context.env_params
     key = jax.random.key(0)
-    assert tj_paper_rate.always_gas(env, params.fixed_rate(0.0), key, 64) == 1.0
-    assert tj_paper_rate.always_gas(env, params.fixed_rate(0.5), key, 64) < 0.5
+    assert tj_paper_rate.always_gas(cell.config, params.fixed_rate(0.0), key, 64) == 1.0
+    assert tj_paper_rate.always_gas(cell.config, params.fixed_rate(0.5), key, 64) < 0.5
     text = (tmp_path / "out" / "README.md").read_text()
     assert "python -m experiments.tj_paper_rate" in text and "`table/easy_commnet`" in text
     # a second call adds its runs to the same output, keeping the first call's
