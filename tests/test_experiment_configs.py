@@ -16,7 +16,7 @@ EXPECTED_CELLS = {
     "deception": 5,
     "memory": 2,
     "attention": 1,
-    "fast": 60,
+    "fast": 70,
     "ppo": 10,
     "tj_fast": 86,
 }
@@ -59,8 +59,10 @@ def test_fast_cells_stand_next_to_the_paper_and_the_quickstart_is_one():
     fast = {c.name: c for c in configs.cells("fast")}
     plain = {f"{g}/{m}" for g in ("cn6", "cn10", "pp6v2", "pp12v4") for m in configs.MODELS}
     shaped_names = {f"{g}/{m}-shaped" for g in ("pp6v2", "pp12v4") for m in configs.MODELS}
-    orig_names = {f"{g}/{m}-origprey" for g in ("pp6v2", "pp12v4") for m in configs.MODELS}
-    assert set(fast) == plain | shaped_names | orig_names | {f"{c}-trunk" for c in plain}
+    prey_names = {
+        f"{g}/{m}-{v}" for g in ("pp6v2", "pp12v4") for m in configs.MODELS for v in ("origprey", "fixedprey")
+    }
+    assert set(fast) == plain | shaped_names | prey_names | {f"{c}-trunk" for c in plain}
     table1 = {c.name: c for c in configs.cells("table1")}
     assert fast["cn6/sarnet"].paper == table1["cn6/sarnet"].paper and fast["cn6/sarnet"].paper["Reward"] == -12.39
     assert fast["pp12v4/tarmac"].paper["# captures"] == 23.33
@@ -86,6 +88,8 @@ def test_fast_cells_stand_next_to_the_paper_and_the_quickstart_is_one():
     assert orig.config.replace(team_models=pp.team_models) == pp and orig.paper == fast["pp6v2/sarnet"].paper
     assert fast["pp12v4/commnet-origprey"].config.model.kwargs["foreign_senders"] is True
     assert "foreign_senders" not in fast["pp12v4/ic3net-origprey"].config.model.kwargs
+    fixed = fast["pp6v2/sarnet-fixedprey"]
+    assert fixed.config == pp.replace(frozen_teams=("prey",)) and fixed.paper == fast["pp6v2/sarnet"].paper
     # the trunk row is the same preset with the shared-trunk critic on a shared batch, next to the same number
     trunk = fast["cn10/commnet-trunk"]
     assert trunk.config == cn.replace(critic_arch="shared_trunk", shared_batch=True)

@@ -289,7 +289,7 @@ _FAST_PAPER = {"cn": "table1", "pp": "table2"}
 def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[str, float | None]:
     if table in ("fast", "ppo"):  # a fast preset stands next to the paper's number for its cell
         table = _FAST_PAPER[name[:2]]
-        name = name.removesuffix("-trunk").removesuffix("-shaped").removesuffix("-origprey")
+        name = re.sub(r"-(trunk|shaped|origprey|fixedprey)$", "", name)
     elif table == "tj_fast":  # the junction cells' paper numbers are Table 2's (none for easy)
         # a value-scaled row (with or without TarMAC's head layer) stands next to its model's;
         # so does a row at fewer environments per update, with or without the teacher
@@ -311,6 +311,11 @@ ORIGPREY_NOTE = (
     "prey: CommNet at the fast widths, trained alongside, with the original code's cross-team message "
     "(foreign_senders: each prey's message also sums every predator's hidden state, over the prey team's "
     "size - 1; a CommNet predator team likewise sums the prey's), as the paper's numbers were made"
+)
+#: what the fast table's ``pp*/<model>-fixedprey`` cells change on the fast preset (a diagnostic, not the paper's setup)
+FIXEDPREY_NOTE = (
+    "prey: CommNet never trained (frozen_teams: it acts with its initial parameters), a diagnostic of the "
+    "predators' learning without the arms race; not the paper's setup, where the prey trains alongside"
 )
 #: the ``pp*/<model>-shaped`` cells' ``distance_shaping`` (upstream MPE's ``simple_tag`` weight)
 PP_DISTANCE_SHAPING = 0.1
@@ -528,6 +533,18 @@ def cells(
                     PP_COLUMNS,
                     PAPER_BUDGET,
                     FAST_NOTE + "; " + ORIGPREY_NOTE,
+                )
+                add(
+                    f"pp{p}v{q}/{m}-fixedprey",
+                    f"PP {p}v{q} {MODELS[m]} (fast, untrained prey)",
+                    "td3",
+                    fast("predator_prey", {"num_predators": p, "num_prey": q}, m, team_models={"prey": prey}).replace(
+                        frozen_teams=("prey",)
+                    ),
+                    MPE_EVAL,
+                    PP_COLUMNS,
+                    PAPER_BUDGET,
+                    FAST_NOTE + "; " + FIXEDPREY_NOTE,
                 )
         # every plain cell again with the shared-trunk critic on a shared batch (the compute deviation)
         for cell in [c for c in out if "-" not in c.name]:

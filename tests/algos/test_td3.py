@@ -62,6 +62,9 @@ def warm(setup):
         ({"action_mode": "hybrid"}, "TD3Config.action_mode must be one of"),
         ({"gamma": 1.5}, "TD3Config.gamma must be in [0.0, 1.0]"),
         ({"total_env_steps": 16}, "leaves no full training segment"),
+        ({"frozen_teams": ("green",)}, "TD3Config.frozen_teams=['green'] must name distinct teams"),
+        ({"frozen_teams": ("red", "blue")}, "freezes every team"),
+        ({"frozen_teams": "blue"}, "TD3Config.frozen_teams must be a tuple of team names"),
     ],
 )
 def test_invalid_configs_are_rejected_naming_the_field(changes, needle):
@@ -209,6 +212,18 @@ def test_segments_count_updates_and_delay_the_actor(setup, warm, tmp_path):
     assert diff(state.train.critic, state.train.critic_target) > 0
     assert diff(warm.train.critic_target, state.train.critic_target) > 0
     assert diff(warm.train.actor, state.train.actor) > 0
+
+
+def test_a_frozen_team_keeps_its_actor_while_the_other_trains():
+    trainer = make_trainer(tiny_config(frozen_teams=("blue",)))
+    start = jax.jit(trainer.warmup)(jax.jit(trainer.init)(jax.random.key(0)))
+    state, metrics = jax.jit(trainer.train_segment)(jax.tree.map(jnp.copy, start))
+    same = lambda a, b: all(bool(jnp.array_equal(x, y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+    for field in ("actor", "actor_target", "actor_opt"):
+        assert same(getattr(start.train, field)["blue"], getattr(state.train, field)["blue"]), field
+        assert not same(getattr(start.train, field)["red"], getattr(state.train, field)["red"]), field
+    assert not same(start.train.critic, state.train.critic)  # every agent's critic still learns
+    assert np.isfinite(float(metrics["loss/actor"]))
 
 
 def test_killed_run_resumes_with_identical_metrics(setup, warm, tmp_path):

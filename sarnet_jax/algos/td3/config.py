@@ -55,6 +55,10 @@ class TD3Config(Config):
     model: TeamModel = TeamModel("sarnet")
     #: per-team actors, e.g. ``{"predators": TeamModel("sarnet"), "prey": TeamModel("commnet")}``
     team_models: Mapping[str, TeamModel] = dataclasses.field(default_factory=dict)
+    #: teams whose actors are never updated (they act with their initial parameters, e.g. an
+    #: untrained prey to measure the predators against a prey that does not learn); their critics
+    #: train as usual. Empty (every team trains, the paper) by default
+    frozen_teams: tuple[str, ...] = ()
     #: ``"discrete"`` (Gumbel-softmax soft vectors, the paper) or ``"continuous"`` (tanh + Gaussian)
     action_mode: str = "discrete"
 
@@ -203,6 +207,15 @@ class TD3Config(Config):
                 f"{own}.team_models has team(s) {unknown} that {self.env!r} does not have; "
                 f"its teams are {list(env.teams)}"
             )
+        frozen = self.frozen_teams
+        if not isinstance(frozen, tuple) or not all(isinstance(t, str) for t in frozen):
+            raise ConfigError(f"{own}.frozen_teams must be a tuple of team names, got {frozen!r}")
+        if set(frozen) - set(env.teams) or len(set(frozen)) != len(frozen):
+            raise ConfigError(
+                f"{own}.frozen_teams={list(frozen)} must name distinct teams of {self.env!r}: {list(env.teams)}"
+            )
+        if set(frozen) == set(env.teams):
+            raise ConfigError(f"{own}.frozen_teams={list(frozen)} freezes every team: nothing would train")
         for team in env.teams:
             space = env.action_space(team)
             if not isinstance(space, Box) or len(space.shape) != 1:

@@ -395,9 +395,12 @@ def team_actor_update(
 def actor_update(
     ctx: Context, train: TrainState, hparams: HParams, batch: Batch, key: jax.Array
 ) -> tuple[TrainState, jax.Array]:
-    """One actor update of every team (:func:`team_actor_update`)."""
-    actor, actor_opt, target, losses = {}, {}, {}, []
+    """One actor update of every team (:func:`team_actor_update`) but the
+    ``frozen_teams``, whose actors, targets and optimiser states stay as they are."""
+    actor, actor_opt, target, losses = dict(train.actor), dict(train.actor_opt), dict(train.actor_target), []
     for team, k in zip(ctx.teams, jax.random.split(key, len(ctx.teams))):
+        if team in ctx.config.frozen_teams:
+            continue
         actor[team], target[team], actor_opt[team], loss = team_actor_update(
             ctx,
             team,
