@@ -20,7 +20,11 @@ message.
   The other teams' states are inputs (``apply(..., foreign=...)``), never
   trained through. In predator-prey the prey's CommNet, with 2 prey, reads
   the other prey plus the sum of the 6 predators' states (divided by 1):
-  the paper's PP numbers were made with this prey.
+  the paper's PP numbers were made with this prey. Not reproduced: the
+  original updates its teammates' states in place within a step, so agent
+  i's message reads the *new* ``h_j^t`` of the teammates j < i (of the same
+  step); here every sender's state is the previous step's, as the
+  reference's equations read it.
 
 - ``commnet``: ``g ≡ 1``.
 - ``pool`` (both models; a labelled deviation unless ``"mean"``, the
