@@ -297,6 +297,11 @@ def _fmt(x: Any) -> str:
         return "nan"
     if isinstance(x, float):
         return f"{x:.4g}"
+    from sarnet_jax.training.config import Config
+
+    if isinstance(x, (dict, list, Config)):
+        # mappings and nested configs (a swept ``team_models``) as compact JSON: short, and what --grid takes
+        return f"`{json.dumps(_plain(x), sort_keys=True, separators=(',', ':'))}`"
     return str(x)
 
 
