@@ -18,7 +18,7 @@ EXPECTED_CELLS = {
     "attention": 1,
     "fast": 70,
     "ppo": 10,
-    "tj_fast": 86,
+    "tj_fast": 96,
 }
 # fast: 4 cells × 5 models, each predator-prey cell's distance-shaped row (2 × 5) and each plain cell's
 # shared-trunk row (4 × 5);
@@ -26,7 +26,8 @@ EXPECTED_CELLS = {
 # tj_fast: four junctions × 5 models, each with its value-scaled row, IC3Net's learned-gate row and TarMAC's
 # value-scaled row with a head layer for each; on TJ10 / TJ20 each model's value-scaled row (TarMAC's with
 # the head layer) also at fewer environments per update, and that row again with the teacher, the teacher
-# row at actor widths 64 (5 × 2) and CommNet's and IC3Net's teacher rows sum- and max-pooled (2 × 2 × 2)
+# row at actor widths 64 (5 × 2), that row with the short curriculum (5 × 2) and CommNet's and IC3Net's
+# teacher rows sum- and max-pooled (2 × 2 × 2)
 
 
 @pytest.mark.parametrize("table", configs.TABLES)
@@ -128,6 +129,7 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     }
     teacher_rows = {f"{r}-teacher" for r in envs_rows}
     w64_rows = {f"{r}-w64" for r in teacher_rows}
+    curr_rows = {f"{r}-curr4m" for r in w64_rows}
     pool_rows = {
         f"{r}-pool{pool}"
         for r in teacher_rows
@@ -140,6 +142,7 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
         | envs_rows
         | teacher_rows
         | w64_rows
+        | curr_rows
         | pool_rows
     )
     for j in ("tj6", "tj10", "tj20"):
@@ -253,6 +256,26 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
         assert row.config.replace(model=teacher.config.model) == teacher.config
         assert row.note.startswith(teacher.note) and row.note != teacher.note
         assert ("fast_widths" in row.note) == name.endswith("-w64")  # each note names its own change only
+    # the curr4m rows: the w64 row with the add-rate ramp over 0.4M-4M env steps (epochs 5 -> 50 of 80k
+    # steps on both junctions); on TJ20 the floored rate then ends at the paper's 0.05
+    for j in ("tj10", "tj20"):
+        for m in configs.MODELS:
+            envs_k = configs.tj_update_envs(j)
+            name = f"{j}/{m}-scaled{'-head128' if m == 'tarmac' else ''}-envs{envs_k}-teacher-w64"
+            short, w64 = cells[f"{name}-curr4m"], cells[name]
+            kw = dict(short.config.env_kwargs)
+            assert (kw["curr_start"], kw["curr_end"]) == (5, 50) and short.paper == w64.paper
+            assert short.config.replace(env_kwargs=w64.config.env_kwargs) == w64.config
+            assert short.note.startswith(w64.note) and "curriculum_steps" in short.note
+    assert dict(cells["tj20/sarnet-scaled-envs100-teacher-w64-curr4m"].config.env_kwargs)["curr_end"] == 50
+    for bad, match in (
+        ((400_000,), "curriculum_steps must be \\(start, end\\)"),
+        ((4_000_000, 400_000), "span no whole epoch"),
+        ((0, 10_000), "span no whole epoch"),
+        ((-1, 4_000_000), "fast_tj_config.curriculum_steps must be >= 0"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            configs.fast_tj_config("tj20", {}, "sarnet", budget=10**7, num_envs=100, curriculum_steps=bad)
     with pytest.raises(ValueError, match="pool is for CommNet and IC3Net"):
         configs.fast_tj_config("tj10", {}, "sarnet", budget=10**7, pool="sum")
     quick = configs.cells("tj_fast", quick=True, models=("commnet",))
@@ -525,6 +548,7 @@ def test_cells_option_selects_a_whole_name_alone_and_substrings_broadly():
         "tj10/ic3net-scaled-envs200",
         "tj10/ic3net-scaled-envs200-teacher",
         "tj10/ic3net-scaled-envs200-teacher-w64",
+        "tj10/ic3net-scaled-envs200-teacher-w64-curr4m",
         "tj10/ic3net-scaled-envs200-teacher-poolsum",
         "tj10/ic3net-scaled-envs200-teacher-poolmax",
         "tj10/ic3net-learned-gate",
@@ -533,6 +557,7 @@ def test_cells_option_selects_a_whole_name_alone_and_substrings_broadly():
         "tj20/ic3net-scaled-envs100",
         "tj20/ic3net-scaled-envs100-teacher",
         "tj20/ic3net-scaled-envs100-teacher-w64",
+        "tj20/ic3net-scaled-envs100-teacher-w64-curr4m",
         "tj20/ic3net-scaled-envs100-teacher-poolsum",
         "tj20/ic3net-scaled-envs100-teacher-poolmax",
         "tj20/ic3net-learned-gate",

@@ -293,7 +293,7 @@ def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[
     elif table == "tj_fast":  # the junction cells' paper numbers are Table 2's (none for easy)
         # a value-scaled row (with or without TarMAC's head layer) stands next to its model's;
         # so does a row at fewer environments per update, with or without the teacher
-        name = re.sub(r"-envs\d+(-teacher(-w64|-pool\w+)?)?$", "", name)
+        name = re.sub(r"-envs\d+(-teacher(-w64(-curr4m)?|-pool\w+)?)?$", "", name)
         table, name = "table2", name.removesuffix(f"-head{TJ_HEAD_UNITS}").removesuffix("-scaled")
     return {label: PAPER_NUMBERS.get((table, name, label)) for label, _ in columns}
 
@@ -665,6 +665,13 @@ def cells(
                             {"fast_widths": True},
                             "; the actor at widths 64 instead of the paper's 128 (fast_widths)",
                         ),
+                        (
+                            "-w64-curr4m",
+                            ", actor widths 64, the add rate ramped over 0.4M-4M steps",
+                            {"fast_widths": True, "curriculum_steps": TJ_SHORT_CURRICULUM_STEPS},
+                            "; the actor at widths 64 instead of the paper's 128 (fast_widths); the add-rate "
+                            "curriculum ramped over env steps 0.4M-4M instead of 0.8M-8M (curriculum_steps)",
+                        ),
                     ] + [
                         (
                             f"-pool{pool}",
@@ -723,6 +730,9 @@ TJ_ADD_RATES = {"easy": (0.1, 0.3), "medium": (0.05, 0.2), "hard": (0.02, 0.05)}
 #: junction and TJ6 (400 environments × 20 steps × 10 updates an epoch; IC3Net: 250 → 1250 of 2000),
 #: 5 → 50 on TJ10 (40 steps) and 2 → 25 on TJ20 (80 steps)
 FAST_TJ_CURRICULUM_STEPS = (800_000, 8_000_000)
+#: the ``*-teacher-w64-curr4m`` rows' add-rate ramp, in environment steps (``fast_tj_config.curriculum_steps``):
+#: half the preset's, so that the rises of the rate are behind a TJ20 run by 4M steps
+TJ_SHORT_CURRICULUM_STEPS = (400_000, 4_000_000)
 #: what every ``tj_fast`` cell's note says
 TJ_FAST_NOTE = (
     "Monte-Carlo control with Q(λ) targets, not the paper's REINFORCE (fast_tj_config: 400 envs, "
@@ -803,6 +813,7 @@ def fast_tj_config(
     teacher: bool = False,
     fast_widths: bool = False,
     pool: str = "mean",
+    curriculum_steps: tuple[int, int] = FAST_TJ_CURRICULUM_STEPS,
 ) -> Config:
     """The fast traffic-junction preset: Monte-Carlo control with Q(λ) targets.
 
@@ -877,6 +888,16 @@ def fast_tj_config(
     at the table's rate 0.04 and 0.793 ± 0.069 at the paper's 0.05
     (``experiments/results/tj_fast``).
 
+    ``curriculum_steps`` (a labelled deviation unless the default, the
+    ``*-teacher-w64-curr4m`` rows: :data:`TJ_SHORT_CURRICULUM_STEPS`): the env
+    steps ``(start, end)`` over which the add rate ramps, in whole epochs. Every
+    rise of the (floored) rate costs the TJ20 rows a dip they take 1–3M steps
+    to climb out of, and the 0.8M → 8M ramp leaves them climbing at 12M
+    steps, beyond the issue's hour; the short ramp puts the same three rises
+    into the first 4M steps. On the hard junction at 100 envs the short ramp's
+    epochs (5 → 50) also end the floored rate at the paper's 0.05, where
+    10 → 100 ends it at 0.04.
+
     ``pool`` (CommNet and IC3Net; a labelled deviation unless ``"mean"``, the
     ``*-teacher-pool*`` rows): how their messages pool the other cars' hidden
     states (``CommNetConfig.pool``: ``"sum"`` or ``"max"`` instead of the mean).
@@ -939,7 +960,7 @@ def fast_tj_config(
         )
     base = sarnet_preset(env=env, env_kwargs=kwargs, model=spec, **preset)
     epoch_steps = _steps_per_update(base) * base.updates_per_epoch
-    curr_start, curr_end = (steps // epoch_steps for steps in FAST_TJ_CURRICULUM_STEPS)
+    curr_start, curr_end = _curriculum_epochs(curriculum_steps, epoch_steps)
     epochs = _epochs_for(base, budget)
     if epochs < curr_end:
         raise ValueError(
@@ -951,6 +972,21 @@ def fast_tj_config(
         num_epochs=epochs,
         epochs_per_segment=_segment_epochs(epochs, 45),
     )
+
+
+def _curriculum_epochs(curriculum_steps: tuple[int, int], epoch_steps: int) -> tuple[int, int]:
+    """``(curr_start, curr_end)`` epochs of an env-step ramp ``(start, end)``, each rounded down to whole
+    epochs; rejected unless ``0 <= start`` and the ramp spans at least one epoch."""
+    if not (isinstance(curriculum_steps, (tuple, list)) and len(curriculum_steps) == 2):
+        raise ValueError(f"fast_tj_config: curriculum_steps must be (start, end) env steps, got {curriculum_steps!r}")
+    start, end = (check_int(v, "curriculum_steps", minimum=0, owner="fast_tj_config") for v in curriculum_steps)
+    curr_start, curr_end = start // epoch_steps, end // epoch_steps
+    if curr_end <= curr_start:
+        raise ValueError(
+            f"fast_tj_config: curriculum_steps {tuple(curriculum_steps)} span no whole epoch of {epoch_steps} env "
+            "steps (the ramp needs end > start, at least one epoch apart)"
+        )
+    return curr_start, curr_end
 
 
 #: a junction small enough for a learning test: the easy one at 5×5 (``dim=4``), 2 car slots, 10 steps
