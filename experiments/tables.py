@@ -344,20 +344,23 @@ def render(out: Path, table: str | None = None) -> None:
     table = table or results["table"]
     readme = out / "README.md"
     tail = ""
-    if readme.exists():
-        text = readme.read_text()
-        if GENERATED_END in text:
-            tail = text.split(GENERATED_END, 1)[1].lstrip("\n")
-        else:
-            lines = text.splitlines()
-            if "Notes:" in lines:
-                i = lines.index("Notes:") + 1
-                while i < len(lines) and lines[i].startswith("- "):
-                    i += 1
-                tail = "\n".join(lines[i:]).lstrip("\n")
-    readme.write_text(
-        markdown(results, configs.cells(table)) + (tail + ("\n" if tail and not tail.endswith("\n") else ""))
-    )
+    if readme.exists() and GENERATED_END not in (text := readme.read_text()):
+        lines = text.splitlines()
+        if "Notes:" in lines:
+            i = lines.index("Notes:") + 1
+            while i < len(lines) and lines[i].startswith("- "):
+                i += 1
+            tail = "\n".join(lines[i:]).lstrip("\n")
+    write_keeping_notes(readme, markdown(results, configs.cells(table)), tail)
+
+
+def write_keeping_notes(readme: Path, generated: str, tail: str = "") -> None:
+    """Write ``generated`` (which ends with :data:`GENERATED_END`) to ``readme``,
+    followed by the hand-written notes after the marker in the file already
+    there (``tail`` where the file has no marker)."""
+    if readme.exists() and GENERATED_END in (text := readme.read_text()):
+        tail = text.split(GENERATED_END, 1)[1].lstrip("\n")
+    readme.write_text(generated + (tail + ("\n" if tail and not tail.endswith("\n") else "")))
 
 
 def _provenance(results: dict[str, Any]) -> dict[str, Any]:

@@ -32,6 +32,7 @@ from typing import Any, Sequence
 import jax
 import numpy as np
 
+from experiments import tables
 from sarnet_jax import rundir, runs
 from sarnet_jax.evaluate import TJ_EVAL, EvalConfig, is_traffic_junction, make_evaluate, protocol_env_params
 from sarnet_jax.seed_stats import aggregate_metrics, format_ci
@@ -128,7 +129,7 @@ def markdown(results: dict[str, Any]) -> str:
         b = res["at_max"]["per_seed"]["crash_free"]
         pairs = ", ".join(f"{x:.3f} → {y:.3f}" for x, y in zip(a, b))
         lines.append(f"- `{name}` (seeds {res['seeds']}): {pairs}")
-    return "\n".join(lines) + "\n"
+    return "\n".join([*lines, "", tables.GENERATED_END, ""])
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
@@ -164,7 +165,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         earlier["runs"] = [r for r in earlier["runs"] if r not in found]
     results["parts"] = [p for p in results["parts"] if p["runs"]] + [part]
     rundir.write_json(path, results)
-    (args.out / "README.md").write_text(markdown(results))
+    tables.write_keeping_notes(args.out / "README.md", markdown(results))
     print(f"wrote {args.out / 'results.json'} and {args.out / 'README.md'}")
     return results
 

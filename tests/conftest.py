@@ -13,17 +13,24 @@ if _flags := _xla_opt.with_flag(os.environ.get("XLA_FLAGS", "")):
 # off three TD3/REINFORCE test files (525 s -> 406 s, side by side on this 2-core machine), and a warm
 # cache (a developer's rerun) skips the compiles of unchanged programs. The key is the HLO, the compile
 # options and the jax version, so a code change only misses, never hits a stale entry.
-# SARNET_TEST_JAX_CACHE=off disables it; a JAX_COMPILATION_CACHE_DIR already set is kept.
+# SARNET_TEST_JAX_CACHE=off disables it; a JAX_COMPILATION_CACHE_DIR already set is kept (and never cleared).
 if os.environ.get("SARNET_TEST_JAX_CACHE", "") != "off":
-    _root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(_root, ".pytest_cache", "jax-compilation"))
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")  # the suite's compiles are short
-    try:  # JAX's size bound needs filelock (the test extra pins it); without it the cache is unbounded
-        import filelock  # noqa: F401
+    # Bounded here, not by JAX's jax_compilation_cache_max_size: that LRU mode locks and scans the whole
+    # directory on every write, which made a cold-cache suite slower than no cache at all. The suite's own
+    # cache is cleared when a session starts past 2 GiB (the xdist controller's import; the workers find it
+    # small).
+    _cache = os.path.join(
+        os.path.dirname(os.path.dirname(os.path.abspath(__file__))), ".pytest_cache", "jax-compilation"
+    )
+    if os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", _cache) == _cache and (
+        "PYTEST_XDIST_WORKER" not in os.environ and os.path.isdir(_cache)
+    ):
+        import shutil
 
-        os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(2 * 1024**3))  # LRU eviction past 2 GiB
-    except ImportError:
-        pass
+        _size = sum(e.stat().st_size for e in os.scandir(_cache) if e.is_file())
+        if _size > 2 * 1024**3:
+            shutil.rmtree(_cache, ignore_errors=True)
 
 import jax  # noqa: E402
 

@@ -253,11 +253,15 @@ def test_tj_paper_rate_reproduces_the_table_then_evaluates_at_the_max_rate(quick
     assert tj_paper_rate.always_gas(cell.config, params.fixed_rate(0.5), key, 64) < 0.5
     text = (tmp_path / "out" / "README.md").read_text()
     assert "python -m experiments.tj_paper_rate" in text and "`table/easy_commnet`" in text
-    # a second call adds its runs to the same output, keeping the first call's
+    # a second call adds its runs to the same output, keeping the first call's and the notes written by hand
+    readme = tmp_path / "out" / "README.md"
+    readme.write_text(readme.read_text() + "A note by hand.\n")
     again = tmp_path / "again"
     shutil.copytree(results, again)
     both = tj_paper_rate.main([str(again), "--out", str(tmp_path / "out")])
     assert list(both["runs"]) == ["table/easy_commnet", "again/easy_commnet"] and len(both["parts"]) == 2
     assert both["runs"]["again/easy_commnet"]["at_max"] == run["at_max"]
+    text = readme.read_text()
+    assert text.endswith("A note by hand.\n") and "`again/easy_commnet`" in text.split("A note by hand.")[0]
     with pytest.raises(SystemExit, match="no run with a checkpoint"):
         tj_paper_rate.main([str(results), "--cells", "nothing", "--out", str(tmp_path / "x")])
