@@ -14,6 +14,8 @@ from PIL import Image
 from experiments import attention
 
 
+@pytest.mark.slow  # ~45 s alone (a CN6 SARNet training run, then GIFs): its parts stay in the default suite
+# (test_evaluate.py::test_record_episode_attention, the tables' script tests below)
 def test_attention_script_writes_table_and_analysis(tmp_path):
     summary = attention.main(["--quick", "--seeds", "2", "--out", str(tmp_path), "--no-progress"])
     results = json.loads((tmp_path / "results.json").read_text())

@@ -229,8 +229,16 @@ def trunk_runner():
     return jax.jit(lambda k: trainer.warmup(trainer.init(k)))(jax.random.key(0))
 
 
-@pytest.mark.parametrize("critic_arch", ["per_agent", "shared_trunk"])
-@pytest.mark.parametrize("actor_update", ["mean", "per_agent"])
+@pytest.mark.parametrize(
+    ("actor_update", "critic_arch"),
+    [
+        ("per_agent", "shared_trunk"),
+        ("mean", "per_agent"),
+        # the other two combinations add no code path the two above miss (~35 s each alone)
+        pytest.param("per_agent", "per_agent", marks=pytest.mark.slow),
+        pytest.param("mean", "shared_trunk", marks=pytest.mark.slow),
+    ],
+)
 def test_shared_batch_equals_per_agent_batches_drawing_the_same_indices(probe, trunk_runner, actor_update, critic_arch):
     """A shared batch ([1, B]) gives the update that per-agent batches give
     when every agent draws the same indices ([N, B], equal rows); with the
