@@ -657,20 +657,18 @@ def cells(
                         f"{TJ_IMITATION_COEFF} (training only), the rule's brakes weighted "
                         f"{TJ_IMITATION_BRAKE_WEIGHT}× inside it, and the route id as a one-hot"
                     )
+                    w64 = ("-w64", ", actor widths 64", {"fast_widths": True})
+                    w64_note = "; the actor at widths 64 instead of the paper's 128 (fast_widths)"
                     variants = [
                         ("", "", {}, ""),
+                        (*w64, w64_note),
+                        # the w64 row with the short add-rate ramp
                         (
-                            "-w64",
-                            ", actor widths 64",
-                            {"fast_widths": True},
-                            "; the actor at widths 64 instead of the paper's 128 (fast_widths)",
-                        ),
-                        (
-                            "-w64-curr4m",
-                            ", actor widths 64, the add rate ramped over 0.4M-4M steps",
-                            {"fast_widths": True, "curriculum_steps": TJ_SHORT_CURRICULUM_STEPS},
-                            "; the actor at widths 64 instead of the paper's 128 (fast_widths); the add-rate "
-                            "curriculum ramped over env steps 0.4M-4M instead of 0.8M-8M (curriculum_steps)",
+                            w64[0] + "-curr4m",
+                            w64[1] + ", the add rate ramped over 0.4M-4M steps",
+                            {**w64[2], "curriculum_steps": TJ_SHORT_CURRICULUM_STEPS},
+                            w64_note + "; the add-rate curriculum ramped over env steps 0.4M-4M instead of 0.8M-8M "
+                            "(curriculum_steps)",
                         ),
                     ] + [
                         (
