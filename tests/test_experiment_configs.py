@@ -3,8 +3,10 @@ recorded budgets; the markdown writer labels missing paper numbers."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
+import envs
 from experiments import configs
 from experiments.tables import markdown
 from sarnet_jax.algos.reinforce import ReinforceConfig
@@ -18,7 +20,7 @@ EXPECTED_CELLS = {
     "attention": 1,
     "fast": 70,
     "ppo": 10,
-    "tj_fast": 96,
+    "tj_fast": 106,
 }
 # fast: 4 cells × 5 models, each predator-prey cell's distance-shaped row (2 × 5) and each plain cell's
 # shared-trunk row (4 × 5);
@@ -130,6 +132,7 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     teacher_rows = {f"{r}-teacher" for r in envs_rows}
     w64_rows = {f"{r}-w64" for r in teacher_rows}
     curr_rows = {f"{r}-curr4m" for r in w64_rows}
+    fixed_rows = {f"{r}-fixed" for r in w64_rows}
     pool_rows = {
         f"{r}-pool{pool}"
         for r in teacher_rows
@@ -143,6 +146,7 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
         | teacher_rows
         | w64_rows
         | curr_rows
+        | fixed_rows
         | pool_rows
     )
     for j in ("tj6", "tj10", "tj20"):
@@ -268,6 +272,22 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
             assert short.config.replace(env_kwargs=w64.config.env_kwargs) == w64.config
             assert short.note.startswith(w64.note) and "curriculum_steps" in short.note
     assert dict(cells["tj20/sarnet-scaled-envs100-teacher-w64-curr4m"].config.env_kwargs)["curr_end"] == 50
+    # the fixed rows: the w64 row at the paper's fixed add rate from the first update (no curriculum)
+    for j, rate in (("tj10", 0.2), ("tj20", 0.05)):
+        assert configs.tj_fixed_rate(j) == rate
+        for m in configs.MODELS:
+            envs_k = configs.tj_update_envs(j)
+            name = f"{j}/{m}-scaled{'-head128' if m == 'tarmac' else ''}-envs{envs_k}-teacher-w64"
+            fixed, w64 = cells[f"{name}-fixed"], cells[name]
+            assert dict(fixed.config.env_kwargs) == {"add_rate": rate, "route_onehot": True}
+            assert fixed.config.replace(env_kwargs=w64.config.env_kwargs) == w64.config
+            assert fixed.note.startswith(w64.note) and "fixed_rate" in fixed.note and fixed.paper == w64.paper
+            env, params = envs.make(j, **fixed.config.env_kwargs)
+            assert np.asarray(params.add_rate_schedule).tolist() == [np.float32(rate)]
+    with pytest.raises(ValueError, match="fixed_rate has no curriculum"):
+        configs.fast_tj_config(
+            "tj20", {}, "sarnet", budget=10**7, fixed_rate=True, curriculum_steps=configs.TJ_SHORT_CURRICULUM_STEPS
+        )
     for bad, match in (
         ((400_000,), "curriculum_steps must be \\(start, end\\)"),
         ((4_000_000, 400_000), "span no whole epoch"),
@@ -549,6 +569,7 @@ def test_cells_option_selects_a_whole_name_alone_and_substrings_broadly():
         "tj10/ic3net-scaled-envs200-teacher",
         "tj10/ic3net-scaled-envs200-teacher-w64",
         "tj10/ic3net-scaled-envs200-teacher-w64-curr4m",
+        "tj10/ic3net-scaled-envs200-teacher-w64-fixed",
         "tj10/ic3net-scaled-envs200-teacher-poolsum",
         "tj10/ic3net-scaled-envs200-teacher-poolmax",
         "tj10/ic3net-learned-gate",
@@ -558,6 +579,7 @@ def test_cells_option_selects_a_whole_name_alone_and_substrings_broadly():
         "tj20/ic3net-scaled-envs100-teacher",
         "tj20/ic3net-scaled-envs100-teacher-w64",
         "tj20/ic3net-scaled-envs100-teacher-w64-curr4m",
+        "tj20/ic3net-scaled-envs100-teacher-w64-fixed",
         "tj20/ic3net-scaled-envs100-teacher-poolsum",
         "tj20/ic3net-scaled-envs100-teacher-poolmax",
         "tj20/ic3net-learned-gate",

@@ -293,7 +293,7 @@ def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[
     elif table == "tj_fast":  # the junction cells' paper numbers are Table 2's (none for easy)
         # a value-scaled row (with or without TarMAC's head layer) stands next to its model's;
         # so does a row at fewer environments per update, with or without the teacher
-        name = re.sub(r"-envs\d+(-teacher(-w64(-curr4m)?|-pool\w+)?)?$", "", name)
+        name = re.sub(r"-envs\d+(-teacher(-w64(-curr4m|-fixed)?|-pool\w+)?)?$", "", name)
         table, name = "table2", name.removesuffix(f"-head{TJ_HEAD_UNITS}").removesuffix("-scaled")
     return {label: PAPER_NUMBERS.get((table, name, label)) for label, _ in columns}
 
@@ -670,6 +670,14 @@ def cells(
                             w64_note + "; the add-rate curriculum ramped over env steps 0.4M-4M instead of 0.8M-8M "
                             "(curriculum_steps)",
                         ),
+                        # the w64 row at the paper's fixed add rate from the start
+                        (
+                            w64[0] + "-fixed",
+                            w64[1] + f", the fixed add rate {tj_fixed_rate(env_name)}",
+                            {**w64[2], "fixed_rate": True},
+                            w64_note + "; no add-rate curriculum: the paper's fixed rate from the first update "
+                            "(fixed_rate)",
+                        ),
                     ] + [
                         (
                             f"-pool{pool}",
@@ -756,6 +764,14 @@ def tj_update_envs(env: str, **env_kwargs: Any) -> int:
     return max(1, TJ_UPDATE_STEPS // int(params.max_steps))
 
 
+def tj_fixed_rate(env: str) -> float:
+    """The paper's fixed add rate of the junction ``env`` (its curriculum's end in
+    :data:`TJ_ADD_RATES`): what ``fast_tj_config(fixed_rate=True)`` trains at."""
+    import envs
+
+    return TJ_ADD_RATES[envs.make(env)[0].difficulty][1]
+
+
 #: the ``*-teacher`` rows' imitation weight (:func:`fast_tj_config`), held for the whole run. On
 #: TJ10 SARNet at 8M steps (``experiments/results/sweeps/tj/tj10_teacher``, one seed, the term on
 #: ``softmax(Q/τ)``) weights 1 / 4 / 16 / 64 end at 0.63 / 0.74 / 0.76 / 0.67 greedy crash-free over
@@ -812,6 +828,7 @@ def fast_tj_config(
     fast_widths: bool = False,
     pool: str = "mean",
     curriculum_steps: tuple[int, int] = FAST_TJ_CURRICULUM_STEPS,
+    fixed_rate: bool = False,
 ) -> Config:
     """The fast traffic-junction preset: Monte-Carlo control with Q(λ) targets.
 
@@ -896,6 +913,12 @@ def fast_tj_config(
     epochs (5 → 50) also end the floored rate at the paper's 0.05, where
     10 → 100 ends it at 0.04.
 
+    ``fixed_rate`` (the ``*-teacher-w64-fixed`` rows): no curriculum; the
+    junction runs at the paper's fixed add rate (the curriculum's end,
+    :data:`TJ_ADD_RATES`: 0.3 / 0.2 / 0.05) from the first update, as the
+    paper's junctions do, and ``curriculum_steps`` is not used. The protocol
+    then evaluates at that rate, the paper's.
+
     ``pool`` (CommNet and IC3Net; a labelled deviation unless ``"mean"``, the
     ``*-teacher-pool*`` rows): how their messages pool the other cars' hidden
     states (``CommNetConfig.pool``: ``"sum"`` or ``"max"`` instead of the mean).
@@ -928,9 +951,13 @@ def fast_tj_config(
     import envs
 
     env_obj, _ = envs.make(env, **dict(env_kwargs))
-    lo, hi = TJ_ADD_RATES[env_obj.difficulty]
+    lo, hi = TJ_ADD_RATES[env_obj.difficulty]  # hi: tj_fixed_rate(env)
     # a fixed rate of the env's preset gives way to the curriculum (make_traffic_junction takes one or the other)
     kwargs = {**dict(env_kwargs), "add_rate_min": lo, "add_rate_max": hi}
+    if fixed_rate:
+        if curriculum_steps != FAST_TJ_CURRICULUM_STEPS:
+            raise ValueError("fast_tj_config: fixed_rate has no curriculum; curriculum_steps must stay the default")
+        kwargs = {**dict(env_kwargs), "add_rate": hi}
     # at 1.0 these are the trainer's reward_scale default and FAST_TJ's temperature: the unscaled preset
     preset = {
         **FAST_TJ,
@@ -958,8 +985,10 @@ def fast_tj_config(
         )
     base = sarnet_preset(env=env, env_kwargs=kwargs, model=spec, **preset)
     epoch_steps = _steps_per_update(base) * base.updates_per_epoch
-    curr_start, curr_end = _curriculum_epochs(curriculum_steps, epoch_steps)
     epochs = _epochs_for(base, budget)
+    if fixed_rate:
+        return base.replace(num_epochs=epochs, epochs_per_segment=_segment_epochs(epochs, 45))
+    curr_start, curr_end = _curriculum_epochs(curriculum_steps, epoch_steps)
     if epochs < curr_end:
         raise ValueError(
             f"fast_tj_config: budget {budget} gives {epochs} epochs of {epoch_steps} env steps, fewer than "
