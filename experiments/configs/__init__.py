@@ -917,7 +917,12 @@ def fast_tj_config(
     junction runs at the paper's fixed add rate (the curriculum's end,
     :data:`TJ_ADD_RATES`: 0.3 / 0.2 / 0.05) from the first update, as the
     paper's junctions do, and ``curriculum_steps`` is not used. The protocol
-    then evaluates at that rate, the paper's.
+    then evaluates at that rate, the paper's. With the rows' brake weight 16
+    TJ20 SARNet over-brakes from the start (the rule brakes on 8–9 % of the
+    car-steps at 0.05, so the brakes hold about 60 % of the imitation term)
+    and scores 0.054 ± 0.061 crash-free after 8M steps, where the curriculum
+    row scores 0.327; at brake weight 4 three seeds end at 0.55 / 0.23 / 0.61
+    (``experiments/results/sweeps/tj/tj20_sarnet_w64_fixed_brake4``).
 
     ``pool`` (CommNet and IC3Net; a labelled deviation unless ``"mean"``, the
     ``*-teacher-pool*`` rows): how their messages pool the other cars' hidden

@@ -69,6 +69,19 @@ for n in "${names[@]}"; do
     # the same point on seeds 1 and 2 (seed 0 above): a 3-seed reading of weight 4 on TJ20
     tj20_sarnet_w64_brake4_s12) run tj20_sarnet_w64_brake4_s12 experiments/sweeps/tj/tj20_sarnet_w64_teacher.json \
                                   --grid imitation_brake_weight=4 --metric eval/success --seeds 1,2 ;;
+    # the same base at the paper's fixed add rate 0.05 from the first update (no curriculum, the
+    # tj_fast *-teacher-w64-fixed row's junction) with the brakes weighted 4; seeds 0-2 vmapped on one
+    # device (one device: 3 seeds over the default 2 would pad a fourth run)
+    tj20_sarnet_w64_fixed_brake4) XLA_FLAGS=--xla_force_host_platform_device_count=1 \
+                                    run tj20_sarnet_w64_fixed_brake4 experiments/sweeps/tj/tj20_sarnet_w64_teacher.json \
+                                    --set 'env_kwargs={"add_rate": 0.05, "route_onehot": true}' \
+                                    --grid imitation_brake_weight=4 --metric eval/success --seeds 0,1,2 ;;
+    # TJ10 SARNet (the tj10_brake16 base: widths 128, imitation weight 16) at the paper's fixed add rate
+    # 0.2 from the first update, brakes weighted 4; seeds 0-2 vmapped on one device
+    tj10_sarnet_fixed_brake4) XLA_FLAGS=--xla_force_host_platform_device_count=1 \
+                                run tj10_sarnet_fixed_brake4 experiments/sweeps/tj/tj10_sarnet_teacher.json \
+                                --set imitation_coeff=16 --set 'env_kwargs={"add_rate": 0.2, "route_onehot": true}' \
+                                --grid imitation_brake_weight=4 --metric eval/success --seeds 0,1,2 ;;
     *) echo "unknown sweep $n"; exit 2 ;;
   esac
 done
