@@ -181,8 +181,12 @@ def run_cell(
         progress=progress,
         checkpoint_every=max(1, cell.config.num_segments // 4),
     )
-    train_wall = prior.get("wall_time_s", 0.0) + time.time() - t0
-    length_changes = rundir.read_run_json(meta_path).get("length_changes", [])
+    # the cells' own clock (setup and compilation included, which run.json's wall_time_s leaves out),
+    # summed over the calls that trained this run directory; older run.json files have only wall_time_s
+    train_wall = prior.get("cell_wall_time_s", prior.get("wall_time_s", 0.0)) + time.time() - t0
+    meta = rundir.read_run_json(meta_path)
+    rundir.write_json(meta_path, {**meta, "cell_wall_time_s": train_wall})
+    length_changes = meta.get("length_changes", [])
     a = runs.algo(cell.algo)
     params = a.actor_params(cell.config, outcome.runner_state)
     protocol = cell.eval.replace(truncate=truncated) if truncated else cell.eval

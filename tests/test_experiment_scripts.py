@@ -209,7 +209,10 @@ def test_tables_extend_trains_a_cell_on_from_its_shorter_run(quick_junction_run,
     res = tables.run_cell(ext, 1, out, progress=False)
     assert res["length_changes"] == [{"field": "num_epochs", "from": 2, "to": 4, "at_segment": 2}]
     assert res["env_steps_per_seed"] == [2 * first["env_steps_per_seed"][0]]
+    # the whole run's time on the cells' clock: the first call's (setup and compilation included) plus this one's
     assert res["train_wall_time_s"] > first["train_wall_time_s"]
+    stored = json.loads((out / "runs" / "easy_commnet" / "run.json").read_text())
+    assert stored["cell_wall_time_s"] == res["train_wall_time_s"]
     meta = {"table": "tj_fast", "command": "x", "git_commit": "c", "date": "d", "seeds": [0]}
     text = tables.markdown({**meta, "cells": {"easy/commnet": res}}, [ext])
     assert "`easy/commnet` was trained on from a shorter run: num_epochs 2 → 4 at segment 2" in text
