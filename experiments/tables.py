@@ -25,7 +25,7 @@ import json
 import shutil
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import jax
 import numpy as np
@@ -346,24 +346,31 @@ def render(out: Path, table: str | None = None) -> None:
         raise FileNotFoundError(f"render: {path} does not exist (not a table's results directory)")
     results = json.loads(path.read_text())
     table = table or results["table"]
-    readme = out / "README.md"
-    tail = ""
-    if readme.exists() and GENERATED_END not in (text := readme.read_text()):
-        lines = text.splitlines()
-        if "Notes:" in lines:
-            i = lines.index("Notes:") + 1
-            while i < len(lines) and lines[i].startswith("- "):
-                i += 1
-            tail = "\n".join(lines[i:]).lstrip("\n")
-    write_keeping_notes(readme, markdown(results, configs.cells(table)), tail)
+    write_keeping_notes(out / "README.md", markdown(results, configs.cells(table)), _notes_before_marker)
 
 
-def write_keeping_notes(readme: Path, generated: str, tail: str = "") -> None:
+def _notes_before_marker(text: str) -> str:
+    """The hand-written notes of a README written before :data:`GENERATED_END`
+    existed: from the first paragraph after the generated notes list ("" if none)."""
+    lines = text.splitlines()
+    if "Notes:" not in lines:
+        return ""
+    i = lines.index("Notes:") + 1
+    while i < len(lines) and lines[i].startswith("- "):
+        i += 1
+    return "\n".join(lines[i:]).lstrip("\n")
+
+
+def write_keeping_notes(
+    readme: Path, generated: str, notes_without_marker: Callable[[str], str] = lambda text: ""
+) -> None:
     """Write ``generated`` (which ends with :data:`GENERATED_END`) to ``readme``,
     followed by the hand-written notes after the marker in the file already
-    there (``tail`` where the file has no marker)."""
-    if readme.exists() and GENERATED_END in (text := readme.read_text()):
-        tail = text.split(GENERATED_END, 1)[1].lstrip("\n")
+    there (``notes_without_marker(text)`` where the file has no marker)."""
+    tail = ""
+    if readme.exists():
+        text = readme.read_text()
+        tail = text.split(GENERATED_END, 1)[1].lstrip("\n") if GENERATED_END in text else notes_without_marker(text)
     readme.write_text(generated + (tail + ("\n" if tail and not tail.endswith("\n") else "")))
 
 

@@ -956,13 +956,13 @@ def fast_tj_config(
     import envs
 
     env_obj, _ = envs.make(env, **dict(env_kwargs))
-    lo, hi = TJ_ADD_RATES[env_obj.difficulty]  # hi: tj_fixed_rate(env)
-    # a fixed rate of the env's preset gives way to the curriculum (make_traffic_junction takes one or the other)
-    kwargs = {**dict(env_kwargs), "add_rate_min": lo, "add_rate_max": hi}
-    if fixed_rate:
-        if curriculum_steps != FAST_TJ_CURRICULUM_STEPS:
-            raise ValueError("fast_tj_config: fixed_rate has no curriculum; curriculum_steps must stay the default")
-        kwargs = {**dict(env_kwargs), "add_rate": hi}
+    lo, hi = TJ_ADD_RATES[env_obj.difficulty]
+    if fixed_rate and curriculum_steps != FAST_TJ_CURRICULUM_STEPS:
+        raise ValueError("fast_tj_config: fixed_rate has no curriculum; curriculum_steps must stay the default")
+    # a fixed rate of the env's preset gives way to the curriculum (make_traffic_junction takes one or the
+    # other); fixed_rate: the curriculum's end from the start (tj_fixed_rate)
+    rates = {"add_rate": hi} if fixed_rate else {"add_rate_min": lo, "add_rate_max": hi}
+    kwargs = {**dict(env_kwargs), **rates}
     # at 1.0 these are the trainer's reward_scale default and FAST_TJ's temperature: the unscaled preset
     preset = {
         **FAST_TJ,
@@ -991,16 +991,17 @@ def fast_tj_config(
     base = sarnet_preset(env=env, env_kwargs=kwargs, model=spec, **preset)
     epoch_steps = _steps_per_update(base) * base.updates_per_epoch
     epochs = _epochs_for(base, budget)
-    if fixed_rate:
-        return base.replace(num_epochs=epochs, epochs_per_segment=_segment_epochs(epochs, 45))
-    curr_start, curr_end = _curriculum_epochs(curriculum_steps, epoch_steps)
-    if epochs < curr_end:
-        raise ValueError(
-            f"fast_tj_config: budget {budget} gives {epochs} epochs of {epoch_steps} env steps, fewer than "
-            f"the curriculum's {curr_end} (at least {curr_end * epoch_steps} env steps)"
-        )
+    curriculum = {}
+    if not fixed_rate:
+        curr_start, curr_end = _curriculum_epochs(curriculum_steps, epoch_steps)
+        if epochs < curr_end:
+            raise ValueError(
+                f"fast_tj_config: budget {budget} gives {epochs} epochs of {epoch_steps} env steps, fewer than "
+                f"the curriculum's {curr_end} (at least {curr_end * epoch_steps} env steps)"
+            )
+        curriculum = {"curr_start": curr_start, "curr_end": curr_end}
     return base.replace(
-        env_kwargs={**kwargs, "curr_start": curr_start, "curr_end": curr_end},
+        env_kwargs={**kwargs, **curriculum},
         num_epochs=epochs,
         epochs_per_segment=_segment_epochs(epochs, 45),
     )
