@@ -83,9 +83,9 @@ for n in "${names[@]}"; do
                                 --set imitation_coeff=16 --set 'env_kwargs={"add_rate": 0.2, "route_onehot": true}' \
                                 --grid imitation_brake_weight=4 --metric eval/success --seeds 0,1,2 ;;
     # the tj20_sarnet_w64_fixed_brake4 point (fixed rate 0.05, brakes weighted 4, seeds 0-2 on one device)
-    # with Adam's learning rate doubled or quadrupled: its imitation loss was still falling at 8M steps, and
-    # the update is compute bound, so more movement per env step is the lever left for the TJ20 hour
-    tj20_sarnet_w64_fixed_brake4_lr2e3|tj20_sarnet_w64_fixed_brake4_lr4e3)
+    # with Adam's learning rate ×2, ×4 or ×8: its imitation loss was still falling at 8M steps, and the
+    # update is compute bound, so more movement per env step is the lever left for the TJ20 hour
+    tj20_sarnet_w64_fixed_brake4_lr2e3|tj20_sarnet_w64_fixed_brake4_lr4e3|tj20_sarnet_w64_fixed_brake4_lr8e3)
       lr=${n##*_lr}; lr=${lr/e3/e-3}
       XLA_FLAGS=--xla_force_host_platform_device_count=1 \
         run "$n" experiments/sweeps/tj/tj20_sarnet_w64_teacher.json \
