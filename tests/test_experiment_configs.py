@@ -20,7 +20,7 @@ EXPECTED_CELLS = {
     "attention": 1,
     "fast": 70,
     "ppo": 10,
-    "tj_fast": 106,
+    "tj_fast": 116,
 }
 # fast: 4 cells × 5 models, each predator-prey cell's distance-shaped row (2 × 5) and each plain cell's
 # shared-trunk row (4 × 5);
@@ -133,6 +133,7 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     w64_rows = {f"{r}-w64" for r in teacher_rows}
     curr_rows = {f"{r}-curr4m" for r in w64_rows}
     fixed_rows = {f"{r}-fixed" for r in w64_rows}
+    recipe_rows = {f"{r}{configs.TJ_FIXED_RECIPE}" for r in w64_rows}
     pool_rows = {
         f"{r}-pool{pool}"
         for r in teacher_rows
@@ -147,6 +148,7 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
         | w64_rows
         | curr_rows
         | fixed_rows
+        | recipe_rows
         | pool_rows
     )
     for j in ("tj6", "tj10", "tj20"):
@@ -284,6 +286,29 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
             assert fixed.note.startswith(w64.note) and "fixed_rate" in fixed.note and fixed.paper == w64.paper
             env, params = envs.make(j, **fixed.config.env_kwargs)
             assert np.asarray(params.add_rate_schedule).tolist() == [np.float32(rate)]
+    # the fixed-rate recipe rows: the fixed row with the sweeps' brake weight and learning rate
+    assert configs.TJ_FIXED_RECIPE == "-fixed-b4-lr4e3"
+    for j in ("tj10", "tj20"):
+        for m in configs.MODELS:
+            name = f"{j}/{m}-scaled{'-head128' if m == 'tarmac' else ''}-envs{configs.tj_update_envs(j)}-teacher-w64"
+            recipe, fixed = cells[f"{name}{configs.TJ_FIXED_RECIPE}"], cells[f"{name}-fixed"]
+            c = recipe.config
+            assert (c.imitation_brake_weight, c.learning_rate) == (4.0, 4e-3)
+            assert (fixed.config.imitation_brake_weight, fixed.config.learning_rate) == (16.0, 1e-3)
+            assert c.replace(imitation_brake_weight=16.0, learning_rate=1e-3) == fixed.config
+            assert (
+                recipe.note.startswith(fixed.note) and "brake_weight" in recipe.note and "learning_rate" in recipe.note
+            )
+            assert recipe.paper == fixed.paper and recipe.label.startswith(fixed.label[:-1])
+    assert [configs._lr_tag(x) for x in (4e-3, 2.5e-4, 1e-2)] == ["4e3", "2.5e4", "1e2"]
+    for kwargs, match in (
+        ({"brake_weight": 4.0}, "brake_weight weights the teacher's brakes; it needs teacher=True"),
+        ({"teacher": True, "brake_weight": 0.0}, "brake_weight must be a number > 0, got 0.0"),
+        ({"learning_rate": -1e-3}, "learning_rate must be a number > 0"),
+        ({"learning_rate": True}, "learning_rate must be a number > 0, got True"),
+    ):
+        with pytest.raises(ValueError, match=match):
+            configs.fast_tj_config("tj20", {}, "sarnet", budget=10**7, **kwargs)
     with pytest.raises(ValueError, match="fixed_rate has no curriculum"):
         configs.fast_tj_config(
             "tj20", {}, "sarnet", budget=10**7, fixed_rate=True, curriculum_steps=configs.TJ_SHORT_CURRICULUM_STEPS
@@ -570,6 +595,7 @@ def test_cells_option_selects_a_whole_name_alone_and_substrings_broadly():
         "tj10/ic3net-scaled-envs200-teacher-w64",
         "tj10/ic3net-scaled-envs200-teacher-w64-curr4m",
         "tj10/ic3net-scaled-envs200-teacher-w64-fixed",
+        "tj10/ic3net-scaled-envs200-teacher-w64-fixed-b4-lr4e3",
         "tj10/ic3net-scaled-envs200-teacher-poolsum",
         "tj10/ic3net-scaled-envs200-teacher-poolmax",
         "tj10/ic3net-learned-gate",
@@ -580,6 +606,7 @@ def test_cells_option_selects_a_whole_name_alone_and_substrings_broadly():
         "tj20/ic3net-scaled-envs100-teacher-w64",
         "tj20/ic3net-scaled-envs100-teacher-w64-curr4m",
         "tj20/ic3net-scaled-envs100-teacher-w64-fixed",
+        "tj20/ic3net-scaled-envs100-teacher-w64-fixed-b4-lr4e3",
         "tj20/ic3net-scaled-envs100-teacher-poolsum",
         "tj20/ic3net-scaled-envs100-teacher-poolmax",
         "tj20/ic3net-learned-gate",

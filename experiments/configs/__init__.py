@@ -293,7 +293,7 @@ def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[
     elif table == "tj_fast":  # the junction cells' paper numbers are Table 2's (none for easy)
         # a value-scaled row (with or without TarMAC's head layer) stands next to its model's;
         # so does a row at fewer environments per update, with or without the teacher
-        name = re.sub(r"-envs\d+(-teacher(-w64(-curr4m|-fixed)?|-pool\w+)?)?$", "", name)
+        name = re.sub(r"-envs\d+(-teacher(-w64(-curr4m|-fixed(-b[\d.]+-lr\d+e\d+)?)?|-pool\w+)?)?$", "", name)
         table, name = "table2", name.removesuffix(f"-head{TJ_HEAD_UNITS}").removesuffix("-scaled")
     return {label: PAPER_NUMBERS.get((table, name, label)) for label, _ in columns}
 
@@ -678,6 +678,22 @@ def cells(
                             w64_note + "; no add-rate curriculum: the paper's fixed rate from the first update "
                             "(fixed_rate)",
                         ),
+                        # the fixed row with the brake weight and learning rate the fixed-rate sweeps found
+                        (
+                            w64[0] + TJ_FIXED_RECIPE,
+                            w64[1] + f", the fixed add rate {tj_fixed_rate(env_name)}, the rule's brakes "
+                            f"weighted {TJ_FIXED_BRAKE_WEIGHT:g}, learning rate {TJ_FIXED_LEARNING_RATE:g}",
+                            {
+                                **w64[2],
+                                "fixed_rate": True,
+                                "brake_weight": TJ_FIXED_BRAKE_WEIGHT,
+                                "learning_rate": TJ_FIXED_LEARNING_RATE,
+                            },
+                            w64_note + "; no add-rate curriculum: the paper's fixed rate from the first update "
+                            f"(fixed_rate); the rule's brakes weighted {TJ_FIXED_BRAKE_WEIGHT:g} instead of "
+                            f"{TJ_IMITATION_BRAKE_WEIGHT:g} (brake_weight) and Adam's learning rate "
+                            f"{TJ_FIXED_LEARNING_RATE:g} instead of 1e-3 (learning_rate)",
+                        ),
                     ] + [
                         (
                             f"-pool{pool}",
@@ -798,6 +814,27 @@ TJ_IMITATION_BRAKE_WEIGHT = 16.0
 #: default ``softmax(Q/τ)``. The first TJ10 rows (weight 1, the ε-soft behaviour policy) are kept
 #: under ``experiments/results/tj_fast/probes/``
 TJ_IMITATION_TARGET = "boltzmann"
+#: the ``*-teacher-w64-fixed-b*-lr*`` rows' brake weight (``fast_tj_config.brake_weight``): at the
+#: paper's fixed rate the rule brakes on 8–9 % of the TJ20 car-steps from the first update (the
+#: curriculum's 0.02: about 1.5 %), so at :data:`TJ_IMITATION_BRAKE_WEIGHT` (16) the brakes hold about
+#: 60 % of the imitation term and SARNet over-brakes (0.054 crash-free at 8M steps); at 4 three seeds end
+#: at 0.55 / 0.23 / 0.61 (``experiments/results/sweeps/tj/tj20_sarnet_w64_fixed_brake4``)
+TJ_FIXED_BRAKE_WEIGHT = 4.0
+#: the same rows' Adam learning rate (``fast_tj_config.learning_rate``; the preset's 1e-3 otherwise):
+#: at the fixed rate and brake weight 4 the imitation loss falls faster at 4e-3 and the greedy
+#: evaluation leaves always-GAS's level millions of steps sooner
+#: (``experiments/results/sweeps/tj/tj20_sarnet_w64_fixed_brake4_lr*``)
+TJ_FIXED_LEARNING_RATE = 4e-3
+
+
+def _lr_tag(learning_rate: float) -> str:
+    """``4e-3`` → ``"4e3"``: a learning rate in a cell name."""
+    mantissa, exponent = f"{learning_rate:e}".split("e")
+    return f"{mantissa.rstrip('0').rstrip('.')}e{-int(exponent)}"
+
+
+#: the suffix of the fixed-rate recipe rows (``-fixed-b4-lr4e3``)
+TJ_FIXED_RECIPE = f"-fixed-b{TJ_FIXED_BRAKE_WEIGHT:g}-lr{_lr_tag(TJ_FIXED_LEARNING_RATE)}"
 #: the fast junction preset (:func:`fast_tj_config`) over the trainer's defaults
 FAST_TJ = dict(
     update="mc_control",
@@ -829,6 +866,8 @@ def fast_tj_config(
     pool: str = "mean",
     curriculum_steps: tuple[int, int] = FAST_TJ_CURRICULUM_STEPS,
     fixed_rate: bool = False,
+    brake_weight: float | None = None,
+    learning_rate: float | None = None,
 ) -> Config:
     """The fast traffic-junction preset: Monte-Carlo control with Q(λ) targets.
 
@@ -924,6 +963,12 @@ def fast_tj_config(
     row scores 0.327; at brake weight 4 three seeds end at 0.55 / 0.23 / 0.61
     (``experiments/results/sweeps/tj/tj20_sarnet_w64_fixed_brake4``).
 
+    ``brake_weight`` (with ``teacher``; a labelled deviation, the
+    ``*-teacher-w64-fixed-b*-lr*`` rows: :data:`TJ_FIXED_BRAKE_WEIGHT`): the
+    rule's brakes' weight inside the imitation term instead of
+    :data:`TJ_IMITATION_BRAKE_WEIGHT`. ``learning_rate`` (the same rows:
+    :data:`TJ_FIXED_LEARNING_RATE`): Adam's step size instead of SARNet's 1e-3.
+
     ``pool`` (CommNet and IC3Net; a labelled deviation unless ``"mean"``, the
     ``*-teacher-pool*`` rows): how their messages pool the other cars' hidden
     states (``CommNetConfig.pool``: ``"sum"`` or ``"max"`` instead of the mean).
@@ -957,6 +1002,11 @@ def fast_tj_config(
 
     env_obj, _ = envs.make(env, **dict(env_kwargs))
     lo, hi = TJ_ADD_RATES[env_obj.difficulty]
+    for value, field in ((brake_weight, "brake_weight"), (learning_rate, "learning_rate")):
+        if value is not None and not (isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0):
+            raise ValueError(f"fast_tj_config: {field} must be a number > 0, got {value!r}")
+    if brake_weight is not None and not teacher:
+        raise ValueError("fast_tj_config: brake_weight weights the teacher's brakes; it needs teacher=True")
     if fixed_rate and curriculum_steps != FAST_TJ_CURRICULUM_STEPS:
         raise ValueError("fast_tj_config: fixed_rate has no curriculum; curriculum_steps must stay the default")
     # a fixed rate of the env's preset gives way to the curriculum (make_traffic_junction takes one or the
@@ -986,8 +1036,10 @@ def fast_tj_config(
             teacher="yield_rule",
             imitation_coeff=TJ_IMITATION_COEFF,
             imitation_target=TJ_IMITATION_TARGET,
-            imitation_brake_weight=TJ_IMITATION_BRAKE_WEIGHT,
+            imitation_brake_weight=float(TJ_IMITATION_BRAKE_WEIGHT if brake_weight is None else brake_weight),
         )
+    if learning_rate is not None:
+        preset["learning_rate"] = float(learning_rate)
     base = sarnet_preset(env=env, env_kwargs=kwargs, model=spec, **preset)
     epoch_steps = _steps_per_update(base) * base.updates_per_epoch
     epochs = _epochs_for(base, budget)
