@@ -15,12 +15,13 @@ run() {  # name, base config, extra args...
   /usr/bin/time -f "$name wall %e s" python -m sarnet_jax sweep --algo reinforce --config "$base" --seeds 1 \
     --metric train/success --last 3 --out "$out/$name" "$@"
 }
-commnet_probe() {  # name, brake weight[, CommNet kwargs as JSON]: a 1-seed probe of the TJ10 CommNet teacher preset
+commnet_probe() {  # name, brake weight[, CommNet kwargs as JSON[, more sweep args]]: a 1-seed probe of the TJ10 CommNet teacher preset
   local name=$1 weight=$2 kwargs=${3:-}
+  shift $(( $# < 3 ? $# : 3 ))
   # (tj10_commnet_teacher.json: the tj_fast/tj10/commnet-scaled-envs200-teacher preset at 8M steps)
   run "$name" experiments/sweeps/tj/tj10_commnet_teacher.json \
     ${kwargs:+--set "model={\"name\": \"commnet\", \"kwargs\": $kwargs}"} \
-    --grid imitation_brake_weight="$weight" --metric eval/success
+    --grid imitation_brake_weight="$weight" --metric eval/success "$@"
 }
 names=("$@"); [ ${#names[@]} -eq 0 ] && names=(entropy_const gamma easy01_anneal)
 for n in "${names[@]}"; do
@@ -61,6 +62,10 @@ for n in "${names[@]}"; do
     # of others; seed 0
     tj10_commnet_sum) commnet_probe tj10_commnet_sum 16 '{"pool": "sum"}' ;;
     tj10_commnet_max) commnet_probe tj10_commnet_max 16 '{"pool": "max"}' ;;
+    # the preset (brakes weighted 16) with Adam's learning rate 4e-3 instead of 1e-3 (TJ20 SARNet's fixed-rate
+    # sweeps: the imitation loss falls faster): is CommNet's stalled imitation loss (0.22) an optimisation
+    # limit? seed 0
+    tj10_commnet_lr4e3) commnet_probe tj10_commnet_lr4e3 16 '' --set learning_rate=4e-3 ;;
     # TJ20 SARNet at the fast widths with the teacher (tj20_sarnet_w64_teacher.json: the
     # tj_fast/tj20/sarnet-scaled-envs100-teacher-w64 preset at 8M steps), the rule's brakes weighted 4
     # instead of 16: on TJ20 they are about 1.5 % of the labels (TJ10: 2.5-4 %); seed 0
