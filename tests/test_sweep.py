@@ -468,3 +468,37 @@ def test_a_static_field_only_sweep_and_a_random_space_group_by_value():
 def test_a_static_field_that_changes_the_ranking_curve_is_refused():
     with pytest.raises(ValueError, match="ranking metric 'loss' has different shapes in the static groups"):
         sarnet_jax.sweep.sweep(CONFIG, {"num_segments": [2, 3]}, 1, metric="loss")
+
+
+def test_compare_draws_finished_and_stopped_sweeps_from_their_metrics_csv(tmp_path):
+    """``--compare``: several sweeps (one stopped: no sweep.json) and a run
+    directory on one figure, from metrics.csv only; errors name the directory."""
+    from sarnet_jax.sweep import plot as plot_mod
+    from sarnet_jax.sweep.result import write_point_csv
+
+    rows = lambda k: [  # noqa: E731 - two seeds, env steps per seed
+        {"segment": t + 1, "env_steps[0]": 100.0 * (t + 1), "env_steps[1]": 100.0 * (t + 1), "r[0]": k * t, "r[1]": k}
+        for t in range(3)
+    ]
+    write_point_csv(tmp_path / "a", 0, rows(1.0))
+    write_point_csv(tmp_path / "a", 1, rows(2.0))  # a sweep of two points: one line each
+    write_point_csv(tmp_path / "stopped", 0, rows(3.0)[:2])
+    assert not (tmp_path / "stopped" / "sweep.json").exists()
+    assert plot_mod._metrics_dirs(tmp_path / "a") == [tmp_path / "a" / "runs" / f"point_{p}" for p in (0, 1)]
+    out = plot_mod.plot_compare(
+        {"a": tmp_path / "a", "s": tmp_path / "stopped" / "runs" / "point_0"}, tmp_path / "c.png", metric="r"
+    )
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    cols = plot_mod._seed_columns(rows(1.0), "r", tmp_path)
+    np.testing.assert_array_equal(np.stack(cols), [[0.0, 1.0, 2.0], [1.0, 1.0, 1.0]])
+    with pytest.raises(ValueError, match="stopped/runs/point_0/metrics.csv has no column 'loss'"):
+        plot_mod.plot_compare({"s": tmp_path / "stopped"}, tmp_path / "x.png", metric="loss")
+    with pytest.raises(ValueError, match="missing holds no metrics.csv"):
+        plot_mod.plot_compare({"m": tmp_path / "missing"}, tmp_path / "x.png", metric="r")
+    argv = ["--compare", str(tmp_path / "cli.png"), "--metric", "r"]
+    assert plot_mod.main([*argv, f"one={tmp_path / 'a'}", str(tmp_path / "stopped")]) == 0
+    assert (tmp_path / "cli.png").stat().st_size > 0
+    with pytest.raises(SystemExit, match="share a label"):
+        plot_mod.main([*argv, f"x={tmp_path / 'a'}", f"x={tmp_path / 'stopped'}"])
+    with pytest.raises(SystemExit, match="holds no metrics.csv"):
+        plot_mod.main([*argv, str(tmp_path / "missing")])
