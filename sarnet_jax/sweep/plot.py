@@ -32,6 +32,20 @@ def _label(values: Mapping[str, Any], mean: Any) -> str:
     return f"{point} ({'nan' if mean is None else f'{mean:.3g}'})"
 
 
+def _draw_seeds(ax: Any, xs: Sequence[np.ndarray], ys: Sequence[np.ndarray], colour: Any, label: str) -> None:
+    """One run's seeds on ``ax``: a thin line per seed (``ys[i]`` against
+    ``xs[i]``, NaN entries left out) and a thick, labelled line for their mean
+    against the first seed's ``xs``."""
+    for x, y in zip(xs, ys):
+        ok = np.isfinite(y) & np.isfinite(x)
+        ax.plot(x[ok], y[ok], lw=0.7, alpha=0.35 if len(ys) > 1 else 1.0, color=colour)
+    with warnings.catch_warnings():  # a segment NaN in every seed stays NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean = np.nanmean(np.stack(ys), 0)
+    ok = np.isfinite(mean) & np.isfinite(xs[0])
+    ax.plot(xs[0][ok], mean[ok], lw=2.0, color=colour, label=label)
+
+
 def plot_sweep(summary: Mapping[str, Any], path: str | os.PathLike, *, title: str = "") -> Path:
     """Draw ``summary`` (:meth:`SweepResult.to_dict`, or a loaded ``sweep.json``)
     to ``path``: per point (legend: its values and mean score), each seed's
@@ -55,14 +69,7 @@ def plot_sweep(summary: Mapping[str, Any], path: str | os.PathLike, *, title: st
             xs = _series(row["env_steps"])
         else:
             xs = [np.arange(1, len(c) + 1, dtype=float) for c in curves]
-        for x, y in zip(xs, curves):
-            ok = np.isfinite(y) & np.isfinite(x)
-            ax.plot(x[ok], y[ok], lw=0.7, alpha=0.35 if len(curves) > 1 else 1.0, color=colour)
-        with warnings.catch_warnings():  # a segment NaN in every seed stays NaN
-            warnings.simplefilter("ignore", RuntimeWarning)
-            mean = np.nanmean(np.stack(curves), 0)
-        ok = np.isfinite(mean) & np.isfinite(xs[0])
-        ax.plot(xs[0][ok], mean[ok], lw=2.0, color=colour, label=_label(row["values"], row["mean"]))
+        _draw_seeds(ax, xs, curves, colour, _label(row["values"], row["mean"]))
     if steps_known:
         ax.set_xlabel("environment steps")
     else:  # an older sweep.json: only the last segment's env steps are known
@@ -140,14 +147,7 @@ def plot_compare(
             xs = [np.arange(1, len(y) + 1, dtype=float) for y in ys]
         elif len(xs) == 1:  # one env-steps column for all seeds
             xs = xs * len(ys)
-        for x, y in zip(xs, ys):
-            ok = np.isfinite(x) & np.isfinite(y)
-            ax.plot(x[ok], y[ok], lw=0.7, alpha=0.35 if len(ys) > 1 else 1.0, color=colour)
-        with warnings.catch_warnings():  # a segment NaN in every seed stays NaN
-            warnings.simplefilter("ignore", RuntimeWarning)
-            mean = np.nanmean(np.stack(ys), 0)
-        ok = np.isfinite(mean) & np.isfinite(xs[0])
-        ax.plot(xs[0][ok], mean[ok], lw=2.0, color=colour, label=f"{label} ({len(ys)} seed{'s' * (len(ys) > 1)})")
+        _draw_seeds(ax, xs, ys, colour, f"{label} ({len(ys)} seed{'s' * (len(ys) > 1)})")
     ax.set_xlabel("environment steps" if steps_known else "segment")
     ax.set_ylabel(metric)
     ax.grid(alpha=0.3)
