@@ -822,8 +822,11 @@ TJ_IMITATION_TARGET = "boltzmann"
 TJ_FIXED_BRAKE_WEIGHT = 4.0
 #: the same rows' Adam learning rate (``fast_tj_config.learning_rate``; the preset's 1e-3 otherwise):
 #: at the fixed rate and brake weight 4 the imitation loss falls faster at 4e-3 and the greedy
-#: evaluation leaves always-GAS's level millions of steps sooner
-#: (``experiments/results/sweeps/tj/tj20_sarnet_w64_fixed_brake4_lr*``)
+#: evaluation leaves always-GAS's level at about 3M steps instead of 5.5M; 8M steps end at
+#: 0.85 / 0.85 / 0.87 against 1e-3's 0.55 / 0.23 / 0.61 (2e-3 and 8e-3 were behind 4e-3 when stopped:
+#: ``experiments/results/sweeps/tj/tj20_sarnet_w64_fixed_brake4_lr*``). The TJ20 SARNet row: 0.849 ±
+#: 0.058 crash-free at 0.05 after 8M steps, every seed above the paper's 0.6565 from 5.6M
+#: (``experiments/results/tj_fast``)
 TJ_FIXED_LEARNING_RATE = 4e-3
 
 
@@ -968,6 +971,10 @@ def fast_tj_config(
     rule's brakes' weight inside the imitation term instead of
     :data:`TJ_IMITATION_BRAKE_WEIGHT`. ``learning_rate`` (the same rows:
     :data:`TJ_FIXED_LEARNING_RATE`): Adam's step size instead of SARNet's 1e-3.
+    With ``fixed_rate`` they make the fixed-rate recipe: TJ20 SARNet at 8M
+    steps scores 0.849 ± 0.058 crash-free at the paper's 0.05 (paper 0.6565;
+    every seed above it from 5.6M steps, 55 min for 3 seeds beside another
+    run), where the curriculum row needs 12M steps for the paper's level.
 
     ``pool`` (CommNet and IC3Net; a labelled deviation unless ``"mean"``, the
     ``*-teacher-pool*`` rows): how their messages pool the other cars' hidden
