@@ -303,9 +303,9 @@ def test_tj_fast_cells_are_monte_carlo_control_with_the_curriculum():
     assert [configs._lr_tag(x) for x in (4e-3, 2.5e-4, 1e-2)] == ["4e3", "2.5e4", "1e2"]
     for kwargs, match in (
         ({"brake_weight": 4.0}, "brake_weight weights the teacher's brakes; it needs teacher=True"),
-        ({"teacher": True, "brake_weight": 0.0}, "brake_weight must be a number > 0, got 0.0"),
-        ({"learning_rate": -1e-3}, "learning_rate must be a number > 0"),
-        ({"learning_rate": True}, "learning_rate must be a number > 0, got True"),
+        ({"teacher": True, "brake_weight": 0.0}, r"fast_tj_config.brake_weight must be in \(0.0, inf\], got 0.0"),
+        ({"learning_rate": -1e-3}, r"fast_tj_config.learning_rate must be in \(0.0, inf\], got -0.001"),
+        ({"learning_rate": True}, r"fast_tj_config.learning_rate must be a number, got True \(bool\)"),
     ):
         with pytest.raises(ValueError, match=match):
             configs.fast_tj_config("tj20", {}, "sarnet", budget=10**7, **kwargs)

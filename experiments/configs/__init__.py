@@ -63,7 +63,7 @@ from typing import Any
 
 from sarnet_jax.evaluate import TJ_EVAL, EvalConfig
 from sarnet_jax.training.config import Config
-from sarnet_jax.validation import check_int
+from sarnet_jax.validation import check_int, check_positive
 
 #: (column label, metric key of :func:`sarnet_jax.evaluate.evaluate`)
 CN_COLUMNS = (
@@ -293,7 +293,7 @@ def _paper(table: str, name: str, columns: tuple[tuple[str, str], ...]) -> dict[
     elif table == "tj_fast":  # the junction cells' paper numbers are Table 2's (none for easy)
         # a value-scaled row (with or without TarMAC's head layer) stands next to its model's;
         # so does a row at fewer environments per update, with or without the teacher
-        name = re.sub(r"-envs\d+(-teacher(-w64(-curr4m|-fixed(-b[\d.]+-lr\d+e\d+)?)?|-pool\w+)?)?$", "", name)
+        name = re.sub(r"-envs\d+(-teacher(-w64(-curr4m|-fixed(-b[\d.]+-lr[\d.]+e\d+)?)?|-pool\w+)?)?$", "", name)
         table, name = "table2", name.removesuffix(f"-head{TJ_HEAD_UNITS}").removesuffix("-scaled")
     return {label: PAPER_NUMBERS.get((table, name, label)) for label, _ in columns}
 
@@ -1009,9 +1009,10 @@ def fast_tj_config(
 
     env_obj, _ = envs.make(env, **dict(env_kwargs))
     lo, hi = TJ_ADD_RATES[env_obj.difficulty]
-    for value, field in ((brake_weight, "brake_weight"), (learning_rate, "learning_rate")):
-        if value is not None and not (isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0):
-            raise ValueError(f"fast_tj_config: {field} must be a number > 0, got {value!r}")
+    if brake_weight is not None:
+        brake_weight = check_positive(brake_weight, "brake_weight", owner="fast_tj_config")
+    if learning_rate is not None:
+        learning_rate = check_positive(learning_rate, "learning_rate", owner="fast_tj_config")
     if brake_weight is not None and not teacher:
         raise ValueError("fast_tj_config: brake_weight weights the teacher's brakes; it needs teacher=True")
     if fixed_rate and curriculum_steps != FAST_TJ_CURRICULUM_STEPS:
@@ -1043,10 +1044,10 @@ def fast_tj_config(
             teacher="yield_rule",
             imitation_coeff=TJ_IMITATION_COEFF,
             imitation_target=TJ_IMITATION_TARGET,
-            imitation_brake_weight=float(TJ_IMITATION_BRAKE_WEIGHT if brake_weight is None else brake_weight),
+            imitation_brake_weight=TJ_IMITATION_BRAKE_WEIGHT if brake_weight is None else brake_weight,
         )
     if learning_rate is not None:
-        preset["learning_rate"] = float(learning_rate)
+        preset["learning_rate"] = learning_rate
     base = sarnet_preset(env=env, env_kwargs=kwargs, model=spec, **preset)
     epoch_steps = _steps_per_update(base) * base.updates_per_epoch
     epochs = _epochs_for(base, budget)

@@ -95,14 +95,14 @@ def _metrics_dirs(source: Path) -> list[Path]:
 
 
 def _seed_columns(rows: Sequence[Mapping[str, float]], name: str, where: Path) -> list[np.ndarray]:
-    """``name``'s per-seed columns ``name[i]`` (or the one column ``name``) of ``rows``."""
-    keys = sorted(
-        (k for k in rows[0] if k.startswith(f"{name}[") and k.endswith("]")), key=lambda k: int(k[len(name) + 1 : -1])
-    )
-    keys = keys or ([name] if name in rows[0] else [])
-    if not keys:
+    """``name``'s per-seed columns of ``rows`` in seed order (:func:`~sarnet_jax.render.curve_series`:
+    ``name[i]``, or the one column ``name``); a ``ValueError`` names ``where`` if there is none."""
+    from sarnet_jax.render import curve_series
+
+    series = curve_series(rows, name)
+    if not series:
         raise ValueError(f"plot_compare: {where}/metrics.csv has no column {name!r} (nor {name}[i])")
-    return [np.array([r[k] for r in rows], float) for k in keys]
+    return list(series.values())
 
 
 def plot_compare(
@@ -121,7 +121,7 @@ def plot_compare(
     stopped before its ``sweep.json`` was written compares as well.
     A ``ValueError`` names a directory without ``metrics.csv`` or without the
     metric."""
-    from sarnet_jax.render import _plt, _save_figure
+    from sarnet_jax.render import _plt, _save_figure, curve_series
     from sarnet_jax.rundir import read_metrics
 
     if not sources:
@@ -134,8 +134,8 @@ def plot_compare(
             if not rows:
                 raise ValueError(f"plot_compare: {d}/metrics.csv holds no segment")
             ys = _seed_columns(rows, metric, d)
-            has_steps = any(k == "env_steps" or k.startswith("env_steps[") for k in rows[0])
-            xs = _seed_columns(rows, "env_steps", d) if has_steps else None
+            steps = curve_series(rows, "env_steps")
+            xs = list(steps.values()) if steps else None
             lines.append((label if len(dirs) == 1 else f"{label} {d.name}", xs, ys))
     steps_known = all(xs is not None for _, xs, _ in lines)
     plt = _plt()
